@@ -1,0 +1,160 @@
+"""The icosphere as PyG graphs: the triangle dual graph of each level and the subdivision hierarchy.
+
+One node per face. Messages flow from a neighbour to the face (``edge_index[0]`` is the neighbour,
+``edge_index[1]`` the face), edges sorted by face then slot, and ``edge_type`` is the slot 0..2 of
+the neighbour (the ``RGCNConv`` convention, so PyG's relational layers run on it unchanged).
+
+Both classes are :class:`torch_geometric.data.Data` subclasses whose ``__inc__`` offsets every index
+tensor by the node count of its own level, so ``Batch.from_data_list`` and PyG's ``DataLoader``
+build disjoint unions (graph after graph) that keep each index inside its own graph.
+"""
+from __future__ import annotations
+
+import re
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch_geometric.data import Data
+
+from . import mesh
+from ._checks import check_level
+
+
+@lru_cache(maxsize=None)
+def _level_tensors(level: int, labelling: str) -> dict[str, Tensor]:
+    """Tensors of one level, built once per process (shared by every graph built from them)."""
+    lv = mesh.get_level(level, labelling)
+    num = lv.num_faces
+    nbr = torch.from_numpy(np.array(lv.nbr))
+    return {
+        "pos": torch.from_numpy(lv.centers.astype(np.float32)),
+        "edge_index": torch.stack([nbr.reshape(-1), torch.arange(num).repeat_interleave(3)]),
+        "edge_type": torch.arange(3).repeat(num),
+        "nbr": nbr,
+        "rev": torch.from_numpy(np.array(lv.rev)),
+    }
+
+
+class SphereGraph(Data):
+    """The dual graph of one icosphere level.
+
+    Attributes:
+        pos: float32 [F, 3], unit face-centre directions.
+        edge_index: int64 [2, 3F], neighbour -> face, sorted by face then slot.
+        edge_type: int64 [3F], the slot 0..2.
+        nbr: int64 [F, 3], ``nbr[f, k]`` is the face across edge ``k`` of ``f``.
+        rev: int64 [F, 3], the slot of ``f`` in ``nbr[f, k]``.
+        level: int, and ``labelling``: str.
+    """
+
+    def __inc__(self, key: str, value: Any, *args: Any, **kwargs: Any) -> Any:
+        if key == "nbr":
+            return self.num_nodes
+        if key == "rev":
+            return 0
+        return super().__inc__(key, value, *args, **kwargs)
+
+
+def sphere_graph(level: int, labelling: str = "canonical") -> SphereGraph:
+    """The dual graph of icosphere ``level`` (0..9) as a :class:`SphereGraph` with ``20 * 4**level`` nodes.
+
+    The tensors are cached per process and shared between calls: clone before editing in place.
+    """
+    level = check_level(level)
+    t = _level_tensors(level, mesh.check_labelling(labelling))
+    return SphereGraph(**t, num_nodes=len(t["pos"]), level=level, labelling=labelling)
+
+
+_LEVEL_KEY = re.compile(r"^(pos|edge_index|edge_type|nbr|rev|cluster)_(\d+)$")
+
+
+class SphereHierarchy(Data):
+    """The graphs of icosphere levels ``0 .. max_level`` and the cluster maps between them.
+
+    For each level ``l`` the attributes ``pos_l``, ``edge_index_l``, ``edge_type_l``, ``nbr_l``,
+    ``rev_l`` are those of :func:`sphere_graph` (``l``), and for ``l >= 1``, ``cluster_l`` int64
+    [F_l] maps each face to its parent at level ``l - 1`` (``arange(F_l) // 4``). The finest level is
+    also exposed as the plain ``pos`` / ``edge_index`` / ``edge_type`` with ``num_nodes = F_max``, so
+    the hierarchy is an ordinary graph to PyG. Batching offsets every level by its own face count;
+    a batch of ``B`` hierarchies keeps ``cluster_l == arange(B * F_l) // 4``.
+
+    Built from cached per-level tensors (built once per process, level 8 in about 2 s); creating
+    another hierarchy costs nothing.
+
+    Args:
+        max_level: finest level, 0..9.
+        labelling: ``"canonical"`` (default) or ``"native"`` slot labelling (see :mod:`sphgnn.mesh`).
+    """
+
+    def __init__(self, max_level: int | None = None, labelling: str = "canonical", **kwargs: Any):
+        if max_level is None:  # PyG rebuilds instances (batching, slicing) from keyword tensors
+            super().__init__(**kwargs)
+            return
+        max_level = check_level(max_level, "max_level")
+        labelling = mesh.check_labelling(labelling)
+        attrs: dict[str, Any] = {}
+        for level in range(max_level + 1):
+            for key, value in _level_tensors(level, labelling).items():
+                attrs[f"{key}_{level}"] = value
+            if level:
+                attrs[f"cluster_{level}"] = torch.arange(mesh.num_faces(level)) // 4
+        finest = _level_tensors(max_level, labelling)
+        super().__init__(
+            pos=finest["pos"],
+            edge_index=finest["edge_index"],
+            edge_type=finest["edge_type"],
+            num_nodes=mesh.num_faces(max_level),
+            labelling=labelling,
+            **attrs,
+            **kwargs,
+        )
+
+    def __inc__(self, key: str, value: Any, *args: Any, **kwargs: Any) -> Any:
+        match = _LEVEL_KEY.match(key)
+        if match:
+            name, level = match.group(1), int(match.group(2))
+            if name in ("edge_index", "nbr"):
+                return mesh.num_faces(level)
+            if name == "cluster":
+                return mesh.num_faces(level - 1)
+            return 0
+        return super().__inc__(key, value, *args, **kwargs)
+
+    @property
+    def max_level(self) -> int:
+        """Finest level held (read from the stored ``pos_l`` keys, so it also works on a batch)."""
+        levels = [int(m.group(2)) for m in map(_LEVEL_KEY.match, self.keys()) if m and m.group(1) == "pos"]
+        if not levels:
+            raise AttributeError("this SphereHierarchy holds no levels")
+        return max(levels)
+
+    @property
+    def labelling_name(self) -> str:
+        """The slot labelling (a batch stores one copy per graph; they agree)."""
+        value = self.labelling
+        return value if isinstance(value, str) else value[0]
+
+    def level(self, level: int) -> SphereGraph:
+        """Level ``level`` as a :class:`SphereGraph` (for a batch: the disjoint union of its copies)."""
+        check_level(level, "level", max_level=self.max_level)
+        return SphereGraph(
+            pos=self[f"pos_{level}"],
+            edge_index=self[f"edge_index_{level}"],
+            edge_type=self[f"edge_type_{level}"],
+            nbr=self[f"nbr_{level}"],
+            rev=self[f"rev_{level}"],
+            num_nodes=len(self[f"pos_{level}"]),
+            level=level,
+            labelling=self.labelling_name,
+        )
+
+    def cluster(self, level: int) -> Tensor:
+        """Parent index (level ``level - 1``) of each face of ``level``."""
+        check_level(level, "level", max_level=self.max_level, min_level=1)
+        return self[f"cluster_{level}"]
+
+
+__all__ = ["SphereGraph", "SphereHierarchy", "sphere_graph"]

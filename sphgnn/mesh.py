@@ -1,0 +1,308 @@
+"""The icosphere hierarchy: vertices, faces and edge-ordered 3-neighbourhoods (numpy only).
+
+Layout (fixed for the whole package)
+------------------------------------
+* Level 0 is an icosahedron with a vertex at each pole (``z = +-1``), two rings of five vertices
+  at ``z = +-1/sqrt(5)``; it is symmetric under rotations of 72 degrees about ``z``.
+* Level ``l + 1`` splits every face ``(a, b, c)`` of level ``l`` at its edge midpoints
+  ``ab, bc, ca`` (pushed to the unit sphere). The children of face ``i`` are faces ``4i .. 4i+3``:
+  three corner children ``(a, ab, ca)``, ``(ab, b, bc)``, ``(ca, bc, c)`` (child ``j`` keeps parent
+  vertex ``j`` at position ``j``) and the central child 3. Hence the descendants of face ``i`` at
+  depth ``d`` are the contiguous block ``[i * 4**d, (i + 1) * 4**d)``.
+* The vertices of level ``l`` are a prefix of those of level ``l + 1``; the new vertex of an edge is
+  numbered by the edge's sorted vertex pair, so it does not depend on the labelling.
+* Every face is wound counter-clockwise seen from outside (``(b - a) x (c - a)`` points outward).
+
+Neighbour slots
+---------------
+``nbr[f, k]`` is the face across edge ``k`` of face ``f``, the edge from vertex ``k`` to vertex
+``(k + 1) % 3``; ``rev[f, k]`` is the slot of ``f`` in that neighbour (``nbr[nbr[f, k], rev[f, k]] == f``).
+Since every slot of a mesh convolution has its own weight, the cyclic vertex order of each face
+matters. Two labellings share vertices, faces and children and differ only in that order:
+
+Face ``f`` is the same triangle in both (the index layout is the native one: child ``j < 3`` of a
+face is the corner at its native vertex ``j``), so positions, sampling maps and pooling do not
+depend on the labelling.
+
+``"native"``
+    Plain subdivision: the central child is ``(ab, bc, ca)``. Its edge 0 runs along the parent's
+    edge 2, so from face to face slot 0 points in up to six directions.
+``"canonical"`` (default)
+    The central child is rotated to ``(bc, ca, ab)`` (its vertex ``k`` is the midpoint opposite
+    parent vertex ``k``). By induction, edge ``k`` of every descendant of a base face is parallel to
+    edge ``k`` of that base face for *upright* faces and anti-parallel for *inverted* ones (the
+    central child flips the orientation, corner children keep it). Inside a base face this leaves
+    two orientation classes, and slots are reciprocal: ``rev[f, k] == k`` whenever ``f`` and
+    ``nbr[f, k]`` descend from the same base face.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from ._checks import MAX_LEVEL, check_level
+
+LABELLINGS = ("canonical", "native")
+
+
+def num_faces(level: int) -> int:
+    """Number of faces ``20 * 4**level``."""
+    return 20 * 4**level
+
+
+def num_vertices(level: int) -> int:
+    """Number of vertices ``10 * 4**level + 2``."""
+    return 10 * 4**level + 2
+
+
+def num_edges(level: int) -> int:
+    """Number of undirected edges ``30 * 4**level``."""
+    return 30 * 4**level
+
+
+def check_labelling(labelling: object) -> str:
+    if labelling not in LABELLINGS:
+        raise ValueError(f"labelling must be one of {LABELLINGS}, got {labelling!r}")
+    return str(labelling)
+
+
+def _readonly(*arrays: np.ndarray) -> None:
+    for a in arrays:
+        a.setflags(write=False)
+
+
+def _icosahedron() -> tuple[np.ndarray, np.ndarray]:
+    """Level 0: 12 unit vertices (poles first), 20 outward-wound faces ordered by latitude band."""
+    z = 1.0 / np.sqrt(5.0)
+    r = 2.0 / np.sqrt(5.0)
+    k = np.arange(5)
+    upper = np.stack([r * np.cos(2 * np.pi * k / 5), r * np.sin(2 * np.pi * k / 5), np.full(5, z)], 1)
+    lower_lon = 2 * np.pi * k / 5 + np.pi / 5
+    lower = np.stack([r * np.cos(lower_lon), r * np.sin(lower_lon), np.full(5, -z)], 1)
+    vertices = np.concatenate([[[0.0, 0.0, 1.0]], upper, lower, [[0.0, 0.0, -1.0]]])
+    u = 1 + k  # upper ring indices
+    u1 = 1 + (k + 1) % 5
+    d = 6 + k  # lower ring indices
+    d1 = 6 + (k + 1) % 5
+    faces = np.concatenate(
+        [
+            np.stack([np.zeros(5, int), u, u1], 1),  # north cap
+            np.stack([u, d, u1], 1),  # upper band (pointing down)
+            np.stack([u1, d, d1], 1),  # lower band (pointing up)
+            np.stack([np.full(5, 11), d1, d], 1),  # south cap
+        ]
+    ).astype(np.int64)
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    assert np.all(np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) > 0)
+    return vertices, faces
+
+
+def _half_edge_twins(faces: np.ndarray, num_verts: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pair the half-edges of a closed manifold triangle mesh.
+
+    Half-edge ``3 f + k`` runs from ``faces[f, k]`` to ``faces[f, (k + 1) % 3]``.
+
+    Returns:
+        twin: int64 [3F], the opposite half-edge of each half-edge.
+        edge_id: int64 [3F], the undirected edge of each half-edge, numbered by sorted vertex pair.
+        edge_vertices: int64 [E, 2], the sorted vertex pair of each undirected edge.
+    """
+    start = faces.reshape(-1)
+    end = np.roll(faces, -1, axis=1).reshape(-1)
+    lo, hi = np.minimum(start, end), np.maximum(start, end)
+    keys = lo * num_verts + hi
+    order = np.argsort(keys)
+    sorted_keys = keys[order]
+    first, second = order[0::2], order[1::2]
+    if len(keys) % 2 or np.any(sorted_keys[0::2] != sorted_keys[1::2]) or np.any(
+        np.diff(sorted_keys[0::2]) == 0
+    ):
+        raise ValueError("faces do not form a closed 2-manifold (every edge must be shared by two faces)")
+    twin = np.empty_like(order)
+    twin[first] = second
+    twin[second] = first
+    edge_id = np.empty_like(order)
+    edge_id[order] = np.arange(len(order)) // 2
+    edge_keys = sorted_keys[0::2]
+    edge_vertices = np.stack([edge_keys // num_verts, edge_keys % num_verts], axis=1)
+    return twin, edge_id, edge_vertices
+
+
+@dataclass(frozen=True)
+class Level:
+    """One level of the icosphere hierarchy (all arrays read-only).
+
+    Attributes:
+        level: subdivision level ``l``.
+        labelling: ``"canonical"`` or ``"native"``.
+        vertices: float64 [10 * 4**l + 2, 3], unit vectors.
+        faces: int64 [20 * 4**l, 3], outward winding.
+        nbr: int64 [F, 3], face across edge ``k`` (from vertex ``k`` to ``k + 1``).
+        rev: int64 [F, 3], slot of ``f`` in ``nbr[f, k]``.
+        centers: float64 [F, 3], unit face-centre directions ``normalize(a + b + c)``.
+    """
+
+    level: int
+    labelling: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    nbr: np.ndarray
+    rev: np.ndarray
+    centers: np.ndarray
+    edge_id: np.ndarray
+    edge_vertices: np.ndarray
+
+    @property
+    def num_faces(self) -> int:
+        return len(self.faces)
+
+
+@lru_cache(maxsize=None)
+def _native(level: int) -> tuple[np.ndarray, ...]:
+    """Native subdivision: vertices, faces, edge_id [F, 3], edge_vertices [E, 2], nbr, rev (read-only)."""
+    if level == 0:
+        vertices, faces = _icosahedron()
+    else:
+        parent_vertices, parent_faces, parent_edge_id, ev, _, _ = _native(level - 1)
+        mid = parent_vertices[ev[:, 0]] + parent_vertices[ev[:, 1]]
+        mid /= np.linalg.norm(mid, axis=1, keepdims=True)
+        vertices = np.concatenate([parent_vertices, mid])
+        a, b, c = parent_faces.T
+        ab, bc, ca = (len(parent_vertices) + parent_edge_id).T
+        children = [(a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca)]
+        faces = np.stack([np.stack(t, axis=1) for t in children], axis=1).reshape(-1, 3)
+    twin, edge_id, edge_vertices = _half_edge_twins(faces, len(vertices))
+    edge_id = edge_id.reshape(-1, 3)
+    nbr = (twin // 3).reshape(-1, 3)
+    rev = (twin % 3).reshape(-1, 3)
+    _readonly(vertices, faces, edge_id, edge_vertices, nbr, rev)
+    return vertices, faces, edge_id, edge_vertices, nbr, rev
+
+
+def canonical_rotation(level: int) -> np.ndarray:
+    """Cyclic shift ``r[f]`` in 0..2 with ``canonical_faces[f, k] == native_faces[f, (k + r[f]) % 3]``.
+
+    Canonical subdivision of ``(p0, p1, p2)`` has the corner children of native subdivision (child
+    ``j`` keeps ``p_j`` at position ``j``) and the central child ``(p1p2, p2p0, p0p1)``. Written against
+    the native faces this is a shift of ``r[parent]`` for the corner children and
+    ``(1 + r[parent]) % 3`` for the central one.
+    """
+    check_level(level)
+    rot = np.zeros(20, dtype=np.int64)
+    for _ in range(level):
+        rot = np.stack([rot, rot, rot, (1 + rot) % 3], axis=1).reshape(-1)
+    return rot
+
+
+def get_level(level: int, labelling: str = "canonical") -> Level:
+    """The icosphere of ``level`` with its neighbourhoods, built once per process and cached.
+
+    Both labellings share vertices and the face layout (face ``f`` is the same triangle); they
+    differ only in the cyclic order of each face's vertices, hence in the slot of each neighbour.
+    """
+    return _get_level(check_level(level), check_labelling(labelling))
+
+
+@lru_cache(maxsize=None)
+def _get_level(level: int, labelling: str) -> Level:
+    vertices, faces, edge_id, edge_vertices, nbr, rev = _native(level)
+    if labelling == "canonical" and level > 0:
+        rot = canonical_rotation(level)
+        shift = (np.arange(3) + rot[:, None]) % 3
+        faces, edge_id, nbr, rev = (np.take_along_axis(a, shift, axis=1) for a in (faces, edge_id, nbr, rev))
+        rev = (rev - rot[nbr]) % 3
+    centers = vertices[faces].sum(axis=1)
+    centers /= np.linalg.norm(centers, axis=1, keepdims=True)
+    _readonly(faces, nbr, rev, centers, edge_id)
+    return Level(level, labelling, vertices, faces, nbr, rev, centers, edge_id, edge_vertices)
+
+
+def icosphere(level: int, labelling: str = "canonical") -> tuple[np.ndarray, np.ndarray]:
+    """Vertices float64 [10 * 4**level + 2, 3] on the unit sphere and faces int64 [20 * 4**level, 3].
+
+    Levels 0..9. Children of face ``i`` are faces ``4i .. 4i+3`` of the next level; coarse vertices
+    are a prefix of fine ones; winding is outward. ``labelling`` picks the cyclic vertex order of each
+    face (see the module docstring). The arrays are cached and read-only: copy before editing.
+    """
+    lv = get_level(level, labelling)
+    return lv.vertices, lv.faces
+
+
+def neighbours(level: int, labelling: str = "canonical") -> tuple[np.ndarray, np.ndarray]:
+    """Edge-ordered 3-neighbourhoods ``(nbr, rev)``, int64 [F, 3] each.
+
+    ``nbr[f, k]`` is the face across edge ``k`` of face ``f`` and ``rev[f, k]`` its reverse slot:
+    ``nbr[nbr[f, k], rev[f, k]] == f``.
+    """
+    lv = get_level(level, labelling)
+    return lv.nbr, lv.rev
+
+
+def edge_midpoints(level: int) -> np.ndarray:
+    """Vertex index (at ``level + 1``) of the midpoint of native edges 0, 1, 2 of each face, int64 [F, 3].
+
+    With native faces ``(a, b, c)`` these are ``ab, bc, ca``: the corner children ``4f + j`` are
+    ``(a, ab, ca)``, ``(ab, b, bc)``, ``(ca, bc, c)`` and child 3 is the central triangle.
+    """
+    check_level(level, max_level=MAX_LEVEL - 1)
+    return num_vertices(level) + _native(level)[2]
+
+
+def face_centers(level: int) -> np.ndarray:
+    """Unit face-centre directions float64 [20 * 4**level, 3] (the same for both labellings)."""
+    return get_level(level).centers
+
+
+def base_face(level: int) -> np.ndarray:
+    """Index of the level-0 ancestor of each face, int64 [20 * 4**level]."""
+    check_level(level)
+    return np.arange(num_faces(level)) // 4**level
+
+
+def orientation(level: int) -> np.ndarray:
+    """+1 for faces oriented like their base face (upright), -1 for inverted ones, int8 [F].
+
+    Each central child flips its parent's orientation, corner children keep it.
+    """
+    check_level(level)
+    sign = np.ones(1, dtype=np.int8).repeat(20)
+    for _ in range(level):
+        sign = np.stack([sign, sign, sign, -sign], axis=1).reshape(-1)
+    return sign
+
+
+def cluster(level: int) -> np.ndarray:
+    """Parent (level - 1) of each face of ``level``: ``arange(F) // 4``, int64 [20 * 4**level]."""
+    check_level(level, min_level=1)
+    return np.arange(num_faces(level)) // 4
+
+
+def face_areas(level: int) -> np.ndarray:
+    """Solid angle (steradians) of each spherical triangle, float64 [F]; they sum to 4 pi."""
+    lv = get_level(level)
+    a, b, c = (lv.vertices[lv.faces[:, i]] for i in range(3))
+    # Van Oosterom & Strackee: tan(E / 2) = |a.(b x c)| / (1 + a.b + b.c + c.a)
+    triple = np.einsum("ij,ij->i", a, np.cross(b, c))
+    denom = 1 + np.einsum("ij,ij->i", a, b) + np.einsum("ij,ij->i", b, c) + np.einsum("ij,ij->i", c, a)
+    return 2 * np.arctan2(np.abs(triple), denom)
+
+
+__all__ = [
+    "LABELLINGS",
+    "MAX_LEVEL",
+    "Level",
+    "base_face",
+    "cluster",
+    "face_areas",
+    "edge_midpoints",
+    "face_centers",
+    "get_level",
+    "icosphere",
+    "neighbours",
+    "num_edges",
+    "num_faces",
+    "num_vertices",
+    "orientation",
+]

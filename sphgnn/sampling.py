@@ -1,0 +1,370 @@
+"""Between equirectangular panoramas and the icosphere (numpy + OpenCV).
+
+Axes (the one place they are defined)
+-------------------------------------
+The paper's Eq. (1) and its inverse (supplementary, "Data Conversion") fix a right-handed frame:
+``+x`` is the centre column of the panorama (longitude 0), ``+y`` is a quarter turn to its right
+(``u = 3W/4``) and ``+z`` points *down*: the top image row is ``z = -1``. Up is therefore ``-z``.
+Longitude ``atan2(y, x)`` runs from ``-pi`` at the left edge to ``pi`` at the right edge, where it
+wraps; latitude ``atan2(z, hypot(x, y))`` runs from ``-pi/2`` (top) to ``pi/2`` (bottom).
+
+Pixel coordinates ``(u, v)`` are continuous: ``u`` in ``[0, W)``, ``v`` in ``[0, H]``; the centre of
+pixel ``(row i, column j)`` is ``(u, v) = (j + 0.5, i + 0.5)``.
+
+Layout of sphere signals
+------------------------
+A signal at level ``l`` is an array ``[20 * 4**l, C]`` (or ``[20 * 4**l]``) in the face order of
+:mod:`sphgnn.mesh`. The paper's triangle-resolution layout ``(MR, TR)`` packs the ``4**TR``
+descendants of each level-MR face: ``[20 * 4**MR, 4**TR * C]`` with feature index
+``s * C + c`` for sub-face ``s`` (descendant ``f * 4**TR + s`` at level MR + TR) and channel ``c``.
+Since descendants are contiguous this is a plain reshape (:func:`pack_subfaces`).
+
+Maps are computed once per ``(level, H, W)`` and cached for the process.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from . import mesh
+from ._checks import check_directions, check_image, check_level, check_size, level_of_faces
+
+RESOLUTION_TABLE: dict[tuple[int, int], int] = {
+    (32, 64): 4,
+    (64, 128): 5,
+    (128, 256): 6,
+    (256, 512): 7,
+    (512, 1024): 8,
+}
+"""The paper's Table 1: image resolution (H, W) -> spherical resolution SR (one face per pixel)."""
+
+_REMAP_BLOCK = 1024  # cv2.remap maps must stay below 32767 in each dimension
+
+
+# --------------------------------------------------------------------------- projection (Eq. 1)
+
+
+def direction_to_pixel(xyz: np.ndarray, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (1): directions [..., 3] (any non-zero length) -> continuous pixel coordinates ``(u, v)``.
+
+    ``u = (1 + atan2(y, x) / pi) * W / 2`` wrapped into ``[0, W)``;
+    ``v = (0.5 + atan2(z, hypot(x, y)) / pi) * H`` in ``[0, H]``. Both float64 [...].
+    """
+    height, width = check_size(height, width)
+    xyz = check_directions(xyz, "xyz")
+    x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
+    u = (1.0 + np.arctan2(y, x) / np.pi) * width / 2.0
+    u = np.where(u >= width, u - width, u)
+    v = (0.5 + np.arctan2(z, np.hypot(x, y)) / np.pi) * height
+    return u, v
+
+
+def pixel_to_direction(u: np.ndarray, v: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Inverse of Eq. (1): continuous pixel coordinates -> unit directions float64 [..., 3].
+
+    Longitude ``pi * (2u / W - 1)``, latitude ``pi * (v / H - 0.5)``; ``u`` may lie outside ``[0, W)``
+    (it wraps). Pixel ``(i, j)`` has its centre at ``(u, v) = (j + 0.5, i + 0.5)``.
+    """
+    height, width = check_size(height, width)
+    u, v = np.broadcast_arrays(np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64))
+    lon = np.pi * (2.0 * u / width - 1.0)
+    lat = np.pi * (v / height - 0.5)
+    return np.stack([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)], axis=-1)
+
+
+def pixel_directions(height: int, width: int) -> np.ndarray:
+    """Unit directions of all pixel centres, float64 [H, W, 3]."""
+    height, width = check_size(height, width)
+    v, u = np.meshgrid(np.arange(height) + 0.5, np.arange(width) + 0.5, indexing="ij")
+    return pixel_to_direction(u, v, height, width)
+
+
+def spherical_resolution(height: int, width: int) -> int:
+    """Table 1: the spherical resolution SR whose face count matches an H x W panorama.
+
+    ``SR = log2(H) - 1`` (32x64 -> 4, ..., 512x1024 -> 8); other heights round to the nearest SR.
+    """
+    height, width = check_size(height, width)
+    return check_level(max(0, int(round(np.log2(height))) - 1), "spherical resolution of the image")
+
+
+def image_resolution(sr: int) -> tuple[int, int]:
+    """Inverse of Table 1: the panorama size ``(H, W) = (2**(SR + 1), 2**(SR + 2))`` for ``sr``."""
+    sr = check_level(sr, "sr")
+    return 2 ** (sr + 1), 2 ** (sr + 2)
+
+
+# --------------------------------------------------------------------------- exact point location
+
+
+def _inside_score(d: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """min over the three edge planes of ``d . normalize(v_k x v_k+1)``; >= 0 inside the triangle."""
+    scores = []
+    for p, q in ((a, b), (b, c), (c, a)):
+        n = np.cross(p, q)
+        n /= np.linalg.norm(n, axis=-1, keepdims=True)
+        scores.append(np.einsum("...i,...i->...", d, n))
+    return np.minimum(np.minimum(scores[0], scores[1]), scores[2])
+
+
+def locate(directions: np.ndarray, level: int) -> np.ndarray:
+    """The face of ``level`` whose spherical triangle contains each direction, int64 [N].
+
+    Exact, by descent of the hierarchy: the best of the 20 base faces, then at each level three
+    sign tests against the planes of the parent's inner edges pick one of its 4 children (the
+    children of a face tile its spherical triangle exactly). Directions on a shared edge or vertex
+    go to one of the faces that contain them. ``directions`` is [N, 3] (any non-zero length).
+    """
+    level = check_level(level)
+    d = check_directions(directions)
+    if d.ndim != 2:
+        raise ValueError(f"directions must have shape [N, 3], got {list(d.shape)}")
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    v0, f0 = mesh.icosphere(0, "native")
+    a, b, c = (v0[f0[:, k]] for k in range(3))
+    face = np.argmax(_inside_score(d[:, None, :], a[None], b[None], c[None]), axis=1)
+    vertices = mesh.icosphere(level, "native")[0]
+    for lv in range(level):
+        ab, bc, ca = (vertices[mesh.edge_midpoints(lv)[face, k]] for k in range(3))
+        s = np.stack(
+            [
+                np.einsum("ij,ij->i", d, np.cross(ab, ca)),  # corner child 0 (a, ab, ca)
+                np.einsum("ij,ij->i", d, np.cross(bc, ab)),  # corner child 1 (ab, b, bc)
+                np.einsum("ij,ij->i", d, np.cross(ca, bc)),  # corner child 2 (ca, bc, c)
+            ],
+            axis=1,
+        )
+        best = np.argmax(s, axis=1)
+        child = np.where(s[np.arange(len(d)), best] > 0, best, 3)
+        face = 4 * face + child
+    return face.astype(np.int64)
+
+
+def contains(directions: np.ndarray, faces: np.ndarray, level: int, tol: float = 1e-12) -> np.ndarray:
+    """Whether each direction [N, 3] lies in the spherical triangle of the matching face [N] (bool)."""
+    d = check_directions(directions)
+    vertices, tri = mesh.icosphere(check_level(level), "native")
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    a, b, c = (vertices[tri[faces, k]] for k in range(3))
+    return _inside_score(d, a, b, c) >= -tol
+
+
+# --------------------------------------------------------------------------- cached maps
+
+
+def _freeze(*arrays: np.ndarray) -> None:
+    for a in arrays:
+        a.setflags(write=False)
+
+
+@lru_cache(maxsize=32)
+def _center_pixels(level: int, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (1) of every face centre: float64 ``(u, v)`` [F]."""
+    u, v = direction_to_pixel(mesh.face_centers(level), height, width)
+    _freeze(u, v)
+    return u, v
+
+
+@lru_cache(maxsize=32)
+def _bilinear_maps(level: int, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.remap maps float32 [rows, 1024] into the padded image (one wrapped column each side,
+    one row beyond each pole). Entries past the last face are padding."""
+    u, v = _center_pixels(level, height, width)
+    n = len(u)
+    rows = -(-n // _REMAP_BLOCK)
+    map_x = np.zeros(rows * _REMAP_BLOCK, np.float32)
+    map_y = np.zeros(rows * _REMAP_BLOCK, np.float32)
+    map_x[:n] = u - 0.5 + 1.0
+    map_y[:n] = v - 0.5 + 1.0
+    map_x, map_y = map_x.reshape(rows, _REMAP_BLOCK), map_y.reshape(rows, _REMAP_BLOCK)
+    _freeze(map_x, map_y)
+    return map_x, map_y
+
+
+@lru_cache(maxsize=32)
+def _nearest_pixel(level: int, height: int, width: int) -> np.ndarray:
+    """Flat index of the pixel containing each face centre, int64 [F]."""
+    u, v = _center_pixels(level, height, width)
+    col = np.floor(u).astype(np.int64) % width
+    row = np.clip(np.floor(v).astype(np.int64), 0, height - 1)
+    index = row * width + col
+    _freeze(index)
+    return index
+
+
+def pixel_faces(level: int, height: int, width: int) -> np.ndarray:
+    """The face of ``level`` containing each pixel centre, int64 [H, W] (cached, read-only)."""
+    return _pixel_faces(check_level(level), *check_size(height, width))
+
+
+@lru_cache(maxsize=32)
+def _pixel_faces(level: int, height: int, width: int) -> np.ndarray:
+    faces = locate(pixel_directions(height, width).reshape(-1, 3), level).reshape(height, width)
+    _freeze(faces)
+    return faces
+
+
+@lru_cache(maxsize=32)
+def _barycentric(level: int, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """For every pixel: the 3 vertices of its face, int64 [HW, 3], and its barycentric weights
+    float64 [HW, 3] (of the ray's hit on the flat triangle; non-negative, summing to 1)."""
+    faces = _pixel_faces(level, height, width).reshape(-1)
+    vertices, tri = mesh.icosphere(level, "native")
+    corner = tri[faces]
+    basis = np.transpose(vertices[corner], (0, 2, 1))  # [N, 3 (xyz), 3 (corners)]
+    w = np.linalg.solve(basis, pixel_directions(height, width).reshape(-1, 3, 1))[..., 0]
+    w = np.clip(w, 0.0, None)
+    w /= w.sum(axis=1, keepdims=True)
+    _freeze(corner, w)
+    return corner, w
+
+
+@lru_cache(maxsize=8)
+def _vertex_average(level: int) -> tuple[np.ndarray, np.ndarray]:
+    """Incidence of faces on vertices: flat vertex index [3F] and 1 / valence per vertex [V]."""
+    vertices, faces = mesh.icosphere(level, "native")
+    flat = faces.reshape(-1)
+    inv = 1.0 / np.bincount(flat, minlength=len(vertices))
+    _freeze(inv)
+    return flat, inv
+
+
+# --------------------------------------------------------------------------- resampling
+
+
+def pack_subfaces(values, tr: int):
+    """``[..., 20 * 4**(MR + TR), C] -> [..., 20 * 4**MR, 4**TR * C]`` (numpy array or torch tensor).
+
+    Feature ``s * C + c`` of face ``f`` is channel ``c`` of its descendant ``f * 4**TR + s``.
+    """
+    tr = check_level(tr, "tr")
+    *lead, n, c = values.shape
+    if n % (20 * 4**tr):
+        raise ValueError(f"values has {n} faces, not a multiple of 20 * 4**tr = {20 * 4**tr}")
+    return values.reshape(*lead, n // 4**tr, 4**tr * c)
+
+
+def unpack_subfaces(values, tr: int):
+    """Inverse of :func:`pack_subfaces`: ``[..., F_MR, 4**TR * C] -> [..., F_MR * 4**TR, C]``."""
+    tr = check_level(tr, "tr")
+    *lead, n, k = values.shape
+    if k % 4**tr:
+        raise ValueError(f"values has {k} features per face, not a multiple of 4**tr = {4**tr}")
+    return values.reshape(*lead, n * 4**tr, k // 4**tr)
+
+
+def equirect_to_sphere(
+    image: np.ndarray,
+    level: int,
+    mode: Literal["bilinear", "nearest"] = "bilinear",
+    tr: int = 0,
+) -> np.ndarray:
+    """Sample an equirectangular panorama at the face centres of the icosphere.
+
+    Args:
+        image: [H, W] or [H, W, C] with ``W == 2 * H``; uint8, uint16, float32 or float64; finite.
+        level: icosphere level (the mesh resolution MR when ``tr > 0``).
+        mode: ``"bilinear"`` (colour; wraps across the seam and over the poles, weights quantised
+            to 1/32 pixel by OpenCV) or ``"nearest"`` (depth: the pixel that contains the centre).
+        tr: triangle resolution. With ``tr > 0`` the image is sampled at level ``level + tr`` and
+            packed by :func:`pack_subfaces`.
+
+    Returns:
+        float32 [20 * 4**level, 4**tr * C], or [20 * 4**level] for a 2-D image with ``tr == 0``.
+    """
+    image = check_image(image)
+    level = check_level(level)
+    tr = check_level(tr, "tr", max_level=mesh.MAX_LEVEL - level)
+    if mode not in ("bilinear", "nearest"):
+        raise ValueError(f"mode must be 'bilinear' or 'nearest', got {mode!r}")
+    height, width = image.shape[:2]
+    flat = image.ndim == 2
+    img = image[..., None] if flat else image
+    sr = level + tr
+    if mode == "nearest":
+        out = img.reshape(height * width, -1)[_nearest_pixel(sr, height, width)].astype(np.float32)
+    else:
+        out = _remap_bilinear(img.astype(np.float32, copy=False), *_bilinear_maps(sr, height, width))
+        out = out[: mesh.num_faces(sr)]
+    if tr:
+        return pack_subfaces(out, tr)
+    return out[:, 0] if flat else out
+
+
+def _remap_bilinear(img: np.ndarray, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
+    """cv2.remap of [H, W, C] float32 with a wrapped column on each side and a row past each pole."""
+    height, width, channels = img.shape
+    half = width // 2
+    padded = np.empty((height + 2, width + 2, channels), np.float32)
+    padded[1:-1, 1:-1] = img
+    padded[0, 1:-1] = np.roll(img[0], half, axis=0)  # across the north pole: longitude + pi
+    padded[-1, 1:-1] = np.roll(img[-1], half, axis=0)
+    padded[:, 0] = padded[:, -2]
+    padded[:, -1] = padded[:, 1]
+    out = []
+    for start in range(0, channels, 4):  # cv2.remap handles at most 4 channels at a time
+        chunk = np.ascontiguousarray(padded[..., start : start + 4])
+        res = cv2.remap(chunk, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        out.append(res.reshape(-1, chunk.shape[2]))
+    return np.concatenate(out, axis=1) if len(out) > 1 else out[0]
+
+
+def sphere_to_equirect(
+    values: np.ndarray,
+    height: int,
+    width: int,
+    mode: Literal["nearest", "smooth"] = "nearest",
+) -> np.ndarray:
+    """Render a sphere signal as an equirectangular panorama.
+
+    Args:
+        values: [F] or [F, C] with ``F = 20 * 4**level``.
+        height, width: output size, ``width == 2 * height``.
+        mode: ``"nearest"`` (the paper: every pixel takes the value of the face that contains it,
+            located exactly) or ``"smooth"`` (barycentric interpolation, inside that face, of vertex
+            values that average the faces around each vertex; continuous everywhere).
+
+    Returns:
+        [H, W] or [H, W, C], float32 for ``"smooth"``, the dtype of ``values`` for ``"nearest"``.
+    """
+    values = np.asarray(values)
+    if values.ndim not in (1, 2):
+        raise ValueError(f"values must have shape [F] or [F, C], got {list(values.shape)}")
+    level = level_of_faces(values.shape[0])
+    height, width = check_size(height, width)
+    if mode not in ("nearest", "smooth"):
+        raise ValueError(f"mode must be 'nearest' or 'smooth', got {mode!r}")
+    flat = values.ndim == 1
+    vals = values[:, None] if flat else values
+    if mode == "nearest":
+        out = vals[_pixel_faces(level, height, width).reshape(-1)]
+    else:
+        incidence, inv_valence = _vertex_average(level)
+        per_corner = np.repeat(vals.astype(np.float64), 3, axis=0)
+        vertex = np.stack(
+            [np.bincount(incidence, per_corner[:, c], len(inv_valence)) for c in range(vals.shape[1])], 1
+        ) * inv_valence[:, None]
+        corner, w = _barycentric(level, height, width)
+        out = np.einsum("nk,nkc->nc", w, vertex[corner]).astype(np.float32)
+    out = out.reshape(height, width, -1)
+    return out[..., 0] if flat else out
+
+
+__all__ = [
+    "RESOLUTION_TABLE",
+    "contains",
+    "direction_to_pixel",
+    "equirect_to_sphere",
+    "image_resolution",
+    "locate",
+    "pack_subfaces",
+    "pixel_directions",
+    "pixel_faces",
+    "pixel_to_direction",
+    "sphere_to_equirect",
+    "spherical_resolution",
+    "unpack_subfaces",
+]

@@ -1,0 +1,113 @@
+"""The icosphere as PyG graphs: layout, batching, and PyG's own layers running on it."""
+import numpy as np
+import pytest
+import torch
+from torch_geometric.data import Batch
+from torch_geometric.loader import DataLoader
+from torch_geometric.nn import RGCNConv
+
+from sphgnn import mesh
+from sphgnn.graph import SphereGraph, SphereHierarchy, sphere_graph
+
+
+@pytest.mark.parametrize("labelling", mesh.LABELLINGS)
+@pytest.mark.parametrize("level", [0, 2, 4])
+def test_sphere_graph_layout(level, labelling):
+    g = sphere_graph(level, labelling)
+    F = 20 * 4**level
+    assert isinstance(g, SphereGraph) and g.num_nodes == F
+    assert g.pos.shape == (F, 3) and g.edge_index.shape == (2, 3 * F) and g.edge_type.shape == (3 * F,)
+    torch.testing.assert_close(g.pos.norm(dim=1), torch.ones(F))
+    # messages flow neighbour -> face, sorted by face then slot; edge_type is the slot
+    assert torch.equal(g.edge_index[1], torch.arange(F).repeat_interleave(3))
+    assert torch.equal(g.edge_type, torch.arange(3).repeat(F))
+    nbr, rev = mesh.neighbours(level, labelling)
+    assert torch.equal(g.edge_index[0].view(F, 3), torch.from_numpy(np.array(nbr)))
+    assert torch.equal(g.nbr, torch.from_numpy(np.array(nbr)))
+    # the graph is undirected as a set of edges
+    fwd = set(map(tuple, g.edge_index.t().tolist()))
+    assert fwd == {(j, i) for i, j in fwd}
+    np.testing.assert_allclose(g.pos.numpy(), mesh.face_centers(level), atol=1e-7)
+
+
+def test_rgcnconv_runs_on_sphere_graph():
+    g = sphere_graph(2)
+    conv = RGCNConv(4, 5, num_relations=3, aggr="add", root_weight=True)
+    x = torch.randn(g.num_nodes, 4)
+    out = conv(x, g.edge_index, g.edge_type)
+    # with one neighbour per relation, RGCN (add) is W_root x_i + sum_k W_k x_{nbr[i, k]} + b
+    expect = x @ conv.root + conv.bias + sum(x[g.nbr[:, k]] @ conv.weight[k] for k in range(3))
+    torch.testing.assert_close(out, expect, rtol=1e-5, atol=1e-5)
+
+
+def test_hierarchy_holds_every_level_and_cluster():
+    h = SphereHierarchy(4)
+    assert h.max_level == 4 and h.num_nodes == 20 * 4**4
+    for level in range(5):
+        g = h.level(level)
+        ref = sphere_graph(level)
+        assert torch.equal(g.edge_index, ref.edge_index) and torch.equal(g.nbr, ref.nbr)
+    for level in range(1, 5):
+        assert torch.equal(h.cluster(level), torch.arange(20 * 4**level) // 4)
+    assert torch.equal(h.edge_index, h.edge_index_4)
+    with pytest.raises(ValueError, match="level must be an integer in 1..4"):
+        h.cluster(0)
+    with pytest.raises(ValueError, match="level must be an integer in 0..4"):
+        h.level(5)
+
+
+def test_hierarchy_is_built_once():
+    a, b = SphereHierarchy(3), SphereHierarchy(3)
+    assert a.edge_index_2.data_ptr() == b.edge_index_2.data_ptr()  # shared, not rebuilt
+
+
+def _assert_indices_inside_own_graph(batch, num_graphs, max_level):
+    for level in range(max_level + 1):
+        F = 20 * 4**level
+        owner = torch.arange(num_graphs * F) // F  # node-major: graph after graph
+        ei = batch[f"edge_index_{level}"]
+        assert ei.shape == (2, 3 * F * num_graphs)
+        assert torch.equal(owner[ei[0]], owner[ei[1]])
+        assert torch.equal(owner[batch[f"nbr_{level}"]], owner[:, None].expand(-1, 3))
+        local = ei % F  # each copy is the same graph as the single one
+        assert torch.equal(local[:, : 3 * F], local[:, -3 * F:])
+        if level:
+            cl = batch[f"cluster_{level}"]
+            parent_owner = torch.arange(num_graphs * F // 4) // (F // 4)
+            assert torch.equal(parent_owner[cl], owner)
+            assert torch.equal(cl, torch.arange(num_graphs * F) // 4)
+
+
+def test_batch_from_data_list_offsets_every_level():
+    b = Batch.from_data_list([SphereHierarchy(3) for _ in range(3)])
+    assert b.num_graphs == 3 and b.max_level == 3 and b.labelling_name == "canonical"
+    _assert_indices_inside_own_graph(b, 3, 3)
+    g = b.level(2)  # a level of a batch is the disjoint union of its copies
+    assert g.num_nodes == 3 * 320 and g.nbr.max() == 3 * 320 - 1
+
+
+def test_dataloader_batches_hierarchies_with_features():
+    data = []
+    for i in range(5):
+        h = SphereHierarchy(2, labelling="native")
+        h.x = torch.full((h.num_nodes, 2), float(i))
+        data.append(h)
+    sizes = []
+    for batch in DataLoader(data, batch_size=2, shuffle=False):
+        sizes.append(batch.num_graphs)
+        _assert_indices_inside_own_graph(batch, batch.num_graphs, 2)
+        assert torch.equal(batch.x[:, 0], batch.batch.float() + batch.x[0, 0])
+    assert sizes == [2, 2, 1]
+
+
+def test_plain_sphere_graph_batches():
+    b = Batch.from_data_list([sphere_graph(1), sphere_graph(1)])
+    assert torch.equal(b.nbr[80:] - 80, b.nbr[:80])
+    assert torch.equal(b.edge_index[:, 240:] - 80, b.edge_index[:, :240])
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="max_level must be an integer in 0..9"):
+        SphereHierarchy(10)
+    with pytest.raises(ValueError, match="labelling must be one of"):
+        sphere_graph(1, labelling="x")
