@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -19,8 +21,13 @@ import cv2
 import numpy as np
 import torch
 
+from torch.utils.flop_counter import FlopCounterMode
+from torch_geometric.data import Batch
+
 from sphgnn import __version__, graph, mesh, sampling
 from sphgnn._io import atomic_write_bytes
+from sphgnn.models import SphereDepthUNet
+from sphgnn.nn import MeshConv, MeshPool, stencil_index
 
 
 def timed(fn: Callable[[], object], repeat: int) -> float:
@@ -101,7 +108,145 @@ def section_geometry(repeat: int) -> list[str]:
     return lines
 
 
-SECTIONS: dict[str, Callable[[int], list[str]]] = {"geometry": section_geometry}
+def matmul_gflops(n: int = 2048, repeat: int = 5) -> float:
+    """The machine's fp32 matrix-multiply throughput (torch.mm of two n x n matrices)."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    torch.mm(a, b)
+    return 2 * n**3 / timed(lambda: torch.mm(a, b), repeat) / 1e9
+
+
+def count_flops(fn: Callable[[], object]) -> int:
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return counter.get_total_flops()
+
+
+def section_layers(repeat: int) -> list[str]:
+    torch.manual_seed(0)
+    batch, channels = 4, 64
+    peak = matmul_gflops()
+    lines = [
+        "## Layers",
+        "",
+        f"Batch {batch}, {channels} -> {channels} channels, float32, {torch.get_num_threads()} threads; median of "
+        f"{repeat} calls. Reference: gather the 3 neighbours, concatenate with the node, one Linear. Conv2d:",
+        "a 2x2 kernel (the same 4 taps) on an image with as many pixels as the level has faces. The",
+        f"machine's measured fp32 matrix-multiply throughput (2048^3 torch.mm): **{peak:.0f} GFLOP/s**.",
+        "",
+        "| level | faces | layer | forward (ms) | forward+backward (ms) | vs reference (f+b) |",
+        "|---:|---:|---|---:|---:|---:|",
+    ]
+    for level in (5, 6):
+        g = graph.sphere_graph(level)
+        num = g.num_nodes
+        conv = MeshConv(channels, channels)
+        lin = torch.nn.Linear(4 * channels, channels)
+        x = torch.randn(batch, num, channels, requires_grad=True)
+        gi = stencil_index(g.nbr)
+        big = Batch.from_data_list([g] * batch)
+        x_flat = x.detach().reshape(-1, channels).requires_grad_()
+        nbr = g.nbr
+        side = {5: (128, 160), 6: (256, 320)}[level]
+        conv2d = torch.nn.Conv2d(channels, channels, 2)  # input padded by one: output has `num` pixels
+        img = torch.randn(batch, channels, side[0] + 1, side[1] + 1, requires_grad=True)
+        assert side[0] * side[1] == num
+        variants = {
+            "reference": (lambda: lin(torch.cat([x] + [x.index_select(1, nbr[:, k]) for k in range(3)], -1)), x),
+            "MeshConv fast (nbr)": (lambda: conv(x, gather_index=gi), x),
+            "MeshConv generic (edge_index)": (lambda: conv(x_flat, big.edge_index, big.edge_type), x_flat),
+            "Conv2d 2x2": (lambda: conv2d(img), img),
+        }
+        results = {}
+        for name, (fn, inp) in variants.items():
+            with torch.no_grad():
+                t_fwd = timed(fn, repeat)
+            t_fb = timed(lambda: fn().sum().backward(), repeat)
+            results[name] = (t_fwd, t_fb)
+        ref = results["reference"][1]
+        for name, (t_fwd, t_fb) in results.items():
+            lines.append(f"| {level} | {num:,} | {name} | {ms(t_fwd)} | {ms(t_fb)} | {t_fb / ref:.2f}x |")
+
+    lines += ["", "Pooling (max over the 4 children), batch 4, 64 channels, forward+backward:", "",
+              "| level | reshape (ms) | torch_scatter with a cluster vector (ms) |", "|---:|---:|---:|"]
+    pool = MeshPool("max")
+    for level in (5, 6):
+        num = mesh.num_faces(level)
+        x = torch.randn(batch * num, channels, requires_grad=True)
+        cluster = torch.arange(batch * num) // 4
+        t_reshape = timed(lambda: pool(x).sum().backward(), repeat)
+        t_scatter = timed(lambda: pool(x, cluster, batch * num // 4).sum().backward(), repeat)
+        lines.append(f"| {level} | {ms(t_reshape)} | {ms(t_scatter)} |")
+
+    params = sum(p.numel() for p in SphereDepthUNet(5, 2).parameters())
+    lines += [
+        "",
+        "### SphereDepthUNet",
+        "",
+        f"Parameters at width 1.0 (the paper's channels), TR 2: **{params:,}**. Forward: eval mode, no",
+        "grad. Training step: forward, multi-scale L1 of log depth, backward, Adam step. Each row runs",
+        "in a fresh process; memory is the process's peak resident set minus its size once the model,",
+        "optimizer and input exist (activations, gradients, optimizer state). GFLOP/s from",
+        "`torch.utils.flop_counter` (matrix products only) over the measured time.",
+        "",
+        "| MR,TR | width | batch | checkpoint | forward (ms) | train step (ms) | peak extra memory (MiB) "
+        "| forward GFLOP/s | train GFLOP/s |",
+        "|---|---:|---:|---|---:|---:|---:|---:|---:|",
+    ]
+    configs = [(mr, 2, w, b, False) for mr in (5, 6) for w in (0.25, 1.0) for b in (1, 4)]
+    configs.append((6, 2, 1.0, 4, True))
+    for mr, tr, width, b, ckpt in configs:
+        cfg = {"mr": mr, "tr": tr, "width": width, "batch": b, "checkpoint": ckpt, "repeat": max(2, repeat // 3)}
+        r = json.loads(subprocess.run([sys.executable, __file__, "--unet-worker", json.dumps(cfg)],
+                                      check=True, capture_output=True, text=True).stdout.splitlines()[-1])
+        lines.append(
+            f"| {mr},{tr} | {width} | {b} | {'yes' if ckpt else 'no'} | {ms(r['forward'])} | {ms(r['train'])} "
+            f"| {r['memory_mib']:.0f} | {r['forward_flops'] / r['forward'] / 1e9:.1f} "
+            f"| {r['train_flops'] / r['train'] / 1e9:.1f} |"
+        )
+    lines.append("")
+    return lines
+
+
+def _rss_kib(field: str) -> int:
+    with open("/proc/self/status") as fh:
+        return next(int(line.split()[1]) for line in fh if line.startswith(field + ":"))
+
+
+def unet_worker(cfg: dict) -> dict:
+    """One UNet measurement (run in a fresh process so that peak memory is its own)."""
+    torch.manual_seed(0)
+    model = SphereDepthUNet(cfg["mr"], cfg["tr"], width=cfg["width"], checkpoint=cfg["checkpoint"])
+    x = torch.rand(cfg["batch"], mesh.num_faces(cfg["mr"]), 3 * 4 ** cfg["tr"])
+    targets = [torch.rand(cfg["batch"], mesh.num_faces(cfg["mr"] - s), 4 ** cfg["tr"]) + 0.5
+               for s in model.output_stages]
+    optimizer = torch.optim.Adam(model.parameters(), lr=4e-4)
+    baseline = _rss_kib("VmRSS")
+
+    def forward():
+        model.eval()
+        with torch.no_grad():
+            return model(x)
+
+    def train_step():
+        model.train()
+        optimizer.zero_grad(set_to_none=True)
+        loss = sum((o.log() - t.log()).abs().mean() for o, t in zip(model(x), targets))
+        loss.backward()
+        optimizer.step()
+
+    forward_flops = count_flops(forward)
+    train_flops = count_flops(train_step)
+    result = {
+        "forward": timed(forward, cfg["repeat"]),
+        "train": timed(train_step, cfg["repeat"]),
+        "forward_flops": forward_flops,
+        "train_flops": train_flops,
+    }
+    result["memory_mib"] = (_rss_kib("VmHWM") - baseline) / 1024
+    return result
+
+
+SECTIONS: dict[str, Callable[[int], list[str]]] = {"geometry": section_geometry, "layers": section_layers}
 
 
 def machine() -> str:
@@ -127,7 +272,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sections", nargs="+", choices=sorted(SECTIONS), default=list(SECTIONS))
     parser.add_argument("--repeat", type=int, default=10, help="calls per cached timing (median)")
     parser.add_argument("--output", help="write the markdown here (atomically) as well as to stdout")
+    parser.add_argument("--unet-worker", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.unet_worker:
+        print(json.dumps(unet_worker(json.loads(args.unet_worker))))
+        return
     if args.repeat < 1:
         parser.error("--repeat must be at least 1")
 

@@ -279,6 +279,38 @@ def cluster(level: int) -> np.ndarray:
     return np.arange(num_faces(level)) // 4
 
 
+def smooth_unpool_stencil(level: int) -> tuple[np.ndarray, np.ndarray]:
+    """Linear interpolation from the faces of ``level`` to the centres of their children.
+
+    Child ``4f + j`` takes ``sum_k weight[4f + j, k] * x[index[4f + j, k]]`` over ``f`` and its three
+    neighbours: the least-squares plane through their four centres (in the gnomonic tangent plane of
+    ``f``), evaluated at the child's centre. Exact for constants (weights sum to 1) and, up to the
+    projection, for linear functions.
+
+    Returns:
+        index int64 [4F, 4] into level ``level`` and weight float64 [4F, 4].
+    """
+    check_level(level, max_level=MAX_LEVEL - 1)
+    nbr = get_level(level, "native").nbr
+    centers = face_centers(level)
+    index = np.concatenate([np.arange(len(nbr))[:, None], nbr], axis=1)  # [F, 4]
+    c = centers[:, None, :]
+    e1 = np.cross(centers, np.where(np.abs(centers[:, 2:]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]]))
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(centers, e1)
+
+    def plane(points: np.ndarray) -> np.ndarray:  # [F, n, 3] -> design rows [F, n, 3] = (1, u, v)
+        g = points / np.einsum("fnd,fnd->fn", points, np.broadcast_to(c, points.shape))[..., None] - c
+        return np.stack([np.ones(g.shape[:2]),
+                         np.einsum("fnd,fd->fn", g, e1), np.einsum("fnd,fd->fn", g, e2)], axis=-1)
+
+    design = plane(centers[index])  # [F, 4, 3]
+    query = plane(face_centers(level + 1).reshape(-1, 4, 3))  # [F, 4 children, 3]
+    pinv = np.linalg.solve(np.transpose(design, (0, 2, 1)) @ design, np.transpose(design, (0, 2, 1)))
+    weight = query @ pinv  # [F, 4 children, 4 stencil faces]
+    return np.repeat(index, 4, axis=0), weight.reshape(-1, 4)
+
+
 def face_areas(level: int) -> np.ndarray:
     """Solid angle (steradians) of each spherical triangle, float64 [F]; they sum to 4 pi."""
     lv = get_level(level)
@@ -305,4 +337,5 @@ __all__ = [
     "num_faces",
     "num_vertices",
     "orientation",
+    "smooth_unpool_stencil",
 ]

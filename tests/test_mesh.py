@@ -24,6 +24,7 @@ def test_counts_fine_levels(level):
     vertices, faces = mesh.icosphere(level)
     assert vertices.shape == (mesh.num_vertices(level), 3)
     assert faces.shape == (mesh.num_faces(level), 3)
+    assert len(mesh.get_level(level).edge_vertices) == mesh.num_edges(level)
     assert np.array_equal(np.bincount(faces.ravel()).clip(5, 6), np.bincount(faces.ravel()))
     nbr, rev = mesh.neighbours(level)
     assert np.array_equal(nbr[nbr, rev], np.repeat(np.arange(len(faces))[:, None], 3, axis=1))

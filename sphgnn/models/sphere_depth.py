@@ -1,0 +1,175 @@
+"""SphereDepth's UNet on the icosphere (supplementary, "Network Structure")."""
+from __future__ import annotations
+
+from contextlib import nullcontext
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+from torch.utils.checkpoint import checkpoint as activation_checkpoint
+
+from .. import mesh
+from .._checks import check_level
+from ..graph import sphere_graph
+from ..nn import MeshConvBlock, MeshDeconv, MeshPool, MeshUnpool, stencil_index
+from ..nn.blocks import conv_class, recomputation
+
+ENCODER_CHANNELS: tuple[tuple[int, ...], ...] = (
+    (64, 64),  # convb_00, convb_01
+    (64, 128),  # convb_10, convb_11
+    (128, 128, 256),  # convb_20 .. convb_22
+    (256, 256, 512),  # convb_30 .. convb_32
+    (512, 512, 512),  # convb_40 .. convb_42
+    (512, 512, 512),  # convb_50 .. convb_52
+)
+"""Output channels of the ``convb`` blocks of each encoder stage (stage ``s`` at level ``MR - s``)."""
+
+DECODER_CHANNELS: tuple[int, ...] = (32, 64, 128, 256, 512)
+"""Output channels of ``dconv_s`` for decoder stages ``s = 0 .. 4``."""
+
+SKIP_STAGES = 4
+"""Decoder stages 0..3 concatenate the encoder's features of their level; ``dconv_4`` has no skip."""
+
+HEAD_STAGES = 4
+"""Depth heads ``output_0 .. output_3``."""
+
+
+class SphereDepthUNet(torch.nn.Module):
+    r"""The SphereDepth network: a UNet of mesh convolutions over the icosphere hierarchy.
+
+    Layer by layer the supplementary table, with ``num_pools = 5``: encoder stages
+    ``convb_s0 .. convb_s2`` (:data:`ENCODER_CHANNELS`) separated by ``pool_0 .. pool_4``; decoder
+    ``unpool_s`` then ``dconv_s`` (:data:`DECODER_CHANNELS`) for ``s = 4 .. 0``, where stages 0..3
+    concatenate the output of the last encoder block of their level (``convb_32``, ``convb_22``,
+    ``convb_11``, ``convb_01``: the only choice consistent with the table's channel counts, whose
+    skip names ``convb_31`` / ``convb_21`` disagree with them); and heads ``output_3 .. output_0``
+    (a mesh conv to ``4**TR`` values, then ``softplus + min_depth``, so depths are positive).
+
+    Args:
+        mr: mesh resolution (input level).
+        tr: triangle resolution: each face carries ``4**tr`` samples (:func:`sphgnn.sampling.pack_subfaces`).
+        in_channels: channels per sample (3 for RGB).
+        width: multiplies every channel count (1.0 is the paper; e.g. 0.25 for CPU-sized models).
+        num_pools: encoder depth, at most ``mr``. Fewer pools drop the deepest stages (and the heads
+            of stages that no longer exist): the way to run small ``mr``.
+        kernel: ``"mesh"`` (SphereDepth) or ``"subdivnet"`` (rotation-invariant, Table 3).
+        labelling: slot labelling of the neighbourhoods, ``"canonical"`` or ``"native"``.
+        checkpoint: recompute each block in the backward pass (activation checkpointing) to save
+            memory; results, gradients and BatchNorm running statistics are those without it.
+        min_depth: floor added to the softplus of the heads.
+        unpool: ``"copy"`` (the paper) or ``"smooth"`` (:class:`sphgnn.nn.MeshUnpool`).
+
+    Shapes:
+        - **input:** ``x`` :math:`(B, 20 \cdot 4^{MR}, C \cdot 4^{TR})`.
+        - **output:** list of :math:`(B, 20 \cdot 4^{MR - s}, 4^{TR})` for the stages ``s`` with a
+          head, finest first.
+    """
+
+    def __init__(
+        self,
+        mr: int,
+        tr: int,
+        in_channels: int = 3,
+        width: float = 1.0,
+        num_pools: int = 5,
+        kernel: str = "mesh",
+        labelling: str = "canonical",
+        checkpoint: bool = False,
+        min_depth: float = 1e-3,
+        unpool: str = "copy",
+    ):
+        super().__init__()
+        self.mr = check_level(mr, "mr")
+        self.tr = check_level(tr, "tr", max_level=mesh.MAX_LEVEL - self.mr)
+        if not 1 <= num_pools <= len(DECODER_CHANNELS):
+            raise ValueError(f"num_pools must be in 1..{len(DECODER_CHANNELS)}, got {num_pools}")
+        if num_pools > mr:
+            raise ValueError(
+                f"num_pools={num_pools} exceeds mr={mr}: every pool halves the level, so at most mr pools "
+                f"fit; pass num_pools={max(1, mr)} (fewer stages) or a larger mr"
+            )
+        if in_channels <= 0 or width <= 0:
+            raise ValueError(f"in_channels and width must be positive, got {in_channels}, {width}")
+        conv_class(kernel)  # validates the name
+        self.in_channels, self.width, self.num_pools = in_channels, width, num_pools
+        self.kernel, self.labelling, self.checkpoint = kernel, labelling, checkpoint
+        self.min_depth = min_depth
+        ch = self._channels
+
+        self.encoder = torch.nn.ModuleList()
+        c_in = in_channels * 4**tr
+        for stage in range(num_pools + 1):
+            blocks = torch.nn.ModuleList()
+            for c_out in ENCODER_CHANNELS[stage]:
+                blocks.append(MeshConvBlock(c_in, ch(c_out), kernel))
+                c_in = ch(c_out)
+            self.encoder.append(blocks)
+        self.pool = MeshPool("max")
+        self.unpool = torch.nn.ModuleDict(
+            {str(s): MeshUnpool(unpool, mr - s - 1 if unpool == "smooth" else None) for s in range(num_pools)}
+        )
+        self.decoder = torch.nn.ModuleDict()
+        self.heads = torch.nn.ModuleDict()
+        for stage in reversed(range(num_pools)):
+            skip = ch(ENCODER_CHANNELS[stage][-1]) if stage < SKIP_STAGES else 0
+            self.decoder[str(stage)] = MeshDeconv(c_in + skip, ch(DECODER_CHANNELS[stage]), kernel)
+            c_in = ch(DECODER_CHANNELS[stage])
+            if stage < HEAD_STAGES:
+                self.heads[str(stage)] = conv_class(kernel)(c_in, 4**tr)
+
+        for level in range(mr - num_pools, mr + 1):  # topology: built once, never saved or copied
+            index = stencil_index(sphere_graph(level, labelling).nbr)
+            self.register_buffer(f"gather_index_{level}", index, persistent=False)
+
+    def _channels(self, c: int) -> int:
+        return max(1, int(round(c * self.width)))
+
+    @property
+    def output_stages(self) -> list[int]:
+        """Stages with a depth head, finest first (output ``s`` is at level ``mr - s``)."""
+        return sorted(int(s) for s in self.heads)
+
+    def _gather_index(self, level: int) -> Tensor:
+        return getattr(self, f"gather_index_{level}")
+
+    def _run(self, block: torch.nn.Module, x: Tensor, gather_index: Tensor) -> Tensor:
+        if self.checkpoint and self.training and torch.is_grad_enabled():
+            return activation_checkpoint(block, x, gather_index, use_reentrant=False,
+                                         context_fn=lambda: (nullcontext(), recomputation()))
+        return block(x, gather_index)
+
+    def forward(self, x: Tensor) -> list[Tensor]:
+        expect = (mesh.num_faces(self.mr), self.in_channels * 4**self.tr)
+        if x.dim() != 3 or tuple(x.shape[1:]) != expect:
+            raise ValueError(
+                f"x must have shape [B, 20*4^mr, in_channels*4^tr] = [B, {expect[0]}, {expect[1]}] "
+                f"(mr={self.mr}, tr={self.tr}, in_channels={self.in_channels}), got {list(x.shape)}"
+            )
+        skips = []
+        h = x
+        for stage, blocks in enumerate(self.encoder):
+            if stage:
+                h = self.pool(h)
+            gi = self._gather_index(self.mr - stage)
+            for block in blocks:
+                h = self._run(block, h, gi)
+            skips.append(h)
+        outputs = []
+        for stage in reversed(range(self.num_pools)):
+            h = self.unpool[str(stage)](h)
+            if stage < SKIP_STAGES:
+                h = torch.cat([h, skips[stage]], dim=-1)
+            gi = self._gather_index(self.mr - stage)
+            h = self._run(self.decoder[str(stage)], h, gi)
+            if str(stage) in self.heads:
+                depth = self.heads[str(stage)](h, gather_index=gi)
+                outputs.append(F.softplus(depth) + self.min_depth)
+        return outputs[::-1]
+
+    def extra_repr(self) -> str:
+        return (f"mr={self.mr}, tr={self.tr}, in_channels={self.in_channels}, width={self.width}, "
+                f"num_pools={self.num_pools}, kernel={self.kernel!r}, labelling={self.labelling!r}, "
+                f"unpool={self.unpool['0'].mode!r}")
+
+
+__all__ = ["DECODER_CHANNELS", "ENCODER_CHANNELS", "SphereDepthUNet"]

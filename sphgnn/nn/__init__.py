@@ -1,0 +1,18 @@
+"""Layers for graphs on the icosphere: ordered-neighbour convolutions, hierarchy pooling, UNet blocks."""
+from .blocks import KERNELS, ConvBNReLU, MeshConvBlock, MeshDeconv, NodeBatchNorm
+from .conv import MeshConv, OrderedNeighbourConv, SubdivNetConv, stencil_index
+from .pool import MeshPool, MeshUnpool
+
+__all__ = [
+    "KERNELS",
+    "ConvBNReLU",
+    "MeshConv",
+    "MeshConvBlock",
+    "MeshDeconv",
+    "MeshPool",
+    "MeshUnpool",
+    "NodeBatchNorm",
+    "OrderedNeighbourConv",
+    "SubdivNetConv",
+    "stencil_index",
+]

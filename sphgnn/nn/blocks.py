@@ -1,0 +1,97 @@
+"""Blocks of the SphereDepth UNet (supplementary, network table): ``convb`` and ``dconv``.
+
+Both run on the fast path of the convolutions: ``x [..., F, C]`` with the level's stencil index
+(:func:`sphgnn.nn.conv.stencil_index`), so a batch ``[B, F, C]`` costs no loop over ``B``.
+"""
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
+
+import torch
+from torch import Tensor
+
+from .conv import MeshConv, OrderedNeighbourConv, SubdivNetConv
+
+KERNELS: dict[str, type[OrderedNeighbourConv]] = {"mesh": MeshConv, "subdivnet": SubdivNetConv}
+"""``"mesh"``: SphereDepth's kernel; ``"subdivnet"``: the rotation-invariant kernel of Table 3."""
+
+
+def conv_class(kernel: str) -> type[OrderedNeighbourConv]:
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {sorted(KERNELS)}, got {kernel!r}")
+    return KERNELS[kernel]
+
+
+_RECOMPUTING: ContextVar[bool] = ContextVar("sphgnn_recomputing", default=False)
+
+
+@contextmanager
+def recomputation() -> Iterator[None]:
+    """Marks the recomputation of activation checkpointing: :class:`NodeBatchNorm` then normalises
+    with the batch statistics as before but does not update its running statistics a second time."""
+    token = _RECOMPUTING.set(True)
+    try:
+        yield
+    finally:
+        _RECOMPUTING.reset(token)
+
+
+class NodeBatchNorm(torch.nn.BatchNorm1d):
+    """BatchNorm over the channel (last) dim of ``[..., N, C]``: statistics over all nodes of all graphs."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        flat = x.reshape(-1, x.size(-1))
+        if not (self.training and self.track_running_stats and _RECOMPUTING.get()):
+            return super().forward(flat).view_as(x)
+        # the same kernel as the first pass (checkpointing compares what it saves), then undo its update
+        saved = [t.clone() for t in (self.running_mean, self.running_var, self.num_batches_tracked)]
+        out = super().forward(flat)
+        with torch.no_grad():
+            for buffer, value in zip((self.running_mean, self.running_var, self.num_batches_tracked), saved):
+                buffer.copy_(value)
+        return out.view_as(x)
+
+
+class ConvBNReLU(torch.nn.Module):
+    """``relu(bn(conv(x)))`` (``relu`` optional): the paper's ``dconv`` and the layers of ``convb``."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel: str = "mesh", relu: bool = True):
+        super().__init__()
+        self.conv = conv_class(kernel)(in_channels, out_channels, bias=False)
+        self.bn = NodeBatchNorm(out_channels)
+        self.relu = relu
+
+    def forward(self, x: Tensor, gather_index: Tensor) -> Tensor:
+        x = self.bn(self.conv(x, gather_index=gather_index))
+        return torch.relu(x) if self.relu else x
+
+
+MeshDeconv = ConvBNReLU
+"""The decoder's ``dconv``: mesh conv + BatchNorm + ReLU."""
+
+
+class MeshConvBlock(torch.nn.Module):
+    r"""The encoder's ``convb``: three conv layers with a residual from the first to the last.
+
+    .. math::
+        \mathbf{h}_1 = \mathrm{ReLU}(\mathrm{BN}(\mathrm{conv}_1(\mathbf{x}))),\;
+        \mathbf{h}_2 = \mathrm{ReLU}(\mathrm{BN}(\mathrm{conv}_2(\mathbf{h}_1))),\;
+        \mathbf{y} = \mathrm{ReLU}(\mathrm{BN}(\mathrm{conv}_3(\mathbf{h}_2)) + \mathbf{h}_1)
+
+    Shapes: ``x`` :math:`(*, F, C_{in})` -> :math:`(*, F, C_{out})`.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, kernel: str = "mesh"):
+        super().__init__()
+        self.conv1 = ConvBNReLU(in_channels, out_channels, kernel)
+        self.conv2 = ConvBNReLU(out_channels, out_channels, kernel)
+        self.conv3 = ConvBNReLU(out_channels, out_channels, kernel, relu=False)
+
+    def forward(self, x: Tensor, gather_index: Tensor) -> Tensor:
+        h1 = self.conv1(x, gather_index)
+        return torch.relu(self.conv3(self.conv2(h1, gather_index), gather_index) + h1)
+
+
+__all__ = ["KERNELS", "ConvBNReLU", "MeshConvBlock", "MeshDeconv", "NodeBatchNorm", "conv_class", "recomputation"]

@@ -1,0 +1,103 @@
+"""Pooling and unpooling along the subdivision hierarchy.
+
+On the icosphere the children of face ``i`` are faces ``4i .. 4i+3``, also in a PyG batch of
+spheres (node-major) and in a dense ``[B, F, C]`` tensor: pooling is then a reshape and unpooling
+a ``repeat_interleave``. For any other graph pass the cluster assignment (``cluster[i]`` is the
+parent of node ``i``); pooling then scatters with torch_scatter.
+"""
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from torch import Tensor
+from torch_scatter import scatter_max, scatter_mean
+
+from ..mesh import smooth_unpool_stencil
+
+CHILDREN = 4
+
+
+class MeshPool(torch.nn.Module):
+    r"""Merge each face's children: :math:`\mathbf{x}'_p = \mathrm{reduce}_{i : c(i) = p}\, \mathbf{x}_i`.
+
+    Args:
+        reduce: ``"max"`` (the paper) or ``"mean"``. With ``"max"``, tied children (for example all
+            zero after a ReLU) pass the whole gradient to one of them, as ``torch_scatter.scatter_max``
+            does (``torch.Tensor.scatter_reduce("amax", include_self=False)`` would lose part of it).
+
+    Shapes:
+        - **input:** ``x`` :math:`(*, N, C)`; optional ``cluster`` :math:`(N)` with ``x`` :math:`(N, C)`.
+        - **output:** :math:`(*, N / 4, C)`, or ``(num_clusters, C)`` with ``cluster``.
+    """
+
+    def __init__(self, reduce: Literal["max", "mean"] = "max"):
+        super().__init__()
+        if reduce not in ("max", "mean"):
+            raise ValueError(f"reduce must be 'max' or 'mean', got {reduce!r}")
+        self.reduce = reduce
+
+    def forward(self, x: Tensor, cluster: Tensor | None = None, num_clusters: int | None = None) -> Tensor:
+        if cluster is None:
+            if x.dim() < 2 or x.size(-2) % CHILDREN:
+                raise ValueError(f"x must be [..., N, C] with N divisible by 4, got {list(x.shape)}")
+            children = x.unflatten(-2, (x.size(-2) // CHILDREN, CHILDREN))
+            return children.max(dim=-2).values if self.reduce == "max" else children.mean(dim=-2)
+        if x.dim() != 2 or cluster.shape != x.shape[:1]:
+            raise ValueError(f"with cluster, x must be [N, C] and cluster [N]; got {list(x.shape)} "
+                             f"and {list(cluster.shape)}")
+        if self.reduce == "max":
+            return scatter_max(x, cluster, dim=0, dim_size=num_clusters)[0]
+        return scatter_mean(x, cluster, dim=0, dim_size=num_clusters)
+
+    def extra_repr(self) -> str:
+        return f"reduce={self.reduce!r}"
+
+
+class MeshUnpool(torch.nn.Module):
+    r"""Split each face into its 4 children.
+
+    ``mode="copy"`` (the paper): :math:`\mathbf{x}'_i = \mathbf{x}_{c(i)}`. ``mode="smooth"``: each
+    child interpolates linearly between its parent and the parent's three neighbours
+    (:func:`sphgnn.mesh.smooth_unpool_stencil`, precomputed for the parent ``level`` and held as
+    non-persistent buffers); constants stay constant, linear signals stay nearly linear.
+
+    Args:
+        mode: ``"copy"`` or ``"smooth"``.
+        level: icosphere level of the input (required for ``"smooth"``).
+
+    Shapes:
+        - **input:** ``x`` :math:`(*, N, C)`; with ``"copy"`` an optional ``cluster`` :math:`(4N)`
+          (parent of each child) for graphs other than the icosphere.
+        - **output:** :math:`(*, 4N, C)`.
+    """
+
+    def __init__(self, mode: Literal["copy", "smooth"] = "copy", level: int | None = None):
+        super().__init__()
+        if mode not in ("copy", "smooth"):
+            raise ValueError(f"mode must be 'copy' or 'smooth', got {mode!r}")
+        self.mode, self.level = mode, level
+        if mode == "smooth":
+            if level is None:
+                raise ValueError("MeshUnpool(mode='smooth') needs the icosphere level of its input")
+            index, weight = smooth_unpool_stencil(level)
+            self.register_buffer("index", torch.from_numpy(index).reshape(-1), persistent=False)
+            self.register_buffer("weight", torch.from_numpy(weight).float(), persistent=False)
+
+    def forward(self, x: Tensor, cluster: Tensor | None = None) -> Tensor:
+        if self.mode == "copy":
+            if cluster is None:
+                return x.repeat_interleave(CHILDREN, dim=-2)
+            return x.index_select(-2, cluster)
+        children = self.weight.size(0)
+        if x.size(-2) != children // CHILDREN:
+            raise ValueError(f"MeshUnpool(level={self.level}) expects {children // CHILDREN} faces in dim -2, "
+                             f"got shape {list(x.shape)}")
+        stencil = x.index_select(-2, self.index).unflatten(-2, (children, 4))
+        return (stencil * self.weight.to(x.dtype).unsqueeze(-1)).sum(-2)
+
+    def extra_repr(self) -> str:
+        return f"mode={self.mode!r}" + (f", level={self.level}" if self.level is not None else "")
+
+
+__all__ = ["MeshPool", "MeshUnpool"]

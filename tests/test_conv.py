@@ -1,0 +1,167 @@
+"""MeshConv / SubdivNetConv against the formula, invariances, batching, gradients, PyG composition."""
+import pytest
+import torch
+from torch_geometric.data import Batch, Data
+from torch_geometric.nn import GCNConv, Sequential
+
+from sphgnn.graph import sphere_graph
+from sphgnn.nn import MeshConv, SubdivNetConv
+
+
+def random_slot_graph(num_nodes=25, p=0.7, seed=0):
+    """A graph with at most one incoming edge per (node, slot), edges in random order."""
+    g = torch.Generator().manual_seed(seed)
+    src, dst, typ = [], [], []
+    for i in range(num_nodes):
+        for k in range(3):
+            if torch.rand(1, generator=g).item() < p:
+                src.append(int(torch.randint(num_nodes, (1,), generator=g)))
+                dst.append(i)
+                typ.append(k)
+    perm = torch.randperm(len(src), generator=g)
+    edge_index = torch.tensor([src, dst])[:, perm]
+    return edge_index, torch.tensor(typ)[perm]
+
+
+def naive_mesh_conv(conv, x, edge_index, edge_type):
+    W, b = conv.weight, conv.bias  # [4, out, in]
+    out = torch.zeros(x.size(0), conv.out_channels, dtype=x.dtype)
+    for i in range(x.size(0)):
+        out[i] = W[0] @ x[i] + b
+        for e in range(edge_index.size(1)):
+            if edge_index[1, e] == i:
+                out[i] += W[1 + edge_type[e]] @ x[edge_index[0, e]]
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_mesh_conv_matches_the_formula_on_random_graphs(seed):
+    torch.manual_seed(seed)
+    edge_index, edge_type = random_slot_graph(seed=seed)
+    conv = MeshConv(4, 3).double()
+    x = torch.randn(25, 4, dtype=torch.float64)
+    torch.testing.assert_close(conv(x, edge_index, edge_type), naive_mesh_conv(conv, x, edge_index, edge_type),
+                               rtol=1e-12, atol=1e-12)
+
+
+def test_mesh_conv_matches_the_formula_on_sphere_graphs_both_paths():
+    g = sphere_graph(1)
+    conv = MeshConv(3, 2).double()
+    x = torch.randn(g.num_nodes, 3, dtype=torch.float64)
+    ref = naive_mesh_conv(conv, x, g.edge_index, g.edge_type)
+    torch.testing.assert_close(conv(x, g.edge_index, g.edge_type), ref, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(conv(x, nbr=g.nbr), ref, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("cls", [MeshConv, SubdivNetConv])
+def test_fast_and_generic_paths_agree_forward_and_backward(cls):
+    g = sphere_graph(3)
+    conv = cls(8, 6)
+    x = torch.randn(g.num_nodes, 8, requires_grad=True)
+    a = conv(x, g.edge_index, g.edge_type)
+    ga = torch.autograd.grad(a.square().sum(), [x, conv.lin.weight])
+    b = conv(x, nbr=g.nbr)
+    gb = torch.autograd.grad(b.square().sum(), [x, conv.lin.weight])
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+    for u, v in zip(ga, gb):
+        torch.testing.assert_close(u, v, rtol=1e-5, atol=1e-6)
+
+
+def test_edge_order_does_not_matter_but_slot_labels_do():
+    g = sphere_graph(2)
+    conv = MeshConv(5, 4)
+    x = torch.randn(g.num_nodes, 5)
+    out = conv(x, g.edge_index, g.edge_type)
+    perm = torch.randperm(g.edge_index.size(1))
+    torch.testing.assert_close(conv(x, g.edge_index[:, perm], g.edge_type[perm]), out)
+    rotated = (g.edge_type + 1) % 3
+    assert not torch.allclose(conv(x, g.edge_index, rotated), out, atol=1e-3)
+
+
+def test_subdivnet_kernel_is_invariant_to_cyclic_slot_shifts():
+    g = sphere_graph(2)
+    conv = SubdivNetConv(5, 4)
+    x = torch.randn(g.num_nodes, 5)
+    out = conv(x, nbr=g.nbr)
+    torch.testing.assert_close(conv(x, nbr=g.nbr.roll(1, dims=1)), out, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(conv(x, nbr=g.nbr.flip(1)), out, rtol=1e-5, atol=1e-5)
+    # ... and matches its formula
+    n = x[g.nbr]
+    feats = torch.cat([x, n.sum(1), (n.roll(-1, 1) - n).abs().sum(1), (x[:, None] - n).abs().sum(1)], 1)
+    torch.testing.assert_close(out, conv.lin(feats))
+
+
+def test_relabelling_nodes_commutes_with_the_conv():
+    edge_index, edge_type = random_slot_graph(30, seed=3)
+    conv = MeshConv(4, 4)
+    x = torch.randn(30, 4)
+    p = torch.randperm(30)  # node i becomes p[i]
+    x2 = torch.empty_like(x)
+    x2[p] = x
+    out2 = conv(x2, p[edge_index], edge_type)
+    torch.testing.assert_close(out2[p], conv(x, edge_index, edge_type))
+
+
+def test_batched_equals_one_by_one():
+    graphs = [sphere_graph(2) for _ in range(3)]
+    for g in graphs:
+        g.x = torch.randn(g.num_nodes, 4)
+    batch = Batch.from_data_list(graphs)
+    conv = MeshConv(4, 3)
+    single = torch.cat([conv(g.x, g.edge_index, g.edge_type) for g in graphs])
+    torch.testing.assert_close(conv(batch.x, batch.edge_index, batch.edge_type), single)
+    torch.testing.assert_close(conv(batch.x, nbr=batch.nbr), single)
+    dense = torch.stack([g.x for g in graphs])  # [B, F, C] sharing one nbr
+    torch.testing.assert_close(conv(dense, nbr=graphs[0].nbr).reshape(-1, 3), single)
+
+
+def test_gradcheck():
+    edge_index, edge_type = random_slot_graph(8, seed=5)
+    for cls in (MeshConv, SubdivNetConv):
+        conv = cls(3, 2).double()
+        x = torch.randn(8, 3, dtype=torch.float64, requires_grad=True)
+        assert torch.autograd.gradcheck(lambda t: conv(t, edge_index, edge_type), (x,))
+    g = sphere_graph(0)
+    conv = MeshConv(2, 2).double()
+    x = torch.randn(20, 2, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda t: conv(t, nbr=g.nbr), (x,))
+
+
+def test_composes_with_gcnconv_in_pyg_sequential():
+    edge_index, edge_type = random_slot_graph(12, seed=7)
+    data = Data(x=torch.randn(12, 6), edge_index=edge_index, edge_type=edge_type)
+    model = Sequential("x, edge_index, edge_type", [
+        (GCNConv(6, 8), "x, edge_index -> x"),
+        torch.nn.ReLU(),
+        (MeshConv(8, 5), "x, edge_index, edge_type -> x"),
+    ])
+    out = model(data.x, data.edge_index, data.edge_type)
+    assert out.shape == (12, 5)
+    out.sum().backward()
+    assert model[2].lin.weight.grad is not None
+
+
+def test_repr_and_reset_parameters():
+    conv = MeshConv(16, 32, bias=False)
+    assert repr(conv) == "MeshConv(16, 32)" and conv.bias is None
+    w = conv.lin.weight.detach().clone()
+    conv.reset_parameters()
+    assert not torch.equal(w, conv.lin.weight)
+    assert repr(SubdivNetConv(2, 3)) == "SubdivNetConv(2, 3)"
+
+
+def test_bad_input():
+    g = sphere_graph(1)
+    conv = MeshConv(4, 2)
+    with pytest.raises(ValueError, match="x must have 4 channels"):
+        conv(torch.randn(80, 3), nbr=g.nbr)
+    with pytest.raises(ValueError, match="at most one incoming edge per slot"):
+        conv(torch.randn(80, 4), torch.cat([g.edge_index, g.edge_index[:, :1]], 1), torch.cat([g.edge_type, g.edge_type[:1]]))
+    with pytest.raises(ValueError, match="edge_type must hold slots 0, 1 or 2"):
+        conv(torch.randn(80, 4), g.edge_index, g.edge_type + 1)
+    with pytest.raises(ValueError, match="needs edge_index and edge_type, or nbr"):
+        conv(torch.randn(80, 4), g.edge_index)
+    with pytest.raises(ValueError, match=r"nbr must have shape \[N, 3\]"):
+        conv(torch.randn(80, 4), nbr=g.edge_index)
+    with pytest.raises(ValueError, match="one row per node"):
+        conv(torch.randn(81, 4), nbr=g.nbr)

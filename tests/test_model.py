@@ -1,0 +1,90 @@
+"""SphereDepthUNet: the supplementary table's shapes, errors, buffers."""
+import pytest
+import torch
+
+from sphgnn import mesh
+from sphgnn.models import SphereDepthUNet
+from sphgnn.models.sphere_depth import DECODER_CHANNELS, ENCODER_CHANNELS
+
+SMALL = 1 / 16  # 4 channels where the paper has 64
+
+
+@pytest.mark.parametrize("mr, tr", [(5, 1), (5, 2), (6, 1), (6, 2)])
+def test_output_shapes_and_positive_depths(mr, tr):
+    torch.manual_seed(0)
+    model = SphereDepthUNet(mr, tr, width=SMALL)
+    x = torch.randn(2, 20 * 4**mr, 3 * 4**tr)
+    out = model(x)
+    assert [tuple(o.shape) for o in out] == [(2, 20 * 4 ** (mr - s), 4**tr) for s in range(4)]
+    assert all((o > 0).all() for o in out)
+    sum(o.mean() for o in out).backward()
+    assert all(p.grad is not None for p in model.parameters())
+
+
+def test_paper_width_layer_by_layer():
+    model = SphereDepthUNet(5, 2)
+    convb = [[b.conv1.conv.out_channels for b in stage] for stage in model.encoder]
+    assert convb == [list(c) for c in ENCODER_CHANNELS]
+    assert model.encoder[0][0].conv1.conv.in_channels == 3 * 16
+    dconv = {int(s): (m.conv.in_channels, m.conv.out_channels) for s, m in model.decoder.items()}
+    assert dconv == {4: (512, 512), 3: (1024, 256), 2: (512, 128), 1: (256, 64), 0: (128, 32)}
+    assert {int(s): (h.in_channels, h.out_channels) for s, h in model.heads.items()} == {
+        3: (256, 16), 2: (128, 16), 1: (64, 16), 0: (32, 16)}
+    assert DECODER_CHANNELS == (32, 64, 128, 256, 512)
+
+
+def test_fewer_pools_for_small_mr():
+    model = SphereDepthUNet(3, 1, width=SMALL, num_pools=3)
+    out = model(torch.randn(2, 1280, 12))
+    assert model.output_stages == [0, 1, 2]
+    assert [tuple(o.shape) for o in out] == [(2, 1280, 4), (2, 320, 4), (2, 80, 4)]
+
+
+def test_batch_is_one_pass_and_matches_single_samples_in_eval():
+    model = SphereDepthUNet(3, 1, width=SMALL, num_pools=3).eval()
+    x = torch.randn(3, 1280, 12)
+    with torch.no_grad():
+        batched = model(x)
+        single = [model(x[i:i + 1]) for i in range(3)]
+    for s, o in enumerate(batched):
+        torch.testing.assert_close(o, torch.cat([r[s] for r in single]), rtol=1e-5, atol=1e-6)
+
+
+def test_topology_buffers_are_not_saved():
+    model = SphereDepthUNet(3, 0, width=SMALL, num_pools=2, labelling="native")
+    assert not any("gather_index" in k for k in model.state_dict())
+    assert model.gather_index_3.numel() == 4 * mesh.num_faces(3)
+    assert {n for n, _ in model.named_buffers() if "gather" in n} == {f"gather_index_{lv}" for lv in (1, 2, 3)}
+
+
+def test_subdivnet_kernel_smooth_unpool_and_checkpointing_run():
+    torch.manual_seed(0)
+    x = torch.randn(2, 1280, 12)
+    for kwargs in ({"kernel": "subdivnet"}, {"checkpoint": True}, {"unpool": "smooth"}):
+        model = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, **kwargs)
+        out = model(x)
+        sum(o.mean() for o in out).backward()
+    ref = SphereDepthUNet(3, 1, width=SMALL, num_pools=2)
+    ckpt = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, checkpoint=True)
+    ckpt.load_state_dict(ref.state_dict())
+    g_ref = torch.autograd.grad(sum(o.sum() for o in ref(x)), list(ref.parameters()))
+    g_ckpt = torch.autograd.grad(sum(o.sum() for o in ckpt(x)), list(ckpt.parameters()))
+    for a, b in zip(g_ref, g_ckpt):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    # the recomputation does not update BatchNorm's running statistics a second time
+    for (name, a), b in zip(ref.state_dict().items(), ckpt.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=name)
+
+
+def test_clear_errors():
+    with pytest.raises(ValueError, match="num_pools=5 exceeds mr=3.*num_pools=3"):
+        SphereDepthUNet(3, 1)
+    model = SphereDepthUNet(3, 1, width=SMALL, num_pools=2)
+    with pytest.raises(ValueError, match=r"x must have shape \[B, 20\*4\^mr, in_channels\*4\^tr\] = \[B, 1280, 12\]"):
+        model(torch.randn(2, 1280, 3))
+    with pytest.raises(ValueError, match="got \\[1280, 12\\]"):
+        model(torch.randn(1280, 12))
+    with pytest.raises(ValueError, match="kernel must be one of"):
+        SphereDepthUNet(3, 1, num_pools=2, kernel="gcn")
+    with pytest.raises(ValueError, match="tr must be an integer in 0..2"):
+        SphereDepthUNet(7, 3)
