@@ -76,6 +76,18 @@ def test_subdivnet_kernel_smooth_unpool_and_checkpointing_run():
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=name)
 
 
+def test_blocks_run_on_any_slot_graph_and_agree_with_the_fast_path():
+    from sphgnn.graph import sphere_graph
+    from sphgnn.nn import MeshConvBlock, MeshDeconv
+
+    g = sphere_graph(2)
+    x = torch.randn(g.num_nodes, 6)
+    for block in (MeshConvBlock(6, 8), MeshDeconv(6, 8)):
+        out = block(x, g.edge_index, g.edge_type)
+        assert out.shape == (g.num_nodes, 8) and (out >= 0).all()
+        torch.testing.assert_close(block(x, nbr=g.nbr), out)
+
+
 def test_clear_errors():
     with pytest.raises(ValueError, match="num_pools=5 exceeds mr=3.*num_pools=3"):
         SphereDepthUNet(3, 1)

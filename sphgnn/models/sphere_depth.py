@@ -134,9 +134,9 @@ class SphereDepthUNet(torch.nn.Module):
 
     def _run(self, block: torch.nn.Module, x: Tensor, gather_index: Tensor) -> Tensor:
         if self.checkpoint and self.training and torch.is_grad_enabled():
-            return activation_checkpoint(block, x, gather_index, use_reentrant=False,
+            return activation_checkpoint(block, x, gather_index=gather_index, use_reentrant=False,
                                          context_fn=lambda: (nullcontext(), recomputation()))
-        return block(x, gather_index)
+        return block(x, gather_index=gather_index)
 
     def forward(self, x: Tensor) -> list[Tensor]:
         expect = (mesh.num_faces(self.mr), self.in_channels * 4**self.tr)

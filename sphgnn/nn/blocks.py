@@ -1,7 +1,8 @@
 """Blocks of the SphereDepth UNet (supplementary, network table): ``convb`` and ``dconv``.
 
-Both run on the fast path of the convolutions: ``x [..., F, C]`` with the level's stencil index
-(:func:`sphgnn.nn.conv.stencil_index`), so a batch ``[B, F, C]`` costs no loop over ``B``.
+They take the graph like the convolutions do (:class:`sphgnn.nn.conv.OrderedNeighbourConv`):
+``(x, edge_index, edge_type)`` on any graph with slots, or ``nbr`` / ``gather_index`` on the
+sphere, where ``x`` may be a dense batch ``[B, F, C]`` (no loop over ``B``).
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from contextvars import ContextVar
 import torch
 from torch import Tensor
 
-from .conv import MeshConv, OrderedNeighbourConv, SubdivNetConv
+from .conv import MeshConv, OrderedNeighbourConv, SubdivNetConv, stencil_index
 
 KERNELS: dict[str, type[OrderedNeighbourConv]] = {"mesh": MeshConv, "subdivnet": SubdivNetConv}
 """``"mesh"``: SphereDepth's kernel; ``"subdivnet"``: the rotation-invariant kernel of Table 3."""
@@ -63,8 +64,15 @@ class ConvBNReLU(torch.nn.Module):
         self.bn = NodeBatchNorm(out_channels)
         self.relu = relu
 
-    def forward(self, x: Tensor, gather_index: Tensor) -> Tensor:
-        x = self.bn(self.conv(x, gather_index=gather_index))
+    def forward(
+        self,
+        x: Tensor,
+        edge_index: Tensor | None = None,
+        edge_type: Tensor | None = None,
+        nbr: Tensor | None = None,
+        gather_index: Tensor | None = None,
+    ) -> Tensor:
+        x = self.bn(self.conv(x, edge_index, edge_type, nbr=nbr, gather_index=gather_index))
         return torch.relu(x) if self.relu else x
 
 
@@ -89,9 +97,19 @@ class MeshConvBlock(torch.nn.Module):
         self.conv2 = ConvBNReLU(out_channels, out_channels, kernel)
         self.conv3 = ConvBNReLU(out_channels, out_channels, kernel, relu=False)
 
-    def forward(self, x: Tensor, gather_index: Tensor) -> Tensor:
-        h1 = self.conv1(x, gather_index)
-        return torch.relu(self.conv3(self.conv2(h1, gather_index), gather_index) + h1)
+    def forward(
+        self,
+        x: Tensor,
+        edge_index: Tensor | None = None,
+        edge_type: Tensor | None = None,
+        nbr: Tensor | None = None,
+        gather_index: Tensor | None = None,
+    ) -> Tensor:
+        if gather_index is None and nbr is not None:
+            gather_index = stencil_index(nbr)  # once for the three layers
+        graph = (edge_index, edge_type, None, gather_index)
+        h1 = self.conv1(x, *graph)
+        return torch.relu(self.conv3(self.conv2(h1, *graph), *graph) + h1)
 
 
 __all__ = ["KERNELS", "ConvBNReLU", "MeshConvBlock", "MeshDeconv", "NodeBatchNorm", "conv_class", "recomputation"]
