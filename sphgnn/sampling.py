@@ -168,18 +168,28 @@ def _center_pixels(level: int, height: int, width: int) -> tuple[np.ndarray, np.
     return u, v
 
 
-@lru_cache(maxsize=32)
-def _bilinear_maps(level: int, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+def _remap_maps(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """cv2.remap maps float32 [rows, 1024] into the padded image (one wrapped column each side,
-    one row beyond each pole). Entries past the last face are padding."""
-    u, v = _center_pixels(level, height, width)
+    one row beyond each pole) for continuous pixel coordinates; entries past ``len(u)`` are padding."""
     n = len(u)
-    rows = -(-n // _REMAP_BLOCK)
+    rows = max(1, -(-n // _REMAP_BLOCK))
     map_x = np.zeros(rows * _REMAP_BLOCK, np.float32)
     map_y = np.zeros(rows * _REMAP_BLOCK, np.float32)
     map_x[:n] = u - 0.5 + 1.0
     map_y[:n] = v - 0.5 + 1.0
-    map_x, map_y = map_x.reshape(rows, _REMAP_BLOCK), map_y.reshape(rows, _REMAP_BLOCK)
+    return map_x.reshape(rows, _REMAP_BLOCK), map_y.reshape(rows, _REMAP_BLOCK)
+
+
+def _nearest_index(u: np.ndarray, v: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Flat index of the pixel that contains each continuous coordinate, int64."""
+    col = np.floor(u).astype(np.int64) % width
+    row = np.clip(np.floor(v).astype(np.int64), 0, height - 1)
+    return row * width + col
+
+
+@lru_cache(maxsize=32)
+def _bilinear_maps(level: int, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    map_x, map_y = _remap_maps(*_center_pixels(level, height, width))
     _freeze(map_x, map_y)
     return map_x, map_y
 
@@ -187,10 +197,7 @@ def _bilinear_maps(level: int, height: int, width: int) -> tuple[np.ndarray, np.
 @lru_cache(maxsize=32)
 def _nearest_pixel(level: int, height: int, width: int) -> np.ndarray:
     """Flat index of the pixel containing each face centre, int64 [F]."""
-    u, v = _center_pixels(level, height, width)
-    col = np.floor(u).astype(np.int64) % width
-    row = np.clip(np.floor(v).astype(np.int64), 0, height - 1)
-    index = row * width + col
+    index = _nearest_index(*_center_pixels(level, height, width), height, width)
     _freeze(index)
     return index
 
@@ -256,6 +263,41 @@ def unpack_subfaces(values, tr: int):
     return values.reshape(*lead, n * 4**tr, k // 4**tr)
 
 
+def _check_mode(mode: str, allowed: tuple[str, ...]) -> None:
+    if mode not in allowed:
+        raise ValueError(f"mode must be {' or '.join(repr(m) for m in allowed)}, got {mode!r}")
+
+
+def _sample(img: np.ndarray, maps: tuple[np.ndarray, np.ndarray] | None, index: np.ndarray | None,
+            count: int) -> np.ndarray:
+    """Sample ``img`` [H, W, C] with remap maps (bilinear) or a flat pixel index (nearest): float32 [count, C]."""
+    height, width, channels = img.shape
+    if index is not None:
+        return img.reshape(height * width, channels)[index].astype(np.float32)
+    return _remap_bilinear(img.astype(np.float32, copy=False), *maps)[:count]
+
+
+def sample_directions(image: np.ndarray, directions: np.ndarray,
+                      mode: Literal["bilinear", "nearest"] = "bilinear") -> np.ndarray:
+    """Sample an equirectangular image at arbitrary directions [..., 3] (no caching).
+
+    Same rules as :func:`equirect_to_sphere` (bilinear wraps the seam and the poles; nearest takes
+    the containing pixel). Returns float32 [..., C], or [...] for a 2-D image.
+    """
+    image = check_image(image)
+    _check_mode(mode, ("bilinear", "nearest"))
+    d = check_directions(directions)
+    height, width = image.shape[:2]
+    u, v = direction_to_pixel(d.reshape(-1, 3), height, width)
+    img = image[..., None] if image.ndim == 2 else image
+    if mode == "nearest":
+        out = _sample(img, None, _nearest_index(u, v, height, width), len(u))
+    else:
+        out = _sample(img, _remap_maps(u, v), None, len(u))
+    out = out.reshape(*d.shape[:-1], img.shape[2])
+    return out[..., 0] if image.ndim == 2 else out
+
+
 def equirect_to_sphere(
     image: np.ndarray,
     level: int,
@@ -278,17 +320,15 @@ def equirect_to_sphere(
     image = check_image(image)
     level = check_level(level)
     tr = check_level(tr, "tr", max_level=mesh.MAX_LEVEL - level)
-    if mode not in ("bilinear", "nearest"):
-        raise ValueError(f"mode must be 'bilinear' or 'nearest', got {mode!r}")
+    _check_mode(mode, ("bilinear", "nearest"))
     height, width = image.shape[:2]
     flat = image.ndim == 2
     img = image[..., None] if flat else image
     sr = level + tr
     if mode == "nearest":
-        out = img.reshape(height * width, -1)[_nearest_pixel(sr, height, width)].astype(np.float32)
+        out = _sample(img, None, _nearest_pixel(sr, height, width), mesh.num_faces(sr))
     else:
-        out = _remap_bilinear(img.astype(np.float32, copy=False), *_bilinear_maps(sr, height, width))
-        out = out[: mesh.num_faces(sr)]
+        out = _sample(img, _bilinear_maps(sr, height, width), None, mesh.num_faces(sr))
     if tr:
         return pack_subfaces(out, tr)
     return out[:, 0] if flat else out
@@ -335,8 +375,7 @@ def sphere_to_equirect(
         raise ValueError(f"values must have shape [F] or [F, C], got {list(values.shape)}")
     level = level_of_faces(values.shape[0])
     height, width = check_size(height, width)
-    if mode not in ("nearest", "smooth"):
-        raise ValueError(f"mode must be 'nearest' or 'smooth', got {mode!r}")
+    _check_mode(mode, ("nearest", "smooth"))
     flat = values.ndim == 1
     vals = values[:, None] if flat else values
     if mode == "nearest":
@@ -361,6 +400,7 @@ __all__ = [
     "image_resolution",
     "locate",
     "pack_subfaces",
+    "sample_directions",
     "pixel_directions",
     "pixel_faces",
     "pixel_to_direction",

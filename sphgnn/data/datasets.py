@@ -1,0 +1,260 @@
+"""Panorama depth datasets: one base class, the three real datasets of the paper.
+
+Every dataset yields the same sample: :class:`sphgnn.data.sample.SphereSampler`'s dict when a
+``sampler`` is given, else ``{"rgb", "gt", "name"}``. Depth is range in metres with 0 = invalid.
+
+On-disk layouts (the community's split lists have one ``<rgb> <depth>`` pair per line, relative to
+the dataset root; they are published with UniFuse, ``UniFuse/datasets/``):
+
+* Stanford2D3D: ``area_X/pano/{rgb,depth}/camera_<hash>_<room>_<k>_frame_equirectangular_domain_{rgb,depth}.png``;
+  depth uint16, metres = value / 512, 65535 = invalid. Without a list, the official fold 1 by area
+  (train: areas 1, 2, 3, 4, 6; test: 5a, 5b).
+* Matterport3D: ``<scene>/pano_skybox_color/<pano>.jpg`` + ``<scene>/pano_depth/<pano>.png``;
+  depth uint16, metres = value / 4000, 0 = invalid.
+* 3D60: ``<Set>/<i>_<house>_color_0_Left_Down_<angle>.png`` + ``..._depth_0_Left_Down_<angle>.exr``;
+  float depth in metres, 0 / inf / NaN invalid. The angle suffix of the ECCV'18 lists names a yaw:
+  the ``_0.0`` files are read and rolled right by ``W * angle / 360`` columns.
+"""
+from __future__ import annotations
+
+import re
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from .._checks import check_size
+from .transforms import resize
+
+ASPECT_TOLERANCE = 0.04
+"""A panorama's width / height may differ from 2 by this much (real 360 cameras give 1183x591)."""
+
+
+@dataclass(frozen=True)
+class SplitEntry:
+    rgb: Path
+    depth: Path
+    where: str  # "split.txt:12" or the folder it was found in, for error messages
+
+
+def read_split_file(path: str | Path, root: str | Path) -> list[SplitEntry]:
+    """Parse a ``<rgb> <depth>`` list (blank lines and ``#`` comments skipped), paths under ``root``."""
+    path, root = Path(path), Path(root)
+    if not path.is_file():
+        raise FileNotFoundError(f"split file {path} not found")
+    entries = []
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        fields = text.split()
+        if len(fields) != 2:
+            raise ValueError(f"{path}:{number}: expected '<rgb path> <depth path>', got {line.strip()!r}")
+        entries.append(SplitEntry(root / fields[0], root / fields[1], f"{path}:{number}"))
+    if not entries:
+        raise ValueError(f"split file {path} lists no panoramas")
+    return entries
+
+
+def _check_exists(path: Path, where: str) -> None:
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found (listed at {where})")
+
+
+def read_color(path: Path, where: str) -> np.ndarray:
+    """RGB uint8 [H, W, 3] (grey and alpha are converted), or a clear error naming the file."""
+    _check_exists(path, where)
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise ValueError(f"cannot read colour image {path} (listed at {where}): unreadable or truncated file")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_depth(path: Path, where: str, scale: float = 1.0, invalid: float | None = None) -> np.ndarray:
+    """Depth float32 [H, W] in metres: ``stored / scale``, with ``invalid`` (stored value) set to 0."""
+    _check_exists(path, where)
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise ValueError(f"cannot read depth image {path} (listed at {where}): unreadable or truncated file")
+    if raw.ndim == 3:
+        raw = raw[..., 0]
+    depth = raw.astype(np.float32) / np.float32(scale)
+    if invalid is not None:
+        depth[raw == invalid] = 0.0
+    return depth
+
+
+class PanoramaDataset(torch.utils.data.Dataset):
+    """Base class: ``read(i)`` gives a (colour, depth) pair at any size; ``__getitem__`` checks it,
+    resizes it to ``(height, width)``, augments it with ``transform`` and samples it to the sphere.
+
+    Args:
+        height, width: size every panorama is brought to (colour area/cubic, depth nearest).
+        transform: ``t(rgb, depth, rng)`` (see :mod:`sphgnn.data.transforms`); its generator is drawn
+            from torch's RNG, so ``torch.manual_seed`` and DataLoader workers make it reproducible.
+        sampler: e.g. :class:`sphgnn.data.sample.SphereSampler`.
+    """
+
+    max_depth: float = 16.0
+    """Evaluation cap of the dataset's protocol (metres)."""
+    nonfinite_is_invalid = False
+    """Whether inf / NaN are the dataset's own invalid marker (else they are masked with a warning)."""
+
+    def __init__(self, height: int, width: int, transform: Callable | None = None, sampler: Callable | None = None):
+        self.height, self.width = check_size(height, width)
+        self.transform, self.sampler = transform, sampler
+
+    def __len__(self) -> int:
+        raise NotImplementedError
+
+    def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def name(self, i: int) -> str:
+        raise NotImplementedError
+
+    def where(self, i: int) -> str:
+        """Where sample ``i`` comes from, for error messages."""
+        return self.name(i)
+
+    def checked(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """``read(i)`` validated: same size, near 2:1, finite non-negative depth (bad values masked)."""
+        rgb, depth = self.read(i)
+        where = self.where(i)
+        h, w = rgb.shape[:2]
+        if depth.shape != (h, w):
+            raise ValueError(f"{where}: depth is {depth.shape[0]}x{depth.shape[1]} but colour is {h}x{w}")
+        if abs(w / h - 2.0) > ASPECT_TOLERANCE:
+            raise ValueError(f"{where}: {h}x{w} is not an equirectangular panorama (width / height = {w / h:.3f}, "
+                             "expected 2)")
+        bad = ~np.isfinite(depth)
+        if bad.any():
+            if not self.nonfinite_is_invalid:
+                warnings.warn(f"{where}: {int(bad.sum())} NaN or infinite depth values masked as invalid",
+                              RuntimeWarning, stacklevel=2)
+            depth = np.where(bad, 0.0, depth).astype(np.float32)
+        if (depth < 0).any():
+            depth = np.maximum(depth, 0.0)
+        return rgb, depth
+
+    def __getitem__(self, i: int) -> dict:
+        if not 0 <= i < len(self):
+            raise IndexError(f"index {i} out of range for {type(self).__name__} of {len(self)}")
+        rgb, depth = resize(*self.checked(i), self.height, self.width)
+        if self.transform is not None:
+            rng = np.random.default_rng(int(torch.randint(0, 2**62, ())))
+            rgb, depth = self.transform(rgb, depth, rng)
+        if self.sampler is not None:
+            return self.sampler(rgb, depth, self.name(i))
+        return {"rgb": torch.from_numpy(np.ascontiguousarray(rgb)),
+                "gt": torch.from_numpy(np.ascontiguousarray(depth)), "name": self.name(i)}
+
+
+class ListedPanoramas(PanoramaDataset):
+    """A dataset given by :class:`SplitEntry` pairs; subclasses say how depth is stored."""
+
+    depth_scale: float = 1.0
+    depth_invalid: float | None = None
+
+    def __init__(self, entries: list[SplitEntry], height: int, width: int, **kwargs):
+        super().__init__(height, width, **kwargs)
+        self.entries = entries
+
+    def __len__(self) -> int:
+        return len(self.entries)
+
+    def name(self, i: int) -> str:
+        return self.entries[i].rgb.stem
+
+    def where(self, i: int) -> str:
+        e = self.entries[i]
+        return f"{e.rgb} (listed at {e.where})"
+
+    def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        e = self.entries[i]
+        return read_color(e.rgb, e.where), read_depth(e.depth, e.where, self.depth_scale, self.depth_invalid)
+
+
+class Stanford2D3D(ListedPanoramas):
+    """Stanford2D3D panoramas (depth / 512 m, 65535 invalid), 512x1024 by default.
+
+    ``split_file`` (a UniFuse-style list) wins; without it ``split`` picks the official fold 1 by area.
+    """
+
+    FOLD1 = {"train": ("area_1", "area_2", "area_3", "area_4", "area_6"), "test": ("area_5a", "area_5b")}
+    depth_scale = 512.0
+    depth_invalid = 65535
+
+    def __init__(self, root: str | Path, split: str = "train", split_file: str | Path | None = None,
+                 height: int = 512, width: int = 1024, **kwargs):
+        root = Path(root)
+        if split_file is not None:
+            entries = read_split_file(split_file, root)
+        else:
+            if split not in self.FOLD1:
+                raise ValueError(f"split must be one of {sorted(self.FOLD1)} (official fold 1), got {split!r}")
+            entries = []
+            for area in self.FOLD1[split]:
+                folder = root / area / "pano" / "rgb"
+                for rgb in sorted(folder.glob("*_rgb.png")):
+                    depth = rgb.parent.parent / "depth" / rgb.name.replace("_rgb.png", "_depth.png")
+                    entries.append(SplitEntry(rgb, depth, str(folder)))
+            if not entries:
+                raise FileNotFoundError(
+                    f"no Stanford2D3D panoramas under {root} for split {split!r}: expected "
+                    f"{root}/<area>/pano/rgb/*_rgb.png for areas {', '.join(self.FOLD1[split])}")
+        super().__init__(entries, height, width, **kwargs)
+
+
+class Matterport3D(ListedPanoramas):
+    """Matterport3D panoramas (UniFuse stitching; depth / 4000 m, 0 invalid), 512x1024 by default."""
+
+    depth_scale = 4000.0
+    depth_invalid = None  # 0 stays 0
+
+    def __init__(self, root: str | Path, split_file: str | Path, height: int = 512, width: int = 1024, **kwargs):
+        super().__init__(read_split_file(split_file, Path(root)), height, width, **kwargs)
+
+
+_ANGLE = re.compile(r"_(-?\d+(?:\.\d+)?)$")
+
+
+class ThreeD60(ListedPanoramas):
+    """3D60 (360D) panoramas: colour PNG, float EXR depth (0 / inf / NaN invalid), 256x512 by default.
+
+    A list line whose files end in ``_<angle>`` (0.0, 90.0, 180.0, 270.0) is read from the ``_0.0``
+    files and rolled right by ``W * angle / 360`` columns.
+    """
+
+    max_depth = 10.0
+    nonfinite_is_invalid = True
+
+    def __init__(self, root: str | Path, split_file: str | Path, height: int = 256, width: int = 512, **kwargs):
+        super().__init__(read_split_file(split_file, Path(root)), height, width, **kwargs)
+
+    @staticmethod
+    def angle(path: Path) -> tuple[Path, float]:
+        """``(the _0.0 file, angle in degrees)`` of a listed path (angle 0 when there is no suffix)."""
+        match = _ANGLE.search(path.stem)
+        if match is None:
+            return path, 0.0
+        return path.with_name(path.stem[: match.start()] + "_0.0" + path.suffix), float(match.group(1))
+
+    def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        e = self.entries[i]
+        rgb_path, angle = self.angle(e.rgb)
+        depth_path, depth_angle = self.angle(e.depth)
+        if angle != depth_angle:
+            raise ValueError(f"{e.where}: colour and depth name different rotations ({angle} and {depth_angle})")
+        rgb = read_color(rgb_path, e.where)
+        depth = read_depth(depth_path, e.where)
+        shift = int(round(rgb.shape[1] * angle / 360.0))
+        return np.roll(rgb, shift, axis=1), np.roll(depth, shift, axis=1)
+
+
+__all__ = ["Matterport3D", "PanoramaDataset", "SplitEntry", "Stanford2D3D", "ThreeD60", "read_color",
+           "read_depth", "read_split_file"]

@@ -1,0 +1,150 @@
+"""Transforms of equirectangular (colour, depth) pairs; colour and depth always move together.
+
+A transform is called as ``t(rgb, depth, rng) -> (rgb, depth)`` with ``rgb`` uint8 [H, W, 3], range
+``depth`` float32 [H, W] (0 = invalid) and a ``numpy.random.Generator``. Depth is only ever moved
+by whole pixels or taken from the nearest pixel: it is never interpolated across invalid pixels.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from .. import sampling
+
+Pair = tuple[np.ndarray, np.ndarray]
+
+
+class Compose:
+    """Apply transforms in order."""
+
+    def __init__(self, transforms: Sequence):
+        self.transforms = list(transforms)
+
+    def __call__(self, rgb: np.ndarray, depth: np.ndarray, rng: np.random.Generator) -> Pair:
+        for t in self.transforms:
+            rgb, depth = t(rgb, depth, rng)
+        return rgb, depth
+
+    def __repr__(self) -> str:
+        return f"Compose({self.transforms!r})"
+
+
+def resize(rgb: np.ndarray, depth: np.ndarray, height: int, width: int) -> Pair:
+    """Colour with area (shrinking) or cubic (enlarging) interpolation, depth with nearest."""
+    if rgb.shape[:2] == (height, width) and depth.shape == (height, width):
+        return rgb, depth
+    shrink = height * width < rgb.shape[0] * rgb.shape[1]
+    rgb = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_CUBIC)
+    depth = cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
+    return rgb, depth
+
+
+class Resize:
+    def __init__(self, height: int, width: int):
+        self.height, self.width = height, width
+
+    def __call__(self, rgb, depth, rng=None) -> Pair:
+        return resize(rgb, depth, self.height, self.width)
+
+    def __repr__(self) -> str:
+        return f"Resize({self.height}, {self.width})"
+
+
+class RandomYaw:
+    """Rotate about the vertical axis by a whole number of pixel columns: exact on the sphere."""
+
+    def __call__(self, rgb, depth, rng) -> Pair:
+        shift = int(rng.integers(rgb.shape[1]))
+        return np.roll(rgb, shift, axis=1), np.roll(depth, shift, axis=1)
+
+    def __repr__(self) -> str:
+        return "RandomYaw()"
+
+
+class RandomFlip:
+    """Mirror left-right (longitude -> -longitude) with probability ``p``."""
+
+    def __init__(self, p: float = 0.5):
+        self.p = p
+
+    def __call__(self, rgb, depth, rng) -> Pair:
+        if rng.random() < self.p:
+            return np.ascontiguousarray(rgb[:, ::-1]), np.ascontiguousarray(depth[:, ::-1])
+        return rgb, depth
+
+    def __repr__(self) -> str:
+        return f"RandomFlip(p={self.p})"
+
+
+class ColorJitter:
+    """Random brightness, contrast and saturation factors in ``[1 - a, 1 + a]`` and a gamma in
+    ``gamma``; colour only."""
+
+    def __init__(self, brightness: float = 0.2, contrast: float = 0.2, saturation: float = 0.2,
+                 gamma: tuple[float, float] = (0.8, 1.25)):
+        self.brightness, self.contrast, self.saturation, self.gamma = brightness, contrast, saturation, gamma
+
+    def __call__(self, rgb, depth, rng) -> Pair:
+        x = rgb.astype(np.float32) / 255.0
+        x = x * rng.uniform(1 - self.brightness, 1 + self.brightness)
+        mean = x.mean()
+        x = (x - mean) * rng.uniform(1 - self.contrast, 1 + self.contrast) + mean
+        gray = x.mean(axis=2, keepdims=True)
+        x = (x - gray) * rng.uniform(1 - self.saturation, 1 + self.saturation) + gray
+        x = np.clip(x, 0.0, 1.0) ** rng.uniform(*self.gamma)
+        return (x * 255.0 + 0.5).astype(np.uint8), depth
+
+    def __repr__(self) -> str:
+        return (f"ColorJitter(brightness={self.brightness}, contrast={self.contrast}, "
+                f"saturation={self.saturation}, gamma={self.gamma})")
+
+
+def rotation_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues: rotation by ``angle`` (radians) about the unit ``axis``."""
+    axis = np.asarray(axis, dtype=np.float64)
+    axis = axis / np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def rotate(rgb: np.ndarray, depth: np.ndarray, rotation: np.ndarray) -> Pair:
+    """The panorama seen after turning the camera by ``rotation`` (3x3): output pixel direction
+    ``d`` shows the input at ``rotation @ d``. Colour bilinear (seam and poles wrap), depth nearest
+    (range is unchanged by a rotation about the camera centre)."""
+    h, w = depth.shape
+    src = sampling.pixel_directions(h, w) @ np.asarray(rotation).T
+    out_rgb = sampling.sample_directions(rgb, src, "bilinear")
+    out_depth = sampling.sample_directions(depth, src, "nearest")
+    return np.clip(out_rgb + 0.5, 0, 255).astype(np.uint8), out_depth.astype(np.float32)
+
+
+class RandomRotation:
+    """Rotate the whole sphere about a uniformly random axis by an angle up to ``max_degrees``
+    (beyond the paper, which only yaws). 180 gives every rotation."""
+
+    def __init__(self, max_degrees: float = 180.0):
+        self.max_degrees = max_degrees
+
+    def __call__(self, rgb, depth, rng) -> Pair:
+        axis = rng.normal(size=3)
+        angle = np.radians(rng.uniform(-self.max_degrees, self.max_degrees))
+        return rotate(rgb, depth, rotation_matrix(axis, angle))
+
+    def __repr__(self) -> str:
+        return f"RandomRotation(max_degrees={self.max_degrees})"
+
+
+def training_transforms(jitter: bool = True, rotation_degrees: float = 0.0) -> Compose:
+    """The paper's augmentation (random yaw, left-right flip, colour jitter) plus an optional rotation."""
+    steps: list = [RandomYaw(), RandomFlip()]
+    if jitter:
+        steps.append(ColorJitter())
+    if rotation_degrees:
+        steps.append(RandomRotation(rotation_degrees))
+    return Compose(steps)
+
+
+__all__ = ["ColorJitter", "Compose", "RandomFlip", "RandomRotation", "RandomYaw", "Resize", "resize", "rotate",
+           "rotation_matrix", "training_transforms"]
