@@ -76,10 +76,16 @@ def pixel_to_direction(u: np.ndarray, v: np.ndarray, height: int, width: int) ->
 
 
 def pixel_directions(height: int, width: int) -> np.ndarray:
-    """Unit directions of all pixel centres, float64 [H, W, 3]."""
-    height, width = check_size(height, width)
+    """Unit directions of all pixel centres, float64 [H, W, 3] (cached per size, read-only)."""
+    return _pixel_directions(*check_size(height, width))
+
+
+@lru_cache(maxsize=8)
+def _pixel_directions(height: int, width: int) -> np.ndarray:
     v, u = np.meshgrid(np.arange(height) + 0.5, np.arange(width) + 0.5, indexing="ij")
-    return pixel_to_direction(u, v, height, width)
+    d = pixel_to_direction(u, v, height, width)
+    d.setflags(write=False)
+    return d
 
 
 def spherical_resolution(height: int, width: int) -> int:

@@ -1,0 +1,196 @@
+"""Loaders for Stanford2D3D, Matterport3D and 3D60 on tiny trees in each dataset's on-disk format."""
+import os
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from sphgnn.data import Matterport3D, SphereSampler, Stanford2D3D, ThreeD60, read_split_file
+
+H, W = 16, 32
+CAM = "camera_0a1b2c3d4e5f46a7b8c9d0e1f2a3b4c5_office_{k}_frame_equirectangular_domain_{kind}.png"
+
+
+def _rgb(seed):
+    return np.random.default_rng(seed).integers(0, 256, (H, W, 3), dtype=np.uint8)
+
+
+def _write(path, image):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    assert cv2.imwrite(str(path), image)
+
+
+def stanford_tree(root, areas=("area_1", "area_5a")):
+    for n, area in enumerate(areas):
+        pano = root / area / "pano"
+        depth = np.full((H, W), 1024, np.uint16)  # 2 m
+        depth[:3] = 65535  # invalid
+        _write(pano / "rgb" / CAM.format(k=n, kind="rgb"), _rgb(n)[..., ::-1])
+        _write(pano / "depth" / CAM.format(k=n, kind="depth"), depth)
+    return root
+
+
+def test_stanford_official_fold_by_area(tmp_path):
+    root = stanford_tree(tmp_path)
+    train = Stanford2D3D(root, "train", height=H, width=W)
+    test = Stanford2D3D(root, "test", height=H, width=W)
+    assert len(train) == len(test) == 1 and "office_0" in train.name(0) and "office_1" in test.name(0)
+    s = train[0]
+    np.testing.assert_array_equal(s["rgb"].numpy(), _rgb(0))
+    gt = s["gt"].numpy()
+    assert np.all(gt[:3] == 0) and np.all(gt[3:] == 2.0)  # metres = value / 512; 65535 -> 0
+    assert Stanford2D3D.max_depth == 16.0
+
+
+def test_stanford_resizes_to_512x1024_by_default(tmp_path):
+    root = stanford_tree(tmp_path, areas=("area_2",))
+    s = Stanford2D3D(root, "train")[0]
+    assert s["rgb"].shape == (512, 1024, 3) and s["gt"].shape == (512, 1024)
+    assert set(np.unique(s["gt"].numpy())) == {0.0, 2.0}  # nearest: no value invented between 0 and 2
+
+
+def test_stanford_with_a_unifuse_list(tmp_path):
+    root = tmp_path
+    rgb = root / "area_5a" / "rgb_" / CAM.format(k=3, kind="rgb")
+    depth = root / "area_5a" / "depth" / CAM.format(k=3, kind="depth")
+    _write(rgb, _rgb(3)[..., ::-1])
+    _write(depth, np.full((H, W), 512 * 3, np.uint16))
+    split = root / "stanford2d3d_test.txt"
+    split.write_text(f"{rgb.relative_to(root)} {depth.relative_to(root)}")  # last line without newline
+    ds = Stanford2D3D(root, split_file=split, height=H, width=W)
+    assert len(ds) == 1 and np.all(ds[0]["gt"].numpy() == 3.0)
+
+
+def matterport_tree(root, n=2):
+    lines = []
+    for i in range(n):
+        pano = f"{i:032x}"
+        rgb = root / "17DRP5sb8fy" / "pano_skybox_color" / f"{pano}.jpg"
+        depth = root / "17DRP5sb8fy" / "pano_depth" / f"{pano}.png"
+        _write(rgb, _rgb(i))
+        d = np.full((H, W), 4000 * (i + 1), np.uint16)
+        d[-2:] = 0  # the bottom band has no depth
+        _write(depth, d)
+        lines.append(f"{rgb.relative_to(root)} {depth.relative_to(root)}")
+    split = root / "matterport3d_test.txt"
+    split.write_text("\n".join(lines) + "\n")
+    return split
+
+
+def test_matterport_scale_and_invalid(tmp_path):
+    ds = Matterport3D(tmp_path, matterport_tree(tmp_path), height=H, width=W)
+    assert len(ds) == 2
+    for i in range(2):
+        gt = ds[i]["gt"].numpy()
+        assert np.all(gt[-2:] == 0) and np.all(gt[:-2] == i + 1.0)  # metres = value / 4000
+
+
+def threed60_tree(root):
+    base = root / "Matterport3D"
+    ramp = np.tile(np.linspace(1, 5, W, dtype=np.float32), (H, 1))
+    ramp[0, :4] = np.inf
+    ramp[1, :4] = np.nan
+    rgb = np.zeros((H, W, 3), np.uint8)
+    rgb[..., 0] = np.arange(W, dtype=np.uint8)[None] * 8  # colour encodes the column, like depth
+    _write(base / "86_fa5f164b48f043c6b2b0bb9e8631a4821_color_0_Left_Down_0.0.png", rgb[..., ::-1])
+    _write(base / "86_fa5f164b48f043c6b2b0bb9e8631a4821_depth_0_Left_Down_0.0.exr", ramp)
+    split = root / "3d60_test.txt"
+    split.write_text(
+        "Matterport3D/86_fa5f164b48f043c6b2b0bb9e8631a4821_color_0_Left_Down_0.0.png "
+        "Matterport3D/86_fa5f164b48f043c6b2b0bb9e8631a4821_depth_0_Left_Down_0.0.exr\n"
+        "Matterport3D/86_fa5f164b48f043c6b2b0bb9e8631a4821_color_0_Left_Down_90.0.png "
+        "Matterport3D/86_fa5f164b48f043c6b2b0bb9e8631a4821_depth_0_Left_Down_90.0.exr\n"
+    )
+    return split, rgb, ramp
+
+
+def test_3d60_exr_invalid_markers_and_rotation_suffix(tmp_path):
+    assert os.environ.get("OPENCV_IO_ENABLE_OPENEXR") == "1"  # set by importing sphgnn
+    split, rgb, ramp = threed60_tree(tmp_path)
+    ds = ThreeD60(tmp_path, split, height=H, width=W)
+    assert ThreeD60.max_depth == 10.0
+    s0, s90 = ds[0], ds[1]
+    expect = np.where(np.isfinite(ramp), ramp, 0)  # inf and NaN are 3D60's invalid markers (no warning)
+    np.testing.assert_allclose(s0["gt"].numpy(), expect)
+    np.testing.assert_allclose(s90["gt"].numpy(), np.roll(expect, W // 4, axis=1))  # 90 degrees = W / 4
+    np.testing.assert_array_equal(s90["rgb"].numpy(), np.roll(rgb, W // 4, axis=1))  # colour stays aligned
+
+
+def test_sample_type_is_shared_and_loads_with_two_workers(tmp_path):
+    sampler = SphereSampler(2, 1, stages=(0, 1), max_depth=16)
+    datasets = [Matterport3D(tmp_path, matterport_tree(tmp_path, 4), height=H, width=W, sampler=sampler),
+                Stanford2D3D(stanford_tree(tmp_path / "s2d3d"), "train", height=H, width=W, sampler=sampler)]
+    keys = {frozenset(ds[0]) for ds in datasets}
+    assert keys == {frozenset({"x", "depth", "mask", "gt", "rgb", "name"})}
+    batches = list(torch.utils.data.DataLoader(datasets[0], batch_size=2, num_workers=2))
+    assert len(batches) == 2 and batches[0]["x"].shape == (2, 320, 12)
+    assert batches[1]["depth"][1].shape == (2, 80, 4)
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+def test_missing_file_names_the_path_and_the_split_line(tmp_path):
+    split = matterport_tree(tmp_path)
+    lines = split.read_text().splitlines()
+    gone = tmp_path / lines[1].split()[1]
+    gone.unlink()
+    ds = Matterport3D(tmp_path, split, height=H, width=W)
+    with pytest.raises(FileNotFoundError, match=f"{gone.name} not found .*matterport3d_test.txt:2"):
+        ds[1]
+
+
+def test_truncated_image_names_the_file(tmp_path):
+    split = matterport_tree(tmp_path)
+    depth = tmp_path / split.read_text().splitlines()[0].split()[1]
+    depth.write_bytes(depth.read_bytes()[:40])
+    with pytest.raises(ValueError, match=f"cannot read depth image .*{depth.name}"):
+        Matterport3D(tmp_path, split, height=H, width=W)[0]
+
+
+def test_depth_size_must_match_colour(tmp_path):
+    split = matterport_tree(tmp_path)
+    depth = tmp_path / split.read_text().splitlines()[0].split()[1]
+    _write(depth, np.ones((H // 2, W // 2), np.uint16))
+    with pytest.raises(ValueError, match="depth is 8x16 but colour is 16x32"):
+        Matterport3D(tmp_path, split, height=H, width=W)[0]
+
+
+def test_nan_depth_is_masked_with_a_warning_count(tmp_path):
+    split = matterport_tree(tmp_path)
+    ds = Matterport3D(tmp_path, split, height=H, width=W)
+    original = ds.read
+
+    def with_nan(i):
+        rgb, depth = original(i)
+        depth[0, :5] = np.nan
+        return rgb, depth
+
+    ds.read = with_nan
+    with pytest.warns(RuntimeWarning, match="5 NaN or infinite depth values masked"):
+        gt = ds[0]["gt"].numpy()
+    assert np.all(gt[0, :5] == 0) and np.isfinite(gt).all()
+
+
+def test_malformed_split_line_names_its_number(tmp_path):
+    split = tmp_path / "list.txt"
+    split.write_text("a.png b.png\n\n# comment\nonly_one_path.png\n")
+    with pytest.raises(ValueError, match=r"list.txt:4: expected '<rgb path> <depth path>'"):
+        read_split_file(split, tmp_path)
+    with pytest.raises(FileNotFoundError, match="split file .*nope.txt not found"):
+        read_split_file(tmp_path / "nope.txt", tmp_path)
+
+
+def test_not_a_panorama(tmp_path):
+    split = matterport_tree(tmp_path)
+    rgb, depth = (tmp_path / p for p in split.read_text().splitlines()[0].split())
+    _write(rgb, np.zeros((H, H, 3), np.uint8))
+    _write(depth, np.ones((H, H), np.uint16))
+    with pytest.raises(ValueError, match="16x16 is not an equirectangular panorama"):
+        Matterport3D(tmp_path, split, height=H, width=W)[0]
+
+
+def test_empty_stanford_root(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no Stanford2D3D panoramas .*area_5a"):
+        Stanford2D3D(tmp_path, "test")
