@@ -10,7 +10,9 @@ PYTEST_ARGS ?=
 PY  := $(VENV)/bin/python
 PIP := $(PY) -m pip
 
-.PHONY: test install benchmark clean
+.PHONY: test install demo benchmark clean
+
+DEMO_RUN := runs/demo
 
 test: $(VENV)/.sphgnn
 	$(PY) -m pytest $(PYTEST_ARGS)
@@ -35,6 +37,16 @@ $(VENV)/.torch-scatter: $(VENV)/.torch
 $(VENV)/.sphgnn: $(VENV)/.torch-scatter pyproject.toml
 	$(PIP) install -e ".[test]"
 	touch $@
+
+# Train on the synthetic default (a few minutes on 2 CPU cores), evaluate against a constant
+# baseline, predict on a rendered test-split panorama; everything lands in $(DEMO_RUN).
+demo: $(VENV)/.sphgnn
+	$(PY) scripts/train.py --set output.name=demo
+	$(PY) scripts/evaluate.py --checkpoint $(DEMO_RUN)/best.pt --baseline --panels 4 --point-clouds 2
+	$(PY) scripts/render_synthetic.py --out $(DEMO_RUN)/sample --seed 0 --index 470 --height 256
+	$(PY) scripts/predict.py $(DEMO_RUN)/sample/synthetic_s0_000470_rgb.png --checkpoint $(DEMO_RUN)/best.pt \
+		--out $(DEMO_RUN)/predictions
+	@echo "demo run folder: $(DEMO_RUN) (best.pt, eval_test/metrics.json and panels, predictions/)"
 
 benchmark: $(VENV)/.sphgnn
 	$(PY) scripts/benchmark.py --output docs/benchmarks.md

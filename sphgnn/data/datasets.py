@@ -94,9 +94,12 @@ class PanoramaDataset(torch.utils.data.Dataset):
 
     Args:
         height, width: size every panorama is brought to (colour area/cubic, depth nearest).
-        transform: ``t(rgb, depth, rng)`` (see :mod:`sphgnn.data.transforms`); its generator is drawn
-            from torch's RNG, so ``torch.manual_seed`` and DataLoader workers make it reproducible.
+        transform: ``t(rgb, depth, rng)`` (see :mod:`sphgnn.data.transforms`). Its generator is
+            ``numpy.random.default_rng([augment_seed, epoch, i])``: the augmentation of a sample
+            depends only on the seed, the epoch (:meth:`set_epoch`) and the index, whatever the
+            number of workers or where a resumed run starts.
         sampler: e.g. :class:`sphgnn.data.sample.SphereSampler`.
+        augment_seed: seed of the augmentations.
     """
 
     max_depth: float = 16.0
@@ -104,9 +107,15 @@ class PanoramaDataset(torch.utils.data.Dataset):
     nonfinite_is_invalid = False
     """Whether inf / NaN are the dataset's own invalid marker (else they are masked with a warning)."""
 
-    def __init__(self, height: int, width: int, transform: Callable | None = None, sampler: Callable | None = None):
+    def __init__(self, height: int, width: int, transform: Callable | None = None, sampler: Callable | None = None,
+                 augment_seed: int = 0):
         self.height, self.width = check_size(height, width)
         self.transform, self.sampler = transform, sampler
+        self.augment_seed, self.epoch = int(augment_seed), 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the augmentations of ``epoch``."""
+        self.epoch = int(epoch)
 
     def __len__(self) -> int:
         raise NotImplementedError
@@ -146,7 +155,7 @@ class PanoramaDataset(torch.utils.data.Dataset):
             raise IndexError(f"index {i} out of range for {type(self).__name__} of {len(self)}")
         rgb, depth = resize(*self.checked(i), self.height, self.width)
         if self.transform is not None:
-            rng = np.random.default_rng(int(torch.randint(0, 2**62, ())))
+            rng = np.random.default_rng([self.augment_seed, self.epoch, i])
             rgb, depth = self.transform(rgb, depth, rng)
         if self.sampler is not None:
             return self.sampler(rgb, depth, self.name(i))

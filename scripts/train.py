@@ -1,0 +1,47 @@
+"""Train SphereDepth.
+
+    python scripts/train.py                                   # configs/synthetic.yaml: CPU-sized, minutes
+    python scripts/train.py --config configs/3d60.yaml --set data.root=/data/3d60 data.train_split=...
+    python scripts/train.py --resume runs/synthetic           # continue exactly where it stopped
+    torchrun --nproc_per_node 4 scripts/train.py --config configs/matterport3d.yaml ...
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from sphgnn.training import ConfigError, Trainer, load_checkpoint, load_config
+from sphgnn.training.config import apply_overrides
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "synthetic.yaml"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", default=None, help=f"YAML config (default: {DEFAULT_CONFIG.name}, or the "
+                                                        "resumed run's own config)")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="override config keys")
+    parser.add_argument("--resume", help="a run folder or checkpoint to continue")
+    args = parser.parse_args(argv)
+    try:
+        if args.resume and args.config is None:
+            resume = Path(args.resume)
+            state = load_checkpoint(resume / "last.pt" if resume.is_dir() else resume)
+            config = apply_overrides(state["config"], args.set)
+        else:
+            config = load_config(args.config or DEFAULT_CONFIG, args.set)
+        trainer = Trainer(config, resume=args.resume)
+    except (ConfigError, FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if trainer.main:
+        print(f"run folder: {trainer.run_dir}  (device {trainer.device}, {trainer.world} process(es))", flush=True)
+    trainer.fit()
+    if trainer.main:
+        print(f"checkpoints: {trainer.run_dir / 'last.pt'}, {trainer.run_dir / 'best.pt'}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

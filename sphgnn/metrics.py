@@ -1,0 +1,73 @@
+"""Depth metrics, exactly as the evaluation protocol of the paper's Table 5 peers.
+
+Per image, then the mean over images. Valid pixels: ``min_depth < gt <= max_depth`` (0.1 m and 10 m
+for 3D60, 16 m for Stanford2D3D and Matterport3D); the prediction is clamped to
+``[min_depth, max_depth]``. MAE = mean |gt - pred| (metres), MRE = mean |gt - pred| / gt, RMSE,
+RMSE(log) with log10, and delta_n = share of pixels with max(gt / pred, pred / gt) < 1.25^n.
+No median scaling unless asked. With ``weights`` (e.g. solid angles on the sphere) every mean is
+weighted: area-weighted sphere metrics.
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+METRICS = ("MRE", "MAE", "RMSE", "RMSE_log", "delta1", "delta2", "delta3")
+"""The columns of the paper's Table 5, in its order."""
+HIGHER_IS_BETTER = {"delta1", "delta2", "delta3"}
+
+
+def depth_metrics(pred: np.ndarray, gt: np.ndarray, max_depth: float, min_depth: float = 0.1,
+                  median_scaling: bool = False, weights: np.ndarray | None = None) -> dict[str, float] | None:
+    """Metrics of one image (any shape, pred and gt alike); ``None`` if it has no valid pixel."""
+    pred = np.asarray(pred, dtype=np.float64)
+    gt = np.asarray(gt, dtype=np.float64)
+    if pred.shape != gt.shape:
+        raise ValueError(f"pred and gt must have one shape, got {list(pred.shape)} and {list(gt.shape)}")
+    valid = np.isfinite(gt) & (gt > min_depth) & (gt <= max_depth)
+    if not valid.any():
+        return None
+    p, g = pred[valid], gt[valid]
+    w = np.ones_like(g) if weights is None else np.broadcast_to(np.asarray(weights, np.float64), gt.shape)[valid]
+    p = np.nan_to_num(p, nan=min_depth, posinf=max_depth, neginf=min_depth)
+    if median_scaling:
+        p = p * np.median(g) / max(np.median(p), 1e-12)
+    p = np.clip(p, min_depth, max_depth)
+    w = w / w.sum()
+    err = np.abs(g - p)
+    ratio = np.maximum(g / p, p / g)
+    out = {
+        "MRE": float((w * err / g).sum()),
+        "MAE": float((w * err).sum()),
+        "RMSE": float(np.sqrt((w * err**2).sum())),
+        "RMSE_log": float(np.sqrt((w * (np.log10(g) - np.log10(p)) ** 2).sum())),
+    }
+    for n in (1, 2, 3):
+        out[f"delta{n}"] = float((w * (ratio < 1.25**n)).sum())
+    return out
+
+
+class MetricAverager:
+    """Mean of per-image metrics; images without a valid pixel are counted apart, not as zeros."""
+
+    def __init__(self) -> None:
+        self.sums: dict[str, float] = defaultdict(float)
+        self.count = 0
+        self.skipped = 0
+
+    def add(self, metrics: dict[str, float] | None) -> None:
+        if metrics is None:
+            self.skipped += 1
+            return
+        for key, value in metrics.items():
+            self.sums[key] += value
+        self.count += 1
+
+    def result(self) -> dict[str, float]:
+        if not self.count:
+            return {}
+        return {key: self.sums[key] / self.count for key in METRICS if key in self.sums}
+
+
+__all__ = ["HIGHER_IS_BETTER", "METRICS", "MetricAverager", "depth_metrics"]

@@ -1,0 +1,142 @@
+"""Evaluation on the equirectangular grid at the ground truth's resolution (and area-weighted on the sphere)."""
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+from .. import mesh, sampling
+from .._checks import level_of_faces
+from .._io import atomic_write_bytes
+from ..metrics import METRICS, MetricAverager, depth_metrics
+from ..pointcloud import equirect_to_points, write_ply
+from ..visualize import depth_panel
+
+
+def to_equirect(depth: Tensor | np.ndarray, tr: int, height: int, width: int) -> np.ndarray:
+    """Stage-0 prediction [F_MR, 4^TR] -> equirectangular [H, W]: every pixel takes its face's value."""
+    depth = depth.detach().float().cpu().numpy() if isinstance(depth, Tensor) else np.asarray(depth)
+    return sampling.sphere_to_equirect(sampling.unpack_subfaces(depth, tr)[:, 0], height, width)
+
+
+@torch.no_grad()
+def evaluate(predict: Callable[[Tensor], Tensor], batches: Iterable[dict], tr: int, max_depth: float,
+             device: torch.device = torch.device("cpu"), median_scaling: bool = False, limit: int | None = None,
+             on_image: Callable[[dict, np.ndarray], None] | None = None) -> dict:
+    """Mean per-image metrics of ``predict(x) -> [B, F_MR, 4^TR]`` (stage 0) over ``batches``.
+
+    Returns ``{"equirect": metrics, "sphere": area-weighted metrics, "images": n, "skipped": n}``.
+    ``on_image(sample, prediction [H, W])`` sees every evaluated image (for panels, point clouds).
+    """
+    equirect, sphere = MetricAverager(), MetricAverager()
+    area = None
+    seen = 0
+    for batch in batches:
+        pred = predict(batch["x"].to(device)).float().cpu()
+        for b in range(pred.shape[0]):
+            if limit is not None and seen >= limit:
+                break
+            gt = batch["gt"][b].numpy()
+            pred_eq = to_equirect(pred[b], tr, *gt.shape)
+            equirect.add(depth_metrics(pred_eq, gt, max_depth, median_scaling=median_scaling))
+            target, mask = batch["depth"][0][b].numpy(), batch["mask"][0][b].numpy()
+            if area is None:  # solid angle of every sub-face, in the packed layout
+                area = sampling.pack_subfaces(mesh.face_areas(level_of_faces(target.size))[:, None], tr)
+            sphere.add(depth_metrics(pred[b].numpy(), np.where(mask, target, 0.0), max_depth,
+                                     median_scaling=median_scaling, weights=area))
+            if on_image is not None:
+                on_image({key: [v[b] for v in value] if key in ("depth", "mask") else value[b]
+                          for key, value in batch.items()}, pred_eq)
+            seen += 1
+        if limit is not None and seen >= limit:
+            break
+    return {"equirect": equirect.result(), "sphere": sphere.result(), "images": equirect.count,
+            "skipped": equirect.skipped}
+
+
+def train_median_depth(dataset, limit: int = 200) -> float:
+    """Median valid ground-truth depth over (up to ``limit``) training panoramas: the constant baseline."""
+    values = []
+    for i in range(min(len(dataset), limit)):
+        gt = dataset[i]["gt"].numpy()
+        values.append(gt[gt > 0.1])
+    return float(np.median(np.concatenate(values)))
+
+
+def evaluate_checkpoint(checkpoint: str | Path, split: str = "test", overrides: list[str] = (),
+                        out_dir: str | Path | None = None, panels: int = 0, point_clouds: int = 0,
+                        median_scaling: bool = False, baseline: bool = False, device: str = "auto") -> dict:
+    """Evaluate a checkpoint on a split of its own config (with ``overrides``) and write the results.
+
+    Writes ``metrics.json`` and ``metrics.csv`` (one row per method and grid) in ``out_dir``
+    (default ``<run>/eval_<split>``), and optionally RGB | GT | prediction panels and coloured PLY
+    point clouds. ``baseline`` adds a constant prediction: the median training depth.
+    """
+    from .build import build_dataset, build_model, build_sampler, resolve_device
+    from .checkpoint import load_checkpoint
+    from .config import apply_overrides
+
+    checkpoint = Path(checkpoint)
+    state = load_checkpoint(checkpoint)
+    config = apply_overrides(state["config"], list(overrides))
+    dev = resolve_device(device)
+    model = build_model(config).to(dev).eval()
+    model.load_state_dict(state["model"])
+    sampler = build_sampler(config, model)
+    dataset = build_dataset(config, split, sampler, augment=False)
+    if len(dataset) == 0:
+        raise ValueError(f"the {split} split is empty")
+    out = Path(out_dir) if out_dir is not None else checkpoint.parent / f"eval_{split}"
+    out.mkdir(parents=True, exist_ok=True)
+    max_depth = config["data"]["max_depth"]
+    loader = torch.utils.data.DataLoader(dataset, batch_size=config["train"]["batch_size"],
+                                         num_workers=config["data"]["num_workers"])
+    written = {"panels": [], "point_clouds": []}
+
+    def save_pictures(sample: dict, pred: np.ndarray) -> None:
+        name = sample["name"]
+        if len(written["panels"]) < panels:
+            panel = depth_panel(sample["rgb"].numpy(), sample["gt"].numpy(), [pred], max_depth)
+            path = out / f"{name}_panel.png"
+            atomic_write_bytes(path, cv2.imencode(".png", panel[..., ::-1])[1].tobytes())
+            written["panels"].append(str(path))
+        if len(written["point_clouds"]) < point_clouds:
+            points, colors = equirect_to_points(pred, sample["rgb"].numpy(), z_up=True)
+            written["point_clouds"].append(str(write_ply(out / f"{name}.ply", points, colors, z_up=True)))
+
+    results = {"checkpoint": str(checkpoint), "split": split, "max_depth": max_depth,
+               "median_scaling": median_scaling, "methods": {}}
+    results["methods"]["SphereDepth"] = evaluate(lambda x: model(x)[0], loader, model.tr, max_depth, dev,
+                                                 median_scaling, on_image=save_pictures)
+    if baseline:
+        median = train_median_depth(build_dataset(config, "train", None, augment=False))
+        shape = (mesh.num_faces(model.mr), 4**model.tr)
+        results["methods"]["constant median"] = evaluate(
+            lambda x: torch.full((x.shape[0], *shape), median), loader, model.tr, max_depth, dev, median_scaling)
+        results["baseline_depth"] = median
+    results.update(written)
+    atomic_write_bytes(out / "metrics.json", json.dumps(results, indent=2).encode())
+    rows = ["method,grid," + ",".join(METRICS)]
+    for method, r in results["methods"].items():
+        for grid in ("equirect", "sphere"):
+            rows.append(f"{method},{grid}," + ",".join(f"{r[grid].get(k, float('nan')):.6f}" for k in METRICS))
+    atomic_write_bytes(out / "metrics.csv", ("\n".join(rows) + "\n").encode())
+    results["out_dir"] = str(out)
+    return results
+
+
+def format_table(results: dict) -> str:
+    """The paper's Table 5 columns as a markdown table, one row per method (equirect grid)."""
+    head = "| method | " + " | ".join(METRICS) + " |"
+    lines = [head, "|---|" + "---:|" * len(METRICS)]
+    for method, r in results["methods"].items():
+        lines.append(f"| {method} | " + " | ".join(f"{r['equirect'].get(k, float('nan')):.4f}" for k in METRICS) + " |")
+    return "\n".join(lines)
+
+
+__all__ = ["evaluate", "evaluate_checkpoint", "format_table", "to_equirect", "train_median_depth"]

@@ -1,0 +1,275 @@
+"""The training loop: Adam, multi-scale loss, validation, TensorBoard, atomic checkpoints, exact resume, DDP.
+
+Distributed training uses PyTorch's own engine: launched by ``torchrun --nproc_per_node N``, each
+process trains on its shard of every epoch (DistributedDataParallel, gloo on CPU, NCCL on GPUs);
+rank 0 validates, logs and writes checkpoints.
+
+A run lives in ``<output.dir>/<output.name>/``: ``config.yaml`` (resolved), ``last.pt`` and
+``best.pt``, ``val_metrics.json`` and ``tb/`` (TensorBoard). ``resume`` continues exactly where
+``last.pt`` stopped: weights, optimizer, scheduler, epoch, position inside the epoch and RNG states;
+the data order and the augmentations depend only on (seed, epoch, index).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, Sampler
+
+from .._io import atomic_write_bytes
+from ..losses import multi_scale_loss
+from ..metrics import HIGHER_IS_BETTER, METRICS
+from ..visualize import depth_panel
+from .build import build_dataset, build_model, build_sampler, resolve_device
+from .checkpoint import load_checkpoint, save_checkpoint
+from .config import ConfigError, dump_config
+from .evaluation import evaluate
+
+
+class EpochSampler(Sampler[int]):
+    """A permutation of ``range(n)`` fixed by ``(seed, epoch)``, split across ranks, from position ``start``."""
+
+    def __init__(self, n: int, seed: int, epoch: int, rank: int = 0, world: int = 1, start: int = 0):
+        g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(epoch))
+        order = torch.randperm(n, generator=g).tolist()
+        order += order[: (-len(order)) % world]  # every rank gets as many samples
+        self.indices = order[rank::world][start:]
+
+    def __iter__(self):
+        return iter(self.indices)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+
+class Trainer:
+    """Train the model a config describes. ``resume``: a checkpoint file or a run folder (its ``last.pt``)."""
+
+    def __init__(self, config: dict, resume: str | Path | None = None):
+        self.config = config
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        t = config["train"]
+        self.device = resolve_device(t["device"])
+        if self.world > 1:
+            if self.device.type == "cuda":
+                self.device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+                torch.cuda.set_device(self.device)
+            if not dist.is_initialized():
+                dist.init_process_group("nccl" if self.device.type == "cuda" else "gloo")
+        self.main = self.rank == 0
+        self._seed(config["seed"])
+
+        self.model = build_model(config).to(self.device)
+        self.sampler = build_sampler(config, self.model)
+        self.train_set = build_dataset(config, "train", self.sampler)
+        self.val_set = build_dataset(config, "val", self.sampler)
+        if len(self.train_set) == 0:
+            raise ConfigError("the training split is empty")
+        self.net = self.model
+        if self.world > 1:
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.net = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=t["lr"], weight_decay=t["weight_decay"])
+        self.steps_per_epoch = math.ceil(len(EpochSampler(len(self.train_set), 0, 0, self.rank, self.world))
+                                         / t["batch_size"])
+        total = max(1, t["epochs"] * self.steps_per_epoch)
+        if t["scheduler"] == "cosine":
+            self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(self.optimizer, total)
+        elif t["scheduler"] == "none":
+            self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda step: 1.0)
+        else:
+            raise ConfigError(f"train.scheduler must be 'none' or 'cosine', got {t['scheduler']!r}")
+        if t["best_metric"] not in METRICS:
+            raise ConfigError(f"train.best_metric must be one of {METRICS}, got {t['best_metric']!r}")
+        self.amp = bool(t["amp"]) and self.device.type == "cuda"
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
+        weights = config["loss"]["weights"]
+        if len(weights) < len(self.model.output_stages):
+            raise ConfigError(f"loss.weights needs {len(self.model.output_stages)} entries (one per output stage), "
+                              f"got {weights}")
+        self.loss_weights = weights[: len(self.model.output_stages)]
+
+        self.run_dir = Path(config["output"]["dir"]) / config["output"]["name"]
+        self.epoch = self.step = self.batch_in_epoch = 0
+        self.best: float | None = None
+        self.writer = None
+        if t["init_from"]:
+            self.model.load_state_dict(load_checkpoint(t["init_from"])["model"])
+        if resume is not None:
+            self._restore(resume)
+        if self.main:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(self.run_dir / "config.yaml", dump_config(config).encode())
+
+    # ----------------------------------------------------------------- state
+
+    @staticmethod
+    def _seed(seed: int) -> None:
+        random.seed(seed)
+        np.random.seed(seed % 2**32)
+        torch.manual_seed(seed)
+
+    def state(self) -> dict:
+        return {
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "scaler": self.scaler.state_dict(),
+            "epoch": self.epoch,
+            "step": self.step,
+            "batch_in_epoch": self.batch_in_epoch,
+            "best": self.best,
+            "config": self.config,
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "numpy": np.random.get_state(),
+                "python": random.getstate(),
+                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+            },
+        }
+
+    def _restore(self, resume: str | Path) -> None:
+        path = Path(resume)
+        if path.is_dir():
+            path = path / "last.pt"
+        state = load_checkpoint(path, map_location=self.device)
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.scaler.load_state_dict(state["scaler"])
+        self.epoch, self.step = state["epoch"], state["step"]
+        self.batch_in_epoch, self.best = state["batch_in_epoch"], state["best"]
+        rng = state["rng"]
+        torch.set_rng_state(rng["torch"].cpu())
+        np.random.set_state(rng["numpy"])
+        random.setstate(rng["python"])
+        if rng["cuda"] is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all([s.cpu() for s in rng["cuda"]])
+
+    def save(self, name: str = "last.pt") -> Path | None:
+        if not self.main:
+            return None
+        return save_checkpoint(self.run_dir / name, self.state())
+
+    # ----------------------------------------------------------------- loop
+
+    def _loader(self, dataset, sampler=None, shuffle=False) -> DataLoader:
+        t, d = self.config["train"], self.config["data"]
+        return DataLoader(dataset, batch_size=t["batch_size"], sampler=sampler, shuffle=shuffle,
+                          num_workers=d["num_workers"], persistent_workers=False, pin_memory=self.device.type == "cuda")
+
+    def train_step(self, batch: dict) -> float:
+        self.net.train()
+        x = batch["x"].to(self.device, non_blocking=True)
+        targets = [t.to(self.device, non_blocking=True) for t in batch["depth"]]
+        masks = [m.to(self.device, non_blocking=True) for m in batch["mask"]]
+        with torch.autocast(self.device.type, enabled=self.amp):
+            preds = self.net(x)
+        loss_cfg = self.config["loss"]
+        loss = multi_scale_loss([p.float() for p in preds], targets, masks, self.loss_weights, loss_cfg["kind"],
+                                loss_cfg["berhu_c"])
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(loss).backward()
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.scheduler.step()
+        return float(loss.detach())
+
+    def fit(self) -> dict:
+        """Train until ``train.epochs`` (or ``train.max_steps`` in this call); returns the last validation."""
+        t = self.config["train"]
+        steps_this_call, result = 0, {}
+        try:
+            from tqdm import tqdm
+
+            while self.epoch < t["epochs"]:
+                self.train_set.set_epoch(self.epoch)
+                sampler = EpochSampler(len(self.train_set), self.config["seed"], self.epoch, self.rank, self.world,
+                                       start=self.batch_in_epoch * t["batch_size"])
+                bar = tqdm(self._loader(self.train_set, sampler), total=self.steps_per_epoch,
+                           initial=self.batch_in_epoch, desc=f"epoch {self.epoch + 1}/{t['epochs']}",
+                           disable=not self.main, dynamic_ncols=True, leave=False)
+                for batch in bar:
+                    loss = self.train_step(batch)
+                    self.step += 1
+                    self.batch_in_epoch += 1
+                    steps_this_call += 1
+                    if self.main:
+                        bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
+                        if self.step % t["log_every"] == 0:
+                            self._log_scalars({"train/loss": loss, "train/lr": self.scheduler.get_last_lr()[0]})
+                    if t["max_steps"] is not None and steps_this_call >= t["max_steps"]:
+                        self.save()
+                        return result
+                bar.close()
+                self.epoch += 1
+                self.batch_in_epoch = 0
+                if self.epoch % t["val_every"] == 0 or self.epoch == t["epochs"]:
+                    result = self.validate()
+                self.save()
+        except KeyboardInterrupt:
+            path = self.save()
+            if self.main:
+                print(f"\ninterrupted: saved {path}; continue with --resume {self.run_dir}", flush=True)
+            raise SystemExit(130) from None
+        finally:
+            if self.writer is not None:
+                self.writer.flush()
+        return result
+
+    def validate(self) -> dict:
+        """Rank 0 evaluates the val split; checkpoints ``best.pt`` when ``train.best_metric`` improves."""
+        if self.world > 1:
+            dist.barrier()
+        if not self.main or len(self.val_set) == 0:
+            return {}
+        t = self.config["train"]
+        panels: list[np.ndarray] = []
+
+        def keep_panel(sample: dict, pred: np.ndarray) -> None:
+            if len(panels) < t["panels"]:
+                panels.append(depth_panel(sample["rgb"].numpy(), sample["gt"].numpy(), [pred],
+                                          self.config["data"]["max_depth"]))
+
+        self.model.eval()
+        result = evaluate(lambda x: self.model(x)[0], self._loader(self.val_set), self.model.tr,
+                          self.config["data"]["max_depth"], self.device, limit=t["val_limit"], on_image=keep_panel)
+        metrics = result["equirect"]
+        self._log_scalars({f"val/{k}": v for k, v in metrics.items()})
+        self._log_scalars({f"val_sphere/{k}": v for k, v in result["sphere"].items()})
+        for i, panel in enumerate(panels):
+            self._tb().add_image(f"val/panel_{i}", panel, self.step, dataformats="HWC")
+        value = metrics.get(t["best_metric"])
+        better = value is not None and (
+            self.best is None or (value > self.best if t["best_metric"] in HIGHER_IS_BETTER else value < self.best))
+        if better:
+            self.best = value
+            self.save("best.pt")
+        atomic_write_bytes(self.run_dir / "val_metrics.json",
+                           json.dumps({"epoch": self.epoch, "step": self.step, **result}, indent=2).encode())
+        if self.main:
+            shown = "  ".join(f"{k} {v:.4f}" for k, v in metrics.items())
+            print(f"epoch {self.epoch}: val {shown}", flush=True)
+        return result
+
+    def _tb(self):
+        if self.writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(self.run_dir / "tb"))
+        return self.writer
+
+    def _log_scalars(self, values: dict[str, float]) -> None:
+        if self.main:
+            for key, value in values.items():
+                self._tb().add_scalar(key, value, self.step)
+
+
+__all__ = ["EpochSampler", "Trainer"]

@@ -1,0 +1,30 @@
+"""Pictures of depth: colour-mapped depth with invalid pixels in red (as in the paper's figures), panels."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+INVALID_COLOR = (255, 0, 0)
+
+
+def colorize_depth(depth: np.ndarray, max_depth: float, invalid: np.ndarray | None = None) -> np.ndarray:
+    """Depth [H, W] -> RGB uint8 [H, W, 3] (near bright, far dark; ``invalid`` or depth <= 0 in red)."""
+    depth = np.asarray(depth, dtype=np.float32)
+    scaled = np.clip(np.nan_to_num(depth) / max(max_depth, 1e-6), 0.0, 1.0)
+    rgb = cv2.applyColorMap((255 * (1.0 - scaled)).astype(np.uint8), cv2.COLORMAP_MAGMA)[..., ::-1].copy()
+    bad = ~np.isfinite(depth) | (depth <= 0)
+    if invalid is not None:
+        bad |= invalid
+    rgb[bad] = INVALID_COLOR
+    return rgb
+
+
+def depth_panel(rgb: np.ndarray, gt: np.ndarray, predictions: list[np.ndarray], max_depth: float) -> np.ndarray:
+    """RGB | GT | prediction(s), side by side; invalid ground truth is red in every depth image."""
+    invalid = ~(gt > 0)
+    images = [np.asarray(rgb, dtype=np.uint8), colorize_depth(gt, max_depth)]
+    images += [colorize_depth(p, max_depth, invalid) for p in predictions]
+    return np.concatenate(images, axis=1)
+
+
+__all__ = ["colorize_depth", "depth_panel"]

@@ -1,0 +1,156 @@
+"""Training, resume, distributed training, evaluation and prediction on tiny synthetic runs."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from sphgnn.data import render_panorama
+from sphgnn.inference import DEPTH_PNG_SCALE, DepthPredictor
+from sphgnn.losses import multi_scale_loss
+from sphgnn.training import ConfigError, Trainer, load_checkpoint, load_config
+from sphgnn.training.evaluation import evaluate_checkpoint
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def tiny_config(tmp_path, *overrides):
+    return load_config(ROOT / "configs" / "synthetic.yaml", [
+        "data.height=32", "data.width=64", "data.synthetic_sizes=[8,2,2]", "model.mr=3", "model.tr=1",
+        "model.width=0.125", "train.batch_size=2", "train.epochs=2", "train.panels=1", "train.log_every=1",
+        f"output.dir={tmp_path}", "output.name=run", *overrides])
+
+
+def test_a_few_steps_reduce_the_loss_by_a_clear_factor(tmp_path):
+    torch.manual_seed(0)
+    trainer = Trainer(tiny_config(tmp_path, "train.lr=2e-3", "train.scheduler=none"))
+    batch = next(iter(trainer._loader(trainer.train_set)))
+    first = trainer.train_step(batch)
+    for _ in range(40):
+        last = trainer.train_step(batch)
+    assert last < first / 2
+
+
+@pytest.mark.slow
+def test_resume_after_an_interruption_gives_the_same_weights(tmp_path):
+    full = Trainer(tiny_config(tmp_path / "a"))
+    full.fit()
+    interrupted = Trainer(tiny_config(tmp_path / "b", "train.max_steps=3"))  # stops inside epoch 1 of 2
+    interrupted.fit()
+    state = load_checkpoint(tmp_path / "b" / "run" / "last.pt")
+    assert (state["epoch"], state["batch_in_epoch"], state["step"]) == (0, 3, 3)
+    resumed = Trainer(tiny_config(tmp_path / "b"), resume=tmp_path / "b" / "run")
+    resumed.fit()
+    assert resumed.step == full.step == 8
+    for (name, a), b in zip(full.model.state_dict().items(), resumed.model.state_dict().values()):
+        assert torch.equal(a, b), name
+    for f in ("config.yaml", "last.pt", "best.pt", "val_metrics.json"):
+        assert (tmp_path / "a" / "run" / f).is_file()
+    assert list((tmp_path / "a" / "run" / "tb").iterdir())  # TensorBoard events
+
+
+DDP_WORKER = """
+import json, os, sys, torch
+from sphgnn.training import Trainer
+config = json.loads(open(sys.argv[1]).read())
+trainer = Trainer(config)
+trainer.fit()
+torch.save(trainer.model.state_dict(), os.path.join(sys.argv[2], f"rank{trainer.rank}.pt"))
+"""
+
+
+@pytest.mark.slow
+def test_two_process_gloo_run_agrees_on_the_weights(tmp_path):
+    config = tiny_config(tmp_path, "train.epochs=1")
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    (tmp_path / "worker.py").write_text(DDP_WORKER)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
+                           "--master_port", "29533", str(tmp_path / "worker.py"), str(tmp_path / "config.json"),
+                           str(tmp_path)], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    a, b = torch.load(tmp_path / "rank0.pt"), torch.load(tmp_path / "rank1.pt")
+    for key in a:
+        if "running" not in key and "num_batches" not in key:  # BatchNorm statistics are per process
+            assert torch.equal(a[key], b[key]), key
+    assert load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 2  # 8 panoramas / (2 ranks x batch 2)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ckpt")
+    trainer = Trainer(tiny_config(tmp, "train.epochs=1"))
+    trainer.fit()
+    return tmp / "run" / "best.pt"
+
+
+def test_evaluate_writes_well_formed_files(checkpoint, tmp_path):
+    results = evaluate_checkpoint(checkpoint, "test", out_dir=tmp_path, panels=1, point_clouds=1, baseline=True)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(saved["methods"]) == {"SphereDepth", "constant median"}
+    for method in saved["methods"].values():
+        assert method["images"] == 2 and set(method["equirect"]) == {"MRE", "MAE", "RMSE", "RMSE_log", "delta1",
+                                                                     "delta2", "delta3"}
+        assert 0 <= method["equirect"]["delta1"] <= 1 and method["sphere"]["MAE"] > 0
+    rows = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("method,grid,MRE") and len(rows) == 5
+    panel = cv2.imread(saved["panels"][0])
+    assert panel.shape == (32, 3 * 64, 3)
+    cloud = trimesh.load(saved["point_clouds"][0])
+    assert len(cloud.vertices) > 100 and results["baseline_depth"] > 0
+
+
+def test_predict_any_size_and_clear_errors(checkpoint, tmp_path):
+    rgb, _ = render_panorama(5, 1, 50, 100)
+    odd = cv2.resize(rgb, (101, 50))  # not exactly 2:1, as real 360 cameras give
+    src = tmp_path / "pano.jpg"
+    cv2.imwrite(str(src), odd[..., ::-1])
+    out = DepthPredictor(checkpoint).predict_file(src, tmp_path / "out")
+    depth = cv2.imread(str(out["depth"]), cv2.IMREAD_UNCHANGED)
+    assert depth.dtype == np.uint16 and depth.shape == (50, 101)
+    assert 0.1 < np.median(depth) / DEPTH_PNG_SCALE < 20
+    assert cv2.imread(str(out["preview"])).shape == (50, 101, 3)
+    assert b"up axis +z" in out["ply"].read_bytes()[:400]
+    bad = tmp_path / "notes.txt"
+    bad.write_text("not an image")
+    square = tmp_path / "square.png"
+    cv2.imwrite(str(square), np.zeros((40, 40, 3), np.uint8))
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "predict.py"), str(bad), str(square), str(src),
+                           "--checkpoint", str(checkpoint), "--out", str(tmp_path / "cli")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 1
+    assert "notes.txt is not a readable image" in proc.stderr and "not an equirectangular panorama" in proc.stderr
+    assert (tmp_path / "cli" / "pano_depth.png").is_file()  # the good one still ran
+
+
+def test_bad_config_keys_and_missing_checkpoints(tmp_path):
+    with pytest.raises(ConfigError, match="unknown config key 'train.epoch'; did you mean train.epochs"):
+        load_config(None, ["train.epoch=3"])
+    with pytest.raises(ConfigError, match="'train.lr' expects float, got 'fast'"):
+        load_config(None, ["train.lr=fast"])
+    with pytest.raises(ConfigError, match="must look like key.sub=value"):
+        load_config(None, ["train.lr"])
+    with pytest.raises(ConfigError, match="config file .*nope.yaml not found"):
+        load_config(tmp_path / "nope.yaml")
+    assert load_config(None, ["train.lr=1"])["train"]["lr"] == 1.0
+    with pytest.raises(FileNotFoundError, match="checkpoint .*missing.pt not found"):
+        load_checkpoint(tmp_path / "missing.pt")
+    (tmp_path / "junk.pt").write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="is not a readable sphgnn checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
+    for script, args in (("train.py", ["--set", "model.kernal=mesh"]),
+                         ("evaluate.py", ["--checkpoint", str(tmp_path / "missing.pt")])):
+        proc = subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], capture_output=True, text=True)
+        assert proc.returncode == 2 and proc.stderr.startswith("error: ")
+
+
+def test_every_shipped_config_loads():
+    for path in sorted((ROOT / "configs").glob("*.yaml")):
+        config = load_config(path)
+        assert config["output"]["name"] == path.stem
