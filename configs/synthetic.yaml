@@ -12,7 +12,7 @@ model:
   width: 0.25
   num_pools: 3
 train:
-  epochs: 12
+  epochs: 30
   batch_size: 4
   lr: 4.0e-4
   scheduler: cosine

@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
         stem = out / f"synthetic_s{args.seed}_{index:06d}"
         mm = np.clip(np.round(depth * DEPTH_PNG_SCALE), 0, 65535).astype(np.uint16)
         for suffix, image in (("_rgb.png", rgb[..., ::-1]), ("_depth.png", mm),
-                              ("_depth_color.png", colorize_depth(depth, 16.0)[..., ::-1])):
+                              ("_depth_color.png", colorize_depth(depth)[..., ::-1])):
             atomic_write_bytes(f"{stem}{suffix}", cv2.imencode(".png", image)[1].tobytes())
         print(f"{stem}_rgb.png")
     return 0

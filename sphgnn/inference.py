@@ -66,7 +66,7 @@ class DepthPredictor:
         }
         mm = np.clip(np.round(depth * DEPTH_PNG_SCALE), 0, 65535).astype(np.uint16)
         atomic_write_bytes(out["depth"], cv2.imencode(".png", mm)[1].tobytes())
-        preview = colorize_depth(depth, self.max_depth)
+        preview = colorize_depth(depth)
         atomic_write_bytes(out["preview"], cv2.imencode(".png", preview[..., ::-1])[1].tobytes())
         h = rgb.shape[0]
         cloud_rgb, cloud_depth = resize(rgb, depth, h, 2 * h)

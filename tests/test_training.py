@@ -154,3 +154,23 @@ def test_every_shipped_config_loads():
     for path in sorted((ROOT / "configs").glob("*.yaml")):
         config = load_config(path)
         assert config["output"]["name"] == path.stem
+
+
+@pytest.mark.slow
+def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_cleanly(tmp_path):
+    import signal
+    import time
+
+    args = [sys.executable, str(ROOT / "scripts" / "train.py"), "--set", "data.height=32", "data.width=64",
+            "data.synthetic_sizes=[400,2,2]", "model.tr=1", "model.width=0.125", "train.batch_size=2",
+            f"output.dir={tmp_path}", "output.name=run"]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.stdout.readline().startswith("run folder:")
+    time.sleep(4)  # well inside the first epoch of 200 steps
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-2000:]
+    assert "interrupted: saved" in out and "--resume" in out
+    state = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert state["epoch"] == 0 and 0 < state["batch_in_epoch"] == state["step"] < 200

@@ -101,7 +101,7 @@ def evaluate_checkpoint(checkpoint: str | Path, split: str = "test", overrides: 
     def save_pictures(sample: dict, pred: np.ndarray) -> None:
         name = sample["name"]
         if len(written["panels"]) < panels:
-            panel = depth_panel(sample["rgb"].numpy(), sample["gt"].numpy(), [pred], max_depth)
+            panel = depth_panel(sample["rgb"].numpy(), sample["gt"].numpy(), [pred])
             path = out / f"{name}_panel.png"
             atomic_write_bytes(path, cv2.imencode(".png", panel[..., ::-1])[1].tobytes())
             written["panels"].append(str(path))

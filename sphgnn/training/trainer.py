@@ -235,8 +235,7 @@ class Trainer:
 
         def keep_panel(sample: dict, pred: np.ndarray) -> None:
             if len(panels) < t["panels"]:
-                panels.append(depth_panel(sample["rgb"].numpy(), sample["gt"].numpy(), [pred],
-                                          self.config["data"]["max_depth"]))
+                panels.append(depth_panel(sample["rgb"].numpy(), sample["gt"].numpy(), [pred]))
 
         self.model.eval()
         result = evaluate(lambda x: self.model(x)[0], self._loader(self.val_set), self.model.tr,
