@@ -7,14 +7,13 @@ import cv2
 import numpy as np
 import torch
 
-from . import sampling
 from ._io import atomic_write_bytes
 from .data.datasets import ASPECT_TOLERANCE
 from .data.transforms import resize
 from .pointcloud import equirect_to_points, write_ply
 from .training.build import build_model, resolve_device
 from .training.checkpoint import load_checkpoint
-from .training.evaluation import to_equirect
+from .training.domains import build_domain
 from .visualize import colorize_depth
 
 DEPTH_PNG_SCALE = 1000.0
@@ -30,6 +29,7 @@ class DepthPredictor:
         self.device = resolve_device(device)
         self.model = build_model(self.config).to(self.device).eval()
         self.model.load_state_dict(state["model"])
+        self.domain = build_domain(self.config, self.model)
         self.height, self.width = self.config["data"]["height"], self.config["data"]["width"]
         self.max_depth = self.config["data"]["max_depth"]
 
@@ -42,10 +42,9 @@ class DepthPredictor:
         if abs(w / h - 2.0) > ASPECT_TOLERANCE:
             raise ValueError(f"{h}x{w} is not an equirectangular panorama (width / height = {w / h:.3f}, expected 2)")
         small, _ = resize(rgb, np.zeros((h, w), np.float32), self.height, self.width)
-        m = self.model
-        x = sampling.equirect_to_sphere(small, m.mr, "bilinear", tr=m.tr) / 255.0
-        pred = m(torch.from_numpy(x).float()[None].to(self.device))[0][0]
-        depth = to_equirect(pred, m.tr, h, 2 * h)  # each input pixel row takes its containing face's value
+        batch = self.domain.prepare(small)
+        finest = self.model(self.domain.inputs(batch, self.device))[0][0]
+        depth = self.domain.equirect(finest, h, 2 * h)  # the sphere model: each pixel takes its face's value
         return cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST) if w != 2 * h else depth
 
     def predict_file(self, path: str | Path, out_dir: str | Path) -> dict[str, Path]:

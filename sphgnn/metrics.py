@@ -48,6 +48,21 @@ def depth_metrics(pred: np.ndarray, gt: np.ndarray, max_depth: float, min_depth:
     return out
 
 
+def latitude_band(height: int, width: int, min_abs_latitude: float = 60.0) -> np.ndarray:
+    """Pixels whose centre has ``|latitude| > min_abs_latitude`` degrees (the polar caps), bool [H, W]."""
+    lat = (np.arange(height) + 0.5) / height * 180.0 - 90.0
+    return np.repeat((np.abs(lat) > min_abs_latitude)[:, None], width, axis=1)
+
+
+def seam_jumps(pred: np.ndarray, gt: np.ndarray) -> tuple[float, float] | None:
+    """Mean |depth(first column) - depth(last column)| of the prediction and of the ground truth,
+    over the rows where both ground-truth pixels are valid: the discontinuity across 0/360 degrees."""
+    rows = (gt[:, 0] > 0) & (gt[:, -1] > 0)
+    if not rows.any():
+        return None
+    return (float(np.abs(pred[rows, 0] - pred[rows, -1]).mean()), float(np.abs(gt[rows, 0] - gt[rows, -1]).mean()))
+
+
 class MetricAverager:
     """Mean of per-image metrics; images without a valid pixel are counted apart, not as zeros."""
 
@@ -70,4 +85,4 @@ class MetricAverager:
         return {key: self.sums[key] / self.count for key in METRICS if key in self.sums}
 
 
-__all__ = ["HIGHER_IS_BETTER", "METRICS", "MetricAverager", "depth_metrics"]
+__all__ = ["HIGHER_IS_BETTER", "METRICS", "MetricAverager", "depth_metrics", "latitude_band", "seam_jumps"]

@@ -13,7 +13,6 @@ import trimesh
 
 from sphgnn.data import render_panorama
 from sphgnn.inference import DEPTH_PNG_SCALE, DepthPredictor
-from sphgnn.losses import multi_scale_loss
 from sphgnn.training import ConfigError, Trainer, load_checkpoint, load_config
 from sphgnn.training.evaluation import evaluate_checkpoint
 

@@ -8,7 +8,7 @@ import torch
 from ..data import Matterport3D, SphereSampler, Stanford2D3D, SyntheticPanoramas, ThreeD60
 from ..data.datasets import PanoramaDataset
 from ..data.transforms import training_transforms
-from ..models import SphereDepthUNet
+from ..models import EquirectUNet, SphereDepthUNet
 from .config import ConfigError
 
 DATASETS = ("synthetic", "stanford2d3d", "matterport3d", "3d60")
@@ -16,8 +16,10 @@ DATASETS = ("synthetic", "stanford2d3d", "matterport3d", "3d60")
 
 def build_model(config: dict) -> torch.nn.Module:
     m = config["model"]
+    if m["name"] == "equirect_unet":
+        return EquirectUNet(width=m["width"], num_pools=m["num_pools"])
     if m["name"] != "spheredepth":
-        raise ConfigError(f"model.name must be 'spheredepth', got {m['name']!r}")
+        raise ConfigError(f"model.name must be 'spheredepth' or 'equirect_unet', got {m['name']!r}")
     return SphereDepthUNet(m["mr"], m["tr"], width=m["width"], num_pools=m["num_pools"], kernel=m["kernel"],
                            labelling=m["labelling"], unpool=m["unpool"], checkpoint=m["checkpoint"])
 

@@ -13,7 +13,7 @@ from torch import Tensor
 from .. import mesh, sampling
 from .._checks import level_of_faces
 from .._io import atomic_write_bytes
-from ..metrics import METRICS, MetricAverager, depth_metrics
+from ..metrics import METRICS, MetricAverager, depth_metrics, latitude_band, seam_jumps
 from ..pointcloud import equirect_to_points, write_ply
 from ..visualize import depth_panel
 
@@ -25,29 +25,39 @@ def to_equirect(depth: Tensor | np.ndarray, tr: int, height: int, width: int) ->
 
 
 @torch.no_grad()
-def evaluate(predict: Callable[[Tensor], Tensor], batches: Iterable[dict], tr: int, max_depth: float,
-             device: torch.device = torch.device("cpu"), median_scaling: bool = False, limit: int | None = None,
-             on_image: Callable[[dict, np.ndarray], None] | None = None) -> dict:
-    """Mean per-image metrics of ``predict(x) -> [B, F_MR, 4^TR]`` (stage 0) over ``batches``.
+def evaluate(domain, batches: Iterable[dict], max_depth: float, device: torch.device = torch.device("cpu"),
+             median_scaling: bool = False, limit: int | None = None,
+             on_image: Callable[[dict, np.ndarray], None] | None = None,
+             predict: Callable[[Tensor], list[Tensor]] | None = None) -> dict:
+    """Mean per-image metrics of ``domain.model`` (or ``predict``) over ``batches``.
 
-    Returns ``{"equirect": metrics, "sphere": area-weighted metrics, "images": n, "skipped": n}``.
-    ``on_image(sample, prediction [H, W])`` sees every evaluated image (for panels, point clouds).
+    Returns ``{"equirect", "sphere" (area-weighted), "polar" (|latitude| > 60 deg, equirect grid):
+    metrics, "seam": {"pred_jump", "gt_jump", "ratio"}, "images", "skipped"}``. ``on_image(sample,
+    prediction [H, W])`` sees every evaluated image (for panels, point clouds).
     """
-    equirect, sphere = MetricAverager(), MetricAverager()
-    area = None
+    predict = domain.model if predict is None else predict
+    equirect, sphere, polar = MetricAverager(), MetricAverager(), MetricAverager()
+    jumps: list[tuple[float, float]] = []
+    area = band = None
     seen = 0
     for batch in batches:
-        pred = predict(batch["x"].to(device)).float().cpu()
-        for b in range(pred.shape[0]):
+        finest = predict(domain.inputs(batch, device))[0].float().cpu()
+        for b in range(finest.shape[0]):
             if limit is not None and seen >= limit:
                 break
             gt = batch["gt"][b].numpy()
-            pred_eq = to_equirect(pred[b], tr, *gt.shape)
+            pred_eq = domain.equirect(finest[b], *gt.shape)
             equirect.add(depth_metrics(pred_eq, gt, max_depth, median_scaling=median_scaling))
+            if band is None:
+                band = latitude_band(*gt.shape)
+            polar.add(depth_metrics(pred_eq, np.where(band, gt, 0.0), max_depth, median_scaling=median_scaling))
+            jump = seam_jumps(pred_eq, gt)
+            if jump is not None:
+                jumps.append(jump)
             target, mask = batch["depth"][0][b].numpy(), batch["mask"][0][b].numpy()
             if area is None:  # solid angle of every sub-face, in the packed layout
-                area = sampling.pack_subfaces(mesh.face_areas(level_of_faces(target.size))[:, None], tr)
-            sphere.add(depth_metrics(pred[b].numpy(), np.where(mask, target, 0.0), max_depth,
+                area = sampling.pack_subfaces(mesh.face_areas(level_of_faces(target.size))[:, None], domain.tr)
+            sphere.add(depth_metrics(domain.sphere(finest[b]), np.where(mask, target, 0.0), max_depth,
                                      median_scaling=median_scaling, weights=area))
             if on_image is not None:
                 on_image({key: [v[b] for v in value] if key in ("depth", "mask") else value[b]
@@ -55,8 +65,11 @@ def evaluate(predict: Callable[[Tensor], Tensor], batches: Iterable[dict], tr: i
             seen += 1
         if limit is not None and seen >= limit:
             break
-    return {"equirect": equirect.result(), "sphere": sphere.result(), "images": equirect.count,
-            "skipped": equirect.skipped}
+    pred_jump, gt_jump = (np.mean([j[k] for j in jumps]) if jumps else float("nan") for k in (0, 1))
+    return {"equirect": equirect.result(), "sphere": sphere.result(), "polar": polar.result(),
+            "seam": {"pred_jump": float(pred_jump), "gt_jump": float(gt_jump),
+                     "ratio": float(pred_jump / gt_jump) if jumps and gt_jump > 0 else float("nan")},
+            "images": equirect.count, "skipped": equirect.skipped}
 
 
 def train_median_depth(dataset, limit: int = 200) -> float:
@@ -80,6 +93,7 @@ def evaluate_checkpoint(checkpoint: str | Path, split: str = "test", overrides: 
     from .build import build_dataset, build_model, build_sampler, resolve_device
     from .checkpoint import load_checkpoint
     from .config import apply_overrides
+    from .domains import build_domain
 
     checkpoint = Path(checkpoint)
     state = load_checkpoint(checkpoint)
@@ -88,6 +102,7 @@ def evaluate_checkpoint(checkpoint: str | Path, split: str = "test", overrides: 
     model = build_model(config).to(dev).eval()
     model.load_state_dict(state["model"])
     sampler = build_sampler(config, model)
+    domain = build_domain(config, model)
     dataset = build_dataset(config, split, sampler, augment=False)
     if len(dataset) == 0:
         raise ValueError(f"the {split} split is empty")
@@ -111,13 +126,12 @@ def evaluate_checkpoint(checkpoint: str | Path, split: str = "test", overrides: 
 
     results = {"checkpoint": str(checkpoint), "split": split, "max_depth": max_depth,
                "median_scaling": median_scaling, "methods": {}}
-    results["methods"]["SphereDepth"] = evaluate(lambda x: model(x)[0], loader, model.tr, max_depth, dev,
-                                                 median_scaling, on_image=save_pictures)
+    name = "SphereDepth" if config["model"]["name"] == "spheredepth" else config["model"]["name"]
+    results["methods"][name] = evaluate(domain, loader, max_depth, dev, median_scaling, on_image=save_pictures)
     if baseline:
         median = train_median_depth(build_dataset(config, "train", None, augment=False))
-        shape = (mesh.num_faces(model.mr), 4**model.tr)
-        results["methods"]["constant median"] = evaluate(
-            lambda x: torch.full((x.shape[0], *shape), median), loader, model.tr, max_depth, dev, median_scaling)
+        results["methods"]["constant median"] = evaluate(domain, loader, max_depth, dev, median_scaling,
+                                                         predict=lambda x: domain.constant(x, median))
         results["baseline_depth"] = median
     results.update(written)
     atomic_write_bytes(out / "metrics.json", json.dumps(results, indent=2).encode())

@@ -29,6 +29,7 @@ from ..visualize import depth_panel
 from .build import build_dataset, build_model, build_sampler, resolve_device
 from .checkpoint import load_checkpoint, save_checkpoint
 from .config import ConfigError, dump_config
+from .domains import build_domain
 from .evaluation import evaluate
 
 
@@ -68,6 +69,7 @@ class Trainer:
 
         self.model = build_model(config).to(self.device)
         self.sampler = build_sampler(config, self.model)
+        self.domain = build_domain(config, self.model)
         self.train_set = build_dataset(config, "train", self.sampler)
         self.val_set = build_dataset(config, "val", self.sampler)
         if len(self.train_set) == 0:
@@ -167,9 +169,8 @@ class Trainer:
 
     def train_step(self, batch: dict) -> float:
         self.net.train()
-        x = batch["x"].to(self.device, non_blocking=True)
-        targets = [t.to(self.device, non_blocking=True) for t in batch["depth"]]
-        masks = [m.to(self.device, non_blocking=True) for m in batch["mask"]]
+        x = self.domain.inputs(batch, self.device)
+        targets, masks = self.domain.targets(batch, self.device, self.config["data"]["max_depth"])
         with torch.autocast(self.device.type, enabled=self.amp):
             preds = self.net(x)
         loss_cfg = self.config["loss"]
@@ -238,8 +239,8 @@ class Trainer:
                 panels.append(depth_panel(sample["rgb"].numpy(), sample["gt"].numpy(), [pred]))
 
         self.model.eval()
-        result = evaluate(lambda x: self.model(x)[0], self._loader(self.val_set), self.model.tr,
-                          self.config["data"]["max_depth"], self.device, limit=t["val_limit"], on_image=keep_panel)
+        result = evaluate(self.domain, self._loader(self.val_set), self.config["data"]["max_depth"], self.device,
+                          limit=t["val_limit"], on_image=keep_panel)
         metrics = result["equirect"]
         self._log_scalars({f"val/{k}": v for k, v in metrics.items()})
         self._log_scalars({f"val_sphere/{k}": v for k, v in result["sphere"].items()})

@@ -1,0 +1,99 @@
+"""Where a model works: on the sphere (SphereDepth) or on the equirectangular image (the baseline).
+
+A domain tells the one training and evaluation loop what a model eats, what it is compared with,
+and how its output becomes an equirectangular depth map and a sphere signal, so that both kinds
+of model see the same data, augmentation, loss and metrics.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from .. import sampling
+from .evaluation import to_equirect
+
+
+class SphereDomain:
+    """Input ``x`` [B, 20*4^MR, 3*4^TR]; stage ``s`` predicts [B, 20*4^(MR-s), 4^TR]."""
+
+    def __init__(self, model: torch.nn.Module):
+        self.model = model
+        self.tr = model.tr
+
+    def inputs(self, batch: dict, device: torch.device) -> Tensor:
+        return batch["x"].to(device, non_blocking=True)
+
+    def targets(self, batch: dict, device: torch.device, max_depth: float) -> tuple[list[Tensor], list[Tensor]]:
+        return ([t.to(device, non_blocking=True) for t in batch["depth"]],
+                [m.to(device, non_blocking=True) for m in batch["mask"]])
+
+    def prepare(self, rgb: np.ndarray) -> dict:
+        """A batch of one from an RGB uint8 panorama at the training size."""
+        x = sampling.equirect_to_sphere(rgb, self.model.mr, "bilinear", tr=self.tr) / 255.0
+        return {"x": torch.from_numpy(x).float()[None]}
+
+    def constant(self, x: Tensor, value: float) -> list[Tensor]:
+        """What a model predicting ``value`` everywhere would output (the trivial baseline)."""
+        return [torch.full((x.shape[0], x.shape[1], 4**self.tr), float(value), device=x.device)]
+
+    def equirect(self, finest: Tensor, height: int, width: int) -> np.ndarray:
+        """Stage-0 output of one panorama -> depth [H, W] (every pixel takes its face's value)."""
+        return to_equirect(finest, self.tr, height, width)
+
+    def sphere(self, finest: Tensor) -> np.ndarray:
+        """Stage-0 output of one panorama in the layout of the sphere targets [F_MR, 4^TR]."""
+        return finest.detach().float().cpu().numpy()
+
+
+class EquirectDomain:
+    """Input the RGB image [B, 3, H, W]; stage ``s`` predicts [B, 1, H / 2^s, W / 2^s] and is
+    compared with the masked mean of the valid ground truth over each 2^s x 2^s block."""
+
+    def __init__(self, model: torch.nn.Module, mr: int, tr: int):
+        self.model, self.mr, self.tr = model, mr, tr
+
+    def inputs(self, batch: dict, device: torch.device) -> Tensor:
+        return batch["rgb"].to(device, non_blocking=True).permute(0, 3, 1, 2).float() / 255.0
+
+    def targets(self, batch: dict, device: torch.device, max_depth: float) -> tuple[list[Tensor], list[Tensor]]:
+        gt = batch["gt"].to(device, non_blocking=True)[:, None]
+        valid = ((gt > 0.1) & (gt <= max_depth)).float()
+        targets, masks = [], []
+        for stage in self.model.output_stages:
+            k = 2**stage
+            total = F.avg_pool2d(gt * valid, k) if k > 1 else gt * valid
+            count = F.avg_pool2d(valid, k) if k > 1 else valid
+            targets.append(torch.where(count > 0, total / count.clamp_min(1e-12), torch.zeros_like(total)))
+            masks.append(count > 0)
+        return targets, masks
+
+    def prepare(self, rgb: np.ndarray) -> dict:
+        return {"rgb": torch.from_numpy(np.ascontiguousarray(rgb))[None]}
+
+    def constant(self, x: Tensor, value: float) -> list[Tensor]:
+        return [torch.full((x.shape[0], 1, *x.shape[2:]), float(value), device=x.device)]
+
+    def equirect(self, finest: Tensor, height: int, width: int) -> np.ndarray:
+        depth = finest.detach().float().cpu().numpy()[0]
+        if depth.shape != (height, width):
+            import cv2
+
+            depth = cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
+        return depth
+
+    def sphere(self, finest: Tensor) -> np.ndarray:
+        """The prediction at the face centres of SR (the pixel that contains each), packed like the targets."""
+        depth = finest.detach().float().cpu().numpy()[0]
+        values = sampling.equirect_to_sphere(np.ascontiguousarray(depth), self.mr + self.tr, "nearest")
+        return sampling.pack_subfaces(values[:, None], self.tr)
+
+
+def build_domain(config: dict, model: torch.nn.Module) -> SphereDomain | EquirectDomain:
+    if config["model"]["name"] == "equirect_unet":
+        return EquirectDomain(model, config["model"]["mr"], config["model"]["tr"])
+    return SphereDomain(model)
+
+
+__all__ = ["EquirectDomain", "SphereDomain", "build_domain"]
