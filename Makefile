@@ -10,7 +10,7 @@ PYTEST_ARGS ?=
 PY  := $(VENV)/bin/python
 PIP := $(PY) -m pip
 
-.PHONY: test install demo benchmark clean
+.PHONY: test install demo results benchmark clean
 
 DEMO_RUN := runs/demo
 
@@ -47,6 +47,14 @@ demo: $(VENV)/.sphgnn
 	$(PY) scripts/predict.py $(DEMO_RUN)/sample/synthetic_s0_000470_rgb.png --checkpoint $(DEMO_RUN)/best.pt \
 		--out $(DEMO_RUN)/predictions
 	@echo "demo run folder: $(DEMO_RUN) (best.pt, eval_test/metrics.json and panels, predictions/)"
+
+# The study of configs/results.yaml: docs/results.md and docs/figures/ (about 20 minutes on 2 cores).
+results: $(VENV)/.sphgnn-results
+	$(PY) scripts/results.py
+
+$(VENV)/.sphgnn-results: $(VENV)/.sphgnn
+	$(PIP) install -e ".[test,results]"
+	touch $@
 
 benchmark: $(VENV)/.sphgnn
 	$(PY) scripts/benchmark.py --output docs/benchmarks.md

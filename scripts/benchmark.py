@@ -8,11 +8,9 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -28,6 +26,8 @@ from sphgnn import __version__, graph, mesh, sampling
 from sphgnn._io import atomic_write_bytes
 from sphgnn.models import SphereDepthUNet
 from sphgnn.nn import MeshConv, MeshPool, stencil_index
+from sphgnn.profiling import machine_description, profile_in_subprocess
+from sphgnn.training import load_config
 
 
 def timed(fn: Callable[[], object], repeat: int) -> float:
@@ -183,7 +183,7 @@ def section_layers(repeat: int) -> list[str]:
         "### SphereDepthUNet",
         "",
         f"Parameters at width 1.0 (the paper's channels), TR 2: **{params:,}**. Forward: eval mode, no",
-        "grad. Training step: forward, multi-scale L1 of log depth, backward, Adam step. Each row runs",
+        "grad. Training step: forward, multi-scale log loss, backward, Adam step. Each row runs",
         "in a fresh process; memory is the process's peak resident set minus its size once the model,",
         "optimizer and input exist (activations, gradients, optimizer state). GFLOP/s from",
         "`torch.utils.flop_counter` (matrix products only) over the measured time.",
@@ -195,9 +195,9 @@ def section_layers(repeat: int) -> list[str]:
     configs = [(mr, 2, w, b, False) for mr in (5, 6) for w in (0.25, 1.0) for b in (1, 4)]
     configs.append((6, 2, 1.0, 4, True))
     for mr, tr, width, b, ckpt in configs:
-        cfg = {"mr": mr, "tr": tr, "width": width, "batch": b, "checkpoint": ckpt, "repeat": max(2, repeat // 3)}
-        r = json.loads(subprocess.run([sys.executable, __file__, "--unet-worker", json.dumps(cfg)],
-                                      check=True, capture_output=True, text=True).stdout.splitlines()[-1])
+        config = load_config(None, [f"model.mr={mr}", f"model.tr={tr}", f"model.width={width}", "model.num_pools=5",
+                                    f"model.checkpoint={ckpt}"])
+        r = profile_in_subprocess(config, batch=b, repeat=max(2, repeat // 3))
         lines.append(
             f"| {mr},{tr} | {width} | {b} | {'yes' if ckpt else 'no'} | {ms(r['forward'])} | {ms(r['train'])} "
             f"| {r['memory_mib']:.0f} | {r['forward_flops'] / r['forward'] / 1e9:.1f} "
@@ -205,45 +205,6 @@ def section_layers(repeat: int) -> list[str]:
         )
     lines.append("")
     return lines
-
-
-def _rss_kib(field: str) -> int:
-    with open("/proc/self/status") as fh:
-        return next(int(line.split()[1]) for line in fh if line.startswith(field + ":"))
-
-
-def unet_worker(cfg: dict) -> dict:
-    """One UNet measurement (run in a fresh process so that peak memory is its own)."""
-    torch.manual_seed(0)
-    model = SphereDepthUNet(cfg["mr"], cfg["tr"], width=cfg["width"], checkpoint=cfg["checkpoint"])
-    x = torch.rand(cfg["batch"], mesh.num_faces(cfg["mr"]), 3 * 4 ** cfg["tr"])
-    targets = [torch.rand(cfg["batch"], mesh.num_faces(cfg["mr"] - s), 4 ** cfg["tr"]) + 0.5
-               for s in model.output_stages]
-    optimizer = torch.optim.Adam(model.parameters(), lr=4e-4)
-    baseline = _rss_kib("VmRSS")
-
-    def forward():
-        model.eval()
-        with torch.no_grad():
-            return model(x)
-
-    def train_step():
-        model.train()
-        optimizer.zero_grad(set_to_none=True)
-        loss = sum((o.log() - t.log()).abs().mean() for o, t in zip(model(x), targets))
-        loss.backward()
-        optimizer.step()
-
-    forward_flops = count_flops(forward)
-    train_flops = count_flops(train_step)
-    result = {
-        "forward": timed(forward, cfg["repeat"]),
-        "train": timed(train_step, cfg["repeat"]),
-        "forward_flops": forward_flops,
-        "train_flops": train_flops,
-    }
-    result["memory_mib"] = (_rss_kib("VmHWM") - baseline) / 1024
-    return result
 
 
 def section_data(repeat: int) -> list[str]:
@@ -290,34 +251,12 @@ SECTIONS: dict[str, Callable[[int], list[str]]] = {
 }
 
 
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    mem = ""
-    try:
-        mem = f", {os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES') / 2**30:.0f} GiB RAM"
-    except (ValueError, OSError, AttributeError):
-        pass
-    return (
-        f"{cpu}, {os.cpu_count()} cores{mem}; Python {platform.python_version()}, torch {torch.__version__}, "
-        f"numpy {np.__version__}, OpenCV {cv2.__version__}, sphgnn {__version__}"
-    )
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sections", nargs="+", choices=sorted(SECTIONS), default=list(SECTIONS))
     parser.add_argument("--repeat", type=int, default=10, help="calls per cached timing (median)")
     parser.add_argument("--output", help="write the markdown here (atomically) as well as to stdout")
-    parser.add_argument("--unet-worker", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.unet_worker:
-        print(json.dumps(unet_worker(json.loads(args.unet_worker))))
-        return
     if args.repeat < 1:
         parser.error("--repeat must be at least 1")
 
@@ -327,7 +266,7 @@ def main(argv: list[str] | None = None) -> None:
         "",
         f"Produced by `{command.strip()}` on {dt.date.today().isoformat()}.",
         "",
-        f"Machine: {machine()}.",
+        f"Machine: {machine_description()}.",
         "",
     ]
     for name in args.sections:

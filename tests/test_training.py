@@ -46,10 +46,10 @@ def test_resume_after_an_interruption_gives_the_same_weights(tmp_path):
     assert (state["epoch"], state["batch_in_epoch"], state["step"]) == (0, 3, 3)
     resumed = Trainer(tiny_config(tmp_path / "b"), resume=tmp_path / "b" / "run")
     resumed.fit()
-    assert resumed.step == full.step == 8
+    assert resumed.step == full.step == 8 and resumed.history == full.history
     for (name, a), b in zip(full.model.state_dict().items(), resumed.model.state_dict().values()):
         assert torch.equal(a, b), name
-    for f in ("config.yaml", "last.pt", "best.pt", "val_metrics.json"):
+    for f in ("config.yaml", "last.pt", "best.pt", "val_metrics.json", "history.json"):
         assert (tmp_path / "a" / "run" / f).is_file()
     assert list((tmp_path / "a" / "run" / "tb").iterdir())  # TensorBoard events
 

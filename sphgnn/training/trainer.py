@@ -5,7 +5,8 @@ process trains on its shard of every epoch (DistributedDataParallel, gloo on CPU
 rank 0 validates, logs and writes checkpoints.
 
 A run lives in ``<output.dir>/<output.name>/``: ``config.yaml`` (resolved), ``last.pt`` and
-``best.pt``, ``val_metrics.json`` and ``tb/`` (TensorBoard). ``resume`` continues exactly where
+``best.pt``, ``val_metrics.json`` (the last validation), ``history.json`` (every validation with
+the mean training loss since the one before) and ``tb/`` (TensorBoard). ``resume`` continues exactly where
 ``last.pt`` stopped: weights, optimizer, scheduler, epoch, position inside the epoch and RNG states;
 the data order and the augmentations depend only on (seed, epoch, index).
 """
@@ -101,6 +102,8 @@ class Trainer:
         self.run_dir = Path(config["output"]["dir"]) / config["output"]["name"]
         self.epoch = self.step = self.batch_in_epoch = 0
         self.best: float | None = None
+        self.history: list[dict] = []  # one entry per validation, also in history.json
+        self._loss_sum, self._loss_count = 0.0, 0
         self.writer = None
         if t["init_from"]:
             self.model.load_state_dict(load_checkpoint(t["init_from"])["model"])
@@ -128,6 +131,8 @@ class Trainer:
             "step": self.step,
             "batch_in_epoch": self.batch_in_epoch,
             "best": self.best,
+            "history": self.history,
+            "loss_since_validation": (self._loss_sum, self._loss_count),
             "config": self.config,
             "rng": {
                 "torch": torch.get_rng_state(),
@@ -148,6 +153,8 @@ class Trainer:
         self.scaler.load_state_dict(state["scaler"])
         self.epoch, self.step = state["epoch"], state["step"]
         self.batch_in_epoch, self.best = state["batch_in_epoch"], state["best"]
+        self.history = state["history"]
+        self._loss_sum, self._loss_count = state["loss_since_validation"]
         rng = state["rng"]
         torch.set_rng_state(rng["torch"].cpu())
         np.random.set_state(rng["numpy"])
@@ -199,6 +206,8 @@ class Trainer:
                            disable=not self.main, dynamic_ncols=True, leave=False)
                 for batch in bar:
                     loss = self.train_step(batch)
+                    self._loss_sum += loss
+                    self._loss_count += 1
                     self.step += 1
                     self.batch_in_epoch += 1
                     steps_this_call += 1
@@ -252,8 +261,12 @@ class Trainer:
         if better:
             self.best = value
             self.save("best.pt")
-        atomic_write_bytes(self.run_dir / "val_metrics.json",
-                           json.dumps({"epoch": self.epoch, "step": self.step, **result}, indent=2).encode())
+        entry = {"epoch": self.epoch, "step": self.step,
+                 "train_loss": self._loss_sum / max(self._loss_count, 1), **result}
+        self._loss_sum, self._loss_count = 0.0, 0
+        self.history.append(entry)
+        atomic_write_bytes(self.run_dir / "val_metrics.json", json.dumps(entry, indent=2).encode())
+        atomic_write_bytes(self.run_dir / "history.json", json.dumps(self.history, indent=1).encode())
         if self.main:
             shown = "  ".join(f"{k} {v:.4f}" for k, v in metrics.items())
             print(f"epoch {self.epoch}: val {shown}", flush=True)
