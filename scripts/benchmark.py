@@ -8,40 +8,26 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import os
-import platform
 import statistics
 import sys
-import time
 from collections.abc import Callable
 
-import cv2
 import numpy as np
 import torch
 
 from torch.utils.flop_counter import FlopCounterMode
 from torch_geometric.data import Batch
 
-from sphgnn import __version__, graph, mesh, sampling
+from sphgnn import graph, mesh, sampling
 from sphgnn._io import atomic_write_bytes
 from sphgnn.models import SphereDepthUNet
 from sphgnn.nn import MeshConv, MeshPool, stencil_index
-from sphgnn.profiling import machine_description, profile_in_subprocess
+from sphgnn.profiling import machine_description, median_time, profile_in_subprocess
 from sphgnn.training import load_config
 
 
-def timed(fn: Callable[[], object], repeat: int) -> float:
-    """Median wall time of ``repeat`` calls, in seconds."""
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
-
-
 def once(fn: Callable[[], object]) -> float:
-    return timed(fn, 1)
+    return median_time(fn, 1)
 
 
 def ms(seconds: float) -> str:
@@ -101,8 +87,8 @@ def section_geometry(repeat: int) -> list[str]:
     ]
     for name, fn in rows:
         first = once(fn)
-        lines.append(f"| {name} | {ms(first)} | {ms(timed(fn, repeat))} |")
-    roundtrip = timed(lambda: sampling.sphere_to_equirect(sampling.equirect_to_sphere(rgb, level), height, width),
+        lines.append(f"| {name} | {ms(first)} | {ms(median_time(fn, repeat))} |")
+    roundtrip = median_time(lambda: sampling.sphere_to_equirect(sampling.equirect_to_sphere(rgb, level), height, width),
                       repeat)
     lines += ["", f"Round trip RGB (bilinear there, nearest back), cached: **{ms(roundtrip)} ms**.", ""]
     return lines
@@ -112,7 +98,7 @@ def matmul_gflops(n: int = 2048, repeat: int = 5) -> float:
     """The machine's fp32 matrix-multiply throughput (torch.mm of two n x n matrices)."""
     a, b = torch.randn(n, n), torch.randn(n, n)
     torch.mm(a, b)
-    return 2 * n**3 / timed(lambda: torch.mm(a, b), repeat) / 1e9
+    return 2 * n**3 / median_time(lambda: torch.mm(a, b), repeat) / 1e9
 
 
 def count_flops(fn: Callable[[], object]) -> int:
@@ -159,8 +145,8 @@ def section_layers(repeat: int) -> list[str]:
         results = {}
         for name, (fn, inp) in variants.items():
             with torch.no_grad():
-                t_fwd = timed(fn, repeat)
-            t_fb = timed(lambda: fn().sum().backward(), repeat)
+                t_fwd = median_time(fn, repeat)
+            t_fb = median_time(lambda: fn().sum().backward(), repeat)
             results[name] = (t_fwd, t_fb)
         ref = results["reference"][1]
         for name, (t_fwd, t_fb) in results.items():
@@ -173,8 +159,8 @@ def section_layers(repeat: int) -> list[str]:
         num = mesh.num_faces(level)
         x = torch.randn(batch * num, channels, requires_grad=True)
         cluster = torch.arange(batch * num) // 4
-        t_reshape = timed(lambda: pool(x).sum().backward(), repeat)
-        t_scatter = timed(lambda: pool(x, cluster, batch * num // 4).sum().backward(), repeat)
+        t_reshape = median_time(lambda: pool(x).sum().backward(), repeat)
+        t_scatter = median_time(lambda: pool(x, cluster, batch * num // 4).sum().backward(), repeat)
         lines.append(f"| {level} | {ms(t_reshape)} | {ms(t_scatter)} |")
 
     params = sum(p.numel() for p in SphereDepthUNet(5, 2).parameters())

@@ -19,7 +19,8 @@ def _rss_kib(field: str) -> int:
         return next(int(line.split()[1]) for line in fh if line.startswith(field + ":"))
 
 
-def _median_time(fn, repeat: int) -> float:
+def median_time(fn, repeat: int) -> float:
+    """Median wall time of ``repeat`` calls of ``fn``, in seconds."""
     times = []
     for _ in range(repeat):
         t = time.perf_counter()
@@ -64,8 +65,8 @@ def profile_model(config: dict, batch: int = 4, repeat: int = 3) -> dict:
             fn()
         flops[name] = counter.get_total_flops()
     return {
-        "forward": _median_time(forward, repeat),
-        "train": _median_time(train_step, repeat),
+        "forward": median_time(forward, repeat),
+        "train": median_time(train_step, repeat),
         "forward_flops": flops["forward"],
         "train_flops": flops["train"],
         "parameters": sum(p.numel() for p in model.parameters()),
@@ -106,4 +107,4 @@ def profile_in_subprocess(config: dict, batch: int = 4, repeat: int = 3) -> dict
     return json.loads(out.splitlines()[-1])
 
 
-__all__ = ["machine_description", "profile_in_subprocess", "profile_model"]
+__all__ = ["machine_description", "median_time", "profile_in_subprocess", "profile_model"]

@@ -74,7 +74,8 @@ def write_report(study: dict, results: dict[str, list[dict]], ablations: dict[st
                  out: Path, command: str, machine: str, figures: list[tuple[str, str]]) -> str:
     sphere, equirect = results["SphereDepth"], results["Equirect UNet"]
     seeds = [r["seed"] for r in sphere]
-    data = load_config(Path(study["config_dir"]) / sphere[0]["config"], sphere[0]["overrides"])["data"]
+    resolved = load_config(Path(study["config_dir"]) / sphere[0]["config"], sphere[0]["overrides"])
+    data, model = resolved["data"], resolved["model"]
     sizes = " / ".join(f"{n} {split}" for n, split in zip(data["synthetic_sizes"], ("train", "val", "test")))
     lines = [
         "# Results: does learning on the sphere pay off?",
@@ -95,7 +96,13 @@ def write_report(study: dict, results: dict[str, list[dict]], ablations: dict[st
         _metric_row("constant median depth", sphere, "equirect", pick=lambda r: r["evaluation"]["methods"]["constant median"]),
         "",
         f"Parameters: SphereDepth {sphere[0]['profile']['parameters']:,}, "
-        f"Equirect UNet {equirect[0]['profile']['parameters']:,}.",
+        f"Equirect UNet {equirect[0]['profile']['parameters']:,}. They match in parameters, not in compute: "
+        f"a training step (batch 4) costs {sphere[0]['profile']['train_flops'] / 1e9:.2f} GFLOP for SphereDepth, "
+        f"whose first stage runs on {20 * 4 ** model['mr']:,} faces carrying {4 ** model['tr']} samples each, and "
+        f"{equirect[0]['profile']['train_flops'] / 1e9:.2f} GFLOP for the equirect UNet, whose first stage "
+        f"convolves all {data['height'] * data['width']:,} pixels ({sphere[0]['profile']['train'] * 1e3:.0f} ms "
+        f"against {equirect[0]['profile']['train'] * 1e3:.0f} ms per step here). The MR/TR ablation below shows how "
+        "much SphereDepth gains from a finer mesh at the same image resolution.",
         "",
         "### Polar regions (|latitude| > 60°) and the seam",
         "",
