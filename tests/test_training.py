@@ -151,6 +151,8 @@ def test_bad_config_keys_and_missing_checkpoints(tmp_path):
 
 def test_every_shipped_config_loads():
     for path in sorted((ROOT / "configs").glob("*.yaml")):
+        if path.name == "results.yaml":  # the study of scripts/results.py, not a run config
+            continue
         config = load_config(path)
         assert config["output"]["name"] == path.stem
 
