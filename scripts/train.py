@@ -3,6 +3,7 @@
     python scripts/train.py                                   # configs/synthetic.yaml: CPU-sized, minutes
     python scripts/train.py --config configs/3d60.yaml --set data.root=/data/3d60 data.train_split=...
     python scripts/train.py --resume runs/synthetic           # continue exactly where it stopped
+    python scripts/train.py --model equirect_unet --set model.width=0.1667 output.name=baseline
     torchrun --nproc_per_node 4 scripts/train.py --config configs/matterport3d.yaml ...
 """
 from __future__ import annotations
@@ -23,7 +24,11 @@ def main(argv: list[str] | None = None) -> int:
                                                         "resumed run's own config)")
     parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="override config keys")
     parser.add_argument("--resume", help="a run folder or checkpoint to continue")
+    parser.add_argument("--model", choices=("spheredepth", "equirect_unet"),
+                        help="shortcut for --set model.name=... (equirect_unet: the 2-D baseline)")
     args = parser.parse_args(argv)
+    if args.model:
+        args.set = [*args.set, f"model.name={args.model}"]
     try:
         if args.resume and args.config is None:
             resume = Path(args.resume)

@@ -66,6 +66,11 @@ def _table_head(first: str = "method") -> list[str]:
     return [f"| {first} | runs | " + " | ".join(METRICS) + " |", "|---|---:|" + "---:|" * len(METRICS)]
 
 
+def _unique(results: dict[str, list[dict]], ablations: dict[str, dict[str, dict]]) -> list[dict]:
+    runs = [r for rs in results.values() for r in rs] + [r for g in ablations.values() for r in g.values()]
+    return list({r["name"]: r for r in runs}.values())
+
+
 def _better(a: float, b: float, metric: str) -> bool:
     return a > b if metric in HIGHER_IS_BETTER else a < b
 
@@ -87,6 +92,9 @@ def write_report(study: dict, results: dict[str, list[dict]], ablations: dict[st
         "ablations: one run (seed "
         f"{seeds[0]}). Metrics as the paper's Table 5 (equirectangular grid at the ground truth's resolution, "
         "0.1 < gt <= 16 m).",
+        "",
+        f"CPU budget: {sum(r['train_seconds'] for r in _unique(results, ablations)) / 60:.0f} minutes of training "
+        f"in all ({len(_unique(results, ablations))} runs, runs shared between tables trained once).",
         "",
         "## SphereDepth vs an equirectangular UNet vs a constant",
         "",
