@@ -26,7 +26,7 @@ depend on the labelling.
 
 ``"native"``
     Plain subdivision: the central child is ``(ab, bc, ca)``. Its edge 0 runs along the parent's
-    edge 2, so from face to face slot 0 points in up to six directions.
+    edge 2 reversed, so from face to face slot 0 points in up to six directions (from level 5 on).
 ``"canonical"`` (default)
     The central child is rotated to ``(bc, ca, ab)`` (its vertex ``k`` is the midpoint opposite
     parent vertex ``k``). By induction, edge ``k`` of every descendant of a base face is parallel to
