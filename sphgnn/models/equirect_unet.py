@@ -5,7 +5,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .sphere_depth import DECODER_CHANNELS, ENCODER_CHANNELS, HEAD_STAGES, SKIP_STAGES
+from .sphere_depth import SKIP_STAGES, unet_plan
 
 
 class Conv2dBNReLU(torch.nn.Module):
@@ -51,29 +51,17 @@ class EquirectUNet(torch.nn.Module):
     def __init__(self, in_channels: int = 3, width: float = 1.0, num_pools: int = 5, kernel_size: int = 3,
                  min_depth: float = 1e-3):
         super().__init__()
-        if not 1 <= num_pools <= len(DECODER_CHANNELS):
-            raise ValueError(f"num_pools must be in 1..{len(DECODER_CHANNELS)}, got {num_pools}")
+        encoder, decoder = unet_plan(in_channels, width, num_pools)
         self.in_channels, self.width, self.num_pools, self.min_depth = in_channels, width, num_pools, min_depth
-
-        def ch(c: int) -> int:
-            return max(1, int(round(c * width)))
-
-        self.encoder = torch.nn.ModuleList()
-        c_in = in_channels
-        for stage in range(num_pools + 1):
-            blocks = torch.nn.ModuleList()
-            for c_out in ENCODER_CHANNELS[stage]:
-                blocks.append(Conv2dBlock(c_in, ch(c_out), kernel_size))
-                c_in = ch(c_out)
-            self.encoder.append(blocks)
+        self.encoder = torch.nn.ModuleList(
+            torch.nn.ModuleList(Conv2dBlock(c_in, c_out, kernel_size) for c_in, c_out in blocks) for blocks in encoder
+        )
         self.decoder = torch.nn.ModuleDict()
         self.heads = torch.nn.ModuleDict()
-        for stage in reversed(range(num_pools)):
-            skip = ch(ENCODER_CHANNELS[stage][-1]) if stage < SKIP_STAGES else 0
-            self.decoder[str(stage)] = Conv2dBNReLU(c_in + skip, ch(DECODER_CHANNELS[stage]), kernel_size)
-            c_in = ch(DECODER_CHANNELS[stage])
-            if stage < HEAD_STAGES:
-                self.heads[str(stage)] = torch.nn.Conv2d(c_in, 1, kernel_size, padding=kernel_size // 2)
+        for stage, c_in, c_out, head in decoder:
+            self.decoder[str(stage)] = Conv2dBNReLU(c_in, c_out, kernel_size)
+            if head:
+                self.heads[str(stage)] = torch.nn.Conv2d(c_out, 1, kernel_size, padding=kernel_size // 2)
 
     @property
     def output_stages(self) -> list[int]:

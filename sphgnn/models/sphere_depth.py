@@ -34,6 +34,34 @@ HEAD_STAGES = 4
 """Depth heads ``output_0 .. output_3``."""
 
 
+def unet_plan(in_channels: int, width: float, num_pools: int
+              ) -> tuple[list[list[tuple[int, int]]], list[tuple[int, int, int, bool]]]:
+    """The supplementary table's channels for ``num_pools`` pools, every count scaled by ``width``.
+
+    Returns the encoder stages as lists of ``(c_in, c_out)`` per block, and the decoder stages,
+    deepest first, as ``(stage, c_in, c_out, has_head)`` (``c_in`` includes the skip).
+    """
+    if not 1 <= num_pools <= len(DECODER_CHANNELS):
+        raise ValueError(f"num_pools must be in 1..{len(DECODER_CHANNELS)}, got {num_pools}")
+
+    def ch(c: int) -> int:
+        return max(1, int(round(c * width)))
+
+    encoder, c_in = [], in_channels
+    for stage in range(num_pools + 1):
+        blocks = []
+        for c_out in ENCODER_CHANNELS[stage]:
+            blocks.append((c_in, ch(c_out)))
+            c_in = ch(c_out)
+        encoder.append(blocks)
+    decoder = []
+    for stage in reversed(range(num_pools)):
+        skip = ch(ENCODER_CHANNELS[stage][-1]) if stage < SKIP_STAGES else 0
+        decoder.append((stage, c_in + skip, ch(DECODER_CHANNELS[stage]), stage < HEAD_STAGES))
+        c_in = ch(DECODER_CHANNELS[stage])
+    return encoder, decoder
+
+
 class SphereDepthUNet(torch.nn.Module):
     r"""The SphereDepth network: a UNet of mesh convolutions over the icosphere hierarchy.
 
@@ -81,8 +109,7 @@ class SphereDepthUNet(torch.nn.Module):
         super().__init__()
         self.mr = check_level(mr, "mr")
         self.tr = check_level(tr, "tr", max_level=mesh.MAX_LEVEL - self.mr)
-        if not 1 <= num_pools <= len(DECODER_CHANNELS):
-            raise ValueError(f"num_pools must be in 1..{len(DECODER_CHANNELS)}, got {num_pools}")
+        encoder, decoder = unet_plan(in_channels * 4**tr, width, num_pools)
         if num_pools > mr:
             raise ValueError(
                 f"num_pools={num_pools} exceeds mr={mr}: every pool halves the level, so at most mr pools "
@@ -94,35 +121,24 @@ class SphereDepthUNet(torch.nn.Module):
         self.in_channels, self.width, self.num_pools = in_channels, width, num_pools
         self.kernel, self.labelling, self.checkpoint = kernel, labelling, checkpoint
         self.min_depth = min_depth
-        ch = self._channels
 
-        self.encoder = torch.nn.ModuleList()
-        c_in = in_channels * 4**tr
-        for stage in range(num_pools + 1):
-            blocks = torch.nn.ModuleList()
-            for c_out in ENCODER_CHANNELS[stage]:
-                blocks.append(MeshConvBlock(c_in, ch(c_out), kernel))
-                c_in = ch(c_out)
-            self.encoder.append(blocks)
+        self.encoder = torch.nn.ModuleList(
+            torch.nn.ModuleList(MeshConvBlock(c_in, c_out, kernel) for c_in, c_out in blocks) for blocks in encoder
+        )
         self.pool = MeshPool("max")
         self.unpool = torch.nn.ModuleDict(
             {str(s): MeshUnpool(unpool, mr - s - 1 if unpool == "smooth" else None) for s in range(num_pools)}
         )
         self.decoder = torch.nn.ModuleDict()
         self.heads = torch.nn.ModuleDict()
-        for stage in reversed(range(num_pools)):
-            skip = ch(ENCODER_CHANNELS[stage][-1]) if stage < SKIP_STAGES else 0
-            self.decoder[str(stage)] = MeshDeconv(c_in + skip, ch(DECODER_CHANNELS[stage]), kernel)
-            c_in = ch(DECODER_CHANNELS[stage])
-            if stage < HEAD_STAGES:
-                self.heads[str(stage)] = conv_class(kernel)(c_in, 4**tr)
+        for stage, c_in, c_out, head in decoder:
+            self.decoder[str(stage)] = MeshDeconv(c_in, c_out, kernel)
+            if head:
+                self.heads[str(stage)] = conv_class(kernel)(c_out, 4**tr)
 
         for level in range(mr - num_pools, mr + 1):  # topology: built once, never saved or copied
             index = stencil_index(sphere_graph(level, labelling).nbr)
             self.register_buffer(f"gather_index_{level}", index, persistent=False)
-
-    def _channels(self, c: int) -> int:
-        return max(1, int(round(c * self.width)))
 
     @property
     def output_stages(self) -> list[int]:
@@ -172,4 +188,4 @@ class SphereDepthUNet(torch.nn.Module):
                 f"unpool={self.unpool['0'].mode!r}")
 
 
-__all__ = ["DECODER_CHANNELS", "ENCODER_CHANNELS", "SphereDepthUNet"]
+__all__ = ["DECODER_CHANNELS", "ENCODER_CHANNELS", "SphereDepthUNet", "unet_plan"]
