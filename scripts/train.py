@@ -30,13 +30,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.model:
         args.set = [*args.set, f"model.name={args.model}"]
     try:
-        if args.resume and args.config is None:
-            resume = Path(args.resume)
-            state = load_checkpoint(resume / "last.pt" if resume.is_dir() else resume)
-            config = apply_overrides(state["config"], args.set)
+        resume = args.resume
+        if resume is not None:  # read once: the run's config (unless --config) and the state to restore
+            path = Path(resume)
+            resume = load_checkpoint(path / "last.pt" if path.is_dir() else path)
+        if resume is not None and args.config is None:
+            config = apply_overrides(resume["config"], args.set)
         else:
             config = load_config(args.config or DEFAULT_CONFIG, args.set)
-        trainer = Trainer(config, resume=args.resume)
+        trainer = Trainer(config, resume=resume)
     except (ConfigError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

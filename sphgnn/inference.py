@@ -9,7 +9,7 @@ import torch
 
 from ._io import atomic_write_bytes
 from .data.datasets import ASPECT_TOLERANCE
-from .data.transforms import resize
+from .data.transforms import resize, resize_color
 from .pointcloud import equirect_to_points, write_ply
 from .training.build import build_model, resolve_device
 from .training.checkpoint import load_checkpoint
@@ -31,7 +31,6 @@ class DepthPredictor:
         self.model.load_state_dict(state["model"])
         self.domain = build_domain(self.config, self.model)
         self.height, self.width = self.config["data"]["height"], self.config["data"]["width"]
-        self.max_depth = self.config["data"]["max_depth"]
 
     @torch.no_grad()
     def predict(self, rgb: np.ndarray) -> np.ndarray:
@@ -41,8 +40,7 @@ class DepthPredictor:
         h, w = rgb.shape[:2]
         if abs(w / h - 2.0) > ASPECT_TOLERANCE:
             raise ValueError(f"{h}x{w} is not an equirectangular panorama (width / height = {w / h:.3f}, expected 2)")
-        small, _ = resize(rgb, np.zeros((h, w), np.float32), self.height, self.width)
-        batch = self.domain.prepare(small)
+        batch = self.domain.prepare(resize_color(rgb, self.height, self.width))
         finest = self.model(self.domain.inputs(batch, self.device))[0][0]
         depth = self.domain.equirect(finest, h, 2 * h)  # the sphere model: each pixel takes its face's value
         return cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST) if w != 2 * h else depth

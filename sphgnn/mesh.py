@@ -142,6 +142,7 @@ class Level:
         nbr: int64 [F, 3], face across edge ``k`` (from vertex ``k`` to ``k + 1``).
         rev: int64 [F, 3], slot of ``f`` in ``nbr[f, k]``.
         centers: float64 [F, 3], unit face-centre directions ``normalize(a + b + c)``.
+        edge_vertices: int64 [30 * 4**l, 2], the sorted vertex pair of each undirected edge.
     """
 
     level: int
@@ -151,7 +152,6 @@ class Level:
     nbr: np.ndarray
     rev: np.ndarray
     centers: np.ndarray
-    edge_id: np.ndarray
     edge_vertices: np.ndarray
 
     @property
@@ -207,16 +207,16 @@ def get_level(level: int, labelling: str = "canonical") -> Level:
 
 @lru_cache(maxsize=None)
 def _get_level(level: int, labelling: str) -> Level:
-    vertices, faces, edge_id, edge_vertices, nbr, rev = _native(level)
+    vertices, faces, _, edge_vertices, nbr, rev = _native(level)
     if labelling == "canonical" and level > 0:
         rot = canonical_rotation(level)
         shift = (np.arange(3) + rot[:, None]) % 3
-        faces, edge_id, nbr, rev = (np.take_along_axis(a, shift, axis=1) for a in (faces, edge_id, nbr, rev))
+        faces, nbr, rev = (np.take_along_axis(a, shift, axis=1) for a in (faces, nbr, rev))
         rev = (rev - rot[nbr]) % 3
     centers = vertices[faces].sum(axis=1)
     centers /= np.linalg.norm(centers, axis=1, keepdims=True)
-    _readonly(faces, nbr, rev, centers, edge_id)
-    return Level(level, labelling, vertices, faces, nbr, rev, centers, edge_id, edge_vertices)
+    _readonly(faces, nbr, rev, centers)
+    return Level(level, labelling, vertices, faces, nbr, rev, centers, edge_vertices)
 
 
 def icosphere(level: int, labelling: str = "canonical") -> tuple[np.ndarray, np.ndarray]:

@@ -175,3 +175,10 @@ def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_cleanly(tmp_path):
     assert "interrupted: saved" in out and "--resume" in out
     state = load_checkpoint(tmp_path / "run" / "last.pt")
     assert state["epoch"] == 0 and 0 < state["batch_in_epoch"] == state["step"] < 200
+    # the CLI resumes from the run folder with the run's own config (and overrides on top)
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "train.py"), "--resume", str(tmp_path / "run"),
+                           "--set", "train.max_steps=1"], capture_output=True, text=True,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    after = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert after["step"] == state["step"] + 1 and after["config"]["model"]["width"] == 0.125

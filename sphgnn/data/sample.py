@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from .. import sampling
-from .._checks import check_level
+from .._checks import MAX_LEVEL, check_level
 
 
 def masked_mean_pool(values: np.ndarray, valid: np.ndarray, times: int) -> tuple[np.ndarray, np.ndarray]:
@@ -45,7 +45,7 @@ class SphereSampler:
     def __init__(self, mr: int, tr: int, stages: Sequence[int] = (0, 1, 2, 3), min_depth: float = 0.1,
                  max_depth: float | None = None):
         self.mr = check_level(mr, "mr")
-        self.tr = check_level(tr, "tr", max_level=9 - self.mr)
+        self.tr = check_level(tr, "tr", max_level=MAX_LEVEL - self.mr)
         self.stages = tuple(int(s) for s in stages)
         if any(not 0 <= s <= self.mr for s in self.stages):
             raise ValueError(f"stages must lie in 0..mr={self.mr}, got {self.stages}")

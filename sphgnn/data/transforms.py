@@ -31,14 +31,19 @@ class Compose:
         return f"Compose({self.transforms!r})"
 
 
-def resize(rgb: np.ndarray, depth: np.ndarray, height: int, width: int) -> Pair:
-    """Colour with area (shrinking) or cubic (enlarging) interpolation, depth with nearest."""
-    if rgb.shape[:2] == (height, width) and depth.shape == (height, width):
-        return rgb, depth
+def resize_color(rgb: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Colour with area (shrinking) or cubic (enlarging) interpolation."""
+    if rgb.shape[:2] == (height, width):
+        return rgb
     shrink = height * width < rgb.shape[0] * rgb.shape[1]
-    rgb = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_CUBIC)
-    depth = cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
-    return rgb, depth
+    return cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_CUBIC)
+
+
+def resize(rgb: np.ndarray, depth: np.ndarray, height: int, width: int) -> Pair:
+    """Colour as :func:`resize_color`, depth with nearest."""
+    if depth.shape != (height, width):
+        depth = cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
+    return resize_color(rgb, height, width), depth
 
 
 class Resize:
@@ -146,5 +151,6 @@ def training_transforms(jitter: bool = True, rotation_degrees: float = 0.0) -> C
     return Compose(steps)
 
 
-__all__ = ["ColorJitter", "Compose", "RandomFlip", "RandomRotation", "RandomYaw", "Resize", "resize", "rotate",
+__all__ = ["ColorJitter", "Compose", "RandomFlip", "RandomRotation", "RandomYaw", "Resize", "resize", "resize_color",
+           "rotate",
            "rotation_matrix", "training_transforms"]

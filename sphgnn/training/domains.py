@@ -6,6 +6,7 @@ of model see the same data, augmentation, loss and metrics.
 """
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -78,8 +79,6 @@ class EquirectDomain:
     def equirect(self, finest: Tensor, height: int, width: int) -> np.ndarray:
         depth = finest.detach().float().cpu().numpy()[0]
         if depth.shape != (height, width):
-            import cv2
-
             depth = cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
         return depth
 

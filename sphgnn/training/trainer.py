@@ -51,9 +51,10 @@ class EpochSampler(Sampler[int]):
 
 
 class Trainer:
-    """Train the model a config describes. ``resume``: a checkpoint file or a run folder (its ``last.pt``)."""
+    """Train the model a config describes. ``resume``: a checkpoint file, a run folder (its ``last.pt``)
+    or a checkpoint already loaded with :func:`load_checkpoint`."""
 
-    def __init__(self, config: dict, resume: str | Path | None = None):
+    def __init__(self, config: dict, resume: str | Path | dict | None = None):
         self.config = config
         self.world = int(os.environ.get("WORLD_SIZE", "1"))
         self.rank = int(os.environ.get("RANK", "0"))
@@ -142,11 +143,12 @@ class Trainer:
             },
         }
 
-    def _restore(self, resume: str | Path) -> None:
-        path = Path(resume)
-        if path.is_dir():
-            path = path / "last.pt"
-        state = load_checkpoint(path, map_location=self.device)
+    def _restore(self, resume: str | Path | dict) -> None:
+        if isinstance(resume, dict):
+            state = resume
+        else:
+            path = Path(resume)
+            state = load_checkpoint(path / "last.pt" if path.is_dir() else path, map_location=self.device)
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
