@@ -11,6 +11,9 @@ model:
   tr: 2
   width: 1.0
   num_pools: 5
+  kernel: oriented      # one weight set per triangle orientation (the paper's: mesh)
+  labelling: north      # north-aligned slot frames (the paper's: canonical)
+  interpolation: smooth # output interpolated across faces (the paper's: nearest)
 train:
   epochs: 40
   batch_size: 4

@@ -1,3 +1,4 @@
-# Ablation on 3D60 (paper Tables 2-4): the default {MR 5, TR 2} log-loss model with one change.
+# Ablation on 3D60 (paper Tables 2-4): the paper's {MR 5, TR 2} log-loss model (its shared-weight
+# kernel on canonical frames, faceted output) with one change.
 base: 3d60.yaml
-model: {kernel: subdivnet}
+model: {kernel: subdivnet, labelling: canonical, interpolation: nearest}

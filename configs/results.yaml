@@ -1,22 +1,34 @@
-# What scripts/results.py trains and evaluates for docs/results.md (synthetic scenes, CPU).
-# Every run: the config named, the budget overrides, then its own overrides and the seed.
-budget: [train.epochs=10]
-seeds: [0, 1, 2]            # for the main comparison; ablations use the first seed only
+# What scripts/results.py trains and evaluates for docs/results.md (synthetic scenes, CPU, about an
+# hour on 2 cores). Every run: the config named, the budget overrides, its own overrides, the seed.
+# main: every seed; `role: ours` is compared with every `role: baseline` (2-D models at equal or
+# higher FLOPs). ablations: the first seed; the first row of each group is its reference.
+budget: [train.epochs=12]
+seeds: [0, 1, 2]
 main:
-  SphereDepth: {config: synthetic.yaml}
-  Equirect UNet: {config: synthetic_equirect.yaml}
+  "SphereDepth, oriented kernel, north frames (MR 4, TR 1, width 0.3)":
+    {config: synthetic.yaml, role: ours}
+  "Equirect UNet, zero padding (width 1/6)":
+    {config: synthetic_equirect.yaml, role: baseline}
+  "Equirect UNet, circular padding (width 1/6)":
+    {config: synthetic_equirect.yaml, set: [model.padding=circular], role: baseline}
+  "Packed 2-D control, 2x2 pixel_unshuffle, circular (width 0.32)":
+    {config: synthetic_equirect.yaml, set: [model.pack=2, model.width=0.32, model.padding=circular], role: baseline}
 ablations:
-  kernel:
-    ours (MeshConv): {config: synthetic.yaml}
-    SubdivNet: {config: synthetic.yaml, set: [model.kernel=subdivnet]}
-  labelling:
-    canonical: {config: synthetic.yaml}
-    native: {config: synthetic.yaml, set: [model.labelling=native]}
-  loss:
-    log: {config: synthetic.yaml}
-    abs: {config: synthetic.yaml, set: [loss.kind=abs]}
-    berhu: {config: synthetic.yaml, set: [loss.kind=berhu]}
-  resolution:
-    "MR 3, TR 1": {config: synthetic.yaml, set: [model.tr=1]}
-    "MR 3, TR 2": {config: synthetic.yaml}
-    "MR 4, TR 1": {config: synthetic.yaml, set: [model.mr=4, model.tr=1]}
+  "Kernel x slot labelling (MR 3, TR 2, width 0.25)":
+    "paper: shared weights, canonical":
+      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=mesh, model.labelling=canonical]}
+    "shared weights, native":
+      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=mesh, model.labelling=native]}
+    "shared weights, north":
+      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=mesh, model.labelling=north]}
+    "oriented, native":
+      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=oriented, model.labelling=native]}
+    "oriented, canonical":
+      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=oriented, model.labelling=canonical]}
+    "oriented, north":
+      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=oriented, model.labelling=north]}
+    "SubdivNet (rotation-invariant), north":
+      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=subdivnet, model.labelling=north]}
+  "The default against the paper's kernel (MR 4, TR 1, width 0.3)":
+    "oriented, north (the default)": {config: synthetic.yaml}
+    "paper: shared weights, canonical": {config: synthetic.yaml, set: [model.kernel=mesh, model.labelling=canonical]}

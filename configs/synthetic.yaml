@@ -1,5 +1,8 @@
 # The default: synthetic indoor panoramas, a CPU-sized SphereDepth that trains in minutes on 2 cores.
-# 64x128 panoramas are spherical resolution 5 (Table 1) = MR 3 + TR 2; three pools fit MR 3.
+# 64x128 panoramas are spherical resolution 5 (Table 1) = MR 4 + TR 1; three pools fit MR 4.
+# The kernel keeps one weight set per triangle orientation on north-aligned slot frames, and the
+# output is interpolated across faces: the winners of docs/results.md. Width 0.3 costs 0.9x the
+# FLOPs of the equirectangular baseline (synthetic_equirect.yaml).
 data:
   dataset: synthetic
   height: 64
@@ -7,12 +10,15 @@ data:
   max_depth: 16.0
   synthetic_sizes: [400, 40, 40]
 model:
-  mr: 3
-  tr: 2
-  width: 0.25
+  mr: 4
+  tr: 1
+  width: 0.3
   num_pools: 3
+  kernel: oriented
+  labelling: north
+  interpolation: smooth
 train:
-  epochs: 30
+  epochs: 12
   batch_size: 4
   lr: 4.0e-4
   scheduler: cosine

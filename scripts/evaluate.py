@@ -10,7 +10,7 @@ import argparse
 import sys
 
 from sphgnn.training import ConfigError
-from sphgnn.training.evaluation import evaluate_checkpoint, format_table
+from sphgnn.training.evaluation import INTERPOLATIONS, evaluate_checkpoint, format_table
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -24,10 +24,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--median-scaling", action="store_true", help="scale each prediction by median(gt)/median(pred)")
     parser.add_argument("--baseline", action="store_true", help="also evaluate a constant (median training depth)")
     parser.add_argument("--device", default="auto")
+    parser.add_argument("--interpolation", choices=INTERPOLATIONS,
+                        help="sphere output -> equirect map (default: the run's model.interpolation)")
     args = parser.parse_args(argv)
     try:
         results = evaluate_checkpoint(args.checkpoint, args.split, args.set, args.out, args.panels,
-                                      args.point_clouds, args.median_scaling, args.baseline, args.device)
+                                      args.point_clouds, args.median_scaling, args.baseline, args.device,
+                                      args.interpolation)
     except (ConfigError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

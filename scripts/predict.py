@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from sphgnn.inference import DepthPredictor
+from sphgnn.training.evaluation import INTERPOLATIONS
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 
@@ -30,9 +31,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", required=True)
     parser.add_argument("--out", default="predictions")
     parser.add_argument("--device", default="auto")
+    parser.add_argument("--interpolation", choices=INTERPOLATIONS,
+                        help="sphere output -> depth map (default: the run's model.interpolation)")
     args = parser.parse_args(argv)
     try:
-        predictor = DepthPredictor(args.checkpoint, args.device)
+        predictor = DepthPredictor(args.checkpoint, args.device, args.interpolation)
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

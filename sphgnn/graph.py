@@ -35,6 +35,7 @@ def _level_tensors(level: int, labelling: str) -> dict[str, Tensor]:
         "edge_type": torch.arange(3).repeat(num),
         "nbr": nbr,
         "rev": torch.from_numpy(np.array(lv.rev)),
+        "orientation": torch.from_numpy((1 - np.asarray(lv.orientation, dtype=np.int64)) // 2),
     }
 
 
@@ -47,6 +48,9 @@ class SphereGraph(Data):
         edge_type: int64 [3F], the slot 0..2.
         nbr: int64 [F, 3], ``nbr[f, k]`` is the face across edge ``k`` of ``f``.
         rev: int64 [F, 3], the slot of ``f`` in ``nbr[f, k]``.
+        orientation: int64 [F], the orientation class of each face, 0 upright, 1 inverted
+            (:func:`sphgnn.mesh.orientation`); orientation-aware kernels pick their weights by it.
+            Concatenated unchanged by batching.
         level: int, and ``labelling``: str.
     """
 
@@ -68,14 +72,14 @@ def sphere_graph(level: int, labelling: str = "canonical") -> SphereGraph:
     return SphereGraph(**t, num_nodes=len(t["pos"]), level=level, labelling=labelling)
 
 
-_LEVEL_KEY = re.compile(r"^(pos|edge_index|edge_type|nbr|rev|cluster)_(\d+)$")
+_LEVEL_KEY = re.compile(r"^(pos|edge_index|edge_type|nbr|rev|orientation|cluster)_(\d+)$")
 
 
 class SphereHierarchy(Data):
     """The graphs of icosphere levels ``0 .. max_level`` and the cluster maps between them.
 
     For each level ``l`` the attributes ``pos_l``, ``edge_index_l``, ``edge_type_l``, ``nbr_l``,
-    ``rev_l`` are those of :func:`sphere_graph` (``l``), and for ``l >= 1``, ``cluster_l`` int64
+    ``rev_l``, ``orientation_l`` are those of :func:`sphere_graph` (``l``), and for ``l >= 1``, ``cluster_l`` int64
     [F_l] maps each face to its parent at level ``l - 1`` (``arange(F_l) // 4``). The finest level is
     also exposed as the plain ``pos`` / ``edge_index`` / ``edge_type`` with ``num_nodes = F_max``, so
     the hierarchy is an ordinary graph to PyG. Batching offsets every level by its own face count;
@@ -86,7 +90,7 @@ class SphereHierarchy(Data):
 
     Args:
         max_level: finest level, 0..9.
-        labelling: ``"canonical"`` (default) or ``"native"`` slot labelling (see :mod:`sphgnn.mesh`).
+        labelling: ``"canonical"`` (default), ``"native"`` or ``"north"`` slot labelling (see :mod:`sphgnn.mesh`).
     """
 
     def __init__(self, max_level: int | None = None, labelling: str = "canonical", **kwargs: Any):
@@ -106,6 +110,7 @@ class SphereHierarchy(Data):
             pos=finest["pos"],
             edge_index=finest["edge_index"],
             edge_type=finest["edge_type"],
+            orientation=finest["orientation"],
             num_nodes=mesh.num_faces(max_level),
             labelling=labelling,
             **attrs,
@@ -146,6 +151,7 @@ class SphereHierarchy(Data):
             edge_type=self[f"edge_type_{level}"],
             nbr=self[f"nbr_{level}"],
             rev=self[f"rev_{level}"],
+            orientation=self[f"orientation_{level}"],
             num_nodes=len(self[f"pos_{level}"]),
             level=level,
             labelling=self.labelling_name,

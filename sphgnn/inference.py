@@ -21,15 +21,19 @@ DEPTH_PNG_SCALE = 1000.0
 
 
 class DepthPredictor:
-    """A trained SphereDepth model that turns panoramas of any size into metric range depth."""
+    """A trained model that turns panoramas of any size into metric range depth.
 
-    def __init__(self, checkpoint: str | Path, device: str = "auto"):
+    ``interpolation`` overrides the run's ``model.interpolation`` (how a sphere output becomes a map
+    at the input's resolution: ``"smooth"`` or ``"nearest"``, :data:`~sphgnn.training.evaluation.INTERPOLATIONS`).
+    """
+
+    def __init__(self, checkpoint: str | Path, device: str = "auto", interpolation: str | None = None):
         state = load_checkpoint(checkpoint)
         self.config = state["config"]
         self.device = resolve_device(device)
         self.model = build_model(self.config).to(self.device).eval()
         self.model.load_state_dict(state["model"])
-        self.domain = build_domain(self.config, self.model)
+        self.domain = build_domain(self.config, self.model, interpolation)
         self.height, self.width = self.config["data"]["height"], self.config["data"]["width"]
 
     @torch.no_grad()
@@ -42,7 +46,7 @@ class DepthPredictor:
             raise ValueError(f"{h}x{w} is not an equirectangular panorama (width / height = {w / h:.3f}, expected 2)")
         batch = self.domain.prepare(resize_color(rgb, self.height, self.width))
         finest = self.model(self.domain.inputs(batch, self.device))[0][0]
-        depth = self.domain.equirect(finest, h, 2 * h)  # the sphere model: each pixel takes its face's value
+        depth = self.domain.equirect(finest, h, 2 * h)  # at the input's height (model.interpolation)
         return cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST) if w != 2 * h else depth
 
     def predict_file(self, path: str | Path, out_dir: str | Path) -> dict[str, Path]:

@@ -33,7 +33,30 @@ depend on the labelling.
     edge ``k`` of that base face for *upright* faces and anti-parallel for *inverted* ones (the
     central child flips the orientation, corner children keep it). Inside a base face this leaves
     two orientation classes, and slots are reciprocal: ``rev[f, k] == k`` whenever ``f`` and
-    ``nbr[f, k]`` descend from the same base face.
+    ``nbr[f, k]`` descend from the same base face. The frame's up still differs between base faces.
+``"north"``
+    Every face's order is chosen so that its frame's up is the closest of its six candidates to the
+    local north (up is ``-z``, see :mod:`sphgnn.sampling`). The *frame up* of ``(v0, v1, v2)`` is the
+    tangent direction from the midpoint of edge 0 to ``v2``; an *upright* face (apex up, class 0)
+    has edge 0 at the bottom, an *inverted* one (class 1) has edge 0 at the top, and its up is the
+    opposite direction. North then lies within about 30 degrees of every face's up, on every base face
+    (:func:`north_deviation`). Pole rule: north is taken at the face centre; the faces around a pole
+    vertex have that vertex (north pole, ``z = -1``) as apex, or the edge opposite it (south pole) on
+    top. A centre within 1e-9 of a pole (never on the icosphere) would take ``+x`` as its north.
+
+Orientation classes
+-------------------
+An inverted face's stencil is its upright neighbour's turned by 180 degrees, so an odd filter with
+one weight set changes sign between them; orientation-aware kernels keep one weight set per class.
+:func:`orientation` gives the class of every face for each labelling: relative to the base face
+for ``"canonical"`` and ``"native"``, relative to north for ``"north"``.
+
+Sub-face packing
+----------------
+The ``4**TR`` descendants of a face are ordered in that face's frame (:func:`subface_order`): sample
+``s`` with base-4 digits ``(k_1, .., k_TR)`` is child ``k_1`` (corner at frame vertex ``k_1``, or the
+central child for 3), then child ``k_2`` of that, each child framed by the canonical rule from its
+parent. Sample ``s`` therefore sits at the same place of every face's frame for every labelling.
 """
 from __future__ import annotations
 
@@ -44,7 +67,10 @@ import numpy as np
 
 from ._checks import MAX_LEVEL, check_level
 
-LABELLINGS = ("canonical", "native")
+LABELLINGS = ("canonical", "native", "north")
+
+UP = np.array([0.0, 0.0, -1.0])
+"""The up direction (north) of this package's axes: the top image row is ``z = -1``."""
 
 
 def num_faces(level: int) -> int:
@@ -143,6 +169,8 @@ class Level:
         rev: int64 [F, 3], slot of ``f`` in ``nbr[f, k]``.
         centers: float64 [F, 3], unit face-centre directions ``normalize(a + b + c)``.
         edge_vertices: int64 [30 * 4**l, 2], the sorted vertex pair of each undirected edge.
+        rotation: int64 [F], cyclic shift ``r`` with ``faces[f, k] == native_faces[f, (k + r) % 3]``.
+        orientation: int8 [F], +1 upright, -1 inverted (see the module docstring).
     """
 
     level: int
@@ -153,6 +181,8 @@ class Level:
     rev: np.ndarray
     centers: np.ndarray
     edge_vertices: np.ndarray
+    rotation: np.ndarray
+    orientation: np.ndarray
 
     @property
     def num_faces(self) -> int:
@@ -181,6 +211,11 @@ def _native(level: int) -> tuple[np.ndarray, ...]:
     return vertices, faces, edge_id, edge_vertices, nbr, rev
 
 
+def _canonical_children(rot: np.ndarray) -> np.ndarray:
+    """Shifts [F, 4] of the children of faces with shifts ``rot`` [F] under the canonical rule."""
+    return np.stack([rot, rot, rot, (1 + rot) % 3], axis=1)
+
+
 def canonical_rotation(level: int) -> np.ndarray:
     """Cyclic shift ``r[f]`` in 0..2 with ``canonical_faces[f, k] == native_faces[f, (k + r[f]) % 3]``.
 
@@ -192,8 +227,56 @@ def canonical_rotation(level: int) -> np.ndarray:
     check_level(level)
     rot = np.zeros(20, dtype=np.int64)
     for _ in range(level):
-        rot = np.stack([rot, rot, rot, (1 + rot) % 3], axis=1).reshape(-1)
+        rot = _canonical_children(rot).reshape(-1)
     return rot
+
+
+def _tangent(vectors: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Components of ``vectors`` [..., 3] in the tangent planes of unit ``normals`` [..., 3]."""
+    return vectors - np.einsum("...i,...i->...", vectors, normals)[..., None] * normals
+
+
+def local_north(centers: np.ndarray) -> np.ndarray:
+    """Unit tangent direction of ``UP`` at unit ``centers`` [N, 3]; ``+x`` within 1e-9 of a pole."""
+    north = _tangent(np.broadcast_to(UP, centers.shape), centers)
+    norm = np.linalg.norm(north, axis=-1, keepdims=True)
+    fallback = _tangent(np.broadcast_to([1.0, 0.0, 0.0], centers.shape), centers)
+    north = np.where(norm > 1e-9, north, fallback)
+    return north / np.linalg.norm(north, axis=-1, keepdims=True)
+
+
+def frame_up(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit tangent direction from the midpoint of edge 0 to vertex 2 at each face centre, [F, 3]."""
+    tri = vertices[faces]
+    centers = tri.sum(axis=1)
+    centers /= np.linalg.norm(centers, axis=1, keepdims=True)
+    up = _tangent(tri[:, 2] - 0.5 * (tri[:, 0] + tri[:, 1]), centers)
+    return up / np.linalg.norm(up, axis=1, keepdims=True)
+
+
+def _north_frames(vertices: np.ndarray, native_faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Shift [F] and orientation [F] (+1 apex up, -1 edge up) of the north-aligned labelling."""
+    centers = vertices[native_faces].sum(axis=1)
+    centers /= np.linalg.norm(centers, axis=1, keepdims=True)
+    north = local_north(centers)
+    cos = np.stack([np.einsum("ij,ij->i", frame_up(vertices, np.roll(native_faces, -r, axis=1)), north)
+                    for r in range(3)], axis=1)  # [F, 3]: frame up of each shift against north
+    candidates = np.concatenate([cos, -cos], axis=1)  # upright shifts 0..2, inverted shifts 0..2
+    best = np.argmax(candidates, axis=1)
+    return best % 3, np.where(best < 3, 1, -1).astype(np.int8)
+
+
+def north_deviation(level: int, labelling: str = "north") -> np.ndarray:
+    """Signed angle (degrees) from each face's up to the local north, float64 [F].
+
+    A face's up is :func:`frame_up` for upright faces and its opposite for inverted ones
+    (:func:`orientation`); the angle is positive counter-clockwise seen from outside the sphere.
+    """
+    lv = get_level(level, labelling)
+    up = frame_up(lv.vertices, lv.faces) * lv.orientation[:, None]
+    north = local_north(lv.centers)
+    sin = np.einsum("ij,ij->i", np.cross(up, north), lv.centers)
+    return np.degrees(np.arctan2(sin, np.einsum("ij,ij->i", up, north)))
 
 
 def get_level(level: int, labelling: str = "canonical") -> Level:
@@ -208,15 +291,21 @@ def get_level(level: int, labelling: str = "canonical") -> Level:
 @lru_cache(maxsize=None)
 def _get_level(level: int, labelling: str) -> Level:
     vertices, faces, _, edge_vertices, nbr, rev = _native(level)
-    if labelling == "canonical" and level > 0:
+    orient = _base_orientation(level)
+    if labelling == "north":
+        rot, orient = _north_frames(vertices, faces)
+    elif labelling == "canonical":
         rot = canonical_rotation(level)
+    else:
+        rot = np.zeros(len(faces), dtype=np.int64)
+    if rot.any():
         shift = (np.arange(3) + rot[:, None]) % 3
         faces, nbr, rev = (np.take_along_axis(a, shift, axis=1) for a in (faces, nbr, rev))
         rev = (rev - rot[nbr]) % 3
     centers = vertices[faces].sum(axis=1)
     centers /= np.linalg.norm(centers, axis=1, keepdims=True)
-    _readonly(faces, nbr, rev, centers)
-    return Level(level, labelling, vertices, faces, nbr, rev, centers, edge_vertices)
+    _readonly(faces, nbr, rev, centers, rot, orient)
+    return Level(level, labelling, vertices, faces, nbr, rev, centers, edge_vertices, rot, orient)
 
 
 def icosphere(level: int, labelling: str = "canonical") -> tuple[np.ndarray, np.ndarray]:
@@ -261,22 +350,71 @@ def base_face(level: int) -> np.ndarray:
     return np.arange(num_faces(level)) // 4**level
 
 
-def orientation(level: int) -> np.ndarray:
-    """+1 for faces oriented like their base face (upright), -1 for inverted ones, int8 [F].
-
-    Each central child flips its parent's orientation, corner children keep it.
-    """
-    check_level(level)
+def _base_orientation(level: int) -> np.ndarray:
     sign = np.ones(1, dtype=np.int8).repeat(20)
     for _ in range(level):
         sign = np.stack([sign, sign, sign, -sign], axis=1).reshape(-1)
     return sign
 
 
+def orientation(level: int, labelling: str = "canonical") -> np.ndarray:
+    """Orientation class of each face, int8 [F]: +1 upright, -1 inverted (read-only).
+
+    ``"canonical"`` and ``"native"``: relative to the base face (each central child flips its parent's
+    orientation, corner children keep it). ``"north"``: relative to north (+1 apex up, -1 edge up).
+    """
+    return get_level(level, labelling).orientation
+
+
+def subface_order(level: int, tr: int, labelling: str = "canonical") -> np.ndarray:
+    """Face of level ``level + tr`` at each packed position, int64 [20 * 4**(level + tr)].
+
+    Position ``f * 4**tr + s`` holds sub-face ``s`` of face ``f`` in ``f``'s frame (module docstring):
+    for digit ``k < 3`` the corner child at frame vertex ``k``, which is native child ``(k + r) % 3``
+    of a face with shift ``r``, keeping ``r``; for ``k = 3`` the central child, with shift ``r + 1``.
+    With ``"native"`` this is the identity (a plain reshape).
+    """
+    tr = check_level(tr, "tr", max_level=MAX_LEVEL - check_level(level))
+    rot = get_level(level, labelling).rotation[:, None]  # [F, n]: shift of each sub-face so far
+    index = np.arange(num_faces(level))[:, None]  # [F, n]: its native index at the current depth
+    for _ in range(tr):
+        child = np.concatenate([(np.arange(3) + rot[..., None]) % 3, np.full_like(rot, 3)[..., None]], axis=-1)
+        index = (4 * index[..., None] + child).reshape(len(index), -1)  # [F, 4n]
+        rot = _canonical_children(rot.reshape(-1)).reshape(len(index), -1)
+    order = index.reshape(-1)
+    order.setflags(write=False)
+    return order
+
+
 def cluster(level: int) -> np.ndarray:
     """Parent (level - 1) of each face of ``level``: ``arange(F) // 4``, int64 [20 * 4**level]."""
     check_level(level, min_level=1)
     return np.arange(num_faces(level)) // 4
+
+
+def subface_spread(level: int, tr: int, labelling: str = "canonical", order: np.ndarray | None = None
+                   ) -> np.ndarray:
+    """How far packed sample ``s`` wanders in the frames of the faces of ``level``, degrees [4**tr].
+
+    For every face, the direction of sample ``s``'s centre from the face centre is measured in the
+    face's own slot frame (:func:`frame_up` as y, whatever the orientation class); the result is the
+    largest angle between any face's direction and their circular mean. Samples within 0.05 edge
+    lengths of the centre (the central child's) have no direction and count as 0. ``order`` defaults
+    to :func:`subface_order` (pass ``arange`` to measure the plain index order).
+    """
+    lv = get_level(level, labelling)
+    fine = get_level(level + tr, "native").centers
+    order = subface_order(level, tr, labelling) if order is None else order
+    offset = fine[order].reshape(len(lv.faces), 4**tr, 3) - lv.centers[:, None, :]
+    up = frame_up(lv.vertices, lv.faces)
+    right = np.cross(up, lv.centers)
+    x, y = np.einsum("fsi,fi->fs", offset, right), np.einsum("fsi,fi->fs", offset, up)
+    edge = np.linalg.norm(lv.vertices[lv.faces[:, 1]] - lv.vertices[lv.faces[:, 0]], axis=1)[:, None]
+    angle = np.arctan2(y, x)
+    mean = np.angle(np.exp(1j * angle).sum(axis=0))
+    gap = np.abs(np.angle(np.exp(1j * (angle - mean))))
+    gap = np.where(np.hypot(x, y) > 0.05 * edge, gap, 0.0)
+    return np.degrees(gap.max(axis=0))
 
 
 def smooth_unpool_stencil(level: int) -> tuple[np.ndarray, np.ndarray]:
@@ -324,13 +462,17 @@ def face_areas(level: int) -> np.ndarray:
 __all__ = [
     "LABELLINGS",
     "MAX_LEVEL",
+    "UP",
     "Level",
     "base_face",
     "cluster",
     "face_areas",
     "edge_midpoints",
     "face_centers",
+    "frame_up",
     "get_level",
+    "local_north",
+    "north_deviation",
     "icosphere",
     "neighbours",
     "num_edges",
@@ -338,4 +480,6 @@ __all__ = [
     "num_vertices",
     "orientation",
     "smooth_unpool_stencil",
+    "subface_order",
+    "subface_spread",
 ]

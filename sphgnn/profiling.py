@@ -70,6 +70,7 @@ def profile_model(config: dict, batch: int = 4, repeat: int = 3) -> dict:
         "forward_flops": flops["forward"],
         "train_flops": flops["train"],
         "parameters": sum(p.numel() for p in model.parameters()),
+        "batch": batch,
         "memory_mib": (_rss_kib("VmHWM") - baseline) / 1024,
     }
 

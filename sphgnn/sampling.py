@@ -16,8 +16,10 @@ Layout of sphere signals
 A signal at level ``l`` is an array ``[20 * 4**l, C]`` (or ``[20 * 4**l]``) in the face order of
 :mod:`sphgnn.mesh`. The paper's triangle-resolution layout ``(MR, TR)`` packs the ``4**TR``
 descendants of each level-MR face: ``[20 * 4**MR, 4**TR * C]`` with feature index
-``s * C + c`` for sub-face ``s`` (descendant ``f * 4**TR + s`` at level MR + TR) and channel ``c``.
-Since descendants are contiguous this is a plain reshape (:func:`pack_subfaces`).
+``s * C + c`` for sub-face ``s`` and channel ``c``. Sub-face ``s`` sits at the same place of every
+face's slot frame (:func:`sphgnn.mesh.subface_order` for the labelling); since descendants are
+contiguous, packing is a permutation within each face's block, and for ``"native"`` a plain
+reshape (:func:`pack_subfaces`).
 
 Maps are computed once per ``(level, H, W)`` and cached for the process.
 """
@@ -248,25 +250,44 @@ def _vertex_average(level: int) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------- resampling
 
 
-def pack_subfaces(values, tr: int):
+@lru_cache(maxsize=32)
+def _subface_permutation(level: int, tr: int, labelling: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(order, inverse)`` of :func:`sphgnn.mesh.subface_order`, or ``None`` for the plain index order."""
+    order = mesh.subface_order(level, tr, labelling)
+    if np.array_equal(order, np.arange(len(order))):
+        return None
+    inverse = np.empty_like(order)
+    inverse[order] = np.arange(len(order))
+    _freeze(inverse)
+    return order, inverse
+
+
+def pack_subfaces(values, tr: int, labelling: str = "native"):
     """``[..., 20 * 4**(MR + TR), C] -> [..., 20 * 4**MR, 4**TR * C]`` (numpy array or torch tensor).
 
-    Feature ``s * C + c`` of face ``f`` is channel ``c`` of its descendant ``f * 4**TR + s``.
+    Feature ``s * C + c`` of face ``f`` is channel ``c`` of its sub-face ``s`` in the frame of ``f``
+    under ``labelling`` (:func:`sphgnn.mesh.subface_order`): pass the model's labelling. With
+    ``"native"`` sub-face ``s`` is descendant ``f * 4**TR + s`` and packing is a plain reshape.
     """
     tr = check_level(tr, "tr")
     *lead, n, c = values.shape
     if n % (20 * 4**tr):
         raise ValueError(f"values has {n} faces, not a multiple of 20 * 4**tr = {20 * 4**tr}")
+    perm = _subface_permutation(level_of_faces(n // 4**tr), tr, mesh.check_labelling(labelling)) if tr else None
+    if perm is not None:
+        values = values[..., perm[0], :]  # numpy and torch alike
     return values.reshape(*lead, n // 4**tr, 4**tr * c)
 
 
-def unpack_subfaces(values, tr: int):
+def unpack_subfaces(values, tr: int, labelling: str = "native"):
     """Inverse of :func:`pack_subfaces`: ``[..., F_MR, 4**TR * C] -> [..., F_MR * 4**TR, C]``."""
     tr = check_level(tr, "tr")
     *lead, n, k = values.shape
     if k % 4**tr:
         raise ValueError(f"values has {k} features per face, not a multiple of 4**tr = {4**tr}")
-    return values.reshape(*lead, n * 4**tr, k // 4**tr)
+    out = values.reshape(*lead, n * 4**tr, k // 4**tr)
+    perm = _subface_permutation(level_of_faces(n), tr, mesh.check_labelling(labelling)) if tr else None
+    return out if perm is None else out[..., perm[1], :]
 
 
 def _check_mode(mode: str, allowed: tuple[str, ...]) -> None:
@@ -309,6 +330,7 @@ def equirect_to_sphere(
     level: int,
     mode: Literal["bilinear", "nearest"] = "bilinear",
     tr: int = 0,
+    labelling: str = "native",
 ) -> np.ndarray:
     """Sample an equirectangular panorama at the face centres of the icosphere.
 
@@ -318,7 +340,7 @@ def equirect_to_sphere(
         mode: ``"bilinear"`` (colour; wraps across the seam and over the poles, weights quantised
             to 1/32 pixel by OpenCV) or ``"nearest"`` (depth: the pixel that contains the centre).
         tr: triangle resolution. With ``tr > 0`` the image is sampled at level ``level + tr`` and
-            packed by :func:`pack_subfaces`.
+            packed by :func:`pack_subfaces` in the frames of ``labelling`` (the model's).
 
     Returns:
         float32 [20 * 4**level, 4**tr * C], or [20 * 4**level] for a 2-D image with ``tr == 0``.
@@ -336,7 +358,7 @@ def equirect_to_sphere(
     else:
         out = _sample(img, _bilinear_maps(sr, height, width), None, mesh.num_faces(sr))
     if tr:
-        return pack_subfaces(out, tr)
+        return pack_subfaces(out, tr, labelling)
     return out[:, 0] if flat else out
 
 

@@ -23,10 +23,12 @@ def random_slot_graph(num_nodes=25, p=0.7, seed=0):
     return edge_index, torch.tensor(typ)[perm]
 
 
-def naive_mesh_conv(conv, x, edge_index, edge_type):
-    W, b = conv.weight, conv.bias  # [4, out, in]
+def naive_mesh_conv(conv, x, edge_index, edge_type, orientation=None):
+    """The formula node by node: weights ``[classes, 4, out, in]``, class 0 unless ``orientation``."""
     out = torch.zeros(x.size(0), conv.out_channels, dtype=x.dtype)
     for i in range(x.size(0)):
+        o = 0 if orientation is None else int(orientation[i])
+        W, b = conv.weight[o], conv.bias[o]
         out[i] = W[0] @ x[i] + b
         for e in range(edge_index.size(1)):
             if edge_index[1, e] == i:

@@ -50,11 +50,17 @@ def test_batch_is_one_pass_and_matches_single_samples_in_eval():
         torch.testing.assert_close(o, torch.cat([r[s] for r in single]), rtol=1e-5, atol=1e-6)
 
 
-def test_topology_buffers_are_not_saved():
-    model = SphereDepthUNet(3, 0, width=SMALL, num_pools=2, labelling="native")
-    assert not any("gather_index" in k for k in model.state_dict())
-    assert model.gather_index_3.numel() == 4 * mesh.num_faces(3)
-    assert {n for n, _ in model.named_buffers() if "gather" in n} == {f"gather_index_{lv}" for lv in (1, 2, 3)}
+@pytest.mark.parametrize("kernel", ["mesh", "oriented"])
+def test_topology_buffers_are_not_saved(kernel):
+    model = SphereDepthUNet(3, 0, width=SMALL, num_pools=2, labelling="native", kernel=kernel)
+    assert not any("stencil" in k for k in model.state_dict())
+    assert model.stencil_index_3.numel() == 4 * mesh.num_faces(3)
+    names = {f"stencil_index_{lv}" for lv in (1, 2, 3)}
+    if kernel == "oriented":  # grouped by orientation class, with the way back
+        names |= {f"stencil_restore_{lv}" for lv in (1, 2, 3)}
+        upright = int((mesh.orientation(3, "native") > 0).sum())
+        assert model.stencil(3).sizes == (upright, mesh.num_faces(3) - upright)
+    assert {n for n, _ in model.named_buffers() if "stencil" in n} == names
 
 
 def test_subdivnet_kernel_smooth_unpool_and_checkpointing_run():

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from .. import sampling
+from .. import mesh, sampling
 from .._checks import MAX_LEVEL, check_level
 
 
@@ -35,6 +35,8 @@ class SphereSampler:
         stages: output stages to make targets for (e.g. ``SphereDepthUNet.output_stages``).
         min_depth, max_depth: depths in ``(min_depth, max_depth]`` are valid targets (the paper's
             "preset depth range"); ``max_depth=None`` keeps every positive depth above ``min_depth``.
+        labelling: the model's slot labelling: packed sub-faces follow its frames
+            (:func:`sphgnn.sampling.pack_subfaces`).
 
     Returns (``__call__``) a dict of tensors:
         ``x`` float32 [20*4^MR, 3*4^TR] (colour in 0..1), ``depth`` / ``mask`` lists with one
@@ -43,17 +45,18 @@ class SphereSampler:
     """
 
     def __init__(self, mr: int, tr: int, stages: Sequence[int] = (0, 1, 2, 3), min_depth: float = 0.1,
-                 max_depth: float | None = None):
+                 max_depth: float | None = None, labelling: str = "native"):
         self.mr = check_level(mr, "mr")
         self.tr = check_level(tr, "tr", max_level=MAX_LEVEL - self.mr)
         self.stages = tuple(int(s) for s in stages)
         if any(not 0 <= s <= self.mr for s in self.stages):
             raise ValueError(f"stages must lie in 0..mr={self.mr}, got {self.stages}")
         self.min_depth, self.max_depth = min_depth, max_depth
+        self.labelling = mesh.check_labelling(labelling)
 
     def __call__(self, rgb: np.ndarray, depth: np.ndarray, name: str = "") -> dict:
         sr = self.mr + self.tr
-        x = sampling.equirect_to_sphere(rgb, self.mr, "bilinear", tr=self.tr) / 255.0
+        x = sampling.equirect_to_sphere(rgb, self.mr, "bilinear", tr=self.tr, labelling=self.labelling) / 255.0
         d = sampling.equirect_to_sphere(depth, sr, "nearest")
         valid = d > self.min_depth
         if self.max_depth is not None:
@@ -62,8 +65,8 @@ class SphereSampler:
         depths, masks = [], []
         for s in self.stages:
             ds, ms = masked_mean_pool(d, valid, s)
-            depths.append(torch.from_numpy(sampling.pack_subfaces(ds[:, None], self.tr).copy()))
-            masks.append(torch.from_numpy(sampling.pack_subfaces(ms[:, None], self.tr).copy()))
+            depths.append(torch.from_numpy(sampling.pack_subfaces(ds[:, None], self.tr, self.labelling).copy()))
+            masks.append(torch.from_numpy(sampling.pack_subfaces(ms[:, None], self.tr, self.labelling).copy()))
         return {
             "x": torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)),
             "depth": depths,
@@ -75,7 +78,7 @@ class SphereSampler:
 
     def __repr__(self) -> str:
         return (f"SphereSampler(mr={self.mr}, tr={self.tr}, stages={self.stages}, min_depth={self.min_depth}, "
-                f"max_depth={self.max_depth})")
+                f"max_depth={self.max_depth}, labelling={self.labelling!r})")
 
 
 __all__ = ["SphereSampler", "masked_mean_pool"]

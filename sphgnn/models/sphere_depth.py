@@ -11,7 +11,7 @@ from torch.utils.checkpoint import checkpoint as activation_checkpoint
 from .. import mesh
 from .._checks import check_level
 from ..graph import sphere_graph
-from ..nn import MeshConvBlock, MeshDeconv, MeshPool, MeshUnpool, stencil_index
+from ..nn import MeshConvBlock, MeshDeconv, MeshPool, MeshUnpool, Stencil, build_stencil
 from ..nn.blocks import conv_class, recomputation
 
 ENCODER_CHANNELS: tuple[tuple[int, ...], ...] = (
@@ -80,8 +80,11 @@ class SphereDepthUNet(torch.nn.Module):
         width: multiplies every channel count (1.0 is the paper; e.g. 0.25 for CPU-sized models).
         num_pools: encoder depth, at most ``mr``. Fewer pools drop the deepest stages (and the heads
             of stages that no longer exist): the way to run small ``mr``.
-        kernel: ``"mesh"`` (SphereDepth) or ``"subdivnet"`` (rotation-invariant, Table 3).
-        labelling: slot labelling of the neighbourhoods, ``"canonical"`` or ``"native"``.
+        kernel: ``"mesh"`` (SphereDepth's, one weight set), ``"oriented"`` (one weight set per
+            orientation class, :class:`~sphgnn.nn.OrientedMeshConv`) or ``"subdivnet"``
+            (rotation-invariant, Table 3).
+        labelling: slot labelling of the neighbourhoods and of the packed sub-faces,
+            ``"canonical"``, ``"native"`` or ``"north"`` (see :mod:`sphgnn.mesh`).
         checkpoint: recompute each block in the backward pass (activation checkpointing) to save
             memory; results, gradients and BatchNorm running statistics are those without it.
         min_depth: floor added to the softplus of the heads.
@@ -117,7 +120,8 @@ class SphereDepthUNet(torch.nn.Module):
             )
         if in_channels <= 0 or width <= 0:
             raise ValueError(f"in_channels and width must be positive, got {in_channels}, {width}")
-        conv_class(kernel)  # validates the name
+        oriented = conv_class(kernel)(1, 1).num_orientations > 1  # also validates the name
+        mesh.check_labelling(labelling)
         self.in_channels, self.width, self.num_pools = in_channels, width, num_pools
         self.kernel, self.labelling, self.checkpoint = kernel, labelling, checkpoint
         self.min_depth = min_depth
@@ -136,23 +140,30 @@ class SphereDepthUNet(torch.nn.Module):
             if head:
                 self.heads[str(stage)] = conv_class(kernel)(c_out, 4**tr)
 
+        self._stencil_sizes: dict[int, tuple[int, ...]] = {}
         for level in range(mr - num_pools, mr + 1):  # topology: built once, never saved or copied
-            index = stencil_index(sphere_graph(level, labelling).nbr)
-            self.register_buffer(f"gather_index_{level}", index, persistent=False)
+            graph = sphere_graph(level, labelling)
+            stencil = build_stencil(graph.nbr, graph.orientation if oriented else None)
+            self.register_buffer(f"stencil_index_{level}", stencil.index, persistent=False)
+            if stencil.restore is not None:
+                self.register_buffer(f"stencil_restore_{level}", stencil.restore, persistent=False)
+            self._stencil_sizes[level] = stencil.sizes
 
     @property
     def output_stages(self) -> list[int]:
         """Stages with a depth head, finest first (output ``s`` is at level ``mr - s``)."""
         return sorted(int(s) for s in self.heads)
 
-    def _gather_index(self, level: int) -> Tensor:
-        return getattr(self, f"gather_index_{level}")
+    def stencil(self, level: int) -> Stencil:
+        """The fast-path topology of ``level`` (held as non-persistent buffers, so it follows ``.to``)."""
+        return Stencil(getattr(self, f"stencil_index_{level}"), self._stencil_sizes[level],
+                       getattr(self, f"stencil_restore_{level}", None))
 
-    def _run(self, block: torch.nn.Module, x: Tensor, gather_index: Tensor) -> Tensor:
+    def _run(self, block: torch.nn.Module, x: Tensor, stencil: Stencil) -> Tensor:
         if self.checkpoint and self.training and torch.is_grad_enabled():
-            return activation_checkpoint(block, x, gather_index=gather_index, use_reentrant=False,
+            return activation_checkpoint(block, x, stencil=stencil, use_reentrant=False,
                                          context_fn=lambda: (nullcontext(), recomputation()))
-        return block(x, gather_index=gather_index)
+        return block(x, stencil=stencil)
 
     def forward(self, x: Tensor) -> list[Tensor]:
         expect = (mesh.num_faces(self.mr), self.in_channels * 4**self.tr)
@@ -166,7 +177,7 @@ class SphereDepthUNet(torch.nn.Module):
         for stage, blocks in enumerate(self.encoder):
             if stage:
                 h = self.pool(h)
-            gi = self._gather_index(self.mr - stage)
+            gi = self.stencil(self.mr - stage)
             for block in blocks:
                 h = self._run(block, h, gi)
             skips.append(h)
@@ -175,10 +186,10 @@ class SphereDepthUNet(torch.nn.Module):
             h = self.unpool[str(stage)](h)
             if stage < SKIP_STAGES:
                 h = torch.cat([h, skips[stage]], dim=-1)
-            gi = self._gather_index(self.mr - stage)
+            gi = self.stencil(self.mr - stage)
             h = self._run(self.decoder[str(stage)], h, gi)
             if str(stage) in self.heads:
-                depth = self.heads[str(stage)](h, gather_index=gi)
+                depth = self.heads[str(stage)](h, stencil=gi)
                 outputs.append(F.softplus(depth) + self.min_depth)
         return outputs[::-1]
 

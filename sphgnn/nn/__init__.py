@@ -1,6 +1,6 @@
 """Layers for graphs on the icosphere: ordered-neighbour convolutions, hierarchy pooling, UNet blocks."""
 from .blocks import KERNELS, ConvBNReLU, MeshConvBlock, MeshDeconv, NodeBatchNorm
-from .conv import MeshConv, OrderedNeighbourConv, SubdivNetConv, stencil_index
+from .conv import MeshConv, OrderedNeighbourConv, OrientedMeshConv, Stencil, SubdivNetConv, build_stencil, stencil_index
 from .pool import MeshPool, MeshUnpool
 
 __all__ = [
@@ -13,6 +13,9 @@ __all__ = [
     "MeshUnpool",
     "NodeBatchNorm",
     "OrderedNeighbourConv",
+    "OrientedMeshConv",
+    "Stencil",
     "SubdivNetConv",
+    "build_stencil",
     "stencil_index",
 ]

@@ -1,8 +1,8 @@
 """Blocks of the SphereDepth UNet (supplementary, network table): ``convb`` and ``dconv``.
 
 They take the graph like the convolutions do (:class:`sphgnn.nn.conv.OrderedNeighbourConv`):
-``(x, edge_index, edge_type)`` on any graph with slots, or ``nbr`` / ``gather_index`` on the
-sphere, where ``x`` may be a dense batch ``[B, F, C]`` (no loop over ``B``).
+``(x, edge_index, edge_type[, orientation])`` on any graph with slots, or ``nbr`` / ``stencil``
+on the sphere, where ``x`` may be a dense batch ``[B, F, C]`` (no loop over ``B``).
 """
 from __future__ import annotations
 
@@ -13,13 +13,19 @@ from contextvars import ContextVar
 import torch
 from torch import Tensor
 
-from .conv import MeshConv, OrderedNeighbourConv, SubdivNetConv, stencil_index
+from .conv import MeshConv, OrderedNeighbourConv, OrientedMeshConv, Stencil, SubdivNetConv, build_stencil
 
-KERNELS: dict[str, type[OrderedNeighbourConv]] = {"mesh": MeshConv, "subdivnet": SubdivNetConv}
-"""``"mesh"``: SphereDepth's kernel; ``"subdivnet"``: the rotation-invariant kernel of Table 3."""
+KERNELS: dict[str, type[OrderedNeighbourConv]] = {
+    "mesh": MeshConv,
+    "oriented": OrientedMeshConv,
+    "subdivnet": SubdivNetConv,
+}
+"""``"mesh"``: SphereDepth's kernel (one weight set); ``"oriented"``: one weight set per orientation
+class (:class:`~sphgnn.nn.OrientedMeshConv`); ``"subdivnet"``: the rotation-invariant kernel of Table 3."""
 
 
 def conv_class(kernel: str) -> type[OrderedNeighbourConv]:
+    """The convolution class of a kernel name in :data:`KERNELS`."""
     if kernel not in KERNELS:
         raise ValueError(f"kernel must be one of {sorted(KERNELS)}, got {kernel!r}")
     return KERNELS[kernel]
@@ -70,9 +76,10 @@ class ConvBNReLU(torch.nn.Module):
         edge_index: Tensor | None = None,
         edge_type: Tensor | None = None,
         nbr: Tensor | None = None,
-        gather_index: Tensor | None = None,
+        stencil: Stencil | Tensor | None = None,
+        orientation: Tensor | None = None,
     ) -> Tensor:
-        x = self.bn(self.conv(x, edge_index, edge_type, nbr=nbr, gather_index=gather_index))
+        x = self.bn(self.conv(x, edge_index, edge_type, nbr=nbr, stencil=stencil, orientation=orientation))
         return torch.relu(x) if self.relu else x
 
 
@@ -103,11 +110,14 @@ class MeshConvBlock(torch.nn.Module):
         edge_index: Tensor | None = None,
         edge_type: Tensor | None = None,
         nbr: Tensor | None = None,
-        gather_index: Tensor | None = None,
+        stencil: Stencil | Tensor | None = None,
+        orientation: Tensor | None = None,
     ) -> Tensor:
-        if gather_index is None and nbr is not None:
-            gather_index = stencil_index(nbr)  # once for the three layers
-        graph = (edge_index, edge_type, None, gather_index)
+        if stencil is None and nbr is not None:  # once for the three layers
+            oriented = self.conv1.conv.num_orientations > 1
+            self.conv1.conv._need_orientation(orientation)
+            stencil = build_stencil(nbr, orientation if oriented else None)
+        graph = (edge_index, edge_type, None, stencil, orientation)
         h1 = self.conv1(x, *graph)
         return torch.relu(self.conv3(self.conv2(h1, *graph), *graph) + h1)
 

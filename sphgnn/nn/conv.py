@@ -11,11 +11,18 @@ Two ways to build the stencil give the same numbers:
   (messages ``x_j`` scattered into slot ``edge_type`` of their target); edge order is irrelevant.
 * fast: ``forward(x, nbr=nbr)`` for graphs where every node has all three slots, as on the
   icosphere (``nbr`` [N, 3] from :func:`sphgnn.graph.sphere_graph`): one gather, no scatter.
-  ``x`` may then carry leading batch dimensions, ``[..., N, C]``, all sharing one ``nbr``.
+  ``x`` may then carry leading batch dimensions, ``[..., N, C]``, all sharing one ``nbr``. The
+  topology can be precomputed once as a :class:`Stencil` (:func:`build_stencil`).
+
+Orientation-aware layers (``num_orientations = 2``, :class:`OrientedMeshConv`) keep one weight set
+per triangle orientation class and read each node's class from ``orientation`` (or the stencil).
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 from torch_geometric.nn import MessagePassing
 from torch_scatter import scatter
@@ -31,18 +38,71 @@ def stencil_index(nbr: Tensor) -> Tensor:
     return torch.cat([own, nbr], dim=1).reshape(-1)
 
 
+class Stencil(NamedTuple):
+    """The fast path's precomputed topology (:func:`build_stencil`): built once, reused every call.
+
+    Attributes:
+        index: int64 ``[4N]``, the flat gather index of ``(i, n1(i), n2(i), n3(i))`` with the nodes
+            grouped by orientation class (class 0 first).
+        sizes: nodes per class, in that order (one entry when the nodes are not grouped).
+        restore: int64 ``[N]``, the row of node ``i`` among the grouped rows (``None`` if not grouped).
+    """
+
+    index: Tensor
+    sizes: tuple[int, ...]
+    restore: Tensor | None = None
+
+    @property
+    def num_nodes(self) -> int:
+        return sum(self.sizes)
+
+
+def build_stencil(nbr: Tensor, orientation: Tensor | None = None, num_orientations: int = 2) -> Stencil:
+    """The :class:`Stencil` of a full neighbour table ``nbr`` [N, 3].
+
+    With ``orientation`` (int [N], class 0 .. ``num_orientations - 1`` of each node, e.g.
+    ``SphereGraph.orientation``) the rows are grouped by class, so that an orientation-aware layer
+    runs one matrix product per class. Reads the class counts once (a host sync on a GPU): build it
+    once per graph, not per call.
+    """
+    index = stencil_index(nbr)
+    if orientation is None:
+        return Stencil(index, (nbr.size(0),))
+    if orientation.shape != (nbr.size(0),) or orientation.dtype.is_floating_point:
+        raise ValueError(f"orientation must be an integer tensor of shape [N] = [{nbr.size(0)}], "
+                         f"got {orientation.dtype} {list(orientation.shape)}")
+    counts = torch.bincount(orientation, minlength=num_orientations)
+    if counts.numel() != num_orientations or int(orientation.min()) < 0:
+        raise ValueError(f"orientation must hold classes 0..{num_orientations - 1}")
+    order = torch.argsort(orientation, stable=True)
+    restore = torch.empty_like(order)
+    restore[order] = torch.arange(order.numel(), device=order.device)
+    grouped = index.view(-1, 4).index_select(0, order).reshape(-1)
+    return Stencil(grouped, tuple(int(c) for c in counts), restore)
+
+
 class OrderedNeighbourConv(MessagePassing):
     """Base class: gathers the ordered stencil ``[..., N, 4, C]``; :meth:`combine` maps it to
-    ``4 * in_channels`` features that one ``Linear`` (``self.lin``) turns into the output."""
+    ``4 * in_channels`` features that one ``Linear`` per orientation class turns into the output.
 
-    def __init__(self, in_channels: int, out_channels: int, bias: bool = True, **kwargs):
+    ``num_orientations = 1`` shares one weight set between all nodes; with ``2`` every node takes
+    the weights of its orientation class (``orientation`` on the generic path, a grouped
+    :class:`Stencil` on the fast path). The weights of class ``o`` are the rows
+    ``o * out_channels .. (o + 1) * out_channels - 1`` of ``self.lin``.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, bias: bool = True, num_orientations: int = 1,
+                 **kwargs):
         kwargs.setdefault("aggr", "sum")
         super().__init__(**kwargs)
         if in_channels <= 0 or out_channels <= 0:
             raise ValueError(f"channels must be positive, got in={in_channels}, out={out_channels}")
+        if num_orientations not in (1, 2):
+            raise ValueError(f"num_orientations must be 1 or 2, got {num_orientations!r}")
         self.in_channels = in_channels
         self.out_channels = out_channels
-        self.lin = torch.nn.Linear(4 * in_channels, out_channels, bias=bias)
+        self.num_orientations = num_orientations
+        self.lin = torch.nn.Linear(4 * in_channels, num_orientations * out_channels, bias=bias)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -56,7 +116,8 @@ class OrderedNeighbourConv(MessagePassing):
         edge_index: Tensor | None = None,
         edge_type: Tensor | None = None,
         nbr: Tensor | None = None,
-        gather_index: Tensor | None = None,
+        stencil: Stencil | Tensor | None = None,
+        orientation: Tensor | None = None,
     ) -> Tensor:
         """
         Args:
@@ -64,7 +125,10 @@ class OrderedNeighbourConv(MessagePassing):
             edge_index: ``[2, E]``, messages flow ``edge_index[0] -> edge_index[1]``.
             edge_type: ``[E]``, the slot 0..2 of each edge.
             nbr: ``[N, 3]`` full neighbour table: the fast path (``edge_index`` is then ignored).
-            gather_index: ``stencil_index(nbr)`` precomputed, for callers that reuse it.
+            stencil: :func:`build_stencil` precomputed (or a plain :func:`stencil_index` when the
+                layer has one orientation), for callers that reuse it: the fast path.
+            orientation: ``[N]`` orientation class 0 / 1 of each node (``SphereGraph.orientation``);
+                required with ``num_orientations = 2`` unless ``stencil`` carries it.
 
         Returns:
             ``[..., N, out_channels]``.
@@ -74,22 +138,59 @@ class OrderedNeighbourConv(MessagePassing):
                 f"{type(self).__name__}: x must have {self.in_channels} channels in its last dim, "
                 f"got shape {list(x.shape)}"
             )
-        if gather_index is None and nbr is not None:
-            gather_index = stencil_index(nbr)
-        if gather_index is not None:
-            num_nodes = x.size(-2)
-            if gather_index.numel() != 4 * num_nodes:
-                raise ValueError(f"nbr must have one row per node: {num_nodes} nodes, "
-                                 f"got {gather_index.numel() // 4} rows")
-            stencil = x.index_select(-2, gather_index).unflatten(-2, (num_nodes, 4))
-            return self.lin(self.combine(stencil))
+        grouped = self.num_orientations > 1
+        if stencil is None and nbr is not None:
+            self._need_orientation(orientation)
+            stencil = build_stencil(nbr, orientation if grouped else None, self.num_orientations)
+        if isinstance(stencil, Tensor):
+            stencil = Stencil(stencil, (stencil.numel() // 4,))
+        if stencil is not None:
+            return self._fast(x, stencil)
         if edge_index is None or edge_type is None:
             raise ValueError(f"{type(self).__name__} needs edge_index and edge_type, or nbr")
         if x.dim() != 2:
             raise ValueError(f"x must have shape [N, C] with edge_index, got {list(x.shape)}")
         slots = self.propagate(edge_index, x=x, edge_type=self._check_slots(edge_index, edge_type, x.size(0)))
-        stencil = torch.cat([x.unsqueeze(1), slots.view(-1, NUM_SLOTS, x.size(1))], dim=1)
-        return self.lin(self.combine(stencil))
+        stencil_rows = torch.cat([x.unsqueeze(1), slots.view(-1, NUM_SLOTS, x.size(1))], dim=1)
+        h = self.combine(stencil_rows)
+        if not grouped:
+            return self.lin(h)
+        self._need_orientation(orientation)
+        if orientation.shape != (x.size(0),):
+            raise ValueError(f"orientation must have shape [N] = [{x.size(0)}], got {list(orientation.shape)}")
+        # one product per class for every node, then each node keeps its own class's (no host sync)
+        out = torch.stack([F.linear(h, *self._class_weights(o)) for o in range(self.num_orientations)])
+        return out.gather(0, orientation.view(1, -1, 1).expand(1, -1, self.out_channels)).squeeze(0)
+
+    def _need_orientation(self, orientation: Tensor | None) -> None:
+        if self.num_orientations > 1 and orientation is None:
+            raise ValueError(f"{type(self).__name__} has {self.num_orientations} orientation classes: pass "
+                             "orientation (e.g. SphereGraph.orientation) or a stencil built with it")
+
+    def _class_weights(self, o: int) -> tuple[Tensor, Tensor | None]:
+        rows = slice(o * self.out_channels, (o + 1) * self.out_channels)
+        return self.lin.weight[rows], None if self.lin.bias is None else self.lin.bias[rows]
+
+    def _fast(self, x: Tensor, stencil: Stencil) -> Tensor:
+        num_nodes = x.size(-2)
+        if stencil.index.numel() != 4 * num_nodes:
+            raise ValueError(f"nbr must have one row per node: {num_nodes} nodes, "
+                             f"got {stencil.index.numel() // 4} rows")
+        h = self.combine(x.index_select(-2, stencil.index).unflatten(-2, (num_nodes, 4)))
+        if stencil.restore is None:
+            if self.num_orientations > 1:
+                raise ValueError(f"{type(self).__name__} has {self.num_orientations} orientation classes: its "
+                                 "stencil must be built with orientation (build_stencil(nbr, orientation))")
+            return self.lin(h)
+        if self.num_orientations == 1:
+            out = self.lin(h)
+        else:
+            if len(stencil.sizes) != self.num_orientations:
+                raise ValueError(f"stencil has {len(stencil.sizes)} orientation classes, "
+                                 f"{type(self).__name__} {self.num_orientations}")
+            parts = h.split(list(stencil.sizes), dim=-2)
+            out = torch.cat([F.linear(p, *self._class_weights(o)) for o, p in enumerate(parts)], dim=-2)
+        return out.index_select(-2, stencil.restore)
 
     @staticmethod
     def _check_slots(edge_index: Tensor, edge_type: Tensor, num_nodes: int) -> Tensor:
@@ -118,7 +219,8 @@ class OrderedNeighbourConv(MessagePassing):
         raise NotImplementedError
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.in_channels}, {self.out_channels})"
+        extra = f", num_orientations={self.num_orientations}" if self.num_orientations > 1 else ""
+        return f"{type(self).__name__}({self.in_channels}, {self.out_channels}{extra})"
 
 
 class MeshConv(OrderedNeighbourConv):
@@ -135,6 +237,8 @@ class MeshConv(OrderedNeighbourConv):
         in_channels: input features per node.
         out_channels: output features per node.
         bias: learn the additive bias :math:`\mathbf{b}`.
+        num_orientations: 1 (the paper: one weight set for every face) or 2 (one per orientation
+            class; :class:`OrientedMeshConv`).
 
     Shapes:
         - **input:** ``x`` :math:`(|\mathcal{V}|, F_{in})`, ``edge_index`` :math:`(2, |\mathcal{E}|)`,
@@ -145,15 +249,45 @@ class MeshConv(OrderedNeighbourConv):
 
     @property
     def weight(self) -> Tensor:
-        """The four slot weights ``[4, out_channels, in_channels]`` (``W_0`` is the node itself)."""
-        return self.lin.weight.view(self.out_channels, 4, self.in_channels).transpose(0, 1)
+        """The slot weights ``[num_orientations, 4, out_channels, in_channels]`` (``W_0``: the node)."""
+        w = self.lin.weight.view(self.num_orientations, self.out_channels, 4, self.in_channels)
+        return w.transpose(1, 2)
 
     @property
     def bias(self) -> Tensor | None:
-        return self.lin.bias
+        """``[num_orientations, out_channels]`` or ``None``."""
+        return None if self.lin.bias is None else self.lin.bias.view(self.num_orientations, self.out_channels)
 
     def combine(self, stencil: Tensor) -> Tensor:
         return stencil.flatten(-2)
+
+
+class OrientedMeshConv(MeshConv):
+    r"""The orientation-aware mesh convolution: :class:`MeshConv` with one weight set per triangle
+    orientation class :math:`o(i) \in \{0, 1\}` (upright, inverted).
+
+    .. math::
+        \mathbf{x}'_i = \mathbf{W}^{o(i)}_0 \mathbf{x}_i
+            + \sum_{k=1}^{3} \mathbf{W}^{o(i)}_k \mathbf{x}_{n_k(i)} + \mathbf{b}^{o(i)}
+
+    An inverted face's stencil is its upright neighbour's turned by 180 degrees, so with shared
+    weights any odd filter (a gradient, an edge) changes sign from face to face; here each class
+    learns its own. With the ``"north"`` labelling of :mod:`sphgnn.mesh` both classes also share one
+    up across the whole sphere. The class comes from ``orientation`` (generic path, e.g.
+    ``SphereGraph.orientation``) or a :class:`Stencil` built with it (fast path: nodes grouped by
+    class, one matrix product per class).
+
+    Args:
+        in_channels, out_channels, bias: as :class:`MeshConv`.
+
+    Shapes:
+        - **input:** as :class:`MeshConv`, plus ``orientation`` :math:`(|\mathcal{V}|)` (int, 0 or 1)
+          unless ``stencil`` carries it.
+        - **output:** :math:`(*, |\mathcal{V}|, F_{out})`.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, bias: bool = True, **kwargs):
+        super().__init__(in_channels, out_channels, bias=bias, num_orientations=2, **kwargs)
 
 
 class SubdivNetConv(OrderedNeighbourConv):
@@ -181,4 +315,5 @@ class SubdivNetConv(OrderedNeighbourConv):
         )
 
 
-__all__ = ["MeshConv", "OrderedNeighbourConv", "SubdivNetConv", "stencil_index"]
+__all__ = ["MeshConv", "OrderedNeighbourConv", "OrientedMeshConv", "Stencil", "SubdivNetConv", "build_stencil",
+           "stencil_index"]

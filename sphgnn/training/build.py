@@ -17,7 +17,7 @@ DATASETS = ("synthetic", "stanford2d3d", "matterport3d", "3d60")
 def build_model(config: dict) -> torch.nn.Module:
     m = config["model"]
     if m["name"] == "equirect_unet":
-        return EquirectUNet(width=m["width"], num_pools=m["num_pools"])
+        return EquirectUNet(width=m["width"], num_pools=m["num_pools"], padding=m["padding"], pack=m["pack"])
     if m["name"] != "spheredepth":
         raise ConfigError(f"model.name must be 'spheredepth' or 'equirect_unet', got {m['name']!r}")
     return SphereDepthUNet(m["mr"], m["tr"], width=m["width"], num_pools=m["num_pools"], kernel=m["kernel"],
@@ -26,7 +26,8 @@ def build_model(config: dict) -> torch.nn.Module:
 
 def build_sampler(config: dict, model: torch.nn.Module) -> SphereSampler:
     m = config["model"]
-    return SphereSampler(m["mr"], m["tr"], stages=model.output_stages, max_depth=config["data"]["max_depth"])
+    return SphereSampler(m["mr"], m["tr"], stages=model.output_stages, max_depth=config["data"]["max_depth"],
+                         labelling=m["labelling"])
 
 
 def build_dataset(config: dict, split: str, sampler: SphereSampler | None, augment: bool | None = None

@@ -37,9 +37,12 @@ DEFAULTS: dict[str, Any] = {
         "tr": 2,
         "width": 0.25,
         "num_pools": 3,
-        "kernel": "mesh",  # mesh | subdivnet
-        "labelling": "canonical",  # canonical | native
+        "kernel": "oriented",  # oriented | mesh (the paper's, one weight set) | subdivnet
+        "labelling": "north",  # north | canonical | native
         "unpool": "copy",  # copy | smooth
+        "interpolation": "smooth",  # sphere output -> equirect map: smooth | nearest (the paper's facets)
+        "padding": "zeros",  # equirect_unet only: zeros | circular (wraps longitude)
+        "pack": 1,  # equirect_unet only: pixel_unshuffle factor (4 = the 2-D twin of TR 2)
         "checkpoint": False,
     },
     "loss": {

@@ -19,9 +19,9 @@ from .evaluation import to_equirect
 class SphereDomain:
     """Input ``x`` [B, 20*4^MR, 3*4^TR]; stage ``s`` predicts [B, 20*4^(MR-s), 4^TR]."""
 
-    def __init__(self, model: torch.nn.Module):
+    def __init__(self, model: torch.nn.Module, interpolation: str = "smooth"):
         self.model = model
-        self.tr = model.tr
+        self.tr, self.labelling, self.interpolation = model.tr, model.labelling, interpolation
 
     def inputs(self, batch: dict, device: torch.device) -> Tensor:
         return batch["x"].to(device, non_blocking=True)
@@ -32,7 +32,7 @@ class SphereDomain:
 
     def prepare(self, rgb: np.ndarray) -> dict:
         """A batch of one from an RGB uint8 panorama at the training size."""
-        x = sampling.equirect_to_sphere(rgb, self.model.mr, "bilinear", tr=self.tr) / 255.0
+        x = sampling.equirect_to_sphere(rgb, self.model.mr, "bilinear", tr=self.tr, labelling=self.labelling) / 255.0
         return {"x": torch.from_numpy(x).float()[None]}
 
     def constant(self, x: Tensor, value: float) -> list[Tensor]:
@@ -40,8 +40,8 @@ class SphereDomain:
         return [torch.full((x.shape[0], x.shape[1], 4**self.tr), float(value), device=x.device)]
 
     def equirect(self, finest: Tensor, height: int, width: int) -> np.ndarray:
-        """Stage-0 output of one panorama -> depth [H, W] (every pixel takes its face's value)."""
-        return to_equirect(finest, self.tr, height, width)
+        """Stage-0 output of one panorama -> depth [H, W] (``interpolation``: see :func:`to_equirect`)."""
+        return to_equirect(finest, self.tr, height, width, self.labelling, self.interpolation)
 
     def sphere(self, finest: Tensor) -> np.ndarray:
         """Stage-0 output of one panorama in the layout of the sphere targets [F_MR, 4^TR]."""
@@ -52,8 +52,8 @@ class EquirectDomain:
     """Input the RGB image [B, 3, H, W]; stage ``s`` predicts [B, 1, H / 2^s, W / 2^s] and is
     compared with the masked mean of the valid ground truth over each 2^s x 2^s block."""
 
-    def __init__(self, model: torch.nn.Module, mr: int, tr: int):
-        self.model, self.mr, self.tr = model, mr, tr
+    def __init__(self, model: torch.nn.Module, mr: int, tr: int, labelling: str = "native"):
+        self.model, self.mr, self.tr, self.labelling = model, mr, tr, labelling
 
     def inputs(self, batch: dict, device: torch.device) -> Tensor:
         return batch["rgb"].to(device, non_blocking=True).permute(0, 3, 1, 2).float() / 255.0
@@ -86,13 +86,16 @@ class EquirectDomain:
         """The prediction at the face centres of SR (the pixel that contains each), packed like the targets."""
         depth = finest.detach().float().cpu().numpy()[0]
         values = sampling.equirect_to_sphere(np.ascontiguousarray(depth), self.mr + self.tr, "nearest")
-        return sampling.pack_subfaces(values[:, None], self.tr)
+        return sampling.pack_subfaces(values[:, None], self.tr, self.labelling)
 
 
-def build_domain(config: dict, model: torch.nn.Module) -> SphereDomain | EquirectDomain:
-    if config["model"]["name"] == "equirect_unet":
-        return EquirectDomain(model, config["model"]["mr"], config["model"]["tr"])
-    return SphereDomain(model)
+def build_domain(config: dict, model: torch.nn.Module, interpolation: str | None = None
+                 ) -> SphereDomain | EquirectDomain:
+    """The domain of ``config``'s model; ``interpolation`` overrides ``model.interpolation``."""
+    m = config["model"]
+    if m["name"] == "equirect_unet":
+        return EquirectDomain(model, m["mr"], m["tr"], m["labelling"])
+    return SphereDomain(model, interpolation or m.get("interpolation", "nearest"))
 
 
 __all__ = ["EquirectDomain", "SphereDomain", "build_domain"]

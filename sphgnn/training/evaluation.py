@@ -18,10 +18,20 @@ from ..pointcloud import equirect_to_points, write_ply
 from ..visualize import depth_panel
 
 
-def to_equirect(depth: Tensor | np.ndarray, tr: int, height: int, width: int) -> np.ndarray:
-    """Stage-0 prediction [F_MR, 4^TR] -> equirectangular [H, W]: every pixel takes its face's value."""
+INTERPOLATIONS = ("smooth", "nearest")
+"""How a sphere prediction becomes an equirectangular map (:func:`sphgnn.sampling.sphere_to_equirect`):
+``"smooth"`` interpolates across the faces of SR (barycentric over vertex averages), ``"nearest"``
+gives every pixel its face's value (the paper's output; the mesh's facets show)."""
+
+
+def to_equirect(depth: Tensor | np.ndarray, tr: int, height: int, width: int, labelling: str = "native",
+                interpolation: str = "nearest") -> np.ndarray:
+    """Stage-0 prediction [F_MR, 4^TR] packed in the frames of ``labelling`` -> equirectangular [H, W]."""
+    if interpolation not in INTERPOLATIONS:
+        raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
     depth = depth.detach().float().cpu().numpy() if isinstance(depth, Tensor) else np.asarray(depth)
-    return sampling.sphere_to_equirect(sampling.unpack_subfaces(depth, tr)[:, 0], height, width)
+    values = sampling.unpack_subfaces(depth, tr, labelling)[:, 0]
+    return sampling.sphere_to_equirect(values, height, width, mode=interpolation)
 
 
 @torch.no_grad()
@@ -56,7 +66,8 @@ def evaluate(domain, batches: Iterable[dict], max_depth: float, device: torch.de
                 jumps.append(jump)
             target, mask = batch["depth"][0][b].numpy(), batch["mask"][0][b].numpy()
             if area is None:  # solid angle of every sub-face, in the packed layout
-                area = sampling.pack_subfaces(mesh.face_areas(level_of_faces(target.size))[:, None], domain.tr)
+                areas = mesh.face_areas(level_of_faces(target.size))[:, None]
+                area = sampling.pack_subfaces(areas, domain.tr, domain.labelling)
             sphere.add(depth_metrics(domain.sphere(finest[b]), np.where(mask, target, 0.0), max_depth,
                                      median_scaling=median_scaling, weights=area))
             if on_image is not None:
@@ -83,12 +94,14 @@ def train_median_depth(dataset, limit: int = 200) -> float:
 
 def evaluate_checkpoint(checkpoint: str | Path, split: str = "test", overrides: list[str] = (),
                         out_dir: str | Path | None = None, panels: int = 0, point_clouds: int = 0,
-                        median_scaling: bool = False, baseline: bool = False, device: str = "auto") -> dict:
+                        median_scaling: bool = False, baseline: bool = False, device: str = "auto",
+                        interpolation: str | None = None) -> dict:
     """Evaluate a checkpoint on a split of its own config (with ``overrides``) and write the results.
 
     Writes ``metrics.json`` and ``metrics.csv`` (one row per method and grid) in ``out_dir``
     (default ``<run>/eval_<split>``), and optionally RGB | GT | prediction panels and coloured PLY
     point clouds. ``baseline`` adds a constant prediction: the median training depth.
+    ``interpolation`` overrides the config's ``model.interpolation`` (sphere models).
     """
     from .build import build_dataset, build_model, build_sampler, resolve_device
     from .checkpoint import load_checkpoint
@@ -102,7 +115,7 @@ def evaluate_checkpoint(checkpoint: str | Path, split: str = "test", overrides: 
     model = build_model(config).to(dev).eval()
     model.load_state_dict(state["model"])
     sampler = build_sampler(config, model)
-    domain = build_domain(config, model)
+    domain = build_domain(config, model, interpolation)
     dataset = build_dataset(config, split, sampler, augment=False)
     if len(dataset) == 0:
         raise ValueError(f"the {split} split is empty")
@@ -125,7 +138,8 @@ def evaluate_checkpoint(checkpoint: str | Path, split: str = "test", overrides: 
             written["point_clouds"].append(str(write_ply(out / f"{name}.ply", points, colors, z_up=True)))
 
     results = {"checkpoint": str(checkpoint), "split": split, "max_depth": max_depth,
-               "median_scaling": median_scaling, "methods": {}}
+               "median_scaling": median_scaling, "interpolation": getattr(domain, "interpolation", None),
+               "methods": {}}
     name = "SphereDepth" if config["model"]["name"] == "spheredepth" else config["model"]["name"]
     results["methods"][name] = evaluate(domain, loader, max_depth, dev, median_scaling, on_image=save_pictures)
     if baseline:
@@ -153,4 +167,4 @@ def format_table(results: dict) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["evaluate", "evaluate_checkpoint", "format_table", "to_equirect", "train_median_depth"]
+__all__ = ["INTERPOLATIONS", "evaluate", "evaluate_checkpoint", "format_table", "to_equirect", "train_median_depth"]
