@@ -48,7 +48,7 @@ demo: $(VENV)/.sphgnn
 		--out $(DEMO_RUN)/predictions
 	@echo "demo run folder: $(DEMO_RUN) (best.pt, eval_test/metrics.json and panels, predictions/)"
 
-# The study of configs/results.yaml: docs/results.md and docs/figures/ (about 20 minutes on 2 cores).
+# The study of configs/results.yaml: docs/results.md and docs/figures/ (about an hour on 2 cores; resumable).
 results: $(VENV)/.sphgnn-results
 	$(PY) scripts/results.py
 

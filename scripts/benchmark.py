@@ -21,7 +21,7 @@ from torch_geometric.data import Batch
 from sphgnn import graph, mesh, sampling
 from sphgnn._io import atomic_write_bytes
 from sphgnn.models import SphereDepthUNet
-from sphgnn.nn import MeshConv, MeshPool, stencil_index
+from sphgnn.nn import MeshConv, MeshPool, OrientedMeshConv, build_stencil, stencil_index
 from sphgnn.profiling import machine_description, median_time, profile_in_subprocess
 from sphgnn.training import load_config
 
@@ -129,6 +129,8 @@ def section_layers(repeat: int) -> list[str]:
         lin = torch.nn.Linear(4 * channels, channels)
         x = torch.randn(batch, num, channels, requires_grad=True)
         gi = stencil_index(g.nbr)
+        oriented = OrientedMeshConv(channels, channels)
+        grouped = build_stencil(g.nbr, g.orientation)
         big = Batch.from_data_list([g] * batch)
         x_flat = x.detach().reshape(-1, channels).requires_grad_()
         nbr = g.nbr
@@ -138,7 +140,8 @@ def section_layers(repeat: int) -> list[str]:
         assert side[0] * side[1] == num
         variants = {
             "reference": (lambda: lin(torch.cat([x] + [x.index_select(1, nbr[:, k]) for k in range(3)], -1)), x),
-            "MeshConv fast (nbr)": (lambda: conv(x, gather_index=gi), x),
+            "MeshConv fast (nbr)": (lambda: conv(x, stencil=gi), x),
+            "OrientedMeshConv fast (grouped stencil)": (lambda: oriented(x, stencil=grouped), x),
             "MeshConv generic (edge_index)": (lambda: conv(x_flat, big.edge_index, big.edge_type), x_flat),
             "Conv2d 2x2": (lambda: conv2d(img), img),
         }

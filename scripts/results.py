@@ -1,6 +1,6 @@
 """Train and evaluate the study of configs/results.yaml on synthetic scenes and write docs/results.md.
 
-    python scripts/results.py                          # the full study (about 20 minutes on 2 CPU cores)
+    python scripts/results.py                          # the full study (about an hour on 2 CPU cores)
     python scripts/results.py --seeds 0 --budget train.epochs=2 --out /tmp/study --report /tmp/results.md
 
 Finished runs are kept in --out and not trained again, so an interrupted study resumes.

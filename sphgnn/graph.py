@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 from torch_geometric.data import Data
+from torch_geometric.transforms import BaseTransform
 
 from . import mesh
 from ._checks import check_level
@@ -39,7 +40,85 @@ def _level_tensors(level: int, labelling: str) -> dict[str, Tensor]:
     }
 
 
-class SphereGraph(Data):
+class MeshGraph(Data):
+    """The triangle dual graph of a mesh: one node per face, its three edge-adjacent faces in slots.
+
+    Attributes:
+        pos: float [F, 3], face centres.
+        edge_index: int64 [2, 3F], neighbour -> face, sorted by face then slot.
+        edge_type: int64 [3F], the slot 0..2 (the edge of the face the neighbour lies across).
+        nbr: int64 [F, 3], ``nbr[f, k]`` is the face across edge ``k`` of ``f``.
+        rev: int64 [F, 3], the slot of ``f`` in ``nbr[f, k]``.
+        orientation: int64 [F], the orientation class of each face (0 or 1).
+
+    Batching offsets ``nbr`` by the node count and leaves ``rev`` and ``orientation`` as they are.
+    """
+
+    def __inc__(self, key: str, value: Any, *args: Any, **kwargs: Any) -> Any:
+        if key == "nbr":
+            return self.num_nodes
+        if key == "rev":
+            return 0
+        return super().__inc__(key, value, *args, **kwargs)
+
+
+def mesh_dual_graph(pos: Tensor, face: Tensor) -> MeshGraph:
+    """The dual graph of a closed, manifold, consistently wound triangle mesh.
+
+    Args:
+        pos: float [V, 3] vertex positions.
+        face: int64 [3, F] (PyG's ``Data.face``): vertex indices of each triangle. Edge ``k`` of face
+            ``f`` runs from vertex ``face[k, f]`` to ``face[(k + 1) % 3, f]``: its slot.
+
+    Returns:
+        A :class:`MeshGraph` with ``pos`` (face centroids), ``edge_index``, ``edge_type``, ``nbr``,
+        ``rev``, ``orientation`` (all 0: a plain mesh has one orientation class; a subdivision
+        hierarchy has two), ``normal`` (unit face normals, by the winding) and ``area`` [F].
+
+    Raises:
+        ValueError: for a mesh that is open, non-manifold or not consistently wound, naming the
+            offending edge or faces (:func:`sphgnn.mesh.half_edge_twins`).
+    """
+    if pos.dim() != 2 or pos.size(1) != 3 or not pos.is_floating_point():
+        raise ValueError(f"pos must be a float tensor [V, 3], got {pos.dtype} {list(pos.shape)}")
+    if face.dim() != 2 or face.size(0) != 3:
+        raise ValueError(f"face must be [3, F] (PyG's layout), got {list(face.shape)}")
+    faces = face.t().cpu().numpy()
+    twin, _, _ = mesh.half_edge_twins(faces, pos.size(0))
+    num = faces.shape[0]
+    nbr = torch.from_numpy(twin // 3).view(num, 3).to(pos.device)
+    rev = torch.from_numpy(twin % 3).view(num, 3).to(pos.device)
+    tri = pos[face.t()]  # [F, 3 corners, 3]
+    cross = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = cross.norm(dim=1, keepdim=True)
+    return MeshGraph(
+        pos=tri.mean(dim=1),
+        edge_index=torch.stack([nbr.reshape(-1), torch.arange(num, device=pos.device).repeat_interleave(3)]),
+        edge_type=torch.arange(3, device=pos.device).repeat(num),
+        nbr=nbr,
+        rev=rev,
+        orientation=torch.zeros(num, dtype=torch.long, device=pos.device),
+        normal=cross / norm.clamp_min(torch.finfo(pos.dtype).tiny),
+        area=0.5 * norm[:, 0],
+        num_nodes=num,
+    )
+
+
+class MeshDualGraph(BaseTransform):
+    """A PyG transform: ``Data(pos, face)`` of a triangle mesh -> its :class:`MeshGraph` dual graph.
+
+    Other attributes of the input are dropped (they belong to vertices, the output's nodes are
+    faces). Meshes load with trimesh and ``torch_geometric.utils.from_trimesh``
+    (.obj / .ply / .off / .stl). See :func:`mesh_dual_graph` for the attributes and errors.
+    """
+
+    def forward(self, data: Data) -> MeshGraph:
+        if getattr(data, "pos", None) is None or getattr(data, "face", None) is None:
+            raise ValueError("MeshDualGraph needs data.pos [V, 3] and data.face [3, F]")
+        return mesh_dual_graph(data.pos, data.face)
+
+
+class SphereGraph(MeshGraph):
     """The dual graph of one icosphere level.
 
     Attributes:
@@ -53,13 +132,6 @@ class SphereGraph(Data):
             Concatenated unchanged by batching.
         level: int, and ``labelling``: str.
     """
-
-    def __inc__(self, key: str, value: Any, *args: Any, **kwargs: Any) -> Any:
-        if key == "nbr":
-            return self.num_nodes
-        if key == "rev":
-            return 0
-        return super().__inc__(key, value, *args, **kwargs)
 
 
 def sphere_graph(level: int, labelling: str = "canonical") -> SphereGraph:
@@ -163,4 +235,4 @@ class SphereHierarchy(Data):
         return self[f"cluster_{level}"]
 
 
-__all__ = ["SphereGraph", "SphereHierarchy", "sphere_graph"]
+__all__ = ["MeshDualGraph", "MeshGraph", "SphereGraph", "SphereHierarchy", "mesh_dual_graph", "sphere_graph"]

@@ -18,16 +18,16 @@ Neighbour slots
 ``nbr[f, k]`` is the face across edge ``k`` of face ``f``, the edge from vertex ``k`` to vertex
 ``(k + 1) % 3``; ``rev[f, k]`` is the slot of ``f`` in that neighbour (``nbr[nbr[f, k], rev[f, k]] == f``).
 Since every slot of a mesh convolution has its own weight, the cyclic vertex order of each face
-matters. Two labellings share vertices, faces and children and differ only in that order:
+matters. The labellings share vertices, faces and children and differ only in that order:
 
-Face ``f`` is the same triangle in both (the index layout is the native one: child ``j < 3`` of a
+Face ``f`` is the same triangle in all of them (the index layout is the native one: child ``j < 3`` of a
 face is the corner at its native vertex ``j``), so positions, sampling maps and pooling do not
 depend on the labelling.
 
 ``"native"``
     Plain subdivision: the central child is ``(ab, bc, ca)``. Its edge 0 runs along the parent's
     edge 2 reversed, so from face to face slot 0 points in up to six directions (from level 5 on).
-``"canonical"`` (default)
+``"canonical"`` (the default of the functions here; the shipped configs use ``"north"``)
     The central child is rotated to ``(bc, ca, ab)`` (its vertex ``k`` is the midpoint opposite
     parent vertex ``k``). By induction, edge ``k`` of every descendant of a base face is parallel to
     edge ``k`` of that base face for *upright* faces and anti-parallel for *inverted* ones (the
@@ -56,7 +56,8 @@ Sub-face packing
 The ``4**TR`` descendants of a face are ordered in that face's frame (:func:`subface_order`): sample
 ``s`` with base-4 digits ``(k_1, .., k_TR)`` is child ``k_1`` (corner at frame vertex ``k_1``, or the
 central child for 3), then child ``k_2`` of that, each child framed by the canonical rule from its
-parent. Sample ``s`` therefore sits at the same place of every face's frame for every labelling.
+parent (``"native"``: by its own rule, so that its packing stays a plain reshape). Sample ``s``
+therefore sits at the same place of every face's frame for every labelling.
 """
 from __future__ import annotations
 
@@ -125,34 +126,66 @@ def _icosahedron() -> tuple[np.ndarray, np.ndarray]:
     return vertices, faces
 
 
-def _half_edge_twins(faces: np.ndarray, num_verts: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pair the half-edges of a closed manifold triangle mesh.
+def half_edge_twins(faces: np.ndarray, num_vertices: int | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pair the half-edges of a closed, manifold, consistently wound triangle mesh.
 
-    Half-edge ``3 f + k`` runs from ``faces[f, k]`` to ``faces[f, (k + 1) % 3]``.
+    Half-edge ``3 f + k`` runs from ``faces[f, k]`` to ``faces[f, (k + 1) % 3]``; its twin runs the
+    other way in the face across that edge.
+
+    Args:
+        faces: int [F, 3] vertex indices.
+        num_vertices: vertex count (default ``faces.max() + 1``).
 
     Returns:
         twin: int64 [3F], the opposite half-edge of each half-edge.
         edge_id: int64 [3F], the undirected edge of each half-edge, numbered by sorted vertex pair.
         edge_vertices: int64 [E, 2], the sorted vertex pair of each undirected edge.
+
+    Raises:
+        ValueError: naming the first offending face or edge, if a face repeats a vertex, an edge
+            lies on one face only (an open mesh), on more than two (non-manifold), or two faces
+            run a shared edge the same way (inconsistent winding).
     """
+    faces = np.asarray(faces)
+    if faces.ndim != 2 or faces.shape[1] != 3 or not np.issubdtype(faces.dtype, np.integer) or len(faces) == 0:
+        raise ValueError(f"faces must be a non-empty integer array [F, 3], got {faces.dtype} {list(faces.shape)}")
+    faces = faces.astype(np.int64)
+    n = int(faces.max()) + 1 if num_vertices is None else int(num_vertices)
+    if faces.min() < 0 or faces.max() >= n:
+        raise ValueError(f"faces must index vertices 0..{n - 1}, got indices {faces.min()}..{faces.max()}")
+    bad = np.nonzero((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 2] == faces[:, 0]))[0]
+    if len(bad):
+        raise ValueError(f"face {bad[0]} {faces[bad[0]].tolist()} repeats a vertex (degenerate triangle)")
     start = faces.reshape(-1)
     end = np.roll(faces, -1, axis=1).reshape(-1)
     lo, hi = np.minimum(start, end), np.maximum(start, end)
-    keys = lo * num_verts + hi
-    order = np.argsort(keys)
+    keys = lo * n + hi
+    order = np.argsort(keys, kind="stable")
     sorted_keys = keys[order]
+    _, first_of, counts = np.unique(sorted_keys, return_index=True, return_counts=True)
+    if np.any(counts != 2):
+        i = int(np.argmax(counts != 2))
+        half = order[first_of[i]: first_of[i] + counts[i]]
+        a, b = int(lo[half[0]]), int(hi[half[0]])
+        kind = "open mesh: the edge lies on one face only" if counts[i] == 1 else \
+            f"non-manifold: the edge lies on {counts[i]} faces"
+        raise ValueError(f"edge ({a}, {b}) of face(s) {sorted(set((half // 3).tolist()))}: {kind}; "
+                         "expected a closed 2-manifold (every edge on exactly two faces)")
     first, second = order[0::2], order[1::2]
-    if len(keys) % 2 or np.any(sorted_keys[0::2] != sorted_keys[1::2]) or np.any(
-        np.diff(sorted_keys[0::2]) == 0
-    ):
-        raise ValueError("faces do not form a closed 2-manifold (every edge must be shared by two faces)")
+    same = start[first] == start[second]
+    if np.any(same):
+        i = int(np.argmax(same))
+        raise ValueError(f"faces {int(first[i] // 3)} and {int(second[i] // 3)} both run edge "
+                         f"({int(start[first[i]])} -> {int(end[first[i]])}) the same way: the mesh is not "
+                         "consistently wound (orient it, e.g. trimesh.repair.fix_winding)")
     twin = np.empty_like(order)
     twin[first] = second
     twin[second] = first
     edge_id = np.empty_like(order)
     edge_id[order] = np.arange(len(order)) // 2
     edge_keys = sorted_keys[0::2]
-    edge_vertices = np.stack([edge_keys // num_verts, edge_keys % num_verts], axis=1)
+    edge_vertices = np.stack([edge_keys // n, edge_keys % n], axis=1)
     return twin, edge_id, edge_vertices
 
 
@@ -162,7 +195,7 @@ class Level:
 
     Attributes:
         level: subdivision level ``l``.
-        labelling: ``"canonical"`` or ``"native"``.
+        labelling: ``"canonical"``, ``"native"`` or ``"north"``.
         vertices: float64 [10 * 4**l + 2, 3], unit vectors.
         faces: int64 [20 * 4**l, 3], outward winding.
         nbr: int64 [F, 3], face across edge ``k`` (from vertex ``k`` to ``k + 1``).
@@ -203,7 +236,7 @@ def _native(level: int) -> tuple[np.ndarray, ...]:
         ab, bc, ca = (len(parent_vertices) + parent_edge_id).T
         children = [(a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca)]
         faces = np.stack([np.stack(t, axis=1) for t in children], axis=1).reshape(-1, 3)
-    twin, edge_id, edge_vertices = _half_edge_twins(faces, len(vertices))
+    twin, edge_id, edge_vertices = half_edge_twins(faces, len(vertices))
     edge_id = edge_id.reshape(-1, 3)
     nbr = (twin // 3).reshape(-1, 3)
     rev = (twin % 3).reshape(-1, 3)
@@ -371,16 +404,19 @@ def subface_order(level: int, tr: int, labelling: str = "canonical") -> np.ndarr
 
     Position ``f * 4**tr + s`` holds sub-face ``s`` of face ``f`` in ``f``'s frame (module docstring):
     for digit ``k < 3`` the corner child at frame vertex ``k``, which is native child ``(k + r) % 3``
-    of a face with shift ``r``, keeping ``r``; for ``k = 3`` the central child, with shift ``r + 1``.
-    With ``"native"`` this is the identity (a plain reshape).
+    of a face with shift ``r``, keeping ``r``; for ``k = 3`` the central child, with shift ``r + 1``
+    (the canonical rule; ``"native"`` keeps ``r``, its own rule, so that its order is the identity:
+    a plain reshape). Either rule puts sample ``s`` at the same place of every face's frame.
     """
     tr = check_level(tr, "tr", max_level=MAX_LEVEL - check_level(level))
-    rot = get_level(level, labelling).rotation[:, None]  # [F, n]: shift of each sub-face so far
+    lv = get_level(level, labelling)
+    central = 0 if lv.labelling == "native" else 1  # shift of the central child: native or canonical rule
+    rot = lv.rotation[:, None]  # [F, n]: shift of each sub-face so far
     index = np.arange(num_faces(level))[:, None]  # [F, n]: its native index at the current depth
     for _ in range(tr):
         child = np.concatenate([(np.arange(3) + rot[..., None]) % 3, np.full_like(rot, 3)[..., None]], axis=-1)
         index = (4 * index[..., None] + child).reshape(len(index), -1)  # [F, 4n]
-        rot = _canonical_children(rot.reshape(-1)).reshape(len(index), -1)
+        rot = (rot[..., None] + central * np.array([0, 0, 0, 1])).reshape(len(index), -1) % 3
     order = index.reshape(-1)
     order.setflags(write=False)
     return order
@@ -471,6 +507,7 @@ __all__ = [
     "face_centers",
     "frame_up",
     "get_level",
+    "half_edge_twins",
     "local_north",
     "north_deviation",
     "icosphere",

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from . import mesh
 from ._io import atomic_write_bytes
 from .metrics import HIGHER_IS_BETTER, METRICS
 from .profiling import profile_in_subprocess
@@ -184,6 +185,28 @@ def _interpolation_section(main: dict[str, list[dict]]) -> list[str]:
     return lines + [""]
 
 
+def _geometry_section(settings: tuple[tuple[int, int], ...] = ((3, 2), (4, 1))) -> list[str]:
+    """Where north and the packed samples fall in the slot frames of each labelling (computed here)."""
+    lines = ["### Slot frames: north and the packed samples", "",
+             "North in each face's frame (`sphgnn.mesh.north_deviation`: the angle from the face's up, its frame "
+             "up turned by 180° for inverted faces, to the local north) and how far packed sample k wanders "
+             "between faces (`sphgnn.mesh.subface_spread`, largest angle from its circular mean; index order: "
+             "descendant f·4^TR + k, what the packing was before it followed the frames):", "",
+             "| labelling | MR, TR | max abs north angle | 30° bins holding north | sample spread, frame order "
+             "| sample spread, index order |", "|---|---|---:|---:|---:|---:|"]
+    for labelling in mesh.LABELLINGS:
+        for mr, tr in settings:
+            dev = mesh.north_deviation(mr, labelling)
+            bins = len(np.unique(np.floor((dev + 180) / 30) % 12))
+            n = mesh.num_faces(mr + tr)
+            lines.append(f"| {labelling} | {mr}, {tr} | {np.abs(dev).max():.1f}° | {bins} of 12 | "
+                         f"{mesh.subface_spread(mr, tr, labelling).max():.1f}° | "
+                         f"{mesh.subface_spread(mr, tr, labelling, order=np.arange(n)).max():.1f}° |")
+    return lines + ["", "The poles: north is taken at each face centre, so the five faces around the north "
+                    "pole vertex have it as apex (upright) and the five around the south pole have the edge "
+                    "opposite it on top (inverted); no face centre lies on a pole.", ""]
+
+
 def _ablation_section(ablations: dict[str, dict[str, dict]]) -> tuple[list[str], list[str]]:
     lines, verdicts = ["## Ablations (one run each)", ""], []
     for group, rows in ablations.items():
@@ -228,6 +251,7 @@ def write_report(study: dict, main: dict[str, list[dict]], ablations: dict[str, 
         "",
         *_interpolation_section(main),
         *ablation_lines,
+        *_geometry_section(),
         "## What holds here",
         "",
         "A claim needs a margin beyond the sum of both rows' standard deviations over seeds.",

@@ -253,12 +253,11 @@ def _vertex_average(level: int) -> tuple[np.ndarray, np.ndarray]:
 @lru_cache(maxsize=32)
 def _subface_permutation(level: int, tr: int, labelling: str) -> tuple[np.ndarray, np.ndarray] | None:
     """``(order, inverse)`` of :func:`sphgnn.mesh.subface_order`, or ``None`` for the plain index order."""
-    order = mesh.subface_order(level, tr, labelling)
+    order = mesh.subface_order(level, tr, labelling).copy()  # private and writable: torch indexes with it
     if np.array_equal(order, np.arange(len(order))):
         return None
     inverse = np.empty_like(order)
     inverse[order] = np.arange(len(order))
-    _freeze(inverse)
     return order, inverse
 
 

@@ -58,3 +58,33 @@ def test_baseline_trains_and_evaluates_through_the_same_loop(tmp_path):
     assert r["images"] == 2 and {"equirect", "sphere", "polar", "seam"} <= set(r)
     assert r["seam"]["gt_jump"] >= 0 and np.isfinite(r["sphere"]["MAE"])
     assert load_config(ROOT / "configs" / "synthetic_equirect.yaml")["model"]["name"] == "equirect_unet"
+
+
+@pytest.mark.parametrize("pack", [1, 2])
+def test_circular_padding_makes_the_unet_equivariant_to_yaw(pack):
+    torch.manual_seed(0)
+    x = torch.rand(1, 3, 32, 64)
+    shift = pack * 2**2  # a roll by whole coarsest-level cells commutes with pooling
+    for padding, equivariant in (("circular", True), ("zeros", False)):
+        net = EquirectUNet(width=0.125, num_pools=2, padding=padding, pack=pack).eval()
+        with torch.no_grad():
+            out, rolled = net(x)[0], net(x.roll(shift, dims=3))[0]
+        assert torch.allclose(rolled, out.roll(shift, dims=3), atol=1e-5) is equivariant
+        # one layer: with wrap-around the first column sees the last one, so any roll commutes
+        conv = net.encoder[0][0].conv1.conv
+        y = torch.rand(1, conv.in_channels, 8, 16)
+        with torch.no_grad():
+            assert torch.allclose(conv(y.roll(1, dims=3)), conv(y).roll(1, dims=3), atol=1e-6) is equivariant
+
+
+def test_packed_control_predicts_pack_squared_depths_per_position():
+    net = EquirectUNet(width=0.125, num_pools=2, pack=4)
+    assert net.encoder[0][0].conv1.conv.in_channels == 3 * 16 and net.heads["0"].out_channels == 16
+    out = net(torch.rand(2, 3, 32, 64))
+    assert [tuple(o.shape) for o in out] == [(2, 1, 32, 64), (2, 1, 16, 32)]
+    with pytest.raises(ValueError, match="divisible by 16"):
+        net(torch.rand(1, 3, 24, 48))
+    with pytest.raises(ValueError, match="padding must be one of"):
+        EquirectUNet(padding="reflect")
+    with pytest.raises(ValueError, match="pack must be a positive integer"):
+        EquirectUNet(pack=0)

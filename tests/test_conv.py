@@ -5,7 +5,7 @@ from torch_geometric.data import Batch, Data
 from torch_geometric.nn import GCNConv, Sequential
 
 from sphgnn.graph import sphere_graph
-from sphgnn.nn import MeshConv, SubdivNetConv
+from sphgnn.nn import MeshConv, OrientedMeshConv, SubdivNetConv, build_stencil
 
 
 def random_slot_graph(num_nodes=25, p=0.7, seed=0):
@@ -167,3 +167,102 @@ def test_bad_input():
         conv(torch.randn(80, 4), nbr=g.edge_index)
     with pytest.raises(ValueError, match="one row per node"):
         conv(torch.randn(81, 4), nbr=g.nbr)
+
+
+# ----------------------------------------------------------------------------- orientation-aware kernel
+
+
+def test_oriented_conv_matches_the_formula_with_per_class_weights():
+    torch.manual_seed(0)
+    edge_index, edge_type = random_slot_graph(seed=4)
+    orientation = torch.randint(0, 2, (25,))
+    conv = OrientedMeshConv(4, 3).double()
+    assert conv.weight.shape == (2, 4, 3, 4) and conv.bias.shape == (2, 3)
+    x = torch.randn(25, 4, dtype=torch.float64)
+    ref = naive_mesh_conv(conv, x, edge_index, edge_type, orientation)
+    torch.testing.assert_close(conv(x, edge_index, edge_type, orientation=orientation), ref, rtol=1e-12, atol=1e-12)
+    # the two classes really have their own weights: flipping every class changes every output
+    flipped = conv(x, edge_index, edge_type, orientation=1 - orientation)
+    assert (flipped - ref).abs().amin(dim=1).min() > 0
+
+
+@pytest.mark.parametrize("labelling", ["canonical", "north"])
+def test_oriented_fast_and_generic_paths_agree(labelling):
+    g = sphere_graph(3, labelling)
+    conv = OrientedMeshConv(8, 6).double()
+    x = torch.randn(g.num_nodes, 8, dtype=torch.float64, requires_grad=True)
+    a = conv(x, g.edge_index, g.edge_type, orientation=g.orientation)
+    ga = torch.autograd.grad(a.square().sum(), [x, conv.lin.weight])
+    b = conv(x, nbr=g.nbr, orientation=g.orientation)
+    gb = torch.autograd.grad(b.square().sum(), [x, conv.lin.weight])
+    torch.testing.assert_close(a, b, rtol=0, atol=1e-12)  # float64: only summation order differs
+    for u, v in zip(ga, gb):
+        torch.testing.assert_close(u, v, rtol=0, atol=1e-12)
+    stencil = build_stencil(g.nbr, g.orientation)
+    assert stencil.sizes == tuple(torch.bincount(g.orientation).tolist())
+    dense = x.detach().unsqueeze(0).repeat(2, 1, 1)  # [B, F, C] sharing one precomputed stencil
+    torch.testing.assert_close(conv(dense, stencil=stencil)[1], a.detach(), rtol=0, atol=1e-12)
+    conv32 = OrientedMeshConv(8, 6)
+    torch.testing.assert_close(conv32(x.detach().float(), g.edge_index, g.edge_type, orientation=g.orientation),
+                               conv32(x.detach().float(), stencil=stencil), rtol=0, atol=1e-6)
+
+
+def test_oriented_conv_on_a_pyg_batch_equals_one_by_one():
+    graphs = [sphere_graph(2, "north") for _ in range(3)]
+    xs = [torch.randn(g.num_nodes, 4) for g in graphs]
+    batch = Batch.from_data_list([Data(x=x, **{k: g[k] for k in ("edge_index", "edge_type", "nbr", "orientation")},
+                                       num_nodes=g.num_nodes) for x, g in zip(xs, graphs)])
+    conv = OrientedMeshConv(4, 3)
+    single = torch.cat([conv(x, g.edge_index, g.edge_type, orientation=g.orientation) for x, g in zip(xs, graphs)])
+    torch.testing.assert_close(conv(batch.x, batch.edge_index, batch.edge_type, orientation=batch.orientation),
+                               single, rtol=0, atol=1e-6)
+
+
+def _ramp_response(kernel_cls, labelling, level=4):
+    """A vertical difference filter on the height ramp h = -z: "the neighbour below minus me" for
+    upright faces (slot 0 lies below them on north frames); for inverted faces, whose stencil is
+    turned by 180 degrees, the same filter reads "me minus the neighbour above" (slot 0 above)."""
+    g = sphere_graph(level, labelling)
+    conv = kernel_cls(1, 1, bias=False).double()
+    with torch.no_grad():
+        w = conv.lin.weight.view(conv.num_orientations, 4)
+        w.zero_()
+        w[0, 0], w[0, 1] = -1.0, 1.0
+        if conv.num_orientations == 2:
+            w[1, 0], w[1, 1] = 1.0, -1.0
+    x = -g.pos[:, 2:].double()  # height: up is -z
+    out = conv(x, g.edge_index, g.edge_type, orientation=g.orientation)[:, 0]
+    away = g.pos[:, 2].abs() < 0.9  # the gradient of the height vanishes at the poles
+    return out[away], g.orientation[away]
+
+
+def test_a_directional_filter_keeps_its_sign_on_both_orientations_only_with_the_oriented_kernel():
+    out, cls = _ramp_response(OrientedMeshConv, "north")
+    assert (out < 0).all()  # every face: the height falls downwards
+    shared, cls = _ramp_response(MeshConv, "north")
+    assert (shared[cls == 0] < 0).float().mean() > 0.99 and (shared[cls == 1] > 0).float().mean() > 0.99
+    # canonical frames: the classes get their own weights, but up differs from base face to base face
+    canonical, _ = _ramp_response(OrientedMeshConv, "canonical")
+    assert 0.2 < (canonical < 0).float().mean() < 0.8
+
+
+def test_oriented_conv_needs_the_orientation():
+    g = sphere_graph(1)
+    conv = OrientedMeshConv(4, 2)
+    x = torch.randn(80, 4)
+    with pytest.raises(ValueError, match="pass orientation"):
+        conv(x, g.edge_index, g.edge_type)
+    with pytest.raises(ValueError, match="pass orientation"):
+        conv(x, nbr=g.nbr)
+    with pytest.raises(ValueError, match="must be built with orientation"):
+        conv(x, stencil=build_stencil(g.nbr))
+    with pytest.raises(ValueError, match=r"orientation must be an integer tensor of shape \[N\]"):
+        build_stencil(g.nbr, g.orientation.float())
+    with pytest.raises(ValueError, match="orientation must hold classes 0..1"):
+        build_stencil(g.nbr, g.orientation + 1)
+    with pytest.raises(ValueError, match="num_orientations must be 1 or 2"):
+        MeshConv(4, 2, num_orientations=3)
+    assert repr(conv) == "OrientedMeshConv(4, 2, num_orientations=2)"
+    # the shared kernel accepts (and ignores) an orientation, and runs on a grouped stencil too
+    shared = MeshConv(4, 2)
+    torch.testing.assert_close(shared(x, stencil=build_stencil(g.nbr, g.orientation)), shared(x, nbr=g.nbr))

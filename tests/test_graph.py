@@ -111,3 +111,21 @@ def test_bad_arguments():
         SphereHierarchy(10)
     with pytest.raises(ValueError, match="labelling must be one of"):
         sphere_graph(1, labelling="x")
+
+
+@pytest.mark.parametrize("labelling", mesh.LABELLINGS)
+def test_orientation_attribute_is_the_mesh_class_and_survives_batching(labelling):
+    g = sphere_graph(3, labelling)
+    expect = torch.from_numpy((1 - mesh.orientation(3, labelling).astype(np.int64)) // 2)
+    assert g.orientation.dtype == torch.int64 and torch.equal(g.orientation, expect)
+    assert set(g.orientation.tolist()) == {0, 1}
+    batch = Batch.from_data_list([g, sphere_graph(2, labelling), g])
+    assert torch.equal(batch.orientation, torch.cat([g.orientation, sphere_graph(2, labelling).orientation,
+                                                     g.orientation]))  # concatenated, never offset
+    loader = DataLoader([g, g], batch_size=2)
+    assert torch.equal(next(iter(loader)).orientation, g.orientation.repeat(2))
+    h = Batch.from_data_list([SphereHierarchy(3, labelling)] * 2)
+    for level in range(4):
+        ref = sphere_graph(level, labelling).orientation
+        assert torch.equal(h[f"orientation_{level}"], ref.repeat(2))
+        assert torch.equal(h.level(level).orientation, ref.repeat(2))

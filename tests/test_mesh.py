@@ -185,3 +185,80 @@ def test_bad_level(bad):
 def test_bad_labelling():
     with pytest.raises(ValueError, match="labelling must be one of"):
         mesh.icosphere(2, "spiral")
+
+
+# ----------------------------------------------------------------------------- north-aligned frames
+
+
+@pytest.mark.parametrize("level", range(0, 7))
+def test_north_frames_face_north_within_a_bound_the_others_do_not(level):
+    # every face's up (frame_up, turned for inverted faces) is the closest of six candidates 60
+    # degrees apart: within 30 degrees on flat triangles, 32.8 measured on the sphere (level 5)
+    assert np.abs(mesh.north_deviation(level, "north")).max() < 35
+    if level:
+        for labelling in ("canonical", "native"):
+            assert np.abs(mesh.north_deviation(level, labelling)).max() > 100
+
+
+def test_north_labelling_rotates_native_faces_and_balances_the_classes():
+    level = 4
+    vn, fn = mesh.icosphere(level, "native")
+    lv = mesh.get_level(level, "north")
+    np.testing.assert_array_equal(lv.faces, np.take_along_axis(fn, (np.arange(3) + lv.rotation[:, None]) % 3, 1))
+    assert set(np.unique(lv.rotation)) == {0, 1, 2}
+    o = mesh.orientation(level, "north")
+    assert set(np.unique(o)) == {-1, 1} and abs(np.mean(o)) < 0.05
+    # the canonical classes are relative to the base face: another partition
+    assert not np.array_equal(o, mesh.orientation(level, "canonical"))
+
+
+@pytest.mark.parametrize("level", [1, 3, 5])
+def test_pole_rule_apex_at_the_north_pole_edge_on_top_at_the_south_pole(level):
+    v, f = mesh.icosphere(level, "north")
+    o = mesh.orientation(level, "north")
+    for pole, cls in ((np.argmin(v[:, 2]), 1), (np.argmax(v[:, 2]), -1)):  # up is -z: z = -1 is north
+        around = np.nonzero((f == pole).any(axis=1))[0]
+        assert len(around) == 5
+        assert np.all(f[around, 2] == pole)  # vertex 2 is the pole: apex up in the north, down in the south
+        assert np.all(o[around] == cls)
+
+
+def test_local_north_is_the_tangent_of_up():
+    c = mesh.face_centers(3)
+    n = mesh.local_north(c)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", n, c), 0, atol=1e-12)
+    assert np.all(n @ mesh.UP > 0)
+    np.testing.assert_allclose(mesh.local_north(np.array([[0.0, 0.0, 1.0]])), [[1.0, 0.0, 0.0]])  # pole rule
+
+
+# ----------------------------------------------------------------------------- sub-face packing
+
+
+@pytest.mark.parametrize("labelling", mesh.LABELLINGS)
+@pytest.mark.parametrize("level, tr", [(0, 2), (3, 2), (4, 1), (2, 3)])
+def test_packed_subfaces_sit_at_the_same_place_of_every_frame(level, tr, labelling):
+    order = mesh.subface_order(level, tr, labelling)
+    # a permutation inside each face's block of descendants
+    np.testing.assert_array_equal(order // 4**tr, np.arange(mesh.num_faces(level)).repeat(4**tr))
+    np.testing.assert_array_equal(np.sort(order), np.arange(len(order)))
+    # measured: at most 11.3 degrees from the circular mean for every sample, face and labelling
+    assert mesh.subface_spread(level, tr, labelling).max() < 15
+    plain = mesh.subface_spread(level, tr, labelling, order=np.arange(len(order)))
+    if labelling == "native":
+        np.testing.assert_array_equal(order, np.arange(len(order)))  # a plain reshape
+    elif level:
+        assert plain.max() > 90  # the index order is not the frame order (measured 92-180 degrees)
+
+
+@pytest.mark.parametrize("labelling", mesh.LABELLINGS)
+def test_corner_sample_k_is_the_child_at_frame_vertex_k(labelling):
+    level = 3
+    faces = mesh.icosphere(level, labelling)[1]
+    fine = mesh.icosphere(level + 1, "native")[1]
+    order = mesh.subface_order(level, 1, labelling).reshape(-1, 4)
+    for k in range(3):
+        assert np.all((fine[order[:, k]] == faces[:, k:k + 1]).any(axis=1))
+    assert np.all(order[:, 3] % 4 == 3)  # sample 3 is the central child
+    if labelling == "canonical":  # and the canonical children carry the face's frame on
+        np.testing.assert_array_equal(mesh.icosphere(level + 1, "canonical")[1][order[:, 0], 0], faces[:, 0])

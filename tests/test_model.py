@@ -1,4 +1,5 @@
 """SphereDepthUNet: the supplementary table's shapes, errors, buffers."""
+import numpy as np
 import pytest
 import torch
 
@@ -63,15 +64,16 @@ def test_topology_buffers_are_not_saved(kernel):
     assert {n for n, _ in model.named_buffers() if "stencil" in n} == names
 
 
-def test_subdivnet_kernel_smooth_unpool_and_checkpointing_run():
+@pytest.mark.parametrize("kernel, labelling", [("mesh", "canonical"), ("oriented", "north")])
+def test_subdivnet_kernel_smooth_unpool_and_checkpointing_run(kernel, labelling):
     torch.manual_seed(0)
     x = torch.randn(2, 1280, 12)
-    for kwargs in ({"kernel": "subdivnet"}, {"checkpoint": True}, {"unpool": "smooth"}):
-        model = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, **kwargs)
+    for kwargs in ({"kernel": "subdivnet"}, {"checkpoint": True, "kernel": kernel}, {"unpool": "smooth"}):
+        model = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, labelling=labelling, **kwargs)
         out = model(x)
         sum(o.mean() for o in out).backward()
-    ref = SphereDepthUNet(3, 1, width=SMALL, num_pools=2)
-    ckpt = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, checkpoint=True)
+    ref = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, kernel=kernel, labelling=labelling)
+    ckpt = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, checkpoint=True, kernel=kernel, labelling=labelling)
     ckpt.load_state_dict(ref.state_dict())
     g_ref = torch.autograd.grad(sum(o.sum() for o in ref(x)), list(ref.parameters()))
     g_ckpt = torch.autograd.grad(sum(o.sum() for o in ckpt(x)), list(ckpt.parameters()))
@@ -86,12 +88,23 @@ def test_blocks_run_on_any_slot_graph_and_agree_with_the_fast_path():
     from sphgnn.graph import sphere_graph
     from sphgnn.nn import MeshConvBlock, MeshDeconv
 
-    g = sphere_graph(2)
+    g = sphere_graph(2, "north")
     x = torch.randn(g.num_nodes, 6)
-    for block in (MeshConvBlock(6, 8), MeshDeconv(6, 8)):
-        out = block(x, g.edge_index, g.edge_type)
-        assert out.shape == (g.num_nodes, 8) and (out >= 0).all()
-        torch.testing.assert_close(block(x, nbr=g.nbr), out)
+    for kernel in ("mesh", "oriented"):
+        for block in (MeshConvBlock(6, 8, kernel), MeshDeconv(6, 8, kernel)):
+            out = block(x, g.edge_index, g.edge_type, orientation=g.orientation)
+            assert out.shape == (g.num_nodes, 8) and (out >= 0).all()
+            torch.testing.assert_close(block(x, nbr=g.nbr, orientation=g.orientation), out, rtol=1e-5, atol=1e-6)
+
+
+def test_the_oriented_model_gives_each_class_its_own_weights():
+    model = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, kernel="oriented", labelling="north")
+    shared = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, kernel="mesh", labelling="north")
+    convs = [m for m in model.modules() if type(m).__name__ == "OrientedMeshConv"]
+    assert len(convs) == len([m for m in shared.modules() if type(m).__name__ == "MeshConv"])  # heads too
+    assert all(m.lin.out_features == 2 * m.out_channels for m in convs)
+    assert sum(p.numel() for p in model.parameters()) > 1.8 * sum(p.numel() for p in shared.parameters())
+    assert model.stencil(3).sizes == tuple(np.bincount(mesh.orientation(3, "north") < 0))
 
 
 def test_clear_errors():

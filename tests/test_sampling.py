@@ -1,6 +1,7 @@
 """Sphere <-> panorama sampling: Eq. (1), exact location, resampling and its errors."""
 import numpy as np
 import pytest
+import torch
 
 from sphgnn import mesh, sampling as S
 
@@ -208,3 +209,22 @@ def test_bad_arguments():
         S.locate(np.zeros((4, 3)), 1)
     with pytest.raises(ValueError, match="not a multiple of 4\\*\\*tr"):
         S.unpack_subfaces(np.zeros((80, 6)), 1)
+
+
+@pytest.mark.parametrize("labelling", mesh.LABELLINGS)
+def test_packing_follows_the_labelling_and_round_trips(labelling):
+    rng = np.random.default_rng(1)
+    mr, tr = 2, 2
+    fine = rng.random((mesh.num_faces(mr + tr), 3)).astype(np.float32)
+    order = mesh.subface_order(mr, tr, labelling)
+    packed = S.pack_subfaces(fine, tr, labelling)
+    np.testing.assert_array_equal(packed, fine[order].reshape(mesh.num_faces(mr), -1))
+    np.testing.assert_array_equal(S.unpack_subfaces(packed, tr, labelling), fine)
+    t = torch.from_numpy(fine).unsqueeze(0).repeat(2, 1, 1)  # torch and leading dims alike
+    torch.testing.assert_close(S.pack_subfaces(t, tr, labelling)[1], torch.from_numpy(packed))
+    torch.testing.assert_close(S.unpack_subfaces(S.pack_subfaces(t, tr, labelling), tr, labelling), t)
+    img = rng.random((H, W, 3)).astype(np.float32)
+    np.testing.assert_array_equal(S.equirect_to_sphere(img, mr, tr=tr, labelling=labelling),
+                                  S.pack_subfaces(S.equirect_to_sphere(img, mr + tr), tr, labelling))
+    with pytest.raises(ValueError, match="labelling must be one of"):
+        S.pack_subfaces(fine, tr, "spiral")

@@ -11,10 +11,11 @@ import pytest
 import torch
 import trimesh
 
+from sphgnn import mesh, sampling
 from sphgnn.data import render_panorama
 from sphgnn.inference import DEPTH_PNG_SCALE, DepthPredictor
 from sphgnn.training import ConfigError, Trainer, load_checkpoint, load_config
-from sphgnn.training.evaluation import evaluate_checkpoint
+from sphgnn.training.evaluation import INTERPOLATIONS, evaluate_checkpoint, to_equirect
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -182,3 +183,35 @@ def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_cleanly(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     after = load_checkpoint(tmp_path / "run" / "last.pt")
     assert after["step"] == state["step"] + 1 and after["config"]["model"]["width"] == 0.125
+
+
+@pytest.mark.parametrize("labelling", ["native", "north"])
+def test_smooth_output_interpolates_across_faces_and_beats_facets_on_a_smooth_scene(labelling):
+    mr, tr, h, w = 3, 1, 64, 128
+    centers = mesh.face_centers(mr + tr)
+    truth = lambda d: 3.0 + d[..., 0] + 0.5 * d[..., 1] ** 2  # noqa: E731  a smooth depth field
+    packed = sampling.pack_subfaces(truth(centers)[:, None], tr, labelling)
+    expect = truth(sampling.pixel_directions(h, w))
+    errors = {mode: np.abs(to_equirect(packed, tr, h, w, labelling, mode) - expect).mean() for mode in INTERPOLATIONS}
+    assert errors["smooth"] < 0.5 * errors["nearest"]
+    faces = sampling.pixel_faces(mr + tr, h, w)  # nearest: every pixel takes its face's value (facets)
+    np.testing.assert_array_equal(to_equirect(packed, tr, h, w, labelling, "nearest"), truth(centers)[faces])
+    assert np.mean(to_equirect(packed, tr, h, w, labelling, "smooth") != truth(centers)[faces]) > 0.9
+    with pytest.raises(ValueError, match="interpolation must be one of"):
+        to_equirect(packed, tr, h, w, labelling, "bicubic")
+
+
+def test_evaluate_and_predict_honour_the_interpolation(checkpoint, tmp_path):
+    rgb, _ = render_panorama(5, 1, 32, 64)
+    maps = {mode: DepthPredictor(checkpoint, interpolation=mode).predict(rgb) for mode in INTERPOLATIONS}
+    assert not np.allclose(maps["smooth"], maps["nearest"])
+    assert np.mean(maps["smooth"] != maps["nearest"]) > 0.9
+    default = DepthPredictor(checkpoint)
+    assert default.config["model"]["interpolation"] == "smooth"
+    np.testing.assert_array_equal(default.predict(rgb), maps["smooth"])
+    for mode in INTERPOLATIONS:
+        results = evaluate_checkpoint(checkpoint, "test", out_dir=tmp_path / mode, interpolation=mode)
+        assert results["interpolation"] == mode
+    a, b = (json.loads((tmp_path / m / "metrics.json").read_text())["methods"]["SphereDepth"]["equirect"]["MAE"]
+            for m in INTERPOLATIONS)
+    assert a != b

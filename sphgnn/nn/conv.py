@@ -52,10 +52,6 @@ class Stencil(NamedTuple):
     sizes: tuple[int, ...]
     restore: Tensor | None = None
 
-    @property
-    def num_nodes(self) -> int:
-        return sum(self.sizes)
-
 
 def build_stencil(nbr: Tensor, orientation: Tensor | None = None, num_orientations: int = 2) -> Stencil:
     """The :class:`Stencil` of a full neighbour table ``nbr`` [N, 3].
