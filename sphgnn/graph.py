@@ -26,8 +26,12 @@ from ._checks import check_level
 
 @lru_cache(maxsize=None)
 def _level_tensors(level: int, labelling: str) -> dict[str, Tensor]:
-    """Tensors of one level, built once per process (shared by every graph built from them)."""
-    lv = mesh.get_level(level, labelling)
+    """Tensors of one icosphere level, built once per process (shared by every graph built from them)."""
+    return _tensors(mesh.get_level(level, labelling))
+
+
+def _tensors(lv: mesh.Level) -> dict[str, Tensor]:
+    """The graph tensors of one :class:`sphgnn.mesh.Level`."""
     num = lv.num_faces
     nbr = torch.from_numpy(np.array(lv.nbr))
     return {
@@ -147,15 +151,96 @@ def sphere_graph(level: int, labelling: str = "canonical") -> SphereGraph:
 _LEVEL_KEY = re.compile(r"^(pos|edge_index|edge_type|nbr|rev|orientation|cluster)_(\d+)$")
 
 
-class SphereHierarchy(Data):
-    """The graphs of icosphere levels ``0 .. max_level`` and the cluster maps between them.
+class MeshHierarchy(Data):
+    """The dual graphs of the subdivision levels ``0 .. max_level`` of a closed triangle mesh and the
+    cluster maps between them: what :class:`sphgnn.nn.MeshPool` / ``MeshUnpool`` pool along.
 
     For each level ``l`` the attributes ``pos_l``, ``edge_index_l``, ``edge_type_l``, ``nbr_l``,
-    ``rev_l``, ``orientation_l`` are those of :func:`sphere_graph` (``l``), and for ``l >= 1``, ``cluster_l`` int64
-    [F_l] maps each face to its parent at level ``l - 1`` (``arange(F_l) // 4``). The finest level is
-    also exposed as the plain ``pos`` / ``edge_index`` / ``edge_type`` with ``num_nodes = F_max``, so
-    the hierarchy is an ordinary graph to PyG. Batching offsets every level by its own face count;
-    a batch of ``B`` hierarchies keeps ``cluster_l == arange(B * F_l) // 4``.
+    ``rev_l``, ``orientation_l`` are those of its :class:`MeshGraph`, and for ``l >= 1``,
+    ``cluster_l`` int64 [F_l] maps each face to its parent at level ``l - 1`` (``arange(F_l) // 4``:
+    children of face ``i`` are faces ``4i .. 4i+3``). The finest level is also exposed as the plain
+    ``pos`` / ``edge_index`` / ``edge_type`` / ``orientation`` with ``num_nodes = F_max``, so the
+    hierarchy is an ordinary graph to PyG. Batching offsets every level by its own face count; a
+    batch of ``B`` hierarchies keeps ``cluster_l == arange(B * F_l) // 4``. For per-level batch
+    vectors pass ``follow_batch=["pos_0", "pos_1", ...]`` to PyG's ``DataLoader``.
+
+    Args:
+        base: the level-0 mesh, ``Data(pos [V, 3], face [3, F])`` (e.g.
+            ``torch_geometric.utils.from_trimesh``): closed, manifold, consistently wound.
+        max_level: finest level, 0..9.
+        labelling: ``"canonical"`` (default), ``"native"`` or ``"north"`` slot labelling and
+            orientation classes, as on the sphere (:func:`sphgnn.mesh.subdivision_levels`).
+        project: push new vertices to the unit sphere (for a base mesh inscribed in it).
+    """
+
+    def __init__(self, base: Data | None = None, max_level: int | None = None, labelling: str = "canonical",
+                 project: bool = False, **kwargs: Any):
+        if base is None:  # PyG rebuilds instances (batching, slicing) from keyword tensors
+            super().__init__(**kwargs)
+            return
+        if getattr(base, "pos", None) is None or getattr(base, "face", None) is None:
+            raise ValueError("base must be a Data with pos [V, 3] and face [3, F]")
+        levels = mesh.subdivision_levels(base.pos.detach().cpu().double().numpy(),
+                                         base.face.t().cpu().numpy(), check_level(max_level, "max_level"),
+                                         labelling, project)
+        self._init_levels([_tensors(lv) for lv in levels], mesh.check_labelling(labelling), kwargs)
+
+    def _init_levels(self, tensors: list[dict[str, Tensor]], labelling: str, kwargs: dict) -> None:
+        attrs: dict[str, Any] = {}
+        for level, t in enumerate(tensors):
+            attrs.update({f"{key}_{level}": value for key, value in t.items()})
+            if level:
+                attrs[f"cluster_{level}"] = torch.arange(len(t["pos"])) // 4
+        finest = tensors[-1]
+        Data.__init__(self, pos=finest["pos"], edge_index=finest["edge_index"], edge_type=finest["edge_type"],
+                      orientation=finest["orientation"], num_nodes=len(finest["pos"]), labelling=labelling,
+                      **attrs, **kwargs)
+
+    def __inc__(self, key: str, value: Any, *args: Any, **kwargs: Any) -> Any:
+        match = _LEVEL_KEY.match(key)
+        if match:  # offsets by the graph's own face count at that level, read from the tensor
+            name = match.group(1)
+            if name == "edge_index":
+                return value.size(1) // 3
+            if name == "nbr":
+                return value.size(0)
+            if name == "cluster":
+                return value.size(0) // 4
+            return 0
+        return super().__inc__(key, value, *args, **kwargs)
+
+    @property
+    def max_level(self) -> int:
+        """Finest level held (read from the stored ``pos_l`` keys, so it also works on a batch)."""
+        levels = [int(m.group(2)) for m in map(_LEVEL_KEY.match, self.keys()) if m and m.group(1) == "pos"]
+        if not levels:
+            raise AttributeError(f"this {type(self).__name__} holds no levels")
+        return max(levels)
+
+    @property
+    def labelling_name(self) -> str:
+        """The slot labelling (a batch stores one copy per graph; they agree)."""
+        value = self.labelling
+        return value if isinstance(value, str) else value[0]
+
+    def level(self, level: int) -> MeshGraph:
+        """Level ``level`` as a :class:`MeshGraph` (for a batch: the disjoint union of its copies)."""
+        check_level(level, "level", max_level=self.max_level)
+        return MeshGraph(**self._level_attrs(level))
+
+    def _level_attrs(self, level: int) -> dict[str, Any]:
+        keys = ("pos", "edge_index", "edge_type", "nbr", "rev", "orientation")
+        return {key: self[f"{key}_{level}"] for key in keys} | {"num_nodes": len(self[f"pos_{level}"])}
+
+    def cluster(self, level: int) -> Tensor:
+        """Parent index (level ``level - 1``) of each face of ``level``."""
+        check_level(level, "level", max_level=self.max_level, min_level=1)
+        return self[f"cluster_{level}"]
+
+
+class SphereHierarchy(MeshHierarchy):
+    """The :class:`MeshHierarchy` of the icosahedron projected to the sphere: icosphere levels
+    ``0 .. max_level``, whose levels are the graphs of :func:`sphere_graph`.
 
     Built from cached per-level tensors (built once per process, level 8 in about 2 s); creating
     another hierarchy costs nothing.
@@ -166,73 +251,18 @@ class SphereHierarchy(Data):
     """
 
     def __init__(self, max_level: int | None = None, labelling: str = "canonical", **kwargs: Any):
-        if max_level is None:  # PyG rebuilds instances (batching, slicing) from keyword tensors
-            super().__init__(**kwargs)
+        if max_level is None:
+            Data.__init__(self, **kwargs)
             return
         max_level = check_level(max_level, "max_level")
         labelling = mesh.check_labelling(labelling)
-        attrs: dict[str, Any] = {}
-        for level in range(max_level + 1):
-            for key, value in _level_tensors(level, labelling).items():
-                attrs[f"{key}_{level}"] = value
-            if level:
-                attrs[f"cluster_{level}"] = torch.arange(mesh.num_faces(level)) // 4
-        finest = _level_tensors(max_level, labelling)
-        super().__init__(
-            pos=finest["pos"],
-            edge_index=finest["edge_index"],
-            edge_type=finest["edge_type"],
-            orientation=finest["orientation"],
-            num_nodes=mesh.num_faces(max_level),
-            labelling=labelling,
-            **attrs,
-            **kwargs,
-        )
-
-    def __inc__(self, key: str, value: Any, *args: Any, **kwargs: Any) -> Any:
-        match = _LEVEL_KEY.match(key)
-        if match:
-            name, level = match.group(1), int(match.group(2))
-            if name in ("edge_index", "nbr"):
-                return mesh.num_faces(level)
-            if name == "cluster":
-                return mesh.num_faces(level - 1)
-            return 0
-        return super().__inc__(key, value, *args, **kwargs)
-
-    @property
-    def max_level(self) -> int:
-        """Finest level held (read from the stored ``pos_l`` keys, so it also works on a batch)."""
-        levels = [int(m.group(2)) for m in map(_LEVEL_KEY.match, self.keys()) if m and m.group(1) == "pos"]
-        if not levels:
-            raise AttributeError("this SphereHierarchy holds no levels")
-        return max(levels)
-
-    @property
-    def labelling_name(self) -> str:
-        """The slot labelling (a batch stores one copy per graph; they agree)."""
-        value = self.labelling
-        return value if isinstance(value, str) else value[0]
+        self._init_levels([_level_tensors(level, labelling) for level in range(max_level + 1)], labelling, kwargs)
 
     def level(self, level: int) -> SphereGraph:
         """Level ``level`` as a :class:`SphereGraph` (for a batch: the disjoint union of its copies)."""
         check_level(level, "level", max_level=self.max_level)
-        return SphereGraph(
-            pos=self[f"pos_{level}"],
-            edge_index=self[f"edge_index_{level}"],
-            edge_type=self[f"edge_type_{level}"],
-            nbr=self[f"nbr_{level}"],
-            rev=self[f"rev_{level}"],
-            orientation=self[f"orientation_{level}"],
-            num_nodes=len(self[f"pos_{level}"]),
-            level=level,
-            labelling=self.labelling_name,
-        )
-
-    def cluster(self, level: int) -> Tensor:
-        """Parent index (level ``level - 1``) of each face of ``level``."""
-        check_level(level, "level", max_level=self.max_level, min_level=1)
-        return self[f"cluster_{level}"]
+        return SphereGraph(**self._level_attrs(level), level=level, labelling=self.labelling_name)
 
 
-__all__ = ["MeshDualGraph", "MeshGraph", "SphereGraph", "SphereHierarchy", "mesh_dual_graph", "sphere_graph"]
+__all__ = ["MeshDualGraph", "MeshGraph", "MeshHierarchy", "SphereGraph", "SphereHierarchy", "mesh_dual_graph",
+           "sphere_graph"]

@@ -193,15 +193,19 @@ def half_edge_twins(faces: np.ndarray, num_vertices: int | None = None
 class Level:
     """One level of the icosphere hierarchy (all arrays read-only).
 
+    On the icosphere (:func:`get_level`) the vertices are unit vectors, ``F = 20 * 4**l`` and the
+    centres are unit directions; a level of another mesh (:func:`subdivision_levels`) has
+    ``F = F_0 * 4**l`` faces and its centres are centroids.
+
     Attributes:
         level: subdivision level ``l``.
         labelling: ``"canonical"``, ``"native"`` or ``"north"``.
-        vertices: float64 [10 * 4**l + 2, 3], unit vectors.
-        faces: int64 [20 * 4**l, 3], outward winding.
+        vertices: float64 [V, 3].
+        faces: int64 [F, 3], outward winding.
         nbr: int64 [F, 3], face across edge ``k`` (from vertex ``k`` to ``k + 1``).
         rev: int64 [F, 3], slot of ``f`` in ``nbr[f, k]``.
-        centers: float64 [F, 3], unit face-centre directions ``normalize(a + b + c)``.
-        edge_vertices: int64 [30 * 4**l, 2], the sorted vertex pair of each undirected edge.
+        centers: float64 [F, 3], face centres (icosphere: ``normalize(a + b + c)``).
+        edge_vertices: int64 [E, 2], the sorted vertex pair of each undirected edge.
         rotation: int64 [F], cyclic shift ``r`` with ``faces[f, k] == native_faces[f, (k + r) % 3]``.
         orientation: int8 [F], +1 upright, -1 inverted (see the module docstring).
     """
@@ -222,20 +226,32 @@ class Level:
         return len(self.faces)
 
 
-@lru_cache(maxsize=None)
-def _native(level: int) -> tuple[np.ndarray, ...]:
-    """Native subdivision: vertices, faces, edge_id [F, 3], edge_vertices [E, 2], nbr, rev (read-only)."""
-    if level == 0:
-        vertices, faces = _icosahedron()
-    else:
-        parent_vertices, parent_faces, parent_edge_id, ev, _, _ = _native(level - 1)
-        mid = parent_vertices[ev[:, 0]] + parent_vertices[ev[:, 1]]
-        mid /= np.linalg.norm(mid, axis=1, keepdims=True)
-        vertices = np.concatenate([parent_vertices, mid])
-        a, b, c = parent_faces.T
-        ab, bc, ca = (len(parent_vertices) + parent_edge_id).T
-        children = [(a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca)]
-        faces = np.stack([np.stack(t, axis=1) for t in children], axis=1).reshape(-1, 3)
+def subdivide(vertices: np.ndarray, faces: np.ndarray, project: bool = False,
+              edges: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One 1-to-4 split of every face at its edge midpoints, in this module's native layout.
+
+    Face ``(a, b, c)`` becomes faces ``4i .. 4i+3``: ``(a, ab, ca)``, ``(ab, b, bc)``, ``(ca, bc, c)``
+    and the central ``(ab, bc, ca)``; the old vertices are a prefix of the new ones and the midpoint
+    of an edge is numbered by its sorted vertex pair. ``project`` pushes midpoints to the unit sphere.
+    ``edges`` = ``(edge_id [F, 3], edge_vertices [E, 2])`` of :func:`half_edge_twins`, if known.
+
+    Returns:
+        vertices float64 [V + E, 3] and faces int64 [4F, 3].
+    """
+    if edges is None:
+        _, edge_id, edge_vertices = half_edge_twins(faces, len(vertices))
+        edges = edge_id.reshape(-1, 3), edge_vertices
+    edge_id, edge_vertices = edges
+    mid = vertices[edge_vertices[:, 0]] + vertices[edge_vertices[:, 1]]
+    mid = mid / np.linalg.norm(mid, axis=1, keepdims=True) if project else 0.5 * mid
+    a, b, c = faces.T
+    ab, bc, ca = (len(vertices) + edge_id).T
+    children = [(a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca)]
+    return np.concatenate([vertices, mid]), np.stack([np.stack(t, axis=1) for t in children], axis=1).reshape(-1, 3)
+
+
+def _native_level(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, ...]:
+    """vertices, faces, edge_id [F, 3], edge_vertices [E, 2], nbr, rev of one native level (read-only)."""
     twin, edge_id, edge_vertices = half_edge_twins(faces, len(vertices))
     edge_id = edge_id.reshape(-1, 3)
     nbr = (twin // 3).reshape(-1, 3)
@@ -244,12 +260,21 @@ def _native(level: int) -> tuple[np.ndarray, ...]:
     return vertices, faces, edge_id, edge_vertices, nbr, rev
 
 
+@lru_cache(maxsize=None)
+def _native(level: int) -> tuple[np.ndarray, ...]:
+    """Native subdivision of the icosahedron (see :func:`_native_level`)."""
+    if level == 0:
+        return _native_level(*_icosahedron())
+    parent_vertices, parent_faces, parent_edge_id, ev, _, _ = _native(level - 1)
+    return _native_level(*subdivide(parent_vertices, parent_faces, project=True, edges=(parent_edge_id, ev)))
+
+
 def _canonical_children(rot: np.ndarray) -> np.ndarray:
     """Shifts [F, 4] of the children of faces with shifts ``rot`` [F] under the canonical rule."""
     return np.stack([rot, rot, rot, (1 + rot) % 3], axis=1)
 
 
-def canonical_rotation(level: int) -> np.ndarray:
+def canonical_rotation(level: int, num_base_faces: int = 20) -> np.ndarray:
     """Cyclic shift ``r[f]`` in 0..2 with ``canonical_faces[f, k] == native_faces[f, (k + r[f]) % 3]``.
 
     Canonical subdivision of ``(p0, p1, p2)`` has the corner children of native subdivision (child
@@ -258,7 +283,7 @@ def canonical_rotation(level: int) -> np.ndarray:
     ``(1 + r[parent]) % 3`` for the central one.
     """
     check_level(level)
-    rot = np.zeros(20, dtype=np.int64)
+    rot = np.zeros(num_base_faces, dtype=np.int64)
     for _ in range(level):
         rot = _canonical_children(rot).reshape(-1)
     return rot
@@ -270,7 +295,8 @@ def _tangent(vectors: np.ndarray, normals: np.ndarray) -> np.ndarray:
 
 
 def local_north(centers: np.ndarray) -> np.ndarray:
-    """Unit tangent direction of ``UP`` at unit ``centers`` [N, 3]; ``+x`` within 1e-9 of a pole."""
+    """Unit direction of ``UP`` in the tangent planes of unit normals ``centers`` [N, 3] (on the
+    sphere: the face directions); ``+x`` where the plane is within 1e-9 of horizontal (a pole)."""
     north = _tangent(np.broadcast_to(UP, centers.shape), centers)
     norm = np.linalg.norm(north, axis=-1, keepdims=True)
     fallback = _tangent(np.broadcast_to([1.0, 0.0, 0.0], centers.shape), centers)
@@ -278,21 +304,34 @@ def local_north(centers: np.ndarray) -> np.ndarray:
     return north / np.linalg.norm(north, axis=-1, keepdims=True)
 
 
-def frame_up(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Unit tangent direction from the midpoint of edge 0 to vertex 2 at each face centre, [F, 3]."""
+def _unit_centroids(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    centers = vertices[faces].sum(axis=1)
+    return centers / np.linalg.norm(centers, axis=1, keepdims=True)
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit normals of flat triangles by their winding, float64 [F, 3]."""
     tri = vertices[faces]
-    centers = tri.sum(axis=1)
-    centers /= np.linalg.norm(centers, axis=1, keepdims=True)
-    up = _tangent(tri[:, 2] - 0.5 * (tri[:, 0] + tri[:, 1]), centers)
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def frame_up(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+    """Unit tangent direction from the midpoint of edge 0 to vertex 2 of each face, [F, 3].
+
+    Tangent to ``normals`` [F, 3]; default the unit centroid directions (the icosphere's tangent planes).
+    """
+    tri = vertices[faces]
+    normals = _unit_centroids(vertices, faces) if normals is None else normals
+    up = _tangent(tri[:, 2] - 0.5 * (tri[:, 0] + tri[:, 1]), normals)
     return up / np.linalg.norm(up, axis=1, keepdims=True)
 
 
-def _north_frames(vertices: np.ndarray, native_faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _north_frames(vertices: np.ndarray, native_faces: np.ndarray, normals: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """Shift [F] and orientation [F] (+1 apex up, -1 edge up) of the north-aligned labelling."""
-    centers = vertices[native_faces].sum(axis=1)
-    centers /= np.linalg.norm(centers, axis=1, keepdims=True)
-    north = local_north(centers)
-    cos = np.stack([np.einsum("ij,ij->i", frame_up(vertices, np.roll(native_faces, -r, axis=1)), north)
+    north = local_north(normals)
+    cos = np.stack([np.einsum("ij,ij->i", frame_up(vertices, np.roll(native_faces, -r, axis=1), normals), north)
                     for r in range(3)], axis=1)  # [F, 3]: frame up of each shift against north
     candidates = np.concatenate([cos, -cos], axis=1)  # upright shifts 0..2, inverted shifts 0..2
     best = np.argmax(candidates, axis=1)
@@ -323,22 +362,59 @@ def get_level(level: int, labelling: str = "canonical") -> Level:
 
 @lru_cache(maxsize=None)
 def _get_level(level: int, labelling: str) -> Level:
-    vertices, faces, _, edge_vertices, nbr, rev = _native(level)
-    orient = _base_orientation(level)
+    vertices, faces = _native(level)[:2]
+    return _label(_native(level), level, labelling, _unit_centroids(vertices, faces), 20)
+
+
+def _label(native: tuple[np.ndarray, ...], level: int, labelling: str, normals: np.ndarray,
+           num_base_faces: int, centers: np.ndarray | None = None) -> Level:
+    """One level in ``labelling`` from its native arrays; ``normals`` are the tangent planes of north."""
+    vertices, faces, _, edge_vertices, nbr, rev = native
+    orient = _base_orientation(level, num_base_faces)
     if labelling == "north":
-        rot, orient = _north_frames(vertices, faces)
+        rot, orient = _north_frames(vertices, faces, normals)
     elif labelling == "canonical":
-        rot = canonical_rotation(level)
+        rot = canonical_rotation(level, num_base_faces)
     else:
         rot = np.zeros(len(faces), dtype=np.int64)
     if rot.any():
         shift = (np.arange(3) + rot[:, None]) % 3
         faces, nbr, rev = (np.take_along_axis(a, shift, axis=1) for a in (faces, nbr, rev))
         rev = (rev - rot[nbr]) % 3
-    centers = vertices[faces].sum(axis=1)
-    centers /= np.linalg.norm(centers, axis=1, keepdims=True)
+    centers = _unit_centroids(vertices, faces) if centers is None else centers
     _readonly(faces, nbr, rev, centers, rot, orient)
     return Level(level, labelling, vertices, faces, nbr, rev, centers, edge_vertices, rot, orient)
+
+
+def subdivision_levels(vertices: np.ndarray, faces: np.ndarray, max_level: int, labelling: str = "canonical",
+                       project: bool = False) -> list[Level]:
+    """Levels ``0 .. max_level`` of 1-to-4 subdivisions of any closed triangle mesh (:func:`subdivide`).
+
+    The layout, labellings and orientation classes are those of the icosphere: children of face
+    ``i`` are faces ``4i .. 4i+3``; ``"canonical"`` frames follow each base face, ``"north"``
+    frames point their up to ``UP`` (``-z``) in each face's plane (the plane's normal is the face
+    normal, or the centre direction with ``project``). ``project`` puts new vertices on the unit
+    sphere (the icosphere is ``subdivision_levels(*icosphere(0, "native"), l, project=True)``).
+
+    Raises:
+        ValueError: a mesh that is not closed, manifold and consistently wound, naming the edge.
+    """
+    check_level(max_level, "max_level")
+    labelling = check_labelling(labelling)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise ValueError(f"vertices must be [V, 3], got {list(vertices.shape)}")
+    faces = np.asarray(faces, dtype=np.int64)
+    levels, native = [], _native_level(vertices.copy(), faces.copy())
+    for level in range(max_level + 1):
+        if level:
+            v, f, edge_id, ev = native[:4]
+            native = _native_level(*subdivide(v, f, project, edges=(edge_id, ev)))
+        v, f = native[:2]
+        normals = _unit_centroids(v, f) if project else face_normals(v, f)
+        centers = None if project else v[f].mean(axis=1)
+        levels.append(_label(native, level, labelling, normals, len(faces), centers))
+    return levels
 
 
 def icosphere(level: int, labelling: str = "canonical") -> tuple[np.ndarray, np.ndarray]:
@@ -383,8 +459,8 @@ def base_face(level: int) -> np.ndarray:
     return np.arange(num_faces(level)) // 4**level
 
 
-def _base_orientation(level: int) -> np.ndarray:
-    sign = np.ones(1, dtype=np.int8).repeat(20)
+def _base_orientation(level: int, num_base_faces: int = 20) -> np.ndarray:
+    sign = np.ones(1, dtype=np.int8).repeat(num_base_faces)
     for _ in range(level):
         sign = np.stack([sign, sign, sign, -sign], axis=1).reshape(-1)
     return sign
@@ -505,6 +581,7 @@ __all__ = [
     "face_areas",
     "edge_midpoints",
     "face_centers",
+    "face_normals",
     "frame_up",
     "get_level",
     "half_edge_twins",
@@ -517,6 +594,8 @@ __all__ = [
     "num_vertices",
     "orientation",
     "smooth_unpool_stencil",
+    "subdivide",
+    "subdivision_levels",
     "subface_order",
     "subface_spread",
 ]
