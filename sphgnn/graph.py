@@ -56,6 +56,7 @@ class MeshGraph(Data):
         orientation: int64 [F], the orientation class of each face (0 or 1).
 
     Batching offsets ``nbr`` by the node count and leaves ``rev`` and ``orientation`` as they are.
+    :meth:`subgraph` keeps ``nbr`` / ``rev`` consistent (remapped) or drops them.
     """
 
     def __inc__(self, key: str, value: Any, *args: Any, **kwargs: Any) -> Any:
@@ -64,6 +65,27 @@ class MeshGraph(Data):
         if key == "rev":
             return 0
         return super().__inc__(key, value, *args, **kwargs)
+
+    def subgraph(self, subset: Tensor) -> MeshGraph:
+        """PyG's ``Data.subgraph`` (nodes ``subset``: an index or a boolean mask) with the slot tables kept true.
+
+        ``edge_index`` / ``edge_type`` are filtered by PyG, so the generic path stays exact. ``nbr`` is
+        renumbered to the new node order when every neighbour of a kept node is kept (a permutation,
+        or whole connected components), with ``rev`` unchanged; otherwise ``nbr`` and ``rev`` are
+        dropped, since a face would lose a slot: the fast path then has no table to use.
+        """
+        out = super().subgraph(subset)
+        if getattr(self, "nbr", None) is None:
+            return out
+        keep = subset.nonzero().view(-1) if subset.dtype == torch.bool else subset
+        renumber = torch.full((self.num_nodes,), -1, dtype=torch.long, device=keep.device)
+        renumber[keep] = torch.arange(keep.numel(), device=keep.device)
+        nbr = renumber[self.nbr[keep]]
+        if bool((nbr < 0).any()):
+            del out.nbr, out.rev
+        else:
+            out.nbr, out.rev = nbr, self.rev[keep]
+        return out
 
 
 def mesh_dual_graph(pos: Tensor, face: Tensor) -> MeshGraph:
@@ -138,13 +160,18 @@ class SphereGraph(MeshGraph):
     """
 
 
+def _fresh(tensors: dict[str, Tensor]) -> dict[str, Tensor]:
+    """Copies of cached tensors: a graph a user edits in place never changes the cache."""
+    return {key: value.clone() for key, value in tensors.items()}
+
+
 def sphere_graph(level: int, labelling: str = "canonical") -> SphereGraph:
     """The dual graph of icosphere ``level`` (0..9) as a :class:`SphereGraph` with ``20 * 4**level`` nodes.
 
-    The tensors are cached per process and shared between calls: clone before editing in place.
+    The geometry is built once per process; every call returns its own copies of the tensors.
     """
     level = check_level(level)
-    t = _level_tensors(level, mesh.check_labelling(labelling))
+    t = _fresh(_level_tensors(level, mesh.check_labelling(labelling)))
     return SphereGraph(**t, num_nodes=len(t["pos"]), level=level, labelling=labelling)
 
 
@@ -242,8 +269,8 @@ class SphereHierarchy(MeshHierarchy):
     """The :class:`MeshHierarchy` of the icosahedron projected to the sphere: icosphere levels
     ``0 .. max_level``, whose levels are the graphs of :func:`sphere_graph`.
 
-    Built from cached per-level tensors (built once per process, level 8 in about 2 s); creating
-    another hierarchy costs nothing.
+    Built from cached per-level tensors (built once per process, level 8 in about 2 s); another
+    hierarchy costs only copies of them (its own: editing it in place changes no other).
 
     Args:
         max_level: finest level, 0..9.
@@ -256,7 +283,8 @@ class SphereHierarchy(MeshHierarchy):
             return
         max_level = check_level(max_level, "max_level")
         labelling = mesh.check_labelling(labelling)
-        self._init_levels([_level_tensors(level, labelling) for level in range(max_level + 1)], labelling, kwargs)
+        levels = [_fresh(_level_tensors(level, labelling)) for level in range(max_level + 1)]
+        self._init_levels(levels, labelling, kwargs)
 
     def level(self, level: int) -> SphereGraph:
         """Level ``level`` as a :class:`SphereGraph` (for a batch: the disjoint union of its copies)."""

@@ -6,6 +6,7 @@ from torch_geometric.nn import GCNConv, Sequential
 
 from sphgnn.graph import sphere_graph
 from sphgnn.nn import MeshConv, OrientedMeshConv, SubdivNetConv, build_stencil
+from sphgnn.nn.conv import validate_slots
 
 
 def random_slot_graph(num_nodes=25, p=0.7, seed=0):
@@ -163,7 +164,7 @@ def test_bad_input():
         conv(torch.randn(80, 4), g.edge_index, g.edge_type + 1)
     with pytest.raises(ValueError, match="needs edge_index and edge_type, or nbr"):
         conv(torch.randn(80, 4), g.edge_index)
-    with pytest.raises(ValueError, match=r"nbr must have shape \[N, 3\]"):
+    with pytest.raises(ValueError, match=r"nbr must be an integer tensor of shape \[N, 3\]"):
         conv(torch.randn(80, 4), nbr=g.edge_index)
     with pytest.raises(ValueError, match="one row per node"):
         conv(torch.randn(81, 4), nbr=g.nbr)
@@ -266,3 +267,55 @@ def test_oriented_conv_needs_the_orientation():
     # the shared kernel accepts (and ignores) an orientation, and runs on a grouped stencil too
     shared = MeshConv(4, 2)
     torch.testing.assert_close(shared(x, stencil=build_stencil(g.nbr, g.orientation)), shared(x, nbr=g.nbr))
+
+
+# ----------------------------------------------------------------------------- PyG conventions
+
+
+@pytest.mark.parametrize("cls", [MeshConv, OrientedMeshConv, SubdivNetConv])
+def test_both_paths_compile_without_graph_breaks(cls):
+    import torch._dynamo as dynamo
+
+    g = sphere_graph(2, "north")
+    conv = cls(4, 3, check_slots=False)  # slots validated where the graph was built: no host sync
+    stencil = build_stencil(g.nbr, g.orientation)
+    x = torch.randn(g.num_nodes, 4)
+    for fn in (lambda t: conv(t, stencil=stencil),
+               lambda t: conv(t, g.edge_index, g.edge_type, orientation=g.orientation)):
+        dynamo.reset()
+        assert dynamo.explain(fn)(x).graph_break_count == 0
+    dynamo.reset()
+    checked = cls(4, 3)  # the default checks the slots on every generic call: that reads tensor values
+    assert dynamo.explain(lambda t: checked(t, g.edge_index, g.edge_type, orientation=g.orientation))(x) \
+        .graph_break_count > 0
+
+
+def test_edge_index_tensors_and_the_slot_validator():
+    from torch_geometric import EdgeIndex
+
+    g = sphere_graph(2)
+    conv = MeshConv(4, 3)
+    x = torch.randn(g.num_nodes, 4)
+    ei = EdgeIndex(g.edge_index, sparse_size=(g.num_nodes, g.num_nodes))
+    torch.testing.assert_close(conv(x, ei, g.edge_type), conv(x, nbr=g.nbr))
+    validate_slots(g.edge_index, g.edge_type, g.num_nodes)  # valid: no error
+    with pytest.raises(ValueError, match="at most one incoming edge per slot"):
+        validate_slots(g.edge_index, g.edge_type // 3, g.num_nodes)
+
+
+def test_unsupported_pyg_options_and_inputs_are_one_line_errors():
+    g = sphere_graph(1)
+    x = torch.randn(80, 4)
+    conv = MeshConv(4, 2)
+    with pytest.raises(ValueError, match="aggr must be 'sum', got 'mean'"):
+        MeshConv(4, 2, aggr="mean")
+    with pytest.raises(ValueError, match="flow must be 'source_to_target'"):
+        OrientedMeshConv(4, 2, flow="target_to_source")
+    with pytest.raises(ValueError, match="a sparse adjacency carries no slots"):
+        conv(x, g.edge_index.to_sparse(), g.edge_type)
+    with pytest.raises(ValueError, match=r"bipartite \(x_src, x_dst\) input is not supported"):
+        conv((x, x), g.edge_index, g.edge_type)
+    with pytest.raises(ValueError, match="edge_type must be an integer tensor"):
+        conv(x, g.edge_index, g.edge_type.float())
+    with pytest.raises(ValueError, match=r"nbr must hold node indices 0..79"):
+        conv(x, nbr=g.nbr.clamp_max(78) - 1)

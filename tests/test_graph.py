@@ -56,9 +56,32 @@ def test_hierarchy_holds_every_level_and_cluster():
         h.level(5)
 
 
-def test_hierarchy_is_built_once():
+def test_graphs_are_their_own_copies_of_a_geometry_built_once():
     a, b = SphereHierarchy(3), SphereHierarchy(3)
-    assert a.edge_index_2.data_ptr() == b.edge_index_2.data_ptr()  # shared, not rebuilt
+    assert a.edge_index_2.data_ptr() != b.edge_index_2.data_ptr() and torch.equal(a.edge_index_2, b.edge_index_2)
+    assert mesh.get_level(3) is mesh.get_level(3)  # the numpy geometry is cached
+    sphere_graph(2).pos.mul_(2)
+    a.nbr_1.zero_()
+    torch.testing.assert_close(sphere_graph(2).pos.norm(dim=1), torch.ones(320))
+    assert torch.equal(SphereHierarchy(3).nbr_1, sphere_graph(1).nbr) and sphere_graph(1).nbr.any()
+
+
+def test_subgraph_keeps_the_slot_tables_true_or_drops_them():
+    from sphgnn.nn import MeshConv
+
+    g = sphere_graph(2, "north")
+    conv = MeshConv(3, 2)
+    x = torch.randn(g.num_nodes, 3)
+    perm = torch.randperm(g.num_nodes)
+    p = g.subgraph(perm)  # a permutation: nbr renumbered, both paths exact
+    torch.testing.assert_close(conv(x[perm], nbr=p.nbr), conv(x, nbr=g.nbr)[perm])
+    torch.testing.assert_close(conv(x[perm], p.edge_index, p.edge_type), conv(x, nbr=g.nbr)[perm])
+    assert torch.equal(p.orientation, g.orientation[perm]) and torch.equal(p.rev, g.rev[perm])
+    half = g.subgraph(torch.arange(g.num_nodes) < 100)  # faces lose neighbours: the tables go
+    assert getattr(half, "nbr", None) is None and getattr(half, "rev", None) is None
+    assert half.num_nodes == 100 and int(half.edge_index.max()) < 100
+    with pytest.raises(ValueError, match=r"nbr must hold node indices 0..99"):
+        conv(x[:100], nbr=torch.full((100, 3), -1))
 
 
 def _assert_indices_inside_own_graph(batch, num_graphs, max_level):

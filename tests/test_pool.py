@@ -69,6 +69,9 @@ def test_smooth_unpool_keeps_constants_and_interpolates_linear_signals():
     assert smooth_err < copy_err / 20
     x = torch.randn(20, 2, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(MeshUnpool("smooth", 0), (x,))
+    # float64 is exact: the weights are held in float64 (float32 weights kept a constant to 7.8e-8 only)
+    const64 = torch.full((20 * 4**level, 1), 2.5, dtype=torch.float64)
+    assert (unpool(const64) - 2.5).abs().max() < 1e-13
 
 
 def test_bad_input():

@@ -62,7 +62,24 @@ class NodeBatchNorm(torch.nn.BatchNorm1d):
 
 
 class ConvBNReLU(torch.nn.Module):
-    """``relu(bn(conv(x)))`` (``relu`` optional): the paper's ``dconv`` and the layers of ``convb``."""
+    r"""One mesh convolution, BatchNorm over all nodes, then ReLU: the paper's ``dconv`` and the layers
+    of ``convb``.
+
+    .. math::
+        \mathbf{y} = \mathrm{ReLU}(\mathrm{BN}(\mathrm{conv}(\mathbf{x})))
+
+    Args:
+        in_channels: input features per node.
+        out_channels: output features per node.
+        kernel: a name of :data:`KERNELS` (``"mesh"``, ``"oriented"``, ``"subdivnet"``); the conv has no
+            bias (BatchNorm follows).
+        relu: apply the ReLU (``False`` for the last layer of a residual block).
+
+    Shapes:
+        - **input:** ``x`` :math:`(*, N, C_{in})` and the graph as the convolutions take it
+          (``edge_index``, ``edge_type`` [, ``orientation``]; or ``nbr`` / ``stencil``).
+        - **output:** :math:`(*, N, C_{out})`.
+    """
 
     def __init__(self, in_channels: int, out_channels: int, kernel: str = "mesh", relu: bool = True):
         super().__init__()
@@ -84,7 +101,8 @@ class ConvBNReLU(torch.nn.Module):
 
 
 MeshDeconv = ConvBNReLU
-"""The decoder's ``dconv``: mesh conv + BatchNorm + ReLU."""
+"""The decoder's ``dconv`` of the paper's table (:class:`ConvBNReLU`: a mesh convolution, BatchNorm and
+ReLU after unpooling; not a transposed convolution)."""
 
 
 class MeshConvBlock(torch.nn.Module):
@@ -95,7 +113,14 @@ class MeshConvBlock(torch.nn.Module):
         \mathbf{h}_2 = \mathrm{ReLU}(\mathrm{BN}(\mathrm{conv}_2(\mathbf{h}_1))),\;
         \mathbf{y} = \mathrm{ReLU}(\mathrm{BN}(\mathrm{conv}_3(\mathbf{h}_2)) + \mathbf{h}_1)
 
-    Shapes: ``x`` :math:`(*, F, C_{in})` -> :math:`(*, F, C_{out})`.
+    Args:
+        in_channels: input features per node.
+        out_channels: output features of all three layers.
+        kernel: a name of :data:`KERNELS`.
+
+    Shapes:
+        - **input:** ``x`` :math:`(*, F, C_{in})` and the graph as :class:`ConvBNReLU` takes it.
+        - **output:** :math:`(*, F, C_{out})`.
     """
 
     def __init__(self, in_channels: int, out_channels: int, kernel: str = "mesh"):

@@ -32,10 +32,24 @@ NUM_SLOTS = 3
 
 def stencil_index(nbr: Tensor) -> Tensor:
     """``[N, 3]`` neighbour table -> flat gather index ``[4N]`` of ``(i, n1(i), n2(i), n3(i))``."""
-    if nbr.dim() != 2 or nbr.size(1) != NUM_SLOTS:
-        raise ValueError(f"nbr must have shape [N, 3], got {list(nbr.shape)}")
+    if nbr.dim() != 2 or nbr.size(1) != NUM_SLOTS or nbr.dtype.is_floating_point:
+        raise ValueError(f"nbr must be an integer tensor of shape [N, 3], got {nbr.dtype} {list(nbr.shape)}")
     own = torch.arange(nbr.size(0), device=nbr.device, dtype=nbr.dtype).unsqueeze(1)
     return torch.cat([own, nbr], dim=1).reshape(-1)
+
+
+def validate_slots(edge_index: Tensor, edge_type: Tensor, num_nodes: int) -> None:
+    """Raise unless ``edge_type`` [E] holds slots 0..2 with at most one incoming edge per slot and node."""
+    if edge_type.dim() != 1 or edge_type.numel() != edge_index.size(1):
+        raise ValueError(f"edge_type must have shape [E] = [{edge_index.size(1)}], got {list(edge_type.shape)}")
+    if edge_type.dtype.is_floating_point or edge_type.dtype == torch.bool:
+        raise ValueError(f"edge_type must be an integer tensor of slots 0..2, got {edge_type.dtype}")
+    if edge_type.numel():
+        if int(edge_type.min()) < 0 or int(edge_type.max()) >= NUM_SLOTS:
+            raise ValueError("edge_type must hold slots 0, 1 or 2")
+        key = edge_index[1] * NUM_SLOTS + edge_type
+        if int(torch.bincount(key, minlength=num_nodes * NUM_SLOTS).max()) > 1:
+            raise ValueError("each node may have at most one incoming edge per slot (edge_type)")
 
 
 class Stencil(NamedTuple):
@@ -62,6 +76,10 @@ def build_stencil(nbr: Tensor, orientation: Tensor | None = None, num_orientatio
     once per graph, not per call.
     """
     index = stencil_index(nbr)
+    if nbr.numel() and (int(nbr.min()) < 0 or int(nbr.max()) >= nbr.size(0)):
+        raise ValueError(f"nbr must hold node indices 0..{nbr.size(0) - 1} in every slot (a full neighbour "
+                         f"table), got {int(nbr.min())}..{int(nbr.max())}: use edge_index / edge_type for "
+                         "graphs with empty slots")
     if orientation is None:
         return Stencil(index, (nbr.size(0),))
     if orientation.shape != (nbr.size(0),) or orientation.dtype.is_floating_point:
@@ -85,11 +103,21 @@ class OrderedNeighbourConv(MessagePassing):
     the weights of its orientation class (``orientation`` on the generic path, a grouped
     :class:`Stencil` on the fast path). The weights of class ``o`` are the rows
     ``o * out_channels .. (o + 1) * out_channels - 1`` of ``self.lin``.
+
+    ``check_slots`` validates ``edge_type`` on every generic call (slots 0..2, at most one edge per
+    slot and node): three reads of tensor values, so host syncs on a GPU and graph breaks under
+    ``torch.compile``. Graphs built by :mod:`sphgnn.graph` are valid by construction: pass
+    ``check_slots=False`` in hot loops (after :func:`validate_slots` once, for graphs of your own).
     """
 
     def __init__(self, in_channels: int, out_channels: int, bias: bool = True, num_orientations: int = 1,
-                 **kwargs):
-        kwargs.setdefault("aggr", "sum")
+                 check_slots: bool = True, **kwargs):
+        if kwargs.setdefault("aggr", "sum") not in ("sum", "add"):
+            raise ValueError(f"{type(self).__name__} fills one slot per edge: aggr must be 'sum', got "
+                             f"{kwargs['aggr']!r}")
+        if kwargs.setdefault("flow", "source_to_target") != "source_to_target":
+            raise ValueError(f"{type(self).__name__}: flow must be 'source_to_target' (messages run "
+                             f"edge_index[0] -> edge_index[1]), got {kwargs['flow']!r}")
         super().__init__(**kwargs)
         if in_channels <= 0 or out_channels <= 0:
             raise ValueError(f"channels must be positive, got in={in_channels}, out={out_channels}")
@@ -98,6 +126,7 @@ class OrderedNeighbourConv(MessagePassing):
         self.in_channels = in_channels
         self.out_channels = out_channels
         self.num_orientations = num_orientations
+        self.check_slots = check_slots
         self.lin = torch.nn.Linear(4 * in_channels, num_orientations * out_channels, bias=bias)
         self.reset_parameters()
 
@@ -129,6 +158,9 @@ class OrderedNeighbourConv(MessagePassing):
         Returns:
             ``[..., N, out_channels]``.
         """
+        if not isinstance(x, Tensor):
+            raise ValueError(f"{type(self).__name__}: x must be one tensor of node features; bipartite "
+                             f"(x_src, x_dst) input is not supported (a face's slots are faces), got {type(x).__name__}")
         if x.size(-1) != self.in_channels:
             raise ValueError(
                 f"{type(self).__name__}: x must have {self.in_channels} channels in its last dim, "
@@ -144,9 +176,16 @@ class OrderedNeighbourConv(MessagePassing):
             return self._fast(x, stencil)
         if edge_index is None or edge_type is None:
             raise ValueError(f"{type(self).__name__} needs edge_index and edge_type, or nbr")
+        if not isinstance(edge_index, Tensor) or edge_index.layout != torch.strided or edge_index.dim() != 2 \
+                or edge_index.size(0) != 2:
+            raise ValueError(f"{type(self).__name__}: edge_index must be a dense [2, E] index tensor beside "
+                             f"edge_type (a sparse adjacency carries no slots), got {type(edge_index).__name__}"
+                             + (f" {list(edge_index.shape)}" if isinstance(edge_index, Tensor) else ""))
         if x.dim() != 2:
             raise ValueError(f"x must have shape [N, C] with edge_index, got {list(x.shape)}")
-        slots = self.propagate(edge_index, x=x, edge_type=self._check_slots(edge_index, edge_type, x.size(0)))
+        if self.check_slots:
+            validate_slots(edge_index, edge_type, x.size(0))
+        slots = self.propagate(edge_index, x=x, edge_type=edge_type)
         stencil_rows = torch.cat([x.unsqueeze(1), slots.view(-1, NUM_SLOTS, x.size(1))], dim=1)
         h = self.combine(stencil_rows)
         if not grouped:
@@ -187,20 +226,6 @@ class OrderedNeighbourConv(MessagePassing):
             parts = h.split(list(stencil.sizes), dim=-2)
             out = torch.cat([F.linear(p, *self._class_weights(o)) for o, p in enumerate(parts)], dim=-2)
         return out.index_select(-2, stencil.restore)
-
-    @staticmethod
-    def _check_slots(edge_index: Tensor, edge_type: Tensor, num_nodes: int) -> Tensor:
-        if edge_type.dim() != 1 or edge_type.numel() != edge_index.size(1):
-            raise ValueError(
-                f"edge_type must have shape [E] = [{edge_index.size(1)}], got {list(edge_type.shape)}"
-            )
-        if edge_type.numel():
-            if int(edge_type.min()) < 0 or int(edge_type.max()) >= NUM_SLOTS:
-                raise ValueError("edge_type must hold slots 0, 1 or 2")
-            key = edge_index[1] * NUM_SLOTS + edge_type
-            if int(torch.bincount(key, minlength=num_nodes * NUM_SLOTS).max()) > 1:
-                raise ValueError("each node may have at most one incoming edge per slot (edge_type)")
-        return edge_type
 
     def message(self, x_j: Tensor) -> Tensor:
         return x_j
@@ -295,7 +320,18 @@ class SubdivNetConv(OrderedNeighbourConv):
             + \mathbf{W}_3 \sum_k |\mathbf{x}_i - \mathbf{x}_{n_k}| + \mathbf{b}
 
     with :math:`k` cyclic over the three slots: invariant to any cyclic shift of the slots (and to
-    reversing them). Arguments and shapes as :class:`MeshConv`.
+    reversing them), so the labelling does not matter.
+
+    Args:
+        in_channels: input features per node.
+        out_channels: output features per node.
+        bias: learn the additive bias :math:`\mathbf{b}`.
+
+    Shapes:
+        - **input:** ``x`` :math:`(|\mathcal{V}|, F_{in})`, ``edge_index`` :math:`(2, |\mathcal{E}|)`,
+          ``edge_type`` :math:`(|\mathcal{E}|)`; or ``x`` :math:`(*, |\mathcal{V}|, F_{in})` with
+          ``nbr`` :math:`(|\mathcal{V}|, 3)` or a :class:`Stencil`.
+        - **output:** :math:`(*, |\mathcal{V}|, F_{out})`.
     """
 
     def combine(self, stencil: Tensor) -> Tensor:
@@ -312,4 +348,4 @@ class SubdivNetConv(OrderedNeighbourConv):
 
 
 __all__ = ["MeshConv", "OrderedNeighbourConv", "OrientedMeshConv", "Stencil", "SubdivNetConv", "build_stencil",
-           "stencil_index"]
+           "stencil_index", "validate_slots"]

@@ -21,13 +21,18 @@ CHILDREN = 4
 class MeshPool(torch.nn.Module):
     r"""Merge each face's children: :math:`\mathbf{x}'_p = \mathrm{reduce}_{i : c(i) = p}\, \mathbf{x}_i`.
 
+    Without ``cluster`` the children of parent ``p`` are nodes ``4p .. 4p+3`` (the layout of every
+    :class:`~sphgnn.graph.MeshHierarchy` level, and of PyG batches of them): a reshape. With
+    ``cluster`` (``MeshHierarchy.cluster(level)``, or any assignment) it scatters.
+
     Args:
         reduce: ``"max"`` (the paper) or ``"mean"``. With ``"max"``, tied children (for example all
             zero after a ReLU) pass the whole gradient to one of them, as ``torch_scatter.scatter_max``
             does (``torch.Tensor.scatter_reduce("amax", include_self=False)`` would lose part of it).
 
     Shapes:
-        - **input:** ``x`` :math:`(*, N, C)`; optional ``cluster`` :math:`(N)` with ``x`` :math:`(N, C)`.
+        - **input:** ``x`` :math:`(*, N, C)`; optional ``cluster`` :math:`(N)` with ``x`` :math:`(N, C)`
+          and ``num_clusters`` (default ``cluster.max() + 1``, a host sync).
         - **output:** :math:`(*, N / 4, C)`, or ``(num_clusters, C)`` with ``cluster``.
     """
 
@@ -63,7 +68,8 @@ class MeshUnpool(torch.nn.Module):
     non-persistent buffers); constants stay constant, linear signals stay nearly linear.
 
     Args:
-        mode: ``"copy"`` or ``"smooth"``.
+        mode: ``"copy"`` or ``"smooth"`` (icosphere only; weights held in float64 and cast to the
+            input's dtype, so float64 is exact: a constant stays constant to rounding).
         level: icosphere level of the input (required for ``"smooth"``).
 
     Shapes:
@@ -82,7 +88,8 @@ class MeshUnpool(torch.nn.Module):
                 raise ValueError("MeshUnpool(mode='smooth') needs the icosphere level of its input")
             index, weight = smooth_unpool_stencil(level)
             self.register_buffer("index", torch.from_numpy(index).reshape(-1), persistent=False)
-            self.register_buffer("weight", torch.from_numpy(weight).float(), persistent=False)
+            # float64, cast to the input's dtype at use: exact in float64, a constant stays constant
+            self.register_buffer("weight", torch.from_numpy(weight), persistent=False)
 
     def forward(self, x: Tensor, cluster: Tensor | None = None) -> Tensor:
         if self.mode == "copy":
