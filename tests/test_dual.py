@@ -150,3 +150,30 @@ def test_mesh_hierarchy_refuses_open_meshes():
         MeshHierarchy(open_box, 2)
     with pytest.raises(ValueError, match="base must be a Data with pos"):
         MeshHierarchy(Data(x=torch.zeros(3)), 2)
+
+
+@pytest.mark.parametrize("dtype, tol", [(torch.float64, 1e-12), (torch.float32, 1e-6)])
+def test_layers_equal_the_formula_on_a_non_sphere_hierarchy_both_paths(dtype, tol):
+    from test_conv import naive_mesh_conv
+
+    h = MeshHierarchy(from_trimesh(trimesh.creation.box()), 2, labelling="north")
+    g = h.level(2)  # 192 faces of a subdivided box, two orientation classes
+    assert set(g.orientation.tolist()) == {0, 1}
+    for conv in (MeshConv(3, 2).to(dtype), OrientedMeshConv(3, 2).to(dtype)):
+        x = torch.randn(g.num_nodes, 3, dtype=dtype)
+        orientation = g.orientation if conv.num_orientations > 1 else None
+        ref = naive_mesh_conv(conv, x, g.edge_index, g.edge_type, orientation)
+        generic = conv(x, g.edge_index, g.edge_type, orientation=g.orientation)
+        fast = conv(x, nbr=g.nbr, orientation=g.orientation)
+        torch.testing.assert_close(generic, ref, rtol=0, atol=tol)
+        torch.testing.assert_close(fast, ref, rtol=0, atol=tol)
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".ply", ".off", ".stl"])
+def test_meshes_load_from_files_with_trimesh(tmp_path, suffix):
+    shape = trimesh.creation.capsule(height=1.0, radius=0.4)
+    path = tmp_path / f"shape{suffix}"
+    shape.export(path)
+    g = MeshDualGraph()(from_trimesh(trimesh.load(path, force="mesh")))
+    assert g.num_nodes == len(shape.faces)
+    np.testing.assert_allclose(g.area.sum().item(), shape.area, rtol=1e-4)

@@ -152,3 +152,18 @@ def test_orientation_attribute_is_the_mesh_class_and_survives_batching(labelling
         ref = sphere_graph(level, labelling).orientation
         assert torch.equal(h[f"orientation_{level}"], ref.repeat(2))
         assert torch.equal(h.level(level).orientation, ref.repeat(2))
+
+
+def test_pyg_transforms_that_corrupt_the_slots_are_refused_as_the_readme_says():
+    import torch_geometric.transforms as T
+
+    from sphgnn.nn import MeshConv
+
+    conv = MeshConv(3, 2)
+    x = torch.randn(320, 3)
+    for transform, message in ((T.ToUndirected(), "edge_type must hold slots 0, 1 or 2"),
+                               (T.AddSelfLoops(), r"edge_type must have shape \[E\]"),
+                               (T.RemoveDuplicatedEdges(), "at most one incoming edge per slot")):
+        g = transform(sphere_graph(2))
+        with pytest.raises(ValueError, match=message):
+            conv(x, g.edge_index, g.edge_type)
