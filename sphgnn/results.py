@@ -150,7 +150,7 @@ def _main_section(main: dict[str, list[dict]], roles: dict[str, str]) -> tuple[l
         lines.append(f"| {label} | {len(rs)} | {_mean_std([s['pred_jump'] for s in seam])} | "
                      f"{_mean_std([s['gt_jump'] for s in seam])} | {_mean_std([s['ratio'] for s in seam])} |")
 
-    verdicts = []
+    verdicts, beaten = [], []
     ours_label = next(label for label, role in roles.items() if role == "ours")
     ours = main[ours_label]
     flops = _flops(ours[0])
@@ -162,12 +162,21 @@ def _main_section(main: dict[str, list[dict]], roles: dict[str, str]) -> tuple[l
                   (("equirect", "MRE"), ("equirect", "delta1"), ("polar", "MRE"), ("polar", "delta1"),
                    ("seam", "ratio"))]
         won = all(w for w, _ in checks)
+        if won and matched:
+            beaten.append(label)
         cost = (f"{ours_label} costs {flops / _flops(rs[0]):.2f}x its FLOPs"
                 + ("" if matched else ": not a compute-matched comparison (the baseline is cheaper)"))
         verdicts.append(f"- Against {label} ({cost}): "
                         + ("**beaten on every measure**" if won else "**not beaten on every measure**") + ".")
         verdicts += [f"  - {sentence}" for _, sentence in checks]
-    return lines, verdicts
+    baselines = [label for label, role in roles.items() if role == "baseline"]
+    best = min(baselines, key=lambda label: np.mean(_values(main[label], "equirect", "MRE")))
+    headline = (f"**Verdict.** {ours_label} beats {len(beaten)} of the {len(baselines)} 2-D baselines at equal or "
+                f"higher FLOPs on every measure (MRE and delta1 overall and in the polar caps, and the seam)"
+                + (f": {', '.join(beaten)}." if beaten else ".")
+                + f" The best 2-D baseline by MRE is {best} ({np.mean(_values(main[best], 'equirect', 'MRE')):.4f} "
+                f"against {np.mean(_values(ours, 'equirect', 'MRE')):.4f}).")
+    return lines, [headline, "", *verdicts]
 
 
 def _interpolation_section(main: dict[str, list[dict]]) -> list[str]:
@@ -182,7 +191,10 @@ def _interpolation_section(main: dict[str, list[dict]]) -> list[str]:
         for mode in INTERPOLATIONS:
             cells = " | ".join(_mean_std([r["interpolations"][mode]["equirect"][k] for r in rs]) for k in METRICS)
             lines.append(f"| {label}, {mode} | {len(rs)} | {cells} |")
-    return lines + [""]
+    every = [r for rs in rows.values() for r in rs]
+    smoother = sum(r["interpolations"]["smooth"]["equirect"]["MRE"] < r["interpolations"]["nearest"]["equirect"]["MRE"]
+                   for r in every)
+    return lines + ["", f"`smooth` has the lower MRE in {smoother} of {len(every)} runs.", ""]
 
 
 def _geometry_section(settings: tuple[tuple[int, int], ...] = ((3, 2), (4, 1))) -> list[str]:
