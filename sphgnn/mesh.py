@@ -1,5 +1,9 @@
 """The icosphere hierarchy: vertices, faces and edge-ordered 3-neighbourhoods (numpy only).
 
+Everything below also holds for the subdivision hierarchy of any closed, manifold, consistently
+wound triangle mesh (:func:`subdivision_levels`, :func:`half_edge_twins`): the icosphere is the
+icosahedron's, with midpoints pushed to the unit sphere.
+
 Layout (fixed for the whole package)
 ------------------------------------
 * Level 0 is an icosahedron with a vertex at each pole (``z = +-1``), two rings of five vertices
