@@ -102,22 +102,25 @@ def test_masked_mean_pool():
     np.testing.assert_array_equal(m, [True, False])
 
 
-def test_sphere_sampler_layout_targets_and_masks():
+@pytest.mark.parametrize("labelling", [None, *mesh.LABELLINGS])
+def test_sphere_sampler_layout_targets_and_masks(labelling):
     mr, tr = 3, 1
     rgb = np.random.default_rng(0).integers(0, 256, (H, W, 3), dtype=np.uint8)
     depth = np.full((H, W), 3.0, np.float32)
     depth[: H // 4] = 0.0  # the ceiling has no depth
     depth[H // 4 : H // 2] = 20.0  # beyond max_depth
-    s = SphereSampler(mr, tr, stages=(0, 1, 2), max_depth=16)(rgb, depth, "pano")
+    kwargs = {} if labelling is None else {"labelling": labelling}
+    labelling = labelling or "canonical"  # the default is SphereDepthUNet's
+    s = SphereSampler(mr, tr, stages=(0, 1, 2), max_depth=16, **kwargs)(rgb, depth, "pano")
     x = s["x"].numpy()
-    np.testing.assert_allclose(x, sampling.equirect_to_sphere(rgb, mr, tr=tr) / 255.0, rtol=1e-6)
+    np.testing.assert_allclose(x, sampling.equirect_to_sphere(rgb, mr, tr=tr, labelling=labelling) / 255.0, rtol=1e-6)
     for stage, (d, m) in enumerate(zip(s["depth"], s["mask"])):
         assert d.shape == m.shape == (mesh.num_faces(mr - stage), 4**tr) and m.dtype == torch.bool
         assert torch.all(d[m] == 3.0) and torch.all(d[~m] == 0)  # masked mean of valid children
         assert 0 < m.float().mean() < 1
-    # a coarser face is valid exactly when one of its descendants at SR is
-    fine_valid = s["mask"][0].numpy().reshape(-1)
-    coarse_valid = s["mask"][2].numpy().reshape(-1)
+    # a coarser face is valid exactly when one of its descendants at SR is (in the index order)
+    fine_valid = sampling.unpack_subfaces(s["mask"][0].numpy(), tr, labelling).reshape(-1)
+    coarse_valid = sampling.unpack_subfaces(s["mask"][2].numpy(), tr, labelling).reshape(-1)
     np.testing.assert_array_equal(coarse_valid, fine_valid.reshape(-1, 16).any(1))
     assert s["gt"].shape == (H, W) and s["name"] == "pano"
     with pytest.raises(ValueError, match="stages must lie in 0..mr=3"):

@@ -35,8 +35,9 @@ class SphereSampler:
         stages: output stages to make targets for (e.g. ``SphereDepthUNet.output_stages``).
         min_depth, max_depth: depths in ``(min_depth, max_depth]`` are valid targets (the paper's
             "preset depth range"); ``max_depth=None`` keeps every positive depth above ``min_depth``.
-        labelling: the model's slot labelling: packed sub-faces follow its frames
-            (:func:`sphgnn.sampling.pack_subfaces`).
+        labelling: the model's slot labelling (default: ``SphereDepthUNet``'s, ``"canonical"``):
+            packed sub-faces follow its frames (:func:`sphgnn.sampling.pack_subfaces`); a sampler and
+            a model with different labellings disagree on where each packed sample lies.
 
     Returns (``__call__``) a dict of tensors:
         ``x`` float32 [20*4^MR, 3*4^TR] (colour in 0..1), ``depth`` / ``mask`` lists with one
@@ -45,7 +46,7 @@ class SphereSampler:
     """
 
     def __init__(self, mr: int, tr: int, stages: Sequence[int] = (0, 1, 2, 3), min_depth: float = 0.1,
-                 max_depth: float | None = None, labelling: str = "native"):
+                 max_depth: float | None = None, labelling: str = "canonical"):
         self.mr = check_level(mr, "mr")
         self.tr = check_level(tr, "tr", max_level=MAX_LEVEL - self.mr)
         self.stages = tuple(int(s) for s in stages)
