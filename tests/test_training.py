@@ -215,3 +215,33 @@ def test_evaluate_and_predict_honour_the_interpolation(checkpoint, tmp_path):
     a, b = (json.loads((tmp_path / m / "metrics.json").read_text())["methods"]["SphereDepth"]["equirect"]["MAE"]
             for m in INTERPOLATIONS)
     assert a != b
+
+
+class _Payload:
+    """Unpickling this runs a shell command: what a malicious checkpoint would carry."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_checkpoints_are_plain_data_and_code_is_never_run(checkpoint, tmp_path):
+    import pickle
+
+    state = torch.load(checkpoint, weights_only=True)  # our own checkpoints load without unpickling code
+    assert state["format"] == 2 and state["rng"]["numpy"]["key"].dtype == torch.int64
+    marker = tmp_path / "pwned"
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": 2, "model": {}, "x": _Payload(marker)}, evil, pickle_module=pickle)
+    with pytest.raises(ValueError, match="holds objects other than tensors and plain data.*refused"):
+        load_checkpoint(evil)
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "predict.py"), str(tmp_path / "x.jpg"),
+                           "--checkpoint", str(evil)], capture_output=True, text=True)
+    assert proc.returncode == 2 and "refused" in proc.stderr
+    assert not marker.exists()  # nothing was executed
+    old = tmp_path / "old.pt"
+    torch.save({"format": 1, "model": {}}, old)
+    with pytest.raises(ValueError, match="has format 1, this sphgnn reads format 2"):
+        load_checkpoint(old)

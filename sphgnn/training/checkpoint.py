@@ -1,32 +1,49 @@
-"""Checkpoints: written atomically (a kill mid-write leaves the previous file intact), read with clear errors."""
+"""Checkpoints: written atomically (a kill mid-write leaves the previous file intact), read with clear errors.
+
+A checkpoint holds tensors and plain data only (dicts, lists, tuples, numbers, strings) and is read
+with ``torch.load(weights_only=True)``: a file that carries anything else, code included, is refused
+without being run.
+"""
 from __future__ import annotations
 
 import io
+import pickle
 from pathlib import Path
 
 import torch
 
 from .._io import atomic_write_bytes
 
-FORMAT = 1
+FORMAT = 2
+"""Version 2: plain data only (version 1 held numpy objects and was read by full unpickling)."""
 
 
 def save_checkpoint(path: str | Path, state: dict) -> Path:
+    """Write ``state`` (tensors and plain data) with the format tag, atomically; returns the path."""
     buf = io.BytesIO()
     torch.save({"format": FORMAT, **state}, buf)
     return atomic_write_bytes(path, buf.getvalue())
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:
+    """Read a checkpoint without unpickling code (``weights_only=True``); a clear ValueError otherwise."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} not found")
     try:
-        state = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unpickling failure means the same to the user
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as exc:
+        if "GLOBAL" not in str(exc):  # no object refused by the weights-only unpickler: not a checkpoint at all
+            raise ValueError(f"checkpoint {path} is not a readable sphgnn checkpoint: {exc}") from exc
+        raise ValueError(f"checkpoint {path} holds objects other than tensors and plain data (a checkpoint of "
+                         f"sphgnn before format {FORMAT}, or not written by sphgnn): refused, since loading it could "
+                         "run code") from exc
+    except Exception as exc:  # noqa: BLE001 - any other read failure means the same to the user
         raise ValueError(f"checkpoint {path} is not a readable sphgnn checkpoint: {exc}") from exc
-    if not isinstance(state, dict) or state.get("format") != FORMAT or "model" not in state:
-        raise ValueError(f"checkpoint {path} is not a sphgnn checkpoint (format {FORMAT})")
+    if not isinstance(state, dict) or "model" not in state:
+        raise ValueError(f"checkpoint {path} is not a sphgnn checkpoint (no model weights)")
+    if state.get("format") != FORMAT:
+        raise ValueError(f"checkpoint {path} has format {state.get('format')!r}, this sphgnn reads format {FORMAT}")
     return state
 
 

@@ -50,6 +50,20 @@ class EpochSampler(Sampler[int]):
         return len(self.indices)
 
 
+
+def _numpy_rng_state() -> dict:
+    """numpy's global RNG state as plain data (checkpoints hold tensors and plain data only)."""
+    state = np.random.get_state(legacy=False)
+    return {"bit_generator": state["bit_generator"], "key": torch.from_numpy(state["state"]["key"].astype(np.int64)),
+            "pos": int(state["state"]["pos"]), "has_gauss": int(state["has_gauss"]), "gauss": float(state["gauss"])}
+
+
+def _set_numpy_rng_state(state: dict) -> None:
+    np.random.set_state({"bit_generator": state["bit_generator"],
+                         "state": {"key": state["key"].numpy().astype(np.uint32), "pos": state["pos"]},
+                         "has_gauss": state["has_gauss"], "gauss": state["gauss"]})
+
+
 class Trainer:
     """Train the model a config describes. ``resume``: a checkpoint file, a run folder (its ``last.pt``)
     or a checkpoint already loaded with :func:`load_checkpoint`."""
@@ -137,7 +151,7 @@ class Trainer:
             "config": self.config,
             "rng": {
                 "torch": torch.get_rng_state(),
-                "numpy": np.random.get_state(),
+                "numpy": _numpy_rng_state(),
                 "python": random.getstate(),
                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
             },
@@ -159,7 +173,7 @@ class Trainer:
         self._loss_sum, self._loss_count = state["loss_since_validation"]
         rng = state["rng"]
         torch.set_rng_state(rng["torch"].cpu())
-        np.random.set_state(rng["numpy"])
+        _set_numpy_rng_state(rng["numpy"])
         random.setstate(rng["python"])
         if rng["cuda"] is not None and torch.cuda.is_available():
             torch.cuda.set_rng_state_all([s.cpu() for s in rng["cuda"]])
