@@ -95,7 +95,7 @@ def build_domain(config: dict, model: torch.nn.Module, interpolation: str | None
     m = config["model"]
     if m["name"] == "equirect_unet":
         return EquirectDomain(model, m["mr"], m["tr"], m["labelling"])
-    return SphereDomain(model, interpolation or m.get("interpolation", "nearest"))
+    return SphereDomain(model, interpolation or m["interpolation"])
 
 
 __all__ = ["EquirectDomain", "SphereDomain", "build_domain"]
