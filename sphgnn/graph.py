@@ -30,14 +30,20 @@ def _level_tensors(level: int, labelling: str) -> dict[str, Tensor]:
     return _tensors(mesh.get_level(level, labelling))
 
 
+def _slot_edges(nbr: Tensor) -> dict[str, Tensor]:
+    """``edge_index`` (neighbour -> face, sorted by face then slot) and ``edge_type`` (the slot) of ``nbr`` [F, 3]."""
+    num = nbr.size(0)
+    own = torch.arange(num, device=nbr.device).repeat_interleave(3)
+    return {"edge_index": torch.stack([nbr.reshape(-1), own]),
+            "edge_type": torch.arange(3, device=nbr.device).repeat(num)}
+
+
 def _tensors(lv: mesh.Level) -> dict[str, Tensor]:
     """The graph tensors of one :class:`sphgnn.mesh.Level`."""
-    num = lv.num_faces
     nbr = torch.from_numpy(np.array(lv.nbr))
     return {
         "pos": torch.from_numpy(lv.centers.astype(np.float32)),
-        "edge_index": torch.stack([nbr.reshape(-1), torch.arange(num).repeat_interleave(3)]),
-        "edge_type": torch.arange(3).repeat(num),
+        **_slot_edges(nbr),
         "nbr": nbr,
         "rev": torch.from_numpy(np.array(lv.rev)),
         "orientation": torch.from_numpy((1 - np.asarray(lv.orientation, dtype=np.int64)) // 2),
@@ -119,8 +125,7 @@ def mesh_dual_graph(pos: Tensor, face: Tensor) -> MeshGraph:
     norm = cross.norm(dim=1, keepdim=True)
     return MeshGraph(
         pos=tri.mean(dim=1),
-        edge_index=torch.stack([nbr.reshape(-1), torch.arange(num, device=pos.device).repeat_interleave(3)]),
-        edge_type=torch.arange(3, device=pos.device).repeat(num),
+        **_slot_edges(nbr),
         nbr=nbr,
         rev=rev,
         orientation=torch.zeros(num, dtype=torch.long, device=pos.device),

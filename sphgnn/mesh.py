@@ -269,13 +269,19 @@ def _native(level: int) -> tuple[np.ndarray, ...]:
     """Native subdivision of the icosahedron (see :func:`_native_level`)."""
     if level == 0:
         return _native_level(*_icosahedron())
-    parent_vertices, parent_faces, parent_edge_id, ev, _, _ = _native(level - 1)
-    return _native_level(*subdivide(parent_vertices, parent_faces, project=True, edges=(parent_edge_id, ev)))
+    return _native_child_level(_native(level - 1), project=True)
 
 
-def _canonical_children(rot: np.ndarray) -> np.ndarray:
-    """Shifts [F, 4] of the children of faces with shifts ``rot`` [F] under the canonical rule."""
-    return np.stack([rot, rot, rot, (1 + rot) % 3], axis=1)
+def _native_child_level(native: tuple[np.ndarray, ...], project: bool) -> tuple[np.ndarray, ...]:
+    """The :func:`_native_level` arrays of the subdivision of a native level."""
+    vertices, faces, edge_id, edge_vertices = native[:4]
+    return _native_level(*subdivide(vertices, faces, project, edges=(edge_id, edge_vertices)))
+
+
+def _child_rotations(rot: np.ndarray, central: int = 1) -> np.ndarray:
+    """Shifts [..., 4] of the children of faces with shifts ``rot`` [...]: the corner children keep
+    the parent's, the central child adds ``central`` (1: the canonical rule, 0: the native one)."""
+    return np.stack([rot, rot, rot, (central + rot) % 3], axis=-1)
 
 
 def canonical_rotation(level: int, num_base_faces: int = 20) -> np.ndarray:
@@ -289,7 +295,7 @@ def canonical_rotation(level: int, num_base_faces: int = 20) -> np.ndarray:
     check_level(level)
     rot = np.zeros(num_base_faces, dtype=np.int64)
     for _ in range(level):
-        rot = _canonical_children(rot).reshape(-1)
+        rot = _child_rotations(rot).reshape(-1)
     return rot
 
 
@@ -412,8 +418,7 @@ def subdivision_levels(vertices: np.ndarray, faces: np.ndarray, max_level: int, 
     levels, native = [], _native_level(vertices.copy(), faces.copy())
     for level in range(max_level + 1):
         if level:
-            v, f, edge_id, ev = native[:4]
-            native = _native_level(*subdivide(v, f, project, edges=(edge_id, ev)))
+            native = _native_child_level(native, project)
         v, f = native[:2]
         normals = _unit_centroids(v, f) if project else face_normals(v, f)
         centers = None if project else v[f].mean(axis=1)
@@ -496,7 +501,7 @@ def subface_order(level: int, tr: int, labelling: str = "canonical") -> np.ndarr
     for _ in range(tr):
         child = np.concatenate([(np.arange(3) + rot[..., None]) % 3, np.full_like(rot, 3)[..., None]], axis=-1)
         index = (4 * index[..., None] + child).reshape(len(index), -1)  # [F, 4n]
-        rot = (rot[..., None] + central * np.array([0, 0, 0, 1])).reshape(len(index), -1) % 3
+        rot = _child_rotations(rot, central).reshape(len(index), -1)
     order = index.reshape(-1)
     order.setflags(write=False)
     return order

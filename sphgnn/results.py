@@ -55,10 +55,10 @@ def run(config_dir: Path, out_root: Path, config: str, overrides: list[str], see
     best = out_root / name / "best.pt"
     evaluation = evaluate_checkpoint(best, "test", out_dir=out_root / name / "eval", baseline=True)
     interpolations = {}
-    if cfg["model"]["name"] == "spheredepth":
+    if cfg["model"]["name"] == "spheredepth":  # the run's own interpolation was just evaluated; add the other
         for mode in INTERPOLATIONS:
-            ev = evaluate_checkpoint(best, "test", out_dir=out_root / name / f"eval_{mode}", interpolation=mode)
-            interpolations[mode] = _method(ev)
+            interpolations[mode] = _method(evaluation) if mode == cfg["model"]["interpolation"] else _method(
+                evaluate_checkpoint(best, "test", out_dir=out_root / name / f"eval_{mode}", interpolation=mode))
     result = {"name": name, "config": config, "overrides": overrides, "seed": seed, "train_seconds": train_seconds,
               "evaluation": evaluation, "interpolations": interpolations, "history": trainer.history,
               "profile": profile_in_subprocess(cfg)}

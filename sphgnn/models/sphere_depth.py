@@ -120,7 +120,7 @@ class SphereDepthUNet(torch.nn.Module):
             )
         if in_channels <= 0 or width <= 0:
             raise ValueError(f"in_channels and width must be positive, got {in_channels}, {width}")
-        oriented = conv_class(kernel)(1, 1).num_orientations > 1  # also validates the name
+        oriented = conv_class(kernel).num_orientations > 1  # also validates the name
         mesh.check_labelling(labelling)
         self.in_channels, self.width, self.num_pools = in_channels, width, num_pools
         self.kernel, self.labelling, self.checkpoint = kernel, labelling, checkpoint

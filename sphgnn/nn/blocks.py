@@ -140,7 +140,6 @@ class MeshConvBlock(torch.nn.Module):
     ) -> Tensor:
         if stencil is None and nbr is not None:  # once for the three layers
             oriented = self.conv1.conv.num_orientations > 1
-            self.conv1.conv._need_orientation(orientation)
             stencil = build_stencil(nbr, orientation if oriented else None)
         graph = (edge_index, edge_type, None, stencil, orientation)
         h1 = self.conv1(x, *graph)

@@ -110,6 +110,9 @@ class OrderedNeighbourConv(MessagePassing):
     ``check_slots=False`` in hot loops (after :func:`validate_slots` once, for graphs of your own).
     """
 
+    num_orientations: int = 1
+    """Weight sets: 1 shared, or 2 (one per orientation class)."""
+
     def __init__(self, in_channels: int, out_channels: int, bias: bool = True, num_orientations: int = 1,
                  check_slots: bool = True, **kwargs):
         if kwargs.setdefault("aggr", "sum") not in ("sum", "add"):
@@ -306,6 +309,8 @@ class OrientedMeshConv(MeshConv):
           unless ``stencil`` carries it.
         - **output:** :math:`(*, |\mathcal{V}|, F_{out})`.
     """
+
+    num_orientations = 2
 
     def __init__(self, in_channels: int, out_channels: int, bias: bool = True, **kwargs):
         super().__init__(in_channels, out_channels, bias=bias, num_orientations=2, **kwargs)
