@@ -3,6 +3,7 @@
 # main: every seed; `role: ours` is compared with every `role: baseline` (2-D models at equal or
 # higher FLOPs). ablations: the first seed; the first row of each group is its reference.
 budget: [train.epochs=12]
+title: "Results: does learning on the sphere pay off?"
 seeds: [0, 1, 2]
 main:
   "SphereDepth, oriented kernel, north frames (MR 4, TR 1, width 0.3)":

@@ -1,9 +1,10 @@
 """Speed and memory of sphgnn, written as markdown (docs/benchmarks.md is produced by this script).
 
-    python scripts/benchmark.py                                # all sections, to stdout
-    python scripts/benchmark.py --output docs/benchmarks.md    # what the docs show
-    python scripts/benchmark.py --sections geometry --repeat 20
+python scripts/benchmark.py                                # all sections, to stdout
+python scripts/benchmark.py --output docs/benchmarks.md    # what the docs show
+python scripts/benchmark.py --sections geometry --repeat 20
 """
+
 from __future__ import annotations
 
 import argparse
@@ -14,7 +15,6 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
-
 from torch.utils.flop_counter import FlopCounterMode
 from torch_geometric.data import Batch
 
@@ -22,8 +22,8 @@ from sphgnn import graph, mesh, sampling
 from sphgnn._io import atomic_write_bytes
 from sphgnn.models import SphereDepthUNet
 from sphgnn.nn import MeshConv, MeshPool, OrientedMeshConv, build_stencil, stencil_index
-from sphgnn.profiling import machine_description, median_time, profile_in_subprocess
 from sphgnn.training import load_config
+from studies.profiling import machine_description, median_time, profile_in_subprocess
 
 
 def once(fn: Callable[[], object]) -> float:
@@ -65,15 +65,25 @@ def section_geometry(repeat: int) -> list[str]:
     clear_geometry_caches()
     mesh.get_level(level)  # the mesh itself is timed above
     rows = [
-        ("equirect -> sphere, RGB uint8, bilinear", lambda: sampling.equirect_to_sphere(rgb, level)),
-        ("equirect -> sphere, depth float32, nearest",
-         lambda: sampling.equirect_to_sphere(depth, level, mode="nearest")),
+        (
+            "equirect -> sphere, RGB uint8, bilinear",
+            lambda: sampling.equirect_to_sphere(rgb, level),
+        ),
+        (
+            "equirect -> sphere, depth float32, nearest",
+            lambda: sampling.equirect_to_sphere(depth, level, mode="nearest"),
+        ),
     ]
     values = sampling.equirect_to_sphere(rgb, level)
     rows += [
-        ("sphere -> equirect, RGB, nearest", lambda: sampling.sphere_to_equirect(values, height, width)),
-        ("sphere -> equirect, RGB, smooth",
-         lambda: sampling.sphere_to_equirect(values, height, width, mode="smooth")),
+        (
+            "sphere -> equirect, RGB, nearest",
+            lambda: sampling.sphere_to_equirect(values, height, width),
+        ),
+        (
+            "sphere -> equirect, RGB, smooth",
+            lambda: sampling.sphere_to_equirect(values, height, width, mode="smooth"),
+        ),
     ]
     clear_geometry_caches()
     mesh.get_level(level)
@@ -88,9 +98,15 @@ def section_geometry(repeat: int) -> list[str]:
     for name, fn in rows:
         first = once(fn)
         lines.append(f"| {name} | {ms(first)} | {ms(median_time(fn, repeat))} |")
-    roundtrip = median_time(lambda: sampling.sphere_to_equirect(sampling.equirect_to_sphere(rgb, level), height, width),
-                      repeat)
-    lines += ["", f"Round trip RGB (bilinear there, nearest back), cached: **{ms(roundtrip)} ms**.", ""]
+    roundtrip = median_time(
+        lambda: sampling.sphere_to_equirect(sampling.equirect_to_sphere(rgb, level), height, width),
+        repeat,
+    )
+    lines += [
+        "",
+        f"Round trip RGB (bilinear there, nearest back), cached: **{ms(roundtrip)} ms**.",
+        "",
+    ]
     return lines
 
 
@@ -135,14 +151,22 @@ def section_layers(repeat: int) -> list[str]:
         x_flat = x.detach().reshape(-1, channels).requires_grad_()
         nbr = g.nbr
         side = {5: (128, 160), 6: (256, 320)}[level]
-        conv2d = torch.nn.Conv2d(channels, channels, 2)  # input padded by one: output has `num` pixels
+        conv2d = torch.nn.Conv2d(
+            channels, channels, 2
+        )  # input padded by one: output has `num` pixels
         img = torch.randn(batch, channels, side[0] + 1, side[1] + 1, requires_grad=True)
         assert side[0] * side[1] == num
         variants = {
-            "reference": (lambda: lin(torch.cat([x] + [x.index_select(1, nbr[:, k]) for k in range(3)], -1)), x),
+            "reference": (
+                lambda: lin(torch.cat([x] + [x.index_select(1, nbr[:, k]) for k in range(3)], -1)),
+                x,
+            ),
             "MeshConv fast (nbr)": (lambda: conv(x, stencil=gi), x),
             "OrientedMeshConv fast (grouped stencil)": (lambda: oriented(x, stencil=grouped), x),
-            "MeshConv generic (edge_index)": (lambda: conv(x_flat, big.edge_index, big.edge_type), x_flat),
+            "MeshConv generic (edge_index)": (
+                lambda: conv(x_flat, big.edge_index, big.edge_type),
+                x_flat,
+            ),
             "Conv2d 2x2": (lambda: conv2d(img), img),
         }
         results = {}
@@ -153,10 +177,17 @@ def section_layers(repeat: int) -> list[str]:
             results[name] = (t_fwd, t_fb)
         ref = results["reference"][1]
         for name, (t_fwd, t_fb) in results.items():
-            lines.append(f"| {level} | {num:,} | {name} | {ms(t_fwd)} | {ms(t_fb)} | {t_fb / ref:.2f}x |")
+            lines.append(
+                f"| {level} | {num:,} | {name} | {ms(t_fwd)} | {ms(t_fb)} | {t_fb / ref:.2f}x |"
+            )
 
-    lines += ["", "Pooling (max over the 4 children), batch 4, 64 channels, forward+backward:", "",
-              "| level | reshape (ms) | torch_scatter with a cluster vector (ms) |", "|---:|---:|---:|"]
+    lines += [
+        "",
+        "Pooling (max over the 4 children), batch 4, 64 channels, forward+backward:",
+        "",
+        "| level | reshape (ms) | torch_scatter with a cluster vector (ms) |",
+        "|---:|---:|---:|",
+    ]
     pool = MeshPool("max")
     for level in (5, 6):
         num = mesh.num_faces(level)
@@ -184,8 +215,19 @@ def section_layers(repeat: int) -> list[str]:
     configs = [(mr, 2, w, b, False) for mr in (5, 6) for w in (0.25, 1.0) for b in (1, 4)]
     configs.append((6, 2, 1.0, 4, True))
     for mr, tr, width, b, ckpt in configs:
-        config = load_config(None, [f"model.mr={mr}", f"model.tr={tr}", f"model.width={width}", "model.num_pools=5",
-                                    f"model.checkpoint={ckpt}"])
+        h = 2 ** (mr + tr + 1)  # Table 1: the panorama size of SR = MR + TR
+        config = load_config(
+            None,
+            [
+                f"model.mr={mr}",
+                f"model.tr={tr}",
+                f"model.width={width}",
+                "model.num_pools=5",
+                f"model.activation_checkpointing={ckpt}",
+                f"data.height={h}",
+                f"data.width={2 * h}",
+            ],
+        )
         r = profile_in_subprocess(config, batch=b, repeat=max(2, repeat // 3))
         lines.append(
             f"| {mr},{tr} | {width} | {b} | {'yes' if ckpt else 'no'} | {ms(r['forward'])} | {ms(r['train'])} "
@@ -199,14 +241,16 @@ def section_layers(repeat: int) -> list[str]:
 def section_data(repeat: int) -> list[str]:
     import tempfile
 
-    from sphgnn.data import SphereSampler, SyntheticPanoramas, render_panorama
+    from sphgnn.data import SyntheticPanoramas, ToSphere, render_panorama
     from sphgnn.data.transforms import training_transforms
 
     lines = ["## Data", ""]
     count = max(4, repeat)
     for h, w in ((256, 512), (512, 1024)):
         t = statistics.median(once(lambda i=i: render_panorama(0, i, h, w)) for i in range(count))
-        lines.append(f"Synthetic render {h}x{w}: **{ms(t)} ms** per panorama (median of {count} scenes, one process).")
+        lines.append(
+            f"Synthetic render {h}x{w}: **{ms(t)} ms** per panorama (median of {count} scenes, one process)."
+        )
     lines += [
         "",
         "Full loading pipeline in one process (render or read the cached `.npz`, random yaw + flip + colour",
@@ -216,14 +260,20 @@ def section_data(repeat: int) -> list[str]:
         "|---|---|---:|---:|---:|",
     ]
     for (mr, tr), (h, w) in (((5, 2), (256, 512)), ((6, 2), (512, 1024))):
-        sampler = SphereSampler(mr, tr, stages=(0, 1, 2, 3), max_depth=16)
+        to_sphere = ToSphere(mr, tr, stages=(0, 1, 2, 3), max_depth=16)
         with tempfile.TemporaryDirectory() as cache:
             rates = []
             for kwargs in ({}, {"cache_dir": cache}, {"cache_dir": cache, "rotation": True}):
                 rotation = kwargs.pop("rotation", False)
-                ds = SyntheticPanoramas("train", sizes=(count, 0, 0), height=h, width=w, sampler=sampler,
-                                        transform=training_transforms(rotation_degrees=180 if rotation else 0),
-                                        **kwargs)
+                ds = SyntheticPanoramas(
+                    "train",
+                    sizes=(count, 0, 0),
+                    height=h,
+                    width=w,
+                    to_sphere=to_sphere,
+                    transform=training_transforms(rotation_degrees=180 if rotation else 0),
+                    **kwargs,
+                )
                 ds[0]  # sampling maps, first render into the cache
                 for i in range(count):
                     ds.read(i)
@@ -241,10 +291,14 @@ SECTIONS: dict[str, Callable[[int], list[str]]] = {
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--sections", nargs="+", choices=sorted(SECTIONS), default=list(SECTIONS))
     parser.add_argument("--repeat", type=int, default=10, help="calls per cached timing (median)")
-    parser.add_argument("--output", help="write the markdown here (atomically) as well as to stdout")
+    parser.add_argument(
+        "--output", help="write the markdown here (atomically) as well as to stdout"
+    )
     args = parser.parse_args(argv)
     if args.repeat < 1:
         parser.error("--repeat must be at least 1")

@@ -12,6 +12,7 @@ each one is a :class:`sphgnn.graph.SphereHierarchy` carrying rotation-invariant 
 level-0 batch vector for the readout). The network: OrientedMeshConv + BatchNorm + ReLU and
 MeshPool per level, a global mean pool and a linear classifier.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -50,9 +51,13 @@ def primitive(kind: str, rng: np.random.Generator) -> trimesh.Trimesh:
 def radial_remesh(shape: trimesh.Trimesh, directions: np.ndarray) -> np.ndarray:
     """Where the rays from the origin along ``directions`` [V, 3] leave a convex mesh: [V, 3]."""
     normals = shape.face_normals
-    offsets = np.einsum("fi,fi->f", normals, shape.triangles[:, 0])  # plane n . p = offset, > 0 inside
+    offsets = np.einsum(
+        "fi,fi->f", normals, shape.triangles[:, 0]
+    )  # plane n . p = offset, > 0 inside
     facing = directions @ normals.T  # [V, F]
-    dist = np.where(facing > 1e-9, offsets / np.where(facing > 1e-9, facing, 1.0), np.inf).min(axis=1)
+    dist = np.where(facing > 1e-9, offsets / np.where(facing > 1e-9, facing, 1.0), np.inf).min(
+        axis=1
+    )
     return directions * dist[:, None]
 
 
@@ -68,7 +73,9 @@ def face_features(vertices: np.ndarray, faces: np.ndarray, nbr: np.ndarray) -> n
     radius = np.linalg.norm(centroid, axis=1)
     radial = np.einsum("fi,fi->f", normal, centroid / radius[:, None])
     bend = np.einsum("fi,fki->f", normal, normal[nbr]) / 3
-    return np.stack([radius / radius.mean(), area / area.mean(), radial, bend], axis=1).astype(np.float32)
+    return np.stack([radius / radius.mean(), area / area.mean(), radial, bend], axis=1).astype(
+        np.float32
+    )
 
 
 def make_dataset(size: int, seed: int, level: int, offset: int = 0) -> list[SphereHierarchy]:
@@ -98,9 +105,11 @@ class MeshClassifier(torch.nn.Module):
     def __init__(self, in_channels: int, num_classes: int, max_level: int, width: int = 32):
         super().__init__()
         self.max_level = max_level
-        channels = [in_channels] + [width * 2**min(k, 2) for k in range(max_level + 1)]
-        self.convs = torch.nn.ModuleList(OrientedMeshConv(c_in, c_out, check_slots=False)
-                                         for c_in, c_out in zip(channels[:-1], channels[1:]))
+        channels = [in_channels] + [width * 2 ** min(k, 2) for k in range(max_level + 1)]
+        self.convs = torch.nn.ModuleList(
+            OrientedMeshConv(c_in, c_out, check_slots=False)
+            for c_in, c_out in zip(channels[:-1], channels[1:])
+        )
         self.norms = torch.nn.ModuleList(NodeBatchNorm(c) for c in channels[1:])
         self.pool = MeshPool("max")
         self.head = torch.nn.Linear(channels[-1], num_classes)
@@ -108,8 +117,12 @@ class MeshClassifier(torch.nn.Module):
     def forward(self, data) -> torch.Tensor:
         x = data.x
         for k, level in enumerate(range(self.max_level, -1, -1)):
-            g = data.level(level)
-            x = torch.relu(self.norms[k](self.convs[k](x, g.edge_index, g.edge_type, orientation=g.orientation)))
+            g = data.graph(level)
+            x = torch.relu(
+                self.norms[k](
+                    self.convs[k](x, g.edge_index, g.edge_type, orientation=g.orientation)
+                )
+            )
             if level:
                 x = self.pool(x)  # children of face i are 4i .. 4i+3, in a batch too
         return self.head(global_mean_pool(x, data.pos_0_batch))
@@ -137,16 +150,27 @@ def run(epochs: int = 12, train: int = 240, test: int = 80, level: int = 3, seed
     with torch.no_grad():
         for batch in DataLoader(test_set, batch_size=32, follow_batch=["pos_0"]):
             correct += int((model(batch).argmax(dim=1) == batch.y).sum())
-    return {"accuracy": correct / test, "chance": 1 / len(CLASSES), "train": train, "test": test,
-            "epochs": epochs, "level": level, "seconds": time.perf_counter() - start}
+    return {
+        "accuracy": correct / test,
+        "chance": 1 / len(CLASSES),
+        "train": train,
+        "test": test,
+        "epochs": epochs,
+        "level": level,
+        "seconds": time.perf_counter() - start,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--epochs", type=int, default=12)
     parser.add_argument("--train", type=int, default=240, help="training shapes")
     parser.add_argument("--test", type=int, default=80, help="test shapes")
-    parser.add_argument("--level", type=int, default=3, help="icosphere level of the remeshed shapes")
+    parser.add_argument(
+        "--level", type=int, default=3, help="icosphere level of the remeshed shapes"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
     args = parser.parse_args(argv)
@@ -157,8 +181,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"test accuracy {result['accuracy']:.3f} (chance {result['chance']:.2f}) on {args.test} shapes, "
-              f"{args.epochs} epochs on {args.train}, {result['seconds']:.0f} s")
+        print(
+            f"test accuracy {result['accuracy']:.3f} (chance {result['chance']:.2f}) on {args.test} shapes, "
+            f"{args.epochs} epochs on {args.train}, {result['seconds']:.0f} s"
+        )
     return 0
 
 

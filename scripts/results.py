@@ -5,28 +5,40 @@
 
 Finished runs are kept in --out and not trained again, so an interrupted study resumes.
 """
+
 from __future__ import annotations
 
 import argparse
 import sys
 from pathlib import Path
 
-from sphgnn.profiling import machine_description
-from sphgnn.results import run_study
+from studies.profiling import machine_description
+from studies.results import run_study
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--out", default="runs/results", help="where the runs live")
     parser.add_argument("--report", default=str(ROOT / "docs" / "results.md"))
     parser.add_argument("--seeds", nargs="+", type=int, help="override the study's seeds")
-    parser.add_argument("--budget", nargs="+", metavar="KEY=VALUE", help="override the study's budget")
+    parser.add_argument(
+        "--budget", nargs="+", metavar="KEY=VALUE", help="override the study's budget"
+    )
     args = parser.parse_args(argv)
     command = "python scripts/results.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    run_study(ROOT / "configs", Path(args.out), Path(args.report), command.strip(), machine_description(),
-              args.seeds, args.budget)
+    run_study(
+        ROOT / "configs",
+        Path(args.out),
+        Path(args.report),
+        command.strip(),
+        machine_description(),
+        args.seeds,
+        args.budget,
+    )
     print(f"written {args.report}")
     return 0
 

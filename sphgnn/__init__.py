@@ -1,4 +1,5 @@
 """sphgnn: graph neural networks on the icosphere (SphereDepth, Yan et al., 3DV 2022)."""
+
 import os
 
 # OpenCV reads EXR (3D60 depth) only when this is set before cv2 is first used.

@@ -1,4 +1,5 @@
 """Argument checks shared by the geometry modules: each error names the argument and what was expected."""
+
 from __future__ import annotations
 
 import numbers
@@ -9,7 +10,9 @@ MAX_LEVEL = 9
 """Finest icosphere level the package builds (20 * 4**9 = 5,242,880 faces)."""
 
 
-def check_level(level: object, name: str = "level", max_level: int = MAX_LEVEL, min_level: int = 0) -> int:
+def check_level(
+    level: object, name: str = "level", max_level: int = MAX_LEVEL, min_level: int = 0
+) -> int:
     """Return ``level`` as an int, or raise if it is not an integer in ``min_level..max_level``."""
     if isinstance(level, bool) or not isinstance(level, numbers.Integral):
         raise TypeError(f"{name} must be an integer in {min_level}..{max_level}, got {level!r}")
@@ -46,9 +49,14 @@ SUPPORTED_IMAGE_DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
 def check_image(image: object, name: str = "image") -> np.ndarray:
     """Validate an equirectangular image ``[H, W]`` or ``[H, W, C]``: 2:1, supported dtype, finite values."""
     if not isinstance(image, np.ndarray):
-        raise TypeError(f"{name} must be a numpy array [H, W] or [H, W, C], got {type(image).__name__}")
-    if image.ndim not in (2, 3) or image.shape[0] == 0 or image.shape[1] == 0 or (
-        image.ndim == 3 and image.shape[2] == 0
+        raise TypeError(
+            f"{name} must be a numpy array [H, W] or [H, W, C], got {type(image).__name__}"
+        )
+    if (
+        image.ndim not in (2, 3)
+        or image.shape[0] == 0
+        or image.shape[1] == 0
+        or (image.ndim == 3 and image.shape[2] == 0)
     ):
         raise ValueError(f"{name} must have shape [H, W] or [H, W, C], got {list(image.shape)}")
     if image.dtype.type not in SUPPORTED_IMAGE_DTYPES:

@@ -1,4 +1,5 @@
 """File helpers: atomic writes (a file appears complete or not at all)."""
+
 from __future__ import annotations
 
 import os

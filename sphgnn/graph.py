@@ -8,6 +8,7 @@ Both classes are :class:`torch_geometric.data.Data` subclasses whose ``__inc__``
 tensor by the node count of its own level, so ``Batch.from_data_list`` and PyG's ``DataLoader``
 build disjoint unions (graph after graph) that keep each index inside its own graph.
 """
+
 from __future__ import annotations
 
 import re
@@ -34,8 +35,10 @@ def _slot_edges(nbr: Tensor) -> dict[str, Tensor]:
     """``edge_index`` (neighbour -> face, sorted by face then slot) and ``edge_type`` (the slot) of ``nbr`` [F, 3]."""
     num = nbr.size(0)
     own = torch.arange(num, device=nbr.device).repeat_interleave(3)
-    return {"edge_index": torch.stack([nbr.reshape(-1), own]),
-            "edge_type": torch.arange(3, device=nbr.device).repeat(num)}
+    return {
+        "edge_index": torch.stack([nbr.reshape(-1), own]),
+        "edge_type": torch.arange(3, device=nbr.device).repeat(num),
+    }
 
 
 def _tensors(lv: mesh.Level) -> dict[str, Tensor]:
@@ -205,16 +208,26 @@ class MeshHierarchy(Data):
         project: push new vertices to the unit sphere (for a base mesh inscribed in it).
     """
 
-    def __init__(self, base: Data | None = None, max_level: int | None = None, labelling: str = "canonical",
-                 project: bool = False, **kwargs: Any):
+    def __init__(
+        self,
+        base: Data | None = None,
+        max_level: int | None = None,
+        labelling: str = "canonical",
+        project: bool = False,
+        **kwargs: Any,
+    ):
         if base is None:  # PyG rebuilds instances (batching, slicing) from keyword tensors
             super().__init__(**kwargs)
             return
         if getattr(base, "pos", None) is None or getattr(base, "face", None) is None:
             raise ValueError("base must be a Data with pos [V, 3] and face [3, F]")
-        levels = mesh.subdivision_levels(base.pos.detach().cpu().double().numpy(),
-                                         base.face.t().cpu().numpy(), check_level(max_level, "max_level"),
-                                         labelling, project)
+        levels = mesh.subdivision_levels(
+            base.pos.detach().cpu().double().numpy(),
+            base.face.t().cpu().numpy(),
+            check_level(max_level, "max_level"),
+            labelling,
+            project,
+        )
         self._init_levels([_tensors(lv) for lv in levels], mesh.check_labelling(labelling), kwargs)
 
     def _init_levels(self, tensors: list[dict[str, Tensor]], labelling: str, kwargs: dict) -> None:
@@ -224,9 +237,17 @@ class MeshHierarchy(Data):
             if level:
                 attrs[f"cluster_{level}"] = torch.arange(len(t["pos"])) // 4
         finest = tensors[-1]
-        Data.__init__(self, pos=finest["pos"], edge_index=finest["edge_index"], edge_type=finest["edge_type"],
-                      orientation=finest["orientation"], num_nodes=len(finest["pos"]), labelling=labelling,
-                      **attrs, **kwargs)
+        Data.__init__(
+            self,
+            pos=finest["pos"],
+            edge_index=finest["edge_index"],
+            edge_type=finest["edge_type"],
+            orientation=finest["orientation"],
+            num_nodes=len(finest["pos"]),
+            labelling=labelling,
+            **attrs,
+            **kwargs,
+        )
 
     def __inc__(self, key: str, value: Any, *args: Any, **kwargs: Any) -> Any:
         match = _LEVEL_KEY.match(key)
@@ -244,7 +265,9 @@ class MeshHierarchy(Data):
     @property
     def max_level(self) -> int:
         """Finest level held (read from the stored ``pos_l`` keys, so it also works on a batch)."""
-        levels = [int(m.group(2)) for m in map(_LEVEL_KEY.match, self.keys()) if m and m.group(1) == "pos"]
+        levels = [
+            int(m.group(2)) for m in map(_LEVEL_KEY.match, self.keys()) if m and m.group(1) == "pos"
+        ]
         if not levels:
             raise AttributeError(f"this {type(self).__name__} holds no levels")
         return max(levels)
@@ -255,14 +278,16 @@ class MeshHierarchy(Data):
         value = self.labelling
         return value if isinstance(value, str) else value[0]
 
-    def level(self, level: int) -> MeshGraph:
+    def graph(self, level: int) -> MeshGraph:
         """Level ``level`` as a :class:`MeshGraph` (for a batch: the disjoint union of its copies)."""
         check_level(level, "level", max_level=self.max_level)
         return MeshGraph(**self._level_attrs(level))
 
     def _level_attrs(self, level: int) -> dict[str, Any]:
         keys = ("pos", "edge_index", "edge_type", "nbr", "rev", "orientation")
-        return {key: self[f"{key}_{level}"] for key in keys} | {"num_nodes": len(self[f"pos_{level}"])}
+        return {key: self[f"{key}_{level}"] for key in keys} | {
+            "num_nodes": len(self[f"pos_{level}"])
+        }
 
     def cluster(self, level: int) -> Tensor:
         """Parent index (level ``level - 1``) of each face of ``level``."""
@@ -291,11 +316,18 @@ class SphereHierarchy(MeshHierarchy):
         levels = [_fresh(_level_tensors(level, labelling)) for level in range(max_level + 1)]
         self._init_levels(levels, labelling, kwargs)
 
-    def level(self, level: int) -> SphereGraph:
+    def graph(self, level: int) -> SphereGraph:
         """Level ``level`` as a :class:`SphereGraph` (for a batch: the disjoint union of its copies)."""
         check_level(level, "level", max_level=self.max_level)
         return SphereGraph(**self._level_attrs(level), level=level, labelling=self.labelling_name)
 
 
-__all__ = ["MeshDualGraph", "MeshGraph", "MeshHierarchy", "SphereGraph", "SphereHierarchy", "mesh_dual_graph",
-           "sphere_graph"]
+__all__ = [
+    "MeshDualGraph",
+    "MeshGraph",
+    "MeshHierarchy",
+    "SphereGraph",
+    "SphereHierarchy",
+    "mesh_dual_graph",
+    "sphere_graph",
+]

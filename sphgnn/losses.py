@@ -3,6 +3,7 @@
 Every loss takes predictions and targets of any (equal) shape with a boolean ``mask`` of valid
 targets; invalid entries never contribute and never produce NaN (their logs are never taken).
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -15,13 +16,17 @@ LOSSES = ("log", "abs", "berhu")
 
 def _masked(pred: Tensor, target: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
     if pred.shape != target.shape or mask.shape != target.shape:
-        raise ValueError(f"pred, target and mask must have one shape, got {list(pred.shape)}, "
-                         f"{list(target.shape)}, {list(mask.shape)}")
+        raise ValueError(
+            f"pred, target and mask must have one shape, got {list(pred.shape)}, "
+            f"{list(target.shape)}, {list(mask.shape)}"
+        )
     mask = mask.bool() & (target > 0)
     return pred[mask], target[mask]
 
 
-def depth_loss(pred: Tensor, target: Tensor, mask: Tensor, kind: str = "log", berhu_c: float = 0.2) -> Tensor:
+def depth_loss(
+    pred: Tensor, target: Tensor, mask: Tensor, kind: str = "log", berhu_c: float = 0.2
+) -> Tensor:
     """Mean over the valid entries of one stage.
 
     ``"log"``: ``|log gt - log pred|``; ``"abs"``: ``|gt - pred|``; ``"berhu"``: ``|e|`` below ``c``,
@@ -42,15 +47,25 @@ def depth_loss(pred: Tensor, target: Tensor, mask: Tensor, kind: str = "log", be
     return torch.where(err < c, err, (err * err + c * c) / (2 * c)).mean()
 
 
-def multi_scale_loss(preds: Sequence[Tensor], targets: Sequence[Tensor], masks: Sequence[Tensor],
-                     weights: Sequence[float] | None = None, kind: str = "log", berhu_c: float = 0.2) -> Tensor:
+def multi_scale_loss(
+    preds: Sequence[Tensor],
+    targets: Sequence[Tensor],
+    masks: Sequence[Tensor],
+    weights: Sequence[float] | None = None,
+    kind: str = "log",
+    berhu_c: float = 0.2,
+) -> Tensor:
     """Eq. (3): ``sum_r l_r * mean_{valid p} loss(gt_r(p), pr_r(p))`` over the output stages."""
     if not len(preds) == len(targets) == len(masks):
-        raise ValueError(f"got {len(preds)} predictions, {len(targets)} targets and {len(masks)} masks")
+        raise ValueError(
+            f"got {len(preds)} predictions, {len(targets)} targets and {len(masks)} masks"
+        )
     weights = [1.0] * len(preds) if weights is None else list(weights)
     if len(weights) != len(preds):
         raise ValueError(f"need one weight per stage ({len(preds)}), got {len(weights)}")
-    return sum(w * depth_loss(p, t, m, kind, berhu_c) for w, p, t, m in zip(weights, preds, targets, masks))
+    return sum(
+        w * depth_loss(p, t, m, kind, berhu_c) for w, p, t, m in zip(weights, preds, targets, masks)
+    )
 
 
 __all__ = ["LOSSES", "depth_loss", "multi_scale_loss"]

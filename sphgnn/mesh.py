@@ -63,6 +63,7 @@ central child for 3), then child ``k_2`` of that, each child framed by the canon
 parent (``"native"``: by its own rule, so that its packing stays a plain reshape). Sample ``s``
 therefore sits at the same place of every face's frame for every labelling.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -109,7 +110,9 @@ def _icosahedron() -> tuple[np.ndarray, np.ndarray]:
     z = 1.0 / np.sqrt(5.0)
     r = 2.0 / np.sqrt(5.0)
     k = np.arange(5)
-    upper = np.stack([r * np.cos(2 * np.pi * k / 5), r * np.sin(2 * np.pi * k / 5), np.full(5, z)], 1)
+    upper = np.stack(
+        [r * np.cos(2 * np.pi * k / 5), r * np.sin(2 * np.pi * k / 5), np.full(5, z)], 1
+    )
     lower_lon = 2 * np.pi * k / 5 + np.pi / 5
     lower = np.stack([r * np.cos(lower_lon), r * np.sin(lower_lon), np.full(5, -z)], 1)
     vertices = np.concatenate([[[0.0, 0.0, 1.0]], upper, lower, [[0.0, 0.0, -1.0]]])
@@ -130,8 +133,9 @@ def _icosahedron() -> tuple[np.ndarray, np.ndarray]:
     return vertices, faces
 
 
-def half_edge_twins(faces: np.ndarray, num_vertices: int | None = None
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def half_edge_twins(
+    faces: np.ndarray, num_vertices: int | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pair the half-edges of a closed, manifold, consistently wound triangle mesh.
 
     Half-edge ``3 f + k`` runs from ``faces[f, k]`` to ``faces[f, (k + 1) % 3]``; its twin runs the
@@ -152,15 +156,28 @@ def half_edge_twins(faces: np.ndarray, num_vertices: int | None = None
             run a shared edge the same way (inconsistent winding).
     """
     faces = np.asarray(faces)
-    if faces.ndim != 2 or faces.shape[1] != 3 or not np.issubdtype(faces.dtype, np.integer) or len(faces) == 0:
-        raise ValueError(f"faces must be a non-empty integer array [F, 3], got {faces.dtype} {list(faces.shape)}")
+    if (
+        faces.ndim != 2
+        or faces.shape[1] != 3
+        or not np.issubdtype(faces.dtype, np.integer)
+        or len(faces) == 0
+    ):
+        raise ValueError(
+            f"faces must be a non-empty integer array [F, 3], got {faces.dtype} {list(faces.shape)}"
+        )
     faces = faces.astype(np.int64)
     n = int(faces.max()) + 1 if num_vertices is None else int(num_vertices)
     if faces.min() < 0 or faces.max() >= n:
-        raise ValueError(f"faces must index vertices 0..{n - 1}, got indices {faces.min()}..{faces.max()}")
-    bad = np.nonzero((faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 2] == faces[:, 0]))[0]
+        raise ValueError(
+            f"faces must index vertices 0..{n - 1}, got indices {faces.min()}..{faces.max()}"
+        )
+    bad = np.nonzero(
+        (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 2] == faces[:, 0])
+    )[0]
     if len(bad):
-        raise ValueError(f"face {bad[0]} {faces[bad[0]].tolist()} repeats a vertex (degenerate triangle)")
+        raise ValueError(
+            f"face {bad[0]} {faces[bad[0]].tolist()} repeats a vertex (degenerate triangle)"
+        )
     start = faces.reshape(-1)
     end = np.roll(faces, -1, axis=1).reshape(-1)
     lo, hi = np.minimum(start, end), np.maximum(start, end)
@@ -170,19 +187,26 @@ def half_edge_twins(faces: np.ndarray, num_vertices: int | None = None
     _, first_of, counts = np.unique(sorted_keys, return_index=True, return_counts=True)
     if np.any(counts != 2):
         i = int(np.argmax(counts != 2))
-        half = order[first_of[i]: first_of[i] + counts[i]]
+        half = order[first_of[i] : first_of[i] + counts[i]]
         a, b = int(lo[half[0]]), int(hi[half[0]])
-        kind = "open mesh: the edge lies on one face only" if counts[i] == 1 else \
-            f"non-manifold: the edge lies on {counts[i]} faces"
-        raise ValueError(f"edge ({a}, {b}) of face(s) {sorted(set((half // 3).tolist()))}: {kind}; "
-                         "expected a closed 2-manifold (every edge on exactly two faces)")
+        kind = (
+            "open mesh: the edge lies on one face only"
+            if counts[i] == 1
+            else f"non-manifold: the edge lies on {counts[i]} faces"
+        )
+        raise ValueError(
+            f"edge ({a}, {b}) of face(s) {sorted(set((half // 3).tolist()))}: {kind}; "
+            "expected a closed 2-manifold (every edge on exactly two faces)"
+        )
     first, second = order[0::2], order[1::2]
     same = start[first] == start[second]
     if np.any(same):
         i = int(np.argmax(same))
-        raise ValueError(f"faces {int(first[i] // 3)} and {int(second[i] // 3)} both run edge "
-                         f"({int(start[first[i]])} -> {int(end[first[i]])}) the same way: the mesh is not "
-                         "consistently wound (orient it, e.g. trimesh.repair.fix_winding)")
+        raise ValueError(
+            f"faces {int(first[i] // 3)} and {int(second[i] // 3)} both run edge "
+            f"({int(start[first[i]])} -> {int(end[first[i]])}) the same way: the mesh is not "
+            "consistently wound (orient it, e.g. trimesh.repair.fix_winding)"
+        )
     twin = np.empty_like(order)
     twin[first] = second
     twin[second] = first
@@ -225,13 +249,13 @@ class Level:
     rotation: np.ndarray
     orientation: np.ndarray
 
-    @property
-    def num_faces(self) -> int:
-        return len(self.faces)
 
-
-def subdivide(vertices: np.ndarray, faces: np.ndarray, project: bool = False,
-              edges: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def subdivide(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    project: bool = False,
+    edges: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """One 1-to-4 split of every face at its edge midpoints, in this module's native layout.
 
     Face ``(a, b, c)`` becomes faces ``4i .. 4i+3``: ``(a, ab, ca)``, ``(ab, b, bc)``, ``(ca, bc, c)``
@@ -251,7 +275,9 @@ def subdivide(vertices: np.ndarray, faces: np.ndarray, project: bool = False,
     a, b, c = faces.T
     ab, bc, ca = (len(vertices) + edge_id).T
     children = [(a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca)]
-    return np.concatenate([vertices, mid]), np.stack([np.stack(t, axis=1) for t in children], axis=1).reshape(-1, 3)
+    return np.concatenate([vertices, mid]), np.stack(
+        [np.stack(t, axis=1) for t in children], axis=1
+    ).reshape(-1, 3)
 
 
 def _native_level(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -326,7 +352,9 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
-def frame_up(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+def frame_up(
+    vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None
+) -> np.ndarray:
     """Unit tangent direction from the midpoint of edge 0 to vertex 2 of each face, [F, 3].
 
     Tangent to ``normals`` [F, 3]; default the unit centroid directions (the icosphere's tangent planes).
@@ -337,12 +365,20 @@ def frame_up(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None
     return up / np.linalg.norm(up, axis=1, keepdims=True)
 
 
-def _north_frames(vertices: np.ndarray, native_faces: np.ndarray, normals: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def _north_frames(
+    vertices: np.ndarray, native_faces: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Shift [F] and orientation [F] (+1 apex up, -1 edge up) of the north-aligned labelling."""
     north = local_north(normals)
-    cos = np.stack([np.einsum("ij,ij->i", frame_up(vertices, np.roll(native_faces, -r, axis=1), normals), north)
-                    for r in range(3)], axis=1)  # [F, 3]: frame up of each shift against north
+    cos = np.stack(
+        [
+            np.einsum(
+                "ij,ij->i", frame_up(vertices, np.roll(native_faces, -r, axis=1), normals), north
+            )
+            for r in range(3)
+        ],
+        axis=1,
+    )  # [F, 3]: frame up of each shift against north
     candidates = np.concatenate([cos, -cos], axis=1)  # upright shifts 0..2, inverted shifts 0..2
     best = np.argmax(candidates, axis=1)
     return best % 3, np.where(best < 3, 1, -1).astype(np.int8)
@@ -376,8 +412,14 @@ def _get_level(level: int, labelling: str) -> Level:
     return _label(_native(level), level, labelling, _unit_centroids(vertices, faces), 20)
 
 
-def _label(native: tuple[np.ndarray, ...], level: int, labelling: str, normals: np.ndarray,
-           num_base_faces: int, centers: np.ndarray | None = None) -> Level:
+def _label(
+    native: tuple[np.ndarray, ...],
+    level: int,
+    labelling: str,
+    normals: np.ndarray,
+    num_base_faces: int,
+    centers: np.ndarray | None = None,
+) -> Level:
     """One level in ``labelling`` from its native arrays; ``normals`` are the tangent planes of north."""
     vertices, faces, _, edge_vertices, nbr, rev = native
     orient = _base_orientation(level, num_base_faces)
@@ -396,8 +438,13 @@ def _label(native: tuple[np.ndarray, ...], level: int, labelling: str, normals: 
     return Level(level, labelling, vertices, faces, nbr, rev, centers, edge_vertices, rot, orient)
 
 
-def subdivision_levels(vertices: np.ndarray, faces: np.ndarray, max_level: int, labelling: str = "canonical",
-                       project: bool = False) -> list[Level]:
+def subdivision_levels(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    max_level: int,
+    labelling: str = "canonical",
+    project: bool = False,
+) -> list[Level]:
     """Levels ``0 .. max_level`` of 1-to-4 subdivisions of any closed triangle mesh (:func:`subdivide`).
 
     The layout, labellings and orientation classes are those of the icosphere: children of face
@@ -495,11 +542,15 @@ def subface_order(level: int, tr: int, labelling: str = "canonical") -> np.ndarr
     """
     tr = check_level(tr, "tr", max_level=MAX_LEVEL - check_level(level))
     lv = get_level(level, labelling)
-    central = 0 if lv.labelling == "native" else 1  # shift of the central child: native or canonical rule
+    central = (
+        0 if lv.labelling == "native" else 1
+    )  # shift of the central child: native or canonical rule
     rot = lv.rotation[:, None]  # [F, n]: shift of each sub-face so far
     index = np.arange(num_faces(level))[:, None]  # [F, n]: its native index at the current depth
     for _ in range(tr):
-        child = np.concatenate([(np.arange(3) + rot[..., None]) % 3, np.full_like(rot, 3)[..., None]], axis=-1)
+        child = np.concatenate(
+            [(np.arange(3) + rot[..., None]) % 3, np.full_like(rot, 3)[..., None]], axis=-1
+        )
         index = (4 * index[..., None] + child).reshape(len(index), -1)  # [F, 4n]
         rot = _child_rotations(rot, central).reshape(len(index), -1)
     order = index.reshape(-1)
@@ -513,8 +564,9 @@ def cluster(level: int) -> np.ndarray:
     return np.arange(num_faces(level)) // 4
 
 
-def subface_spread(level: int, tr: int, labelling: str = "canonical", order: np.ndarray | None = None
-                   ) -> np.ndarray:
+def subface_spread(
+    level: int, tr: int, labelling: str = "canonical", order: np.ndarray | None = None
+) -> np.ndarray:
     """How far packed sample ``s`` wanders in the frames of the faces of ``level``, degrees [4**tr].
 
     For every face, the direction of sample ``s``'s centre from the face centre is measured in the
@@ -530,7 +582,9 @@ def subface_spread(level: int, tr: int, labelling: str = "canonical", order: np.
     up = frame_up(lv.vertices, lv.faces)
     right = np.cross(up, lv.centers)
     x, y = np.einsum("fsi,fi->fs", offset, right), np.einsum("fsi,fi->fs", offset, up)
-    edge = np.linalg.norm(lv.vertices[lv.faces[:, 1]] - lv.vertices[lv.faces[:, 0]], axis=1)[:, None]
+    edge = np.linalg.norm(lv.vertices[lv.faces[:, 1]] - lv.vertices[lv.faces[:, 0]], axis=1)[
+        :, None
+    ]
     angle = np.arctan2(y, x)
     mean = np.angle(np.exp(1j * angle).sum(axis=0))
     gap = np.abs(np.angle(np.exp(1j * (angle - mean))))
@@ -554,18 +608,27 @@ def smooth_unpool_stencil(level: int) -> tuple[np.ndarray, np.ndarray]:
     centers = face_centers(level)
     index = np.concatenate([np.arange(len(nbr))[:, None], nbr], axis=1)  # [F, 4]
     c = centers[:, None, :]
-    e1 = np.cross(centers, np.where(np.abs(centers[:, 2:]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]]))
+    e1 = np.cross(
+        centers, np.where(np.abs(centers[:, 2:]) < 0.9, [[0.0, 0.0, 1.0]], [[1.0, 0.0, 0.0]])
+    )
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     e2 = np.cross(centers, e1)
 
     def plane(points: np.ndarray) -> np.ndarray:  # [F, n, 3] -> design rows [F, n, 3] = (1, u, v)
-        g = points / np.einsum("fnd,fnd->fn", points, np.broadcast_to(c, points.shape))[..., None] - c
-        return np.stack([np.ones(g.shape[:2]),
-                         np.einsum("fnd,fd->fn", g, e1), np.einsum("fnd,fd->fn", g, e2)], axis=-1)
+        g = (
+            points / np.einsum("fnd,fnd->fn", points, np.broadcast_to(c, points.shape))[..., None]
+            - c
+        )
+        return np.stack(
+            [np.ones(g.shape[:2]), np.einsum("fnd,fd->fn", g, e1), np.einsum("fnd,fd->fn", g, e2)],
+            axis=-1,
+        )
 
     design = plane(centers[index])  # [F, 4, 3]
     query = plane(face_centers(level + 1).reshape(-1, 4, 3))  # [F, 4 children, 3]
-    pinv = np.linalg.solve(np.transpose(design, (0, 2, 1)) @ design, np.transpose(design, (0, 2, 1)))
+    pinv = np.linalg.solve(
+        np.transpose(design, (0, 2, 1)) @ design, np.transpose(design, (0, 2, 1))
+    )
     weight = query @ pinv  # [F, 4 children, 4 stencil faces]
     return np.repeat(index, 4, axis=0), weight.reshape(-1, 4)
 
@@ -576,7 +639,9 @@ def face_areas(level: int) -> np.ndarray:
     a, b, c = (lv.vertices[lv.faces[:, i]] for i in range(3))
     # Van Oosterom & Strackee: tan(E / 2) = |a.(b x c)| / (1 + a.b + b.c + c.a)
     triple = np.einsum("ij,ij->i", a, np.cross(b, c))
-    denom = 1 + np.einsum("ij,ij->i", a, b) + np.einsum("ij,ij->i", b, c) + np.einsum("ij,ij->i", c, a)
+    denom = (
+        1 + np.einsum("ij,ij->i", a, b) + np.einsum("ij,ij->i", b, c) + np.einsum("ij,ij->i", c, a)
+    )
     return 2 * np.arctan2(np.abs(triple), denom)
 
 

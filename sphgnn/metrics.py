@@ -7,6 +7,7 @@ RMSE(log) with log10, and delta_n = share of pixels with max(gt / pred, pred / g
 No median scaling unless asked. With ``weights`` (e.g. solid angles on the sphere) every mean is
 weighted: area-weighted sphere metrics.
 """
+
 from __future__ import annotations
 
 from collections import defaultdict
@@ -18,18 +19,30 @@ METRICS = ("MRE", "MAE", "RMSE", "RMSE_log", "delta1", "delta2", "delta3")
 HIGHER_IS_BETTER = {"delta1", "delta2", "delta3"}
 
 
-def depth_metrics(pred: np.ndarray, gt: np.ndarray, max_depth: float, min_depth: float = 0.1,
-                  median_scaling: bool = False, weights: np.ndarray | None = None) -> dict[str, float] | None:
+def depth_metrics(
+    pred: np.ndarray,
+    gt: np.ndarray,
+    max_depth: float,
+    min_depth: float = 0.1,
+    median_scaling: bool = False,
+    weights: np.ndarray | None = None,
+) -> dict[str, float] | None:
     """Metrics of one image (any shape, pred and gt alike); ``None`` if it has no valid pixel."""
     pred = np.asarray(pred, dtype=np.float64)
     gt = np.asarray(gt, dtype=np.float64)
     if pred.shape != gt.shape:
-        raise ValueError(f"pred and gt must have one shape, got {list(pred.shape)} and {list(gt.shape)}")
+        raise ValueError(
+            f"pred and gt must have one shape, got {list(pred.shape)} and {list(gt.shape)}"
+        )
     valid = np.isfinite(gt) & (gt > min_depth) & (gt <= max_depth)
     if not valid.any():
         return None
     p, g = pred[valid], gt[valid]
-    w = np.ones_like(g) if weights is None else np.broadcast_to(np.asarray(weights, np.float64), gt.shape)[valid]
+    w = (
+        np.ones_like(g)
+        if weights is None
+        else np.broadcast_to(np.asarray(weights, np.float64), gt.shape)[valid]
+    )
     p = np.nan_to_num(p, nan=min_depth, posinf=max_depth, neginf=min_depth)
     if median_scaling:
         p = p * np.median(g) / max(np.median(p), 1e-12)
@@ -60,7 +73,10 @@ def seam_jumps(pred: np.ndarray, gt: np.ndarray) -> tuple[float, float] | None:
     rows = (gt[:, 0] > 0) & (gt[:, -1] > 0)
     if not rows.any():
         return None
-    return (float(np.abs(pred[rows, 0] - pred[rows, -1]).mean()), float(np.abs(gt[rows, 0] - gt[rows, -1]).mean()))
+    return (
+        float(np.abs(pred[rows, 0] - pred[rows, -1]).mean()),
+        float(np.abs(gt[rows, 0] - gt[rows, -1]).mean()),
+    )
 
 
 class MetricAverager:
@@ -85,4 +101,11 @@ class MetricAverager:
         return {key: self.sums[key] / self.count for key in METRICS if key in self.sums}
 
 
-__all__ = ["HIGHER_IS_BETTER", "METRICS", "MetricAverager", "depth_metrics", "latitude_band", "seam_jumps"]
+__all__ = [
+    "HIGHER_IS_BETTER",
+    "METRICS",
+    "MetricAverager",
+    "depth_metrics",
+    "latitude_band",
+    "seam_jumps",
+]

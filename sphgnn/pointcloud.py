@@ -5,6 +5,7 @@ Depth is range: a point is its unit direction times its depth. Points are in the
 ``z_up=True`` they are turned 180 degrees about ``x`` into ``(x, -y, -z)`` (up is ``+z``), the
 convention most viewers expect; the PLY header says which frame it holds.
 """
+
 from __future__ import annotations
 
 import os
@@ -62,8 +63,12 @@ def equirect_to_points(
         return points, None
     colors = np.asarray(colors)
     if colors.shape[:2] != depth.shape:
-        raise ValueError(f"colors must have shape {list(depth.shape)} + [3], got {list(colors.shape)}")
-    return points, _as_rgb8(colors.reshape(-1, colors.shape[-1]), depth.size, "colors")[keep.reshape(-1)]
+        raise ValueError(
+            f"colors must have shape {list(depth.shape)} + [3], got {list(colors.shape)}"
+        )
+    return points, _as_rgb8(colors.reshape(-1, colors.shape[-1]), depth.size, "colors")[
+        keep.reshape(-1)
+    ]
 
 
 def _as_rgb8(colors: np.ndarray, count: int, name: str) -> np.ndarray:
@@ -77,8 +82,12 @@ def _as_rgb8(colors: np.ndarray, count: int, name: str) -> np.ndarray:
     raise TypeError(f"{name} must be uint8 or float in 0..1, got {colors.dtype}")
 
 
-def write_ply(path: str | os.PathLike, points: np.ndarray, colors: np.ndarray | None = None,
-              z_up: bool = False) -> Path:
+def write_ply(
+    path: str | os.PathLike,
+    points: np.ndarray,
+    colors: np.ndarray | None = None,
+    z_up: bool = False,
+) -> Path:
     """Write points [N, 3] (and uint8 colours [N, 3]) as a binary PLY, atomically.
 
     ``z_up`` only records the frame in the header comment: pass the same value that produced the
@@ -88,7 +97,9 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, colors: np.ndarray | 
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must have shape [N, 3], got {list(points.shape)}")
-    cloud = trimesh.PointCloud(points, colors=None if colors is None else _as_rgb8(colors, len(points), "colors"))
+    cloud = trimesh.PointCloud(
+        points, colors=None if colors is None else _as_rgb8(colors, len(points), "colors")
+    )
     data = cloud.export(file_type="ply")
     head, sep, body = data.partition(b"end_header\n")
     comment = f"comment sphgnn point cloud, metres, up axis {'+z' if z_up else '-z'}\n".encode()

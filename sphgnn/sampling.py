@@ -23,6 +23,7 @@ reshape (:func:`pack_subfaces`).
 
 Maps are computed once per ``(level, H, W)`` and cached for the process.
 """
+
 from __future__ import annotations
 
 from functools import lru_cache
@@ -151,7 +152,9 @@ def locate(directions: np.ndarray, level: int) -> np.ndarray:
     return face.astype(np.int64)
 
 
-def contains(directions: np.ndarray, faces: np.ndarray, level: int, tol: float = 1e-12) -> np.ndarray:
+def contains(
+    directions: np.ndarray, faces: np.ndarray, level: int, tol: float = 1e-12
+) -> np.ndarray:
     """Whether each direction [N, 3] lies in the spherical triangle of the matching face [N] (bool)."""
     d = check_directions(directions)
     vertices, tri = mesh.icosphere(check_level(level), "native")
@@ -251,9 +254,13 @@ def _vertex_average(level: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=32)
-def _subface_permutation(level: int, tr: int, labelling: str) -> tuple[np.ndarray, np.ndarray] | None:
+def _subface_permutation(
+    level: int, tr: int, labelling: str
+) -> tuple[np.ndarray, np.ndarray] | None:
     """``(order, inverse)`` of :func:`sphgnn.mesh.subface_order`, or ``None`` for the plain index order."""
-    order = mesh.subface_order(level, tr, labelling).copy()  # private and writable: torch indexes with it
+    order = mesh.subface_order(
+        level, tr, labelling
+    ).copy()  # private and writable: torch indexes with it
     if np.array_equal(order, np.arange(len(order))):
         return None
     inverse = np.empty_like(order)
@@ -272,7 +279,11 @@ def pack_subfaces(values, tr: int, labelling: str = "native"):
     *lead, n, c = values.shape
     if n % (20 * 4**tr):
         raise ValueError(f"values has {n} faces, not a multiple of 20 * 4**tr = {20 * 4**tr}")
-    perm = _subface_permutation(level_of_faces(n // 4**tr), tr, mesh.check_labelling(labelling)) if tr else None
+    perm = (
+        _subface_permutation(level_of_faces(n // 4**tr), tr, mesh.check_labelling(labelling))
+        if tr
+        else None
+    )
     if perm is not None:
         values = values[..., perm[0], :]  # numpy and torch alike
     return values.reshape(*lead, n // 4**tr, 4**tr * c)
@@ -285,7 +296,9 @@ def unpack_subfaces(values, tr: int, labelling: str = "native"):
     if k % 4**tr:
         raise ValueError(f"values has {k} features per face, not a multiple of 4**tr = {4**tr}")
     out = values.reshape(*lead, n * 4**tr, k // 4**tr)
-    perm = _subface_permutation(level_of_faces(n), tr, mesh.check_labelling(labelling)) if tr else None
+    perm = (
+        _subface_permutation(level_of_faces(n), tr, mesh.check_labelling(labelling)) if tr else None
+    )
     return out if perm is None else out[..., perm[1], :]
 
 
@@ -294,8 +307,12 @@ def _check_mode(mode: str, allowed: tuple[str, ...]) -> None:
         raise ValueError(f"mode must be {' or '.join(repr(m) for m in allowed)}, got {mode!r}")
 
 
-def _sample(img: np.ndarray, maps: tuple[np.ndarray, np.ndarray] | None, index: np.ndarray | None,
-            count: int) -> np.ndarray:
+def _sample(
+    img: np.ndarray,
+    maps: tuple[np.ndarray, np.ndarray] | None,
+    index: np.ndarray | None,
+    count: int,
+) -> np.ndarray:
     """Sample ``img`` [H, W, C] with remap maps (bilinear) or a flat pixel index (nearest): float32 [count, C]."""
     height, width, channels = img.shape
     if index is not None:
@@ -303,8 +320,9 @@ def _sample(img: np.ndarray, maps: tuple[np.ndarray, np.ndarray] | None, index: 
     return _remap_bilinear(img.astype(np.float32, copy=False), *maps)[:count]
 
 
-def sample_directions(image: np.ndarray, directions: np.ndarray,
-                      mode: Literal["bilinear", "nearest"] = "bilinear") -> np.ndarray:
+def sample_directions(
+    image: np.ndarray, directions: np.ndarray, mode: Literal["bilinear", "nearest"] = "bilinear"
+) -> np.ndarray:
     """Sample an equirectangular image at arbitrary directions [..., 3] (no caching).
 
     Same rules as :func:`equirect_to_sphere` (bilinear wraps the seam and the poles; nearest takes
@@ -410,9 +428,16 @@ def sphere_to_equirect(
     else:
         incidence, inv_valence = _vertex_average(level)
         per_corner = np.repeat(vals.astype(np.float64), 3, axis=0)
-        vertex = np.stack(
-            [np.bincount(incidence, per_corner[:, c], len(inv_valence)) for c in range(vals.shape[1])], 1
-        ) * inv_valence[:, None]
+        vertex = (
+            np.stack(
+                [
+                    np.bincount(incidence, per_corner[:, c], len(inv_valence))
+                    for c in range(vals.shape[1])
+                ],
+                1,
+            )
+            * inv_valence[:, None]
+        )
         corner, w = _barycentric(level, height, width)
         out = np.einsum("nk,nkc->nc", w, vertex[corner]).astype(np.float32)
     out = out.reshape(height, width, -1)

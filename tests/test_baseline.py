@@ -1,4 +1,5 @@
 """The equirectangular baseline, its domain, and the polar / seam measures."""
+
 import numpy as np
 import pytest
 import torch
@@ -8,8 +9,6 @@ from sphgnn.models import EquirectUNet, SphereDepthUNet
 from sphgnn.training import Trainer, load_config
 from sphgnn.training.domains import EquirectDomain
 from sphgnn.training.evaluation import evaluate_checkpoint
-
-from test_training import ROOT, tiny_config
 
 
 def params(model):
@@ -30,13 +29,19 @@ def test_shapes_and_a_parameter_count_like_the_sphere_model():
 
 def test_equirect_targets_are_masked_block_means():
     net = EquirectUNet(width=0.125, num_pools=2)
-    domain = EquirectDomain(net, 2, 1)
+    domain = EquirectDomain(net, 2, 1, min_depth=0.1, max_depth=16)
     gt = torch.zeros(1, 8, 16)
     gt[0, :2, :2] = torch.tensor([[1.0, 3.0], [0.0, 20.0]])  # 0 invalid, 20 beyond max depth
-    targets, masks = domain.targets({"gt": gt}, torch.device("cpu"), max_depth=16)
+    gt[0, 2, 2] = 0.05  # below min_depth
+    targets, masks = domain.targets({"gt": gt}, torch.device("cpu"))
     assert targets[0].shape == (1, 1, 8, 16) and targets[1].shape == (1, 1, 4, 8)
     assert targets[1][0, 0, 0, 0] == 2.0 and masks[1][0, 0, 0, 0]  # mean of the two valid pixels
     assert not masks[1][0, 0, 1, 1] and targets[1][0, 0, 1, 1] == 0
+    assert not masks[0][0, 0, 2, 2]
+    # the valid range is the domain's (config data.min_depth / max_depth), not a literal
+    wide = EquirectDomain(net, 2, 1, min_depth=0.01, max_depth=32)
+    targets, masks = wide.targets({"gt": gt}, torch.device("cpu"))
+    assert masks[0][0, 0, 2, 2] and targets[1][0, 0, 0, 0] == 8.0  # (1 + 3 + 20) / 3
 
 
 def test_polar_band_and_seam_jumps():
@@ -50,14 +55,16 @@ def test_polar_band_and_seam_jumps():
     assert seam_jumps(pred, np.zeros((4, 8))) is None
 
 
-def test_baseline_trains_and_evaluates_through_the_same_loop(tmp_path):
+def test_baseline_trains_and_evaluates_through_the_same_loop(tmp_path, tiny_config, root):
     config = tiny_config(tmp_path, "model.name=equirect_unet", "model.width=0.1", "train.epochs=1")
     Trainer(config).fit()
-    results = evaluate_checkpoint(tmp_path / "run" / "best.pt", "test", out_dir=tmp_path / "eval", baseline=True)
+    results = evaluate_checkpoint(
+        tmp_path / "run" / "best.pt", "test", out_dir=tmp_path / "eval", baseline=True
+    )
     r = results["methods"]["equirect_unet"]
     assert r["images"] == 2 and {"equirect", "sphere", "polar", "seam"} <= set(r)
     assert r["seam"]["gt_jump"] >= 0 and np.isfinite(r["sphere"]["MAE"])
-    assert load_config(ROOT / "configs" / "synthetic_equirect.yaml")["model"]["name"] == "equirect_unet"
+    assert load_config(root / "configs" / "synthetic_equirect.yaml").model.name == "equirect_unet"
 
 
 @pytest.mark.parametrize("pack", [1, 2])
@@ -74,7 +81,10 @@ def test_circular_padding_makes_the_unet_equivariant_to_yaw(pack):
         conv = net.encoder[0][0].conv1.conv
         y = torch.rand(1, conv.in_channels, 8, 16)
         with torch.no_grad():
-            assert torch.allclose(conv(y.roll(1, dims=3)), conv(y).roll(1, dims=3), atol=1e-6) is equivariant
+            assert (
+                torch.allclose(conv(y.roll(1, dims=3)), conv(y).roll(1, dims=3), atol=1e-6)
+                is equivariant
+            )
 
 
 def test_packed_control_predicts_pack_squared_depths_per_position():

@@ -1,4 +1,5 @@
 """MeshConv / SubdivNetConv against the formula, invariances, batching, gradients, PyG composition."""
+
 import pytest
 import torch
 from torch_geometric.data import Batch, Data
@@ -24,30 +25,21 @@ def random_slot_graph(num_nodes=25, p=0.7, seed=0):
     return edge_index, torch.tensor(typ)[perm]
 
 
-def naive_mesh_conv(conv, x, edge_index, edge_type, orientation=None):
-    """The formula node by node: weights ``[classes, 4, out, in]``, class 0 unless ``orientation``."""
-    out = torch.zeros(x.size(0), conv.out_channels, dtype=x.dtype)
-    for i in range(x.size(0)):
-        o = 0 if orientation is None else int(orientation[i])
-        W, b = conv.weight[o], conv.bias[o]
-        out[i] = W[0] @ x[i] + b
-        for e in range(edge_index.size(1)):
-            if edge_index[1, e] == i:
-                out[i] += W[1 + edge_type[e]] @ x[edge_index[0, e]]
-    return out
-
-
 @pytest.mark.parametrize("seed", [0, 1])
-def test_mesh_conv_matches_the_formula_on_random_graphs(seed):
+def test_mesh_conv_matches_the_formula_on_random_graphs(seed, naive_mesh_conv):
     torch.manual_seed(seed)
     edge_index, edge_type = random_slot_graph(seed=seed)
     conv = MeshConv(4, 3).double()
     x = torch.randn(25, 4, dtype=torch.float64)
-    torch.testing.assert_close(conv(x, edge_index, edge_type), naive_mesh_conv(conv, x, edge_index, edge_type),
-                               rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(
+        conv(x, edge_index, edge_type),
+        naive_mesh_conv(conv, x, edge_index, edge_type),
+        rtol=1e-12,
+        atol=1e-12,
+    )
 
 
-def test_mesh_conv_matches_the_formula_on_sphere_graphs_both_paths():
+def test_mesh_conv_matches_the_formula_on_sphere_graphs_both_paths(naive_mesh_conv):
     g = sphere_graph(1)
     conv = MeshConv(3, 2).double()
     x = torch.randn(g.num_nodes, 3, dtype=torch.float64)
@@ -90,7 +82,9 @@ def test_subdivnet_kernel_is_invariant_to_cyclic_slot_shifts():
     torch.testing.assert_close(conv(x, nbr=g.nbr.flip(1)), out, rtol=1e-5, atol=1e-5)
     # ... and matches its formula
     n = x[g.nbr]
-    feats = torch.cat([x, n.sum(1), (n.roll(-1, 1) - n).abs().sum(1), (x[:, None] - n).abs().sum(1)], 1)
+    feats = torch.cat(
+        [x, n.sum(1), (n.roll(-1, 1) - n).abs().sum(1), (x[:, None] - n).abs().sum(1)], 1
+    )
     torch.testing.assert_close(out, conv.lin(feats))
 
 
@@ -133,11 +127,14 @@ def test_gradcheck():
 def test_composes_with_gcnconv_in_pyg_sequential():
     edge_index, edge_type = random_slot_graph(12, seed=7)
     data = Data(x=torch.randn(12, 6), edge_index=edge_index, edge_type=edge_type)
-    model = Sequential("x, edge_index, edge_type", [
-        (GCNConv(6, 8), "x, edge_index -> x"),
-        torch.nn.ReLU(),
-        (MeshConv(8, 5), "x, edge_index, edge_type -> x"),
-    ])
+    model = Sequential(
+        "x, edge_index, edge_type",
+        [
+            (GCNConv(6, 8), "x, edge_index -> x"),
+            torch.nn.ReLU(),
+            (MeshConv(8, 5), "x, edge_index, edge_type -> x"),
+        ],
+    )
     out = model(data.x, data.edge_index, data.edge_type)
     assert out.shape == (12, 5)
     out.sum().backward()
@@ -159,7 +156,11 @@ def test_bad_input():
     with pytest.raises(ValueError, match="x must have 4 channels"):
         conv(torch.randn(80, 3), nbr=g.nbr)
     with pytest.raises(ValueError, match="at most one incoming edge per slot"):
-        conv(torch.randn(80, 4), torch.cat([g.edge_index, g.edge_index[:, :1]], 1), torch.cat([g.edge_type, g.edge_type[:1]]))
+        conv(
+            torch.randn(80, 4),
+            torch.cat([g.edge_index, g.edge_index[:, :1]], 1),
+            torch.cat([g.edge_type, g.edge_type[:1]]),
+        )
     with pytest.raises(ValueError, match="edge_type must hold slots 0, 1 or 2"):
         conv(torch.randn(80, 4), g.edge_index, g.edge_type + 1)
     with pytest.raises(ValueError, match="needs edge_index and edge_type, or nbr"):
@@ -173,7 +174,7 @@ def test_bad_input():
 # ----------------------------------------------------------------------------- orientation-aware kernel
 
 
-def test_oriented_conv_matches_the_formula_with_per_class_weights():
+def test_oriented_conv_matches_the_formula_with_per_class_weights(naive_mesh_conv):
     torch.manual_seed(0)
     edge_index, edge_type = random_slot_graph(seed=4)
     orientation = torch.randint(0, 2, (25,))
@@ -181,7 +182,9 @@ def test_oriented_conv_matches_the_formula_with_per_class_weights():
     assert conv.weight.shape == (2, 4, 3, 4) and conv.bias.shape == (2, 3)
     x = torch.randn(25, 4, dtype=torch.float64)
     ref = naive_mesh_conv(conv, x, edge_index, edge_type, orientation)
-    torch.testing.assert_close(conv(x, edge_index, edge_type, orientation=orientation), ref, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(
+        conv(x, edge_index, edge_type, orientation=orientation), ref, rtol=1e-12, atol=1e-12
+    )
     # the two classes really have their own weights: flipping every class changes every output
     flipped = conv(x, edge_index, edge_type, orientation=1 - orientation)
     assert (flipped - ref).abs().amin(dim=1).min() > 0
@@ -204,19 +207,37 @@ def test_oriented_fast_and_generic_paths_agree(labelling):
     dense = x.detach().unsqueeze(0).repeat(2, 1, 1)  # [B, F, C] sharing one precomputed stencil
     torch.testing.assert_close(conv(dense, stencil=stencil)[1], a.detach(), rtol=0, atol=1e-12)
     conv32 = OrientedMeshConv(8, 6)
-    torch.testing.assert_close(conv32(x.detach().float(), g.edge_index, g.edge_type, orientation=g.orientation),
-                               conv32(x.detach().float(), stencil=stencil), rtol=0, atol=1e-6)
+    torch.testing.assert_close(
+        conv32(x.detach().float(), g.edge_index, g.edge_type, orientation=g.orientation),
+        conv32(x.detach().float(), stencil=stencil),
+        rtol=0,
+        atol=1e-6,
+    )
 
 
 def test_oriented_conv_on_a_pyg_batch_equals_one_by_one():
     graphs = [sphere_graph(2, "north") for _ in range(3)]
     xs = [torch.randn(g.num_nodes, 4) for g in graphs]
-    batch = Batch.from_data_list([Data(x=x, **{k: g[k] for k in ("edge_index", "edge_type", "nbr", "orientation")},
-                                       num_nodes=g.num_nodes) for x, g in zip(xs, graphs)])
+    batch = Batch.from_data_list(
+        [
+            Data(
+                x=x,
+                **{k: g[k] for k in ("edge_index", "edge_type", "nbr", "orientation")},
+                num_nodes=g.num_nodes,
+            )
+            for x, g in zip(xs, graphs)
+        ]
+    )
     conv = OrientedMeshConv(4, 3)
-    single = torch.cat([conv(x, g.edge_index, g.edge_type, orientation=g.orientation) for x, g in zip(xs, graphs)])
-    torch.testing.assert_close(conv(batch.x, batch.edge_index, batch.edge_type, orientation=batch.orientation),
-                               single, rtol=0, atol=1e-6)
+    single = torch.cat(
+        [conv(x, g.edge_index, g.edge_type, orientation=g.orientation) for x, g in zip(xs, graphs)]
+    )
+    torch.testing.assert_close(
+        conv(batch.x, batch.edge_index, batch.edge_type, orientation=batch.orientation),
+        single,
+        rtol=0,
+        atol=1e-6,
+    )
 
 
 def _ramp_response(kernel_cls, labelling, level=4):
@@ -241,7 +262,9 @@ def test_a_directional_filter_keeps_its_sign_on_both_orientations_only_with_the_
     out, cls = _ramp_response(OrientedMeshConv, "north")
     assert (out < 0).all()  # every face: the height falls downwards
     shared, cls = _ramp_response(MeshConv, "north")
-    assert (shared[cls == 0] < 0).float().mean() > 0.99 and (shared[cls == 1] > 0).float().mean() > 0.99
+    assert (shared[cls == 0] < 0).float().mean() > 0.99 and (
+        shared[cls == 1] > 0
+    ).float().mean() > 0.99
     # canonical frames: the classes get their own weights, but up differs from base face to base face
     canonical, _ = _ramp_response(OrientedMeshConv, "canonical")
     assert 0.2 < (canonical < 0).float().mean() < 0.8
@@ -266,7 +289,9 @@ def test_oriented_conv_needs_the_orientation():
     assert repr(conv) == "OrientedMeshConv(4, 2, num_orientations=2)"
     # the shared kernel accepts (and ignores) an orientation, and runs on a grouped stencil too
     shared = MeshConv(4, 2)
-    torch.testing.assert_close(shared(x, stencil=build_stencil(g.nbr, g.orientation)), shared(x, nbr=g.nbr))
+    torch.testing.assert_close(
+        shared(x, stencil=build_stencil(g.nbr, g.orientation)), shared(x, nbr=g.nbr)
+    )
 
 
 # ----------------------------------------------------------------------------- PyG conventions
@@ -280,14 +305,22 @@ def test_both_paths_compile_without_graph_breaks(cls):
     conv = cls(4, 3, check_slots=False)  # slots validated where the graph was built: no host sync
     stencil = build_stencil(g.nbr, g.orientation)
     x = torch.randn(g.num_nodes, 4)
-    for fn in (lambda t: conv(t, stencil=stencil),
-               lambda t: conv(t, g.edge_index, g.edge_type, orientation=g.orientation)):
+    for fn in (
+        lambda t: conv(t, stencil=stencil),
+        lambda t: conv(t, g.edge_index, g.edge_type, orientation=g.orientation),
+    ):
         dynamo.reset()
         assert dynamo.explain(fn)(x).graph_break_count == 0
     dynamo.reset()
-    checked = cls(4, 3)  # the default checks the slots on every generic call: that reads tensor values
-    assert dynamo.explain(lambda t: checked(t, g.edge_index, g.edge_type, orientation=g.orientation))(x) \
-        .graph_break_count > 0
+    checked = cls(
+        4, 3
+    )  # the default checks the slots on every generic call: that reads tensor values
+    assert (
+        dynamo.explain(lambda t: checked(t, g.edge_index, g.edge_type, orientation=g.orientation))(
+            x
+        ).graph_break_count
+        > 0
+    )
 
 
 def test_edge_index_tensors_and_the_slot_validator():

@@ -1,4 +1,5 @@
 """Loaders for Stanford2D3D, Matterport3D and 3D60 on tiny trees in each dataset's on-disk format."""
+
 import os
 
 import cv2
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from sphgnn.data import Matterport3D, SphereSampler, Stanford2D3D, ThreeD60, read_split_file
+from sphgnn.data import Matterport3D, Stanford2D3D, ThreeD60, ToSphere, read_split_file
 
 H, W = 16, 32
 CAM = "camera_0a1b2c3d4e5f46a7b8c9d0e1f2a3b4c5_office_{k}_frame_equirectangular_domain_{kind}.png"
@@ -35,7 +36,9 @@ def test_stanford_official_fold_by_area(tmp_path):
     root = stanford_tree(tmp_path)
     train = Stanford2D3D(root, "train", height=H, width=W)
     test = Stanford2D3D(root, "test", height=H, width=W)
-    assert len(train) == len(test) == 1 and "office_0" in train.name(0) and "office_1" in test.name(0)
+    assert (
+        len(train) == len(test) == 1 and "office_0" in train.name(0) and "office_1" in test.name(0)
+    )
     s = train[0]
     np.testing.assert_array_equal(s["rgb"].numpy(), _rgb(0))
     gt = s["gt"].numpy()
@@ -47,7 +50,10 @@ def test_stanford_resizes_to_512x1024_by_default(tmp_path):
     root = stanford_tree(tmp_path, areas=("area_2",))
     s = Stanford2D3D(root, "train")[0]
     assert s["rgb"].shape == (512, 1024, 3) and s["gt"].shape == (512, 1024)
-    assert set(np.unique(s["gt"].numpy())) == {0.0, 2.0}  # nearest: no value invented between 0 and 2
+    assert set(np.unique(s["gt"].numpy())) == {
+        0.0,
+        2.0,
+    }  # nearest: no value invented between 0 and 2
 
 
 def test_stanford_with_a_unifuse_list(tmp_path):
@@ -57,7 +63,9 @@ def test_stanford_with_a_unifuse_list(tmp_path):
     _write(rgb, _rgb(3)[..., ::-1])
     _write(depth, np.full((H, W), 512 * 3, np.uint16))
     split = root / "stanford2d3d_test.txt"
-    split.write_text(f"{rgb.relative_to(root)} {depth.relative_to(root)}")  # last line without newline
+    split.write_text(
+        f"{rgb.relative_to(root)} {depth.relative_to(root)}"
+    )  # last line without newline
     ds = Stanford2D3D(root, split_file=split, height=H, width=W)
     assert len(ds) == 1 and np.all(ds[0]["gt"].numpy() == 3.0)
 
@@ -111,16 +119,28 @@ def test_3d60_exr_invalid_markers_and_rotation_suffix(tmp_path):
     ds = ThreeD60(tmp_path, split, height=H, width=W)
     assert ThreeD60.max_depth == 10.0
     s0, s90 = ds[0], ds[1]
-    expect = np.where(np.isfinite(ramp), ramp, 0)  # inf and NaN are 3D60's invalid markers (no warning)
+    expect = np.where(
+        np.isfinite(ramp), ramp, 0
+    )  # inf and NaN are 3D60's invalid markers (no warning)
     np.testing.assert_allclose(s0["gt"].numpy(), expect)
-    np.testing.assert_allclose(s90["gt"].numpy(), np.roll(expect, W // 4, axis=1))  # 90 degrees = W / 4
-    np.testing.assert_array_equal(s90["rgb"].numpy(), np.roll(rgb, W // 4, axis=1))  # colour stays aligned
+    np.testing.assert_allclose(
+        s90["gt"].numpy(), np.roll(expect, W // 4, axis=1)
+    )  # 90 degrees = W / 4
+    np.testing.assert_array_equal(
+        s90["rgb"].numpy(), np.roll(rgb, W // 4, axis=1)
+    )  # colour stays aligned
 
 
 def test_sample_type_is_shared_and_loads_with_two_workers(tmp_path):
-    sampler = SphereSampler(2, 1, stages=(0, 1), max_depth=16)
-    datasets = [Matterport3D(tmp_path, matterport_tree(tmp_path, 4), height=H, width=W, sampler=sampler),
-                Stanford2D3D(stanford_tree(tmp_path / "s2d3d"), "train", height=H, width=W, sampler=sampler)]
+    to_sphere = ToSphere(2, 1, stages=(0, 1), max_depth=16)
+    datasets = [
+        Matterport3D(
+            tmp_path, matterport_tree(tmp_path, 4), height=H, width=W, to_sphere=to_sphere
+        ),
+        Stanford2D3D(
+            stanford_tree(tmp_path / "s2d3d"), "train", height=H, width=W, to_sphere=to_sphere
+        ),
+    ]
     keys = {frozenset(ds[0]) for ds in datasets}
     assert keys == {frozenset({"x", "depth", "mask", "gt", "rgb", "name"})}
     batches = list(torch.utils.data.DataLoader(datasets[0], batch_size=2, num_workers=2))

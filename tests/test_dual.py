@@ -1,4 +1,5 @@
 """The dual graph of any closed triangle mesh (MeshDualGraph) and the half-edge pairing under it."""
+
 import numpy as np
 import pytest
 import torch
@@ -7,14 +8,23 @@ from torch_geometric.data import Batch, Data
 from torch_geometric.utils import from_trimesh
 
 from sphgnn import mesh
-from sphgnn.graph import MeshDualGraph, MeshGraph, MeshHierarchy, SphereHierarchy, mesh_dual_graph, sphere_graph
+from sphgnn.graph import (
+    MeshDualGraph,
+    MeshGraph,
+    MeshHierarchy,
+    SphereHierarchy,
+    mesh_dual_graph,
+    sphere_graph,
+)
 from sphgnn.nn import MeshConv, MeshPool, OrientedMeshConv
 
 
 def shapes():
-    return {"torus": trimesh.creation.torus(major_radius=1.0, minor_radius=0.3),
-            "box": trimesh.creation.box(extents=(1.0, 2.0, 3.0)).subdivide(),
-            "capsule": trimesh.creation.capsule(height=1.0, radius=0.4)}
+    return {
+        "torus": trimesh.creation.torus(major_radius=1.0, minor_radius=0.3),
+        "box": trimesh.creation.box(extents=(1.0, 2.0, 3.0)).subdivide(),
+        "capsule": trimesh.creation.capsule(height=1.0, radius=0.4),
+    }
 
 
 @pytest.mark.parametrize("name", ["torus", "box", "capsule"])
@@ -55,12 +65,15 @@ def test_layers_run_on_a_batch_of_dual_graphs_both_paths_agree():
     x = torch.randn(batch.num_nodes, 5)
     for conv in (MeshConv(5, 4), OrientedMeshConv(5, 4)):
         generic = conv(x, batch.edge_index, batch.edge_type, orientation=batch.orientation)
-        torch.testing.assert_close(conv(x, nbr=batch.nbr, orientation=batch.orientation), generic,
-                                   rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(
+            conv(x, nbr=batch.nbr, orientation=batch.orientation), generic, rtol=1e-5, atol=1e-6
+        )
         offset = 0
         for g in graphs:  # the batch is the disjoint union
-            one = conv(x[offset:offset + g.num_nodes], nbr=g.nbr, orientation=g.orientation)
-            torch.testing.assert_close(generic[offset:offset + g.num_nodes], one, rtol=1e-5, atol=1e-6)
+            one = conv(x[offset : offset + g.num_nodes], nbr=g.nbr, orientation=g.orientation)
+            torch.testing.assert_close(
+                generic[offset : offset + g.num_nodes], one, rtol=1e-5, atol=1e-6
+            )
             offset += g.num_nodes
 
 
@@ -77,7 +90,9 @@ def test_bad_meshes_are_named():
     for message, bad in cases.items():
         with pytest.raises(ValueError, match=message):
             mesh_dual_graph(pos, torch.from_numpy(np.ascontiguousarray(bad.T)))
-    with pytest.raises(ValueError, match=r"edge \(\d+, \d+\) of face\(s\) \[\d+\]"):  # names the edge and face
+    with pytest.raises(
+        ValueError, match=r"edge \(\d+, \d+\) of face\(s\) \[\d+\]"
+    ):  # names the edge and face
         mesh.half_edge_twins(faces[:-1])
     with pytest.raises(ValueError, match=r"face must be \[3, F\]"):
         mesh_dual_graph(pos, torch.from_numpy(faces))
@@ -95,19 +110,25 @@ def test_mesh_hierarchy_subdivides_any_closed_mesh_with_the_sphere_layout():
     h = MeshHierarchy(box, 3)
     assert h.max_level == 3 and h.num_nodes == 12 * 4**3
     for level in range(4):
-        g = h.level(level)
+        g = h.graph(level)
         assert isinstance(g, MeshGraph) and g.num_nodes == 12 * 4**level
         # each level is the dual graph of its own mesh, and its classes are (4^l + 2^l) / 2 upright per base face
         assert int((g.orientation == 0).sum()) == 12 * (4**level + 2**level) // 2
     levels = mesh.subdivision_levels(box.pos.double().numpy(), box.face.t().numpy(), 3, "native")
     native = MeshHierarchy(box, 2, labelling="native")
     for lv in levels[:3]:
-        ref = mesh_dual_graph(torch.from_numpy(lv.vertices.copy()), torch.from_numpy(lv.faces.T.copy()))
-        assert torch.equal(native[f"nbr_{lv.level}"], ref.nbr) and torch.equal(native[f"rev_{lv.level}"], ref.rev)
+        ref = mesh_dual_graph(
+            torch.from_numpy(lv.vertices.copy()), torch.from_numpy(lv.faces.T.copy())
+        )
+        assert torch.equal(native[f"nbr_{lv.level}"], ref.nbr) and torch.equal(
+            native[f"rev_{lv.level}"], ref.rev
+        )
     # children of face i are 4i..4i+3 and tile it: corner child j keeps the parent's (native) vertex j
     for j in range(3):
         np.testing.assert_array_equal(levels[2].faces[j::4][:, j], levels[1].faces[:, j])
-    np.testing.assert_allclose(levels[2].centers.reshape(-1, 4, 3).mean(axis=1), levels[1].centers, atol=1e-12)
+    np.testing.assert_allclose(
+        levels[2].centers.reshape(-1, 4, 3).mean(axis=1), levels[1].centers, atol=1e-12
+    )
     assert torch.equal(h.cluster(3), torch.arange(12 * 64) // 4)
 
 
@@ -115,11 +136,17 @@ def test_the_sphere_hierarchy_is_the_icosahedron_special_case():
     v, f = mesh.icosphere(0, "native")
     base = Data(pos=torch.from_numpy(v.copy()), face=torch.from_numpy(f.T.copy()))
     for labelling in mesh.LABELLINGS:
-        general, sphere = MeshHierarchy(base, 3, labelling, project=True), SphereHierarchy(3, labelling)
+        general, sphere = (
+            MeshHierarchy(base, 3, labelling, project=True),
+            SphereHierarchy(3, labelling),
+        )
         assert set(general.keys()) == set(sphere.keys()) and general.num_nodes == sphere.num_nodes
         for key in sphere.keys():
             if isinstance(sphere[key], torch.Tensor):
-                assert torch.allclose(general[key].to(sphere[key].dtype), sphere[key]), (labelling, key)
+                assert torch.allclose(general[key].to(sphere[key].dtype), sphere[key]), (
+                    labelling,
+                    key,
+                )
 
 
 def test_batches_of_different_meshes_keep_every_level_inside_its_graph():
@@ -128,24 +155,30 @@ def test_batches_of_different_meshes_keep_every_level_inside_its_graph():
     batch = Batch.from_data_list(hs)
     conv, pool = OrientedMeshConv(3, 2), MeshPool("max")
     for level in range(3):
-        g = batch.level(level)
+        g = batch.graph(level)
         x = torch.randn(g.num_nodes, 3)
         out = conv(x, g.edge_index, g.edge_type, orientation=g.orientation)
-        torch.testing.assert_close(conv(x, nbr=g.nbr, orientation=g.orientation), out, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(
+            conv(x, nbr=g.nbr, orientation=g.orientation), out, rtol=1e-5, atol=1e-6
+        )
         parts, offset = [], 0
         for h in hs:
-            one = h.level(level)
-            parts.append(conv(x[offset:offset + one.num_nodes], nbr=one.nbr, orientation=one.orientation))
+            one = h.graph(level)
+            parts.append(
+                conv(x[offset : offset + one.num_nodes], nbr=one.nbr, orientation=one.orientation)
+            )
             offset += one.num_nodes
         torch.testing.assert_close(out, torch.cat(parts), rtol=1e-5, atol=1e-6)
         if level:
-            pooled = pool(x, batch.cluster(level), batch.level(level - 1).num_nodes)
+            pooled = pool(x, batch.cluster(level), batch.graph(level - 1).num_nodes)
             torch.testing.assert_close(pooled, pool(x))  # children are contiguous in the batch too
 
 
 def test_mesh_hierarchy_refuses_open_meshes():
     box = trimesh.creation.box()
-    open_box = Data(pos=torch.from_numpy(box.vertices).float(), face=torch.from_numpy(box.faces[:-1].T.copy()))
+    open_box = Data(
+        pos=torch.from_numpy(box.vertices).float(), face=torch.from_numpy(box.faces[:-1].T.copy())
+    )
     with pytest.raises(ValueError, match="open mesh"):
         MeshHierarchy(open_box, 2)
     with pytest.raises(ValueError, match="base must be a Data with pos"):
@@ -153,11 +186,9 @@ def test_mesh_hierarchy_refuses_open_meshes():
 
 
 @pytest.mark.parametrize("dtype, tol", [(torch.float64, 1e-12), (torch.float32, 1e-6)])
-def test_layers_equal_the_formula_on_a_non_sphere_hierarchy_both_paths(dtype, tol):
-    from test_conv import naive_mesh_conv
-
+def test_layers_equal_the_formula_on_a_non_sphere_hierarchy_both_paths(dtype, tol, naive_mesh_conv):
     h = MeshHierarchy(from_trimesh(trimesh.creation.box()), 2, labelling="north")
-    g = h.level(2)  # 192 faces of a subdivided box, two orientation classes
+    g = h.graph(2)  # 192 faces of a subdivided box, two orientation classes
     assert set(g.orientation.tolist()) == {0, 1}
     for conv in (MeshConv(3, 2).to(dtype), OrientedMeshConv(3, 2).to(dtype)):
         x = torch.randn(g.num_nodes, 3, dtype=dtype)

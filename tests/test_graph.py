@@ -1,4 +1,5 @@
 """The icosphere as PyG graphs: layout, batching, and PyG's own layers running on it."""
+
 import numpy as np
 import pytest
 import torch
@@ -16,7 +17,9 @@ def test_sphere_graph_layout(level, labelling):
     g = sphere_graph(level, labelling)
     F = 20 * 4**level
     assert isinstance(g, SphereGraph) and g.num_nodes == F
-    assert g.pos.shape == (F, 3) and g.edge_index.shape == (2, 3 * F) and g.edge_type.shape == (3 * F,)
+    assert (
+        g.pos.shape == (F, 3) and g.edge_index.shape == (2, 3 * F) and g.edge_type.shape == (3 * F,)
+    )
     torch.testing.assert_close(g.pos.norm(dim=1), torch.ones(F))
     # messages flow neighbour -> face, sorted by face then slot; edge_type is the slot
     assert torch.equal(g.edge_index[1], torch.arange(F).repeat_interleave(3))
@@ -44,7 +47,7 @@ def test_hierarchy_holds_every_level_and_cluster():
     h = SphereHierarchy(4)
     assert h.max_level == 4 and h.num_nodes == 20 * 4**4
     for level in range(5):
-        g = h.level(level)
+        g = h.graph(level)
         ref = sphere_graph(level)
         assert torch.equal(g.edge_index, ref.edge_index) and torch.equal(g.nbr, ref.nbr)
     for level in range(1, 5):
@@ -53,12 +56,14 @@ def test_hierarchy_holds_every_level_and_cluster():
     with pytest.raises(ValueError, match="level must be an integer in 1..4"):
         h.cluster(0)
     with pytest.raises(ValueError, match="level must be an integer in 0..4"):
-        h.level(5)
+        h.graph(5)
 
 
 def test_graphs_are_their_own_copies_of_a_geometry_built_once():
     a, b = SphereHierarchy(3), SphereHierarchy(3)
-    assert a.edge_index_2.data_ptr() != b.edge_index_2.data_ptr() and torch.equal(a.edge_index_2, b.edge_index_2)
+    assert a.edge_index_2.data_ptr() != b.edge_index_2.data_ptr() and torch.equal(
+        a.edge_index_2, b.edge_index_2
+    )
     assert mesh.get_level(3) is mesh.get_level(3)  # the numpy geometry is cached
     sphere_graph(2).pos.mul_(2)
     a.nbr_1.zero_()
@@ -93,7 +98,7 @@ def _assert_indices_inside_own_graph(batch, num_graphs, max_level):
         assert torch.equal(owner[ei[0]], owner[ei[1]])
         assert torch.equal(owner[batch[f"nbr_{level}"]], owner[:, None].expand(-1, 3))
         local = ei % F  # each copy is the same graph as the single one
-        assert torch.equal(local[:, : 3 * F], local[:, -3 * F:])
+        assert torch.equal(local[:, : 3 * F], local[:, -3 * F :])
         if level:
             cl = batch[f"cluster_{level}"]
             parent_owner = torch.arange(num_graphs * F // 4) // (F // 4)
@@ -105,7 +110,7 @@ def test_batch_from_data_list_offsets_every_level():
     b = Batch.from_data_list([SphereHierarchy(3) for _ in range(3)])
     assert b.num_graphs == 3 and b.max_level == 3 and b.labelling_name == "canonical"
     _assert_indices_inside_own_graph(b, 3, 3)
-    g = b.level(2)  # a level of a batch is the disjoint union of its copies
+    g = b.graph(2)  # a level of a batch is the disjoint union of its copies
     assert g.num_nodes == 3 * 320 and g.nbr.max() == 3 * 320 - 1
 
 
@@ -143,15 +148,17 @@ def test_orientation_attribute_is_the_mesh_class_and_survives_batching(labelling
     assert g.orientation.dtype == torch.int64 and torch.equal(g.orientation, expect)
     assert set(g.orientation.tolist()) == {0, 1}
     batch = Batch.from_data_list([g, sphere_graph(2, labelling), g])
-    assert torch.equal(batch.orientation, torch.cat([g.orientation, sphere_graph(2, labelling).orientation,
-                                                     g.orientation]))  # concatenated, never offset
+    assert torch.equal(
+        batch.orientation,
+        torch.cat([g.orientation, sphere_graph(2, labelling).orientation, g.orientation]),
+    )  # concatenated, never offset
     loader = DataLoader([g, g], batch_size=2)
     assert torch.equal(next(iter(loader)).orientation, g.orientation.repeat(2))
     h = Batch.from_data_list([SphereHierarchy(3, labelling)] * 2)
     for level in range(4):
         ref = sphere_graph(level, labelling).orientation
         assert torch.equal(h[f"orientation_{level}"], ref.repeat(2))
-        assert torch.equal(h.level(level).orientation, ref.repeat(2))
+        assert torch.equal(h.graph(level).orientation, ref.repeat(2))
 
 
 def test_pyg_transforms_that_corrupt_the_slots_are_refused_as_the_readme_says():
@@ -161,9 +168,11 @@ def test_pyg_transforms_that_corrupt_the_slots_are_refused_as_the_readme_says():
 
     conv = MeshConv(3, 2)
     x = torch.randn(320, 3)
-    for transform, message in ((T.ToUndirected(), "edge_type must hold slots 0, 1 or 2"),
-                               (T.AddSelfLoops(), r"edge_type must have shape \[E\]"),
-                               (T.RemoveDuplicatedEdges(), "at most one incoming edge per slot")):
+    for transform, message in (
+        (T.ToUndirected(), "edge_type must hold slots 0, 1 or 2"),
+        (T.AddSelfLoops(), r"edge_type must have shape \[E\]"),
+        (T.RemoveDuplicatedEdges(), "at most one incoming edge per slot"),
+    ):
         g = transform(sphere_graph(2))
         with pytest.raises(ValueError, match=message):
             conv(x, g.edge_index, g.edge_type)

@@ -1,4 +1,5 @@
 """Losses and metrics on hand-computed cases."""
+
 import math
 
 import numpy as np
@@ -20,12 +21,21 @@ def test_log_loss_is_the_mean_over_valid_entries_and_ignores_invalid_ones():
 
 
 def test_abs_and_berhu():
-    pred, gt, mask = torch.tensor([1.0, 3.0, 0.5]), torch.tensor([2.0, 2.0, 2.5]), torch.ones(3, dtype=torch.bool)
+    pred, gt, mask = (
+        torch.tensor([1.0, 3.0, 0.5]),
+        torch.tensor([2.0, 2.0, 2.5]),
+        torch.ones(3, dtype=torch.bool),
+    )
     assert depth_loss(pred, gt, mask, "abs").item() == pytest.approx((1 + 1 + 2) / 3)
     # c = 0.2 * max|e| = 0.4: every error is above c -> (e^2 + c^2) / 2c
     expect = np.mean([(e * e + 0.16) / 0.8 for e in (1.0, 1.0, 2.0)])
     assert depth_loss(pred, gt, mask, "berhu").item() == pytest.approx(expect)
-    small = depth_loss(torch.tensor([1.0, 1.95]), torch.tensor([2.0, 2.0]), torch.ones(2, dtype=torch.bool), "berhu")
+    small = depth_loss(
+        torch.tensor([1.0, 1.95]),
+        torch.tensor([2.0, 2.0]),
+        torch.ones(2, dtype=torch.bool),
+        "berhu",
+    )
     assert small.item() == pytest.approx(((1 + 0.04) / 0.4 + 0.05) / 2)  # 0.05 < c = 0.2: stays L1
 
 
@@ -48,13 +58,17 @@ def test_metrics_hand_computed():
     assert m["MRE"] == pytest.approx((1 / 1 + 0 + 2 / 4) / 3)
     assert m["RMSE"] == pytest.approx(math.sqrt((1 + 0 + 4) / 3))
     assert m["RMSE_log"] == pytest.approx(math.sqrt((math.log10(2) ** 2 * 2) / 3))  # log10, not ln
-    assert m["delta1"] == pytest.approx(1 / 3) and m["delta3"] == pytest.approx(1 / 3)  # ratio 2 > 1.25^3
+    assert m["delta1"] == pytest.approx(1 / 3) and m["delta3"] == pytest.approx(
+        1 / 3
+    )  # ratio 2 > 1.25^3
     assert list(m) == list(METRICS)
 
 
 def test_prediction_is_clamped_and_median_scaling_is_opt_in():
     gt = np.array([1.0, 2.0])
-    assert depth_metrics(np.array([0.0, 50.0]), gt, max_depth=10)["MAE"] == pytest.approx((0.9 + 8) / 2)
+    assert depth_metrics(np.array([0.0, 50.0]), gt, max_depth=10)["MAE"] == pytest.approx(
+        (0.9 + 8) / 2
+    )
     scaled = depth_metrics(np.array([2.0, 4.0]), gt, max_depth=10, median_scaling=True)
     assert scaled["MAE"] == pytest.approx(0.0) and scaled["delta1"] == 1.0
     assert depth_metrics(np.array([2.0, 4.0]), gt, max_depth=10)["MAE"] == pytest.approx(1.5)
@@ -66,5 +80,7 @@ def test_area_weights_and_per_image_mean():
     avg = MetricAverager()
     avg.add(depth_metrics(np.array([2.0]), np.array([1.0]), 10))  # MAE 1, one pixel
     avg.add(depth_metrics(np.full(9, 1.0), np.full(9, 1.0), 10))  # MAE 0, nine pixels
-    avg.add(depth_metrics(np.array([1.0]), np.array([0.0]), 10))  # no valid pixel: skipped, not a zero
+    avg.add(
+        depth_metrics(np.array([1.0]), np.array([0.0]), 10)
+    )  # no valid pixel: skipped, not a zero
     assert avg.result()["MAE"] == pytest.approx(0.5) and avg.skipped == 1 and avg.count == 2

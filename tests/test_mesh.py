@@ -1,4 +1,5 @@
 """Graph-level properties of the icosphere hierarchy (sphgnn.mesh)."""
+
 import numpy as np
 import pytest
 
@@ -81,7 +82,9 @@ def test_descendants_lie_inside_their_ancestor(depth):
         assert _in_spherical_triangle(v[f[:, k]], a, b, c).all()
     assert _in_spherical_triangle(mesh.face_centers(level + depth), a, b, c, tol=0).all()
     np.testing.assert_allclose(
-        mesh.face_areas(level + depth).reshape(-1, 4**depth).sum(1), mesh.face_areas(level), rtol=1e-12
+        mesh.face_areas(level + depth).reshape(-1, 4**depth).sum(1),
+        mesh.face_areas(level),
+        rtol=1e-12,
     )
 
 
@@ -113,10 +116,13 @@ def test_labellings_share_vertices_and_faces_up_to_rotation():
     vn, fn = mesh.icosphere(level, "native")
     np.testing.assert_array_equal(vc, vn)
     rot = mesh.canonical_rotation(level)
-    np.testing.assert_array_equal(fc, np.take_along_axis(fn, (np.arange(3) + rot[:, None]) % 3, axis=1))
+    np.testing.assert_array_equal(
+        fc, np.take_along_axis(fn, (np.arange(3) + rot[:, None]) % 3, axis=1)
+    )
     assert set(np.unique(rot)) == {0, 1, 2}
     np.testing.assert_array_equal(
-        np.sort(mesh.neighbours(level, "canonical")[0], 1), np.sort(mesh.neighbours(level, "native")[0], 1)
+        np.sort(mesh.neighbours(level, "canonical")[0], 1),
+        np.sort(mesh.neighbours(level, "native")[0], 1),
     )
 
 
@@ -158,8 +164,11 @@ def _slot0_directions(level, labelling):
     v0, f0 = mesh.icosphere(0, labelling)
     e = v[f[:, 1]] - v[f[:, 0]]
     e0 = (v0[np.roll(f0, -1, 1)] - v0[f0])[mesh.base_face(level)]  # base edges [F, 3, 3]
-    cos = np.einsum("fd,fkd->fk", e / np.linalg.norm(e, axis=1, keepdims=True),
-                    e0 / np.linalg.norm(e0, axis=2, keepdims=True))
+    cos = np.einsum(
+        "fd,fkd->fk",
+        e / np.linalg.norm(e, axis=1, keepdims=True),
+        e0 / np.linalg.norm(e0, axis=2, keepdims=True),
+    )
     k = np.abs(cos).argmax(1)
     return set(zip(k.tolist(), np.sign(cos[np.arange(len(k)), k]).astype(int).tolist()))
 
@@ -204,7 +213,9 @@ def test_north_labelling_rotates_native_faces_and_balances_the_classes():
     level = 4
     vn, fn = mesh.icosphere(level, "native")
     lv = mesh.get_level(level, "north")
-    np.testing.assert_array_equal(lv.faces, np.take_along_axis(fn, (np.arange(3) + lv.rotation[:, None]) % 3, 1))
+    np.testing.assert_array_equal(
+        lv.faces, np.take_along_axis(fn, (np.arange(3) + lv.rotation[:, None]) % 3, 1)
+    )
     assert set(np.unique(lv.rotation)) == {0, 1, 2}
     o = mesh.orientation(level, "north")
     assert set(np.unique(o)) == {-1, 1} and abs(np.mean(o)) < 0.05
@@ -216,10 +227,15 @@ def test_north_labelling_rotates_native_faces_and_balances_the_classes():
 def test_pole_rule_apex_at_the_north_pole_edge_on_top_at_the_south_pole(level):
     v, f = mesh.icosphere(level, "north")
     o = mesh.orientation(level, "north")
-    for pole, cls in ((np.argmin(v[:, 2]), 1), (np.argmax(v[:, 2]), -1)):  # up is -z: z = -1 is north
+    for pole, cls in (
+        (np.argmin(v[:, 2]), 1),
+        (np.argmax(v[:, 2]), -1),
+    ):  # up is -z: z = -1 is north
         around = np.nonzero((f == pole).any(axis=1))[0]
         assert len(around) == 5
-        assert np.all(f[around, 2] == pole)  # vertex 2 is the pole: apex up in the north, down in the south
+        assert np.all(
+            f[around, 2] == pole
+        )  # vertex 2 is the pole: apex up in the north, down in the south
         assert np.all(o[around] == cls)
 
 
@@ -229,7 +245,9 @@ def test_local_north_is_the_tangent_of_up():
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1, atol=1e-12)
     np.testing.assert_allclose(np.einsum("ij,ij->i", n, c), 0, atol=1e-12)
     assert np.all(n @ mesh.UP > 0)
-    np.testing.assert_allclose(mesh.local_north(np.array([[0.0, 0.0, 1.0]])), [[1.0, 0.0, 0.0]])  # pole rule
+    np.testing.assert_allclose(
+        mesh.local_north(np.array([[0.0, 0.0, 1.0]])), [[1.0, 0.0, 0.0]]
+    )  # pole rule
 
 
 # ----------------------------------------------------------------------------- sub-face packing
@@ -258,7 +276,9 @@ def test_corner_sample_k_is_the_child_at_frame_vertex_k(labelling):
     fine = mesh.icosphere(level + 1, "native")[1]
     order = mesh.subface_order(level, 1, labelling).reshape(-1, 4)
     for k in range(3):
-        assert np.all((fine[order[:, k]] == faces[:, k:k + 1]).any(axis=1))
+        assert np.all((fine[order[:, k]] == faces[:, k : k + 1]).any(axis=1))
     assert np.all(order[:, 3] % 4 == 3)  # sample 3 is the central child
     if labelling == "canonical":  # and the canonical children carry the face's frame on
-        np.testing.assert_array_equal(mesh.icosphere(level + 1, "canonical")[1][order[:, 0], 0], faces[:, 0])
+        np.testing.assert_array_equal(
+            mesh.icosphere(level + 1, "canonical")[1][order[:, 0], 0], faces[:, 0]
+        )

@@ -1,33 +1,25 @@
 """scripts/mesh_classification.py: sphgnn layers in a plain PyG model learn to tell shapes apart."""
-import importlib.util
+
 import json
 import subprocess
 import sys
 
+import mesh_classification as ex  # scripts/ is on the test path (setup.cfg)
 import numpy as np
 import pytest
 import torch
 
-from test_training import ROOT
+from sphgnn import mesh
 
-SCRIPT = ROOT / "scripts" / "mesh_classification.py"
-
-
-def load_script():
-    spec = importlib.util.spec_from_file_location("mesh_classification", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+SCRIPT = ex.__file__
 
 
 def test_shapes_are_deterministic_remeshed_and_rotation_invariant():
-    ex = load_script()
     a, b = ex.make_dataset(4, seed=3, level=2), ex.make_dataset(4, seed=3, level=2)
     for s, t in zip(a, b):
         assert torch.equal(s.x, t.x) and torch.equal(s.y, t.y)
     assert [int(s.y) for s in a] == [0, 1, 2, 3]  # classes in turn
     shape = ex.primitive("box", np.random.default_rng(0))
-    from sphgnn import mesh
 
     d = mesh.icosphere(2)[0]
     v = ex.radial_remesh(shape, d)
@@ -36,15 +28,20 @@ def test_shapes_are_deterministic_remeshed_and_rotation_invariant():
     np.testing.assert_allclose(outside, 0, atol=1e-9)
     faces, nbr = mesh.icosphere(2, "north")[1], mesh.neighbours(2, "north")[0]
     rotation = np.linalg.qr(np.random.default_rng(1).normal(size=(3, 3)))[0]
-    np.testing.assert_allclose(ex.face_features(v @ rotation.T, faces, nbr), ex.face_features(v, faces, nbr),
-                               atol=1e-4)
+    np.testing.assert_allclose(
+        ex.face_features(v @ rotation.T, faces, nbr), ex.face_features(v, faces, nbr), atol=1e-4
+    )
 
 
 @pytest.mark.slow
 def test_it_learns_well_above_chance_in_about_a_minute():
-    proc = subprocess.run([sys.executable, str(SCRIPT), "--json"], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), "--json"], capture_output=True, text=True, timeout=600
+    )
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["accuracy"] >= 0.75 > 3 * result["chance"] - 0.01  # chance is 0.25
-    bad = subprocess.run([sys.executable, str(SCRIPT), "--epochs", "0"], capture_output=True, text=True)
+    bad = subprocess.run(
+        [sys.executable, str(SCRIPT), "--epochs", "0"], capture_output=True, text=True
+    )
     assert bad.returncode == 2 and "--epochs must be at least 1" in bad.stderr

@@ -1,4 +1,5 @@
 """SphereDepthUNet: the supplementary table's shapes, errors, buffers."""
+
 import numpy as np
 import pytest
 import torch
@@ -30,7 +31,11 @@ def test_paper_width_layer_by_layer():
     dconv = {int(s): (m.conv.in_channels, m.conv.out_channels) for s, m in model.decoder.items()}
     assert dconv == {4: (512, 512), 3: (1024, 256), 2: (512, 128), 1: (256, 64), 0: (128, 32)}
     assert {int(s): (h.in_channels, h.out_channels) for s, h in model.heads.items()} == {
-        3: (256, 16), 2: (128, 16), 1: (64, 16), 0: (32, 16)}
+        3: (256, 16),
+        2: (128, 16),
+        1: (64, 16),
+        0: (32, 16),
+    }
     assert DECODER_CHANNELS == (32, 64, 128, 256, 512)
 
 
@@ -46,7 +51,7 @@ def test_batch_is_one_pass_and_matches_single_samples_in_eval():
     x = torch.randn(3, 1280, 12)
     with torch.no_grad():
         batched = model(x)
-        single = [model(x[i:i + 1]) for i in range(3)]
+        single = [model(x[i : i + 1]) for i in range(3)]
     for s, o in enumerate(batched):
         torch.testing.assert_close(o, torch.cat([r[s] for r in single]), rtol=1e-5, atol=1e-6)
 
@@ -68,12 +73,24 @@ def test_topology_buffers_are_not_saved(kernel):
 def test_subdivnet_kernel_smooth_unpool_and_checkpointing_run(kernel, labelling):
     torch.manual_seed(0)
     x = torch.randn(2, 1280, 12)
-    for kwargs in ({"kernel": "subdivnet"}, {"checkpoint": True, "kernel": kernel}, {"unpool": "smooth"}):
+    for kwargs in (
+        {"kernel": "subdivnet"},
+        {"activation_checkpointing": True, "kernel": kernel},
+        {"unpool": "smooth"},
+    ):
         model = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, labelling=labelling, **kwargs)
         out = model(x)
         sum(o.mean() for o in out).backward()
     ref = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, kernel=kernel, labelling=labelling)
-    ckpt = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, checkpoint=True, kernel=kernel, labelling=labelling)
+    ckpt = SphereDepthUNet(
+        3,
+        1,
+        width=SMALL,
+        num_pools=2,
+        activation_checkpointing=True,
+        kernel=kernel,
+        labelling=labelling,
+    )
     ckpt.load_state_dict(ref.state_dict())
     g_ref = torch.autograd.grad(sum(o.sum() for o in ref(x)), list(ref.parameters()))
     g_ckpt = torch.autograd.grad(sum(o.sum() for o in ckpt(x)), list(ckpt.parameters()))
@@ -94,16 +111,22 @@ def test_blocks_run_on_any_slot_graph_and_agree_with_the_fast_path():
         for block in (MeshConvBlock(6, 8, kernel), MeshDeconv(6, 8, kernel)):
             out = block(x, g.edge_index, g.edge_type, orientation=g.orientation)
             assert out.shape == (g.num_nodes, 8) and (out >= 0).all()
-            torch.testing.assert_close(block(x, nbr=g.nbr, orientation=g.orientation), out, rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(
+                block(x, nbr=g.nbr, orientation=g.orientation), out, rtol=1e-5, atol=1e-6
+            )
 
 
 def test_the_oriented_model_gives_each_class_its_own_weights():
     model = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, kernel="oriented", labelling="north")
     shared = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, kernel="mesh", labelling="north")
     convs = [m for m in model.modules() if type(m).__name__ == "OrientedMeshConv"]
-    assert len(convs) == len([m for m in shared.modules() if type(m).__name__ == "MeshConv"])  # heads too
+    assert len(convs) == len(
+        [m for m in shared.modules() if type(m).__name__ == "MeshConv"]
+    )  # heads too
     assert all(m.lin.out_features == 2 * m.out_channels for m in convs)
-    assert sum(p.numel() for p in model.parameters()) > 1.8 * sum(p.numel() for p in shared.parameters())
+    assert sum(p.numel() for p in model.parameters()) > 1.8 * sum(
+        p.numel() for p in shared.parameters()
+    )
     assert model.stencil(3).sizes == tuple(np.bincount(mesh.orientation(3, "north") < 0))
 
 
@@ -111,7 +134,10 @@ def test_clear_errors():
     with pytest.raises(ValueError, match="num_pools=5 exceeds mr=3.*num_pools=3"):
         SphereDepthUNet(3, 1)
     model = SphereDepthUNet(3, 1, width=SMALL, num_pools=2)
-    with pytest.raises(ValueError, match=r"x must have shape \[B, 20\*4\^mr, in_channels\*4\^tr\] = \[B, 1280, 12\]"):
+    with pytest.raises(
+        ValueError,
+        match=r"x must have shape \[B, 20\*4\^mr, in_channels\*4\^tr\] = \[B, 1280, 12\]",
+    ):
         model(torch.randn(2, 1280, 3))
     with pytest.raises(ValueError, match="got \\[1280, 12\\]"):
         model(torch.randn(1280, 12))

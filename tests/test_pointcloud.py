@@ -1,9 +1,11 @@
 """Depth -> points and coloured PLY files."""
+
 import numpy as np
 import pytest
 import trimesh
 
-from sphgnn import mesh, sampling as S
+from sphgnn import mesh
+from sphgnn import sampling as S
 from sphgnn.pointcloud import equirect_to_points, sphere_to_points, write_ply
 
 
@@ -19,8 +21,10 @@ def test_sphere_points_are_direction_times_depth():
     pts, col = sphere_to_points(depth, np.zeros((len(depth), 3), np.uint8))
     assert pts.shape == (len(depth) - 1, 3) and col.shape == (len(depth) - 1, 3)
     np.testing.assert_allclose(np.linalg.norm(pts, axis=1), np.delete(depth, 5))
-    np.testing.assert_allclose(pts / np.linalg.norm(pts, axis=1, keepdims=True),
-                               np.delete(mesh.face_centers(level), 5, axis=0))
+    np.testing.assert_allclose(
+        pts / np.linalg.norm(pts, axis=1, keepdims=True),
+        np.delete(mesh.face_centers(level), 5, axis=0),
+    )
 
 
 def test_equirect_points_of_a_cube_room_lie_on_its_planes():

@@ -1,4 +1,5 @@
 """Pooling along the hierarchy: reshape and scatter paths, ties, unpooling."""
+
 import pytest
 import torch
 
@@ -18,8 +19,8 @@ def test_reshape_and_scatter_paths_agree(reduce):
     torch.testing.assert_close(a, b)
     ref = x.view(320, 4, 5).amax(1) if reduce == "max" else x.view(320, 4, 5).mean(1)
     torch.testing.assert_close(a, ref)
-    ga, = torch.autograd.grad(a.sum(), x)
-    gb, = torch.autograd.grad(b.sum(), x)
+    (ga,) = torch.autograd.grad(a.sum(), x)
+    (gb,) = torch.autograd.grad(b.sum(), x)
     torch.testing.assert_close(ga, gb)
 
 
@@ -35,12 +36,13 @@ def test_max_pool_passes_the_whole_gradient_when_children_tie(use_cluster):
     x = torch.zeros(80, 3, requires_grad=True)  # all zero, as after a ReLU
     pool = MeshPool("max")
     out = pool(x, torch.arange(80) // 4, 20) if use_cluster else pool(x)
-    grad, = torch.autograd.grad(out.sum(), x)
+    (grad,) = torch.autograd.grad(out.sum(), x)
     torch.testing.assert_close(grad.view(20, 4, 3).sum(1), torch.ones(20, 3))
     # torch's native scatter_reduce would not: it hands each tied child 1/5 (counting the absent self)
-    native = torch.zeros(20, 3).scatter_reduce(0, (torch.arange(80) // 4)[:, None].expand(-1, 3), x, "amax",
-                                               include_self=False)
-    g2, = torch.autograd.grad(native.sum(), x)
+    native = torch.zeros(20, 3).scatter_reduce(
+        0, (torch.arange(80) // 4)[:, None].expand(-1, 3), x, "amax", include_self=False
+    )
+    (g2,) = torch.autograd.grad(native.sum(), x)
     assert not torch.allclose(g2.view(20, 4, 3).sum(1), torch.ones(20, 3))
 
 

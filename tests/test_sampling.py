@@ -1,15 +1,19 @@
 """Sphere <-> panorama sampling: Eq. (1), exact location, resampling and its errors."""
+
 import numpy as np
 import pytest
 import torch
 
-from sphgnn import mesh, sampling as S
+from sphgnn import mesh
+from sphgnn import sampling as S
 
 H, W = 64, 128
 
 
 def test_eq1_axes_and_pixel_centres():
-    u, v = S.direction_to_pixel(np.array([[1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, -1.0], [0, 0, 1.0]]), H, W)
+    u, v = S.direction_to_pixel(
+        np.array([[1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, -1.0], [0, 0, 1.0]]), H, W
+    )
     np.testing.assert_allclose(u[:3], [W / 2, 3 * W / 4, W / 4])
     np.testing.assert_allclose(v, [H / 2, H / 2, H / 2, 0, H])  # the top row is z = -1
     d = S.pixel_directions(H, W)
@@ -45,8 +49,12 @@ def test_locate_matches_brute_force(level):
         a, b, c = (v[f[:, k]][None] for k in range(3))
         inside = np.ones((len(d), len(f)), bool)
         for p, q in ((a, b), (b, c), (c, a)):
-            inside &= np.einsum("nfi,nfi->nf", np.broadcast_to(dn[:, None], inside.shape + (3,)),
-                                np.cross(p, q)) >= 0
+            inside &= (
+                np.einsum(
+                    "nfi,nfi->nf", np.broadcast_to(dn[:, None], inside.shape + (3,)), np.cross(p, q)
+                )
+                >= 0
+            )
         assert np.all(inside.sum(1) == 1)  # random directions lie in exactly one face
         np.testing.assert_array_equal(inside.argmax(1), found)
     assert S.contains(d, found, level).all()
@@ -105,7 +113,9 @@ def test_roundtrip_keeps_a_smooth_image_and_is_continuous_across_the_seam():
         assert np.abs(back - img).max() < tol, mode
         seam_jump = np.abs(back[:, 0] - back[:, -1]).max()
         inner_jump = np.abs(np.diff(back, axis=1)).max()
-        assert seam_jump <= inner_jump + 1e-6, mode  # the seam is no worse than any other column pair
+        assert seam_jump <= inner_jump + 1e-6, (
+            mode
+        )  # the seam is no worse than any other column pair
 
 
 def test_sphere_to_equirect_nearest_takes_the_containing_face():
@@ -113,7 +123,9 @@ def test_sphere_to_equirect_nearest_takes_the_containing_face():
     values = np.arange(mesh.num_faces(level))
     img = S.sphere_to_equirect(values, H, W)
     assert img.dtype == values.dtype and img.shape == (H, W)
-    np.testing.assert_array_equal(img.reshape(-1), S.locate(S.pixel_directions(H, W).reshape(-1, 3), level))
+    np.testing.assert_array_equal(
+        img.reshape(-1), S.locate(S.pixel_directions(H, W).reshape(-1, 3), level)
+    )
     assert S.contains(S.pixel_directions(H, W).reshape(-1, 3), img.reshape(-1), level).all()
 
 
@@ -222,9 +234,13 @@ def test_packing_follows_the_labelling_and_round_trips(labelling):
     np.testing.assert_array_equal(S.unpack_subfaces(packed, tr, labelling), fine)
     t = torch.from_numpy(fine).unsqueeze(0).repeat(2, 1, 1)  # torch and leading dims alike
     torch.testing.assert_close(S.pack_subfaces(t, tr, labelling)[1], torch.from_numpy(packed))
-    torch.testing.assert_close(S.unpack_subfaces(S.pack_subfaces(t, tr, labelling), tr, labelling), t)
+    torch.testing.assert_close(
+        S.unpack_subfaces(S.pack_subfaces(t, tr, labelling), tr, labelling), t
+    )
     img = rng.random((H, W, 3)).astype(np.float32)
-    np.testing.assert_array_equal(S.equirect_to_sphere(img, mr, tr=tr, labelling=labelling),
-                                  S.pack_subfaces(S.equirect_to_sphere(img, mr + tr), tr, labelling))
+    np.testing.assert_array_equal(
+        S.equirect_to_sphere(img, mr, tr=tr, labelling=labelling),
+        S.pack_subfaces(S.equirect_to_sphere(img, mr + tr), tr, labelling),
+    )
     with pytest.raises(ValueError, match="labelling must be one of"):
         S.pack_subfaces(fine, tr, "spiral")

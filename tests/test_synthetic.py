@@ -1,9 +1,10 @@
 """Synthetic panoramas against geometry, and the data set built on them."""
+
 import numpy as np
 import pytest
 import torch
 
-from sphgnn.data import SphereSampler, SyntheticPanoramas, render_panorama
+from sphgnn.data import SyntheticPanoramas, ToSphere, render_panorama
 from sphgnn.data.synthetic import Box, Cylinder, Scene, Window, render
 from sphgnn.pointcloud import equirect_to_points
 
@@ -25,8 +26,12 @@ def test_centre_of_an_empty_cube():
     from sphgnn.sampling import pixel_directions
 
     d = pixel_directions(2 * H, 2 * W)
-    np.testing.assert_allclose(depth, a / np.abs(d).max(axis=2), rtol=1e-5)  # range to the cube: a / max |d|
-    assert depth.min() == pytest.approx(a, rel=2e-3)  # face centres; toward the corners a * sqrt(3):
+    np.testing.assert_allclose(
+        depth, a / np.abs(d).max(axis=2), rtol=1e-5
+    )  # range to the cube: a / max |d|
+    assert depth.min() == pytest.approx(
+        a, rel=2e-3
+    )  # face centres; toward the corners a * sqrt(3):
     assert depth.max() == pytest.approx(a * np.sqrt(3), rel=2e-2) and depth.max() <= a * np.sqrt(3)
 
 
@@ -41,8 +46,17 @@ def test_points_of_an_empty_box_room_lie_on_its_six_planes():
     assert np.all(world > lo - 1e-4) and np.all(world < hi + 1e-4)
     # the centre column looks along (cos yaw, sin yaw): the horizon pixel there hits that wall
     forward = np.array([np.cos(0.7), np.sin(0.7)])
-    t_wall = np.min(np.where(forward > 0, (hi[:2] - scene.camera[:2]) / forward, (lo[:2] - scene.camera[:2]) / forward))
-    horizon = 0.5 * (depth[H // 2 - 1, W // 2 - 1 : W // 2 + 1].mean() + depth[H // 2, W // 2 - 1 : W // 2 + 1].mean())
+    t_wall = np.min(
+        np.where(
+            forward > 0,
+            (hi[:2] - scene.camera[:2]) / forward,
+            (lo[:2] - scene.camera[:2]) / forward,
+        )
+    )
+    horizon = 0.5 * (
+        depth[H // 2 - 1, W // 2 - 1 : W // 2 + 1].mean()
+        + depth[H // 2, W // 2 - 1 : W // 2 + 1].mean()
+    )
     assert horizon == pytest.approx(t_wall, rel=0.02)
     # the floor (Z = 0) is at the bottom of the panorama, the ceiling at the top
     assert np.allclose(world[-W:, 2], 0, atol=1e-4) and np.allclose(world[:W, 2], 2.5, atol=1e-4)
@@ -87,8 +101,13 @@ def test_random_scenes_are_plausible_rooms(index):
 
 def test_dataset_splits_cache_and_loader(tmp_path):
     sizes = (3, 2, 2)
-    names = {split: [SyntheticPanoramas(split, sizes=sizes, height=H, width=W).name(i) for i in range(sizes[k])]
-             for k, split in enumerate(("train", "val", "test"))}
+    names = {
+        split: [
+            SyntheticPanoramas(split, sizes=sizes, height=H, width=W).name(i)
+            for i in range(sizes[k])
+        ]
+        for k, split in enumerate(("train", "val", "test"))
+    }
     assert len(set(sum(names.values(), []))) == 7  # disjoint index ranges
     ds = SyntheticPanoramas("val", sizes=sizes, height=H, width=W, cache_dir=tmp_path)
     first = ds[1]
@@ -103,7 +122,9 @@ def test_dataset_splits_cache_and_loader(tmp_path):
 
 
 def test_dataloader_with_two_workers():
-    ds = SyntheticPanoramas("train", sizes=(4, 0, 0), height=H, width=W, sampler=SphereSampler(3, 1, (0, 1)))
+    ds = SyntheticPanoramas(
+        "train", sizes=(4, 0, 0), height=H, width=W, to_sphere=ToSphere(3, 1, (0, 1))
+    )
     batches = list(torch.utils.data.DataLoader(ds, batch_size=2, num_workers=2))
     assert len(batches) == 2
     assert batches[0]["x"].shape == (2, 1280, 12)

@@ -1,9 +1,9 @@
 """Training, resume, distributed training, evaluation and prediction on tiny synthetic runs."""
+
 import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,21 +13,20 @@ import trimesh
 
 from sphgnn import mesh, sampling
 from sphgnn.data import render_panorama
-from sphgnn.inference import DEPTH_PNG_SCALE, DepthPredictor
-from sphgnn.training import ConfigError, Trainer, load_checkpoint, load_config
-from sphgnn.training.evaluation import INTERPOLATIONS, evaluate_checkpoint, to_equirect
+from sphgnn.images import DEPTH_PNG_SCALE
+from sphgnn.inference import DepthPredictor
+from sphgnn.training import (
+    INTERPOLATIONS,
+    ConfigError,
+    Trainer,
+    evaluate_checkpoint,
+    load_checkpoint,
+    load_config,
+    to_equirect,
+)
 
-ROOT = Path(__file__).resolve().parent.parent
 
-
-def tiny_config(tmp_path, *overrides):
-    return load_config(ROOT / "configs" / "synthetic.yaml", [
-        "data.height=32", "data.width=64", "data.synthetic_sizes=[8,2,2]", "model.mr=3", "model.tr=1",
-        "model.width=0.125", "train.batch_size=2", "train.epochs=2", "train.panels=1", "train.log_every=1",
-        f"output.dir={tmp_path}", "output.name=run", *overrides])
-
-
-def test_a_few_steps_reduce_the_loss_by_a_clear_factor(tmp_path):
+def test_a_few_steps_reduce_the_loss_by_a_clear_factor(tmp_path, tiny_config):
     torch.manual_seed(0)
     trainer = Trainer(tiny_config(tmp_path, "train.lr=2e-3", "train.scheduler=none"))
     batch = next(iter(trainer._loader(trainer.train_set)))
@@ -38,10 +37,12 @@ def test_a_few_steps_reduce_the_loss_by_a_clear_factor(tmp_path):
 
 
 @pytest.mark.slow
-def test_resume_after_an_interruption_gives_the_same_weights(tmp_path):
+def test_resume_after_an_interruption_gives_the_same_weights(tmp_path, tiny_config):
     full = Trainer(tiny_config(tmp_path / "a"))
     full.fit()
-    interrupted = Trainer(tiny_config(tmp_path / "b", "train.max_steps=3"))  # stops inside epoch 1 of 2
+    interrupted = Trainer(
+        tiny_config(tmp_path / "b", "train.max_steps=3")
+    )  # stops inside epoch 1 of 2
     interrupted.fit()
     state = load_checkpoint(tmp_path / "b" / "run" / "last.pt")
     assert (state["epoch"], state["batch_in_epoch"], state["step"]) == (0, 3, 3)
@@ -57,46 +58,65 @@ def test_resume_after_an_interruption_gives_the_same_weights(tmp_path):
 
 DDP_WORKER = """
 import json, os, sys, torch
-from sphgnn.training import Trainer
-config = json.loads(open(sys.argv[1]).read())
-trainer = Trainer(config)
+from sphgnn.training import Config, Trainer
+config = Config.from_dict(json.loads(open(sys.argv[1]).read()))
+trainer = Trainer(config, progress=False)
 trainer.fit()
 torch.save(trainer.model.state_dict(), os.path.join(sys.argv[2], f"rank{trainer.rank}.pt"))
 """
 
 
 @pytest.mark.slow
-def test_two_process_gloo_run_agrees_on_the_weights(tmp_path):
+def test_two_process_gloo_run_agrees_on_the_weights(tmp_path, tiny_config):
     config = tiny_config(tmp_path, "train.epochs=1")
-    (tmp_path / "config.json").write_text(json.dumps(config))
+    (tmp_path / "config.json").write_text(json.dumps(config.to_dict()))
     (tmp_path / "worker.py").write_text(DDP_WORKER)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-                           "--master_port", "29533", str(tmp_path / "worker.py"), str(tmp_path / "config.json"),
-                           str(tmp_path)], capture_output=True, text=True, env=env, timeout=300)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node",
+            "2",
+            "--standalone",
+            str(tmp_path / "worker.py"),
+            str(tmp_path / "config.json"),
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     a, b = torch.load(tmp_path / "rank0.pt"), torch.load(tmp_path / "rank1.pt")
     for key in a:
-        if "running" not in key and "num_batches" not in key:  # BatchNorm statistics are per process
+        if (
+            "running" not in key and "num_batches" not in key
+        ):  # BatchNorm statistics are per process
             assert torch.equal(a[key], b[key]), key
-    assert load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 2  # 8 panoramas / (2 ranks x batch 2)
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("ckpt")
-    trainer = Trainer(tiny_config(tmp, "train.epochs=1"))
-    trainer.fit()
-    return tmp / "run" / "best.pt"
+    assert (
+        load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 2
+    )  # 8 panoramas / (2 ranks x batch 2)
 
 
 def test_evaluate_writes_well_formed_files(checkpoint, tmp_path):
-    results = evaluate_checkpoint(checkpoint, "test", out_dir=tmp_path, panels=1, point_clouds=1, baseline=True)
+    results = evaluate_checkpoint(
+        checkpoint, "test", out_dir=tmp_path, panels=1, point_clouds=1, baseline=True
+    )
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert set(saved["methods"]) == {"SphereDepth", "constant median"}
     for method in saved["methods"].values():
-        assert method["images"] == 2 and set(method["equirect"]) == {"MRE", "MAE", "RMSE", "RMSE_log", "delta1",
-                                                                     "delta2", "delta3"}
+        assert method["images"] == 2 and set(method["equirect"]) == {
+            "MRE",
+            "MAE",
+            "RMSE",
+            "RMSE_log",
+            "delta1",
+            "delta2",
+            "delta3",
+        }
         assert 0 <= method["equirect"]["delta1"] <= 1 and method["sphere"]["MAE"] > 0
     rows = (tmp_path / "metrics.csv").read_text().splitlines()
     assert rows[0].startswith("method,grid,MRE") and len(rows) == 5
@@ -106,7 +126,7 @@ def test_evaluate_writes_well_formed_files(checkpoint, tmp_path):
     assert len(cloud.vertices) > 100 and results["baseline_depth"] > 0
 
 
-def test_predict_any_size_and_clear_errors(checkpoint, tmp_path):
+def test_predict_any_size_and_clear_errors(checkpoint, tmp_path, root):
     rgb, _ = render_panorama(5, 1, 50, 100)
     odd = cv2.resize(rgb, (101, 50))  # not exactly 2:1, as real 360 cameras give
     src = tmp_path / "pano.jpg"
@@ -121,16 +141,33 @@ def test_predict_any_size_and_clear_errors(checkpoint, tmp_path):
     bad.write_text("not an image")
     square = tmp_path / "square.png"
     cv2.imwrite(str(square), np.zeros((40, 40, 3), np.uint8))
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "predict.py"), str(bad), str(square), str(src),
-                           "--checkpoint", str(checkpoint), "--out", str(tmp_path / "cli")],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(root / "scripts" / "predict.py"),
+            str(bad),
+            str(square),
+            str(src),
+            "--checkpoint",
+            str(checkpoint),
+            "--out",
+            str(tmp_path / "cli"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 1
-    assert "notes.txt is not a readable image" in proc.stderr and "not an equirectangular panorama" in proc.stderr
+    assert (
+        "notes.txt is not a readable image" in proc.stderr
+        and "not an equirectangular panorama" in proc.stderr
+    )
     assert (tmp_path / "cli" / "pano_depth.png").is_file()  # the good one still ran
 
 
-def test_bad_config_keys_and_missing_checkpoints(tmp_path):
-    with pytest.raises(ConfigError, match="unknown config key 'train.epoch'; did you mean train.epochs"):
+def test_bad_config_keys_and_missing_checkpoints(tmp_path, root):
+    with pytest.raises(
+        ConfigError, match="unknown config key 'train.epoch'; did you mean train.epochs"
+    ):
         load_config(None, ["train.epoch=3"])
     with pytest.raises(ConfigError, match="'train.lr' expects float, got 'fast'"):
         load_config(None, ["train.lr=fast"])
@@ -138,48 +175,103 @@ def test_bad_config_keys_and_missing_checkpoints(tmp_path):
         load_config(None, ["train.lr"])
     with pytest.raises(ConfigError, match="config file .*nope.yaml not found"):
         load_config(tmp_path / "nope.yaml")
-    assert load_config(None, ["train.lr=1"])["train"]["lr"] == 1.0
+    assert load_config(None, ["train.lr=1"]).train.lr == 1.0
     with pytest.raises(FileNotFoundError, match="checkpoint .*missing.pt not found"):
         load_checkpoint(tmp_path / "missing.pt")
     (tmp_path / "junk.pt").write_bytes(b"garbage")
     with pytest.raises(ValueError, match="is not a readable sphgnn checkpoint"):
         load_checkpoint(tmp_path / "junk.pt")
-    for script, args in (("train.py", ["--set", "model.kernal=mesh"]),
-                         ("evaluate.py", ["--checkpoint", str(tmp_path / "missing.pt")])):
-        proc = subprocess.run([sys.executable, str(ROOT / "scripts" / script), *args], capture_output=True, text=True)
+    for script, args in (
+        ("train.py", ["--set", "model.kernal=mesh"]),
+        ("evaluate.py", ["--checkpoint", str(tmp_path / "missing.pt")]),
+    ):
+        proc = subprocess.run(
+            [sys.executable, str(root / "scripts" / script), *args], capture_output=True, text=True
+        )
         assert proc.returncode == 2 and proc.stderr.startswith("error: ")
 
 
-def test_every_shipped_config_loads():
-    for path in sorted((ROOT / "configs").glob("*.yaml")):
+def test_every_shipped_config_loads(root):
+    for path in sorted((root / "configs").glob("*.yaml")):
         if path.name == "results.yaml":  # the study of scripts/results.py, not a run config
             continue
-        config = load_config(path)
-        assert config["output"]["name"] == path.stem
+        config = load_config(
+            path,
+            [
+                "data.root=/data",
+                "data.train_split=a.txt",
+                "data.val_split=b.txt",
+                "data.test_split=c.txt",
+            ]
+            if "synthetic" not in path.name
+            else [],
+        )
+        assert config.output.name == path.stem
 
 
 @pytest.mark.slow
-def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_cleanly(tmp_path):
+def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_cleanly(tmp_path, root):
+    import re
     import signal
-    import time
+    import threading
 
-    args = [sys.executable, str(ROOT / "scripts" / "train.py"), "--set", "data.height=32", "data.width=64",
-            "data.synthetic_sizes=[400,2,2]", "model.tr=1", "model.width=0.125", "train.batch_size=2",
-            f"output.dir={tmp_path}", "output.name=run"]
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    args = [
+        sys.executable,
+        str(root / "scripts" / "train.py"),
+        "--set",
+        "data.height=32",
+        "data.width=64",
+        "data.synthetic_sizes=[400,2,2]",
+        "model.mr=3",
+        "model.tr=1",
+        "model.width=0.125",
+        "train.batch_size=2",
+        f"output.dir={tmp_path}",
+        "output.name=run",
+    ]
+    proc = subprocess.Popen(
+        args,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     assert proc.stdout.readline().startswith("run folder:")
-    time.sleep(4)  # well inside the first epoch of 200 steps
+    err_text, stepped = [], threading.Event()
+
+    def read_stderr():  # the progress bar: interrupt once two steps of the 200 are done
+        while chunk := proc.stderr.read(1):
+            err_text.append(chunk)
+            if chunk in "\r\n" and re.search(r"\b([2-9]|\d\d+)/200\b", "".join(err_text[-200:])):
+                stepped.set()
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
+    assert stepped.wait(timeout=120), "".join(err_text)[-2000:]
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
+    out = proc.stdout.read()
+    proc.wait(timeout=60)
+    reader.join(timeout=10)
+    err = "".join(err_text)
     assert proc.returncode == 130, err[-2000:]
-    assert "interrupted: saved" in out and "--resume" in out
+    assert "interrupted: saved" in err and "--resume" in err and "Traceback" not in err
     state = load_checkpoint(tmp_path / "run" / "last.pt")
-    assert state["epoch"] == 0 and 0 < state["batch_in_epoch"] == state["step"] < 200
+    assert state["epoch"] == 0 and 2 <= state["batch_in_epoch"] == state["step"] < 200
+    assert "checkpoints:" not in out  # the run did not claim to finish
     # the CLI resumes from the run folder with the run's own config (and overrides on top)
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "train.py"), "--resume", str(tmp_path / "run"),
-                           "--set", "train.max_steps=1"], capture_output=True, text=True,
-                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(root / "scripts" / "train.py"),
+            "--resume",
+            str(tmp_path / "run"),
+            "--set",
+            "train.max_steps=1",
+        ],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     after = load_checkpoint(tmp_path / "run" / "last.pt")
     assert after["step"] == state["step"] + 1 and after["config"]["model"]["width"] == 0.125
@@ -192,28 +284,45 @@ def test_smooth_output_interpolates_across_faces_and_beats_facets_on_a_smooth_sc
     truth = lambda d: 3.0 + d[..., 0] + 0.5 * d[..., 1] ** 2  # noqa: E731  a smooth depth field
     packed = sampling.pack_subfaces(truth(centers)[:, None], tr, labelling)
     expect = truth(sampling.pixel_directions(h, w))
-    errors = {mode: np.abs(to_equirect(packed, tr, h, w, labelling, mode) - expect).mean() for mode in INTERPOLATIONS}
+    errors = {
+        mode: np.abs(to_equirect(packed, tr, h, w, labelling, mode) - expect).mean()
+        for mode in INTERPOLATIONS
+    }
     assert errors["smooth"] < 0.5 * errors["nearest"]
-    faces = sampling.pixel_faces(mr + tr, h, w)  # nearest: every pixel takes its face's value (facets)
-    np.testing.assert_array_equal(to_equirect(packed, tr, h, w, labelling, "nearest"), truth(centers)[faces])
-    assert np.mean(to_equirect(packed, tr, h, w, labelling, "smooth") != truth(centers)[faces]) > 0.9
+    faces = sampling.pixel_faces(
+        mr + tr, h, w
+    )  # nearest: every pixel takes its face's value (facets)
+    np.testing.assert_array_equal(
+        to_equirect(packed, tr, h, w, labelling, "nearest"), truth(centers)[faces]
+    )
+    assert (
+        np.mean(to_equirect(packed, tr, h, w, labelling, "smooth") != truth(centers)[faces]) > 0.9
+    )
     with pytest.raises(ValueError, match="interpolation must be one of"):
         to_equirect(packed, tr, h, w, labelling, "bicubic")
 
 
 def test_evaluate_and_predict_honour_the_interpolation(checkpoint, tmp_path):
     rgb, _ = render_panorama(5, 1, 32, 64)
-    maps = {mode: DepthPredictor(checkpoint, interpolation=mode).predict(rgb) for mode in INTERPOLATIONS}
+    maps = {
+        mode: DepthPredictor(checkpoint, interpolation=mode).predict(rgb) for mode in INTERPOLATIONS
+    }
     assert not np.allclose(maps["smooth"], maps["nearest"])
     assert np.mean(maps["smooth"] != maps["nearest"]) > 0.9
     default = DepthPredictor(checkpoint)
-    assert default.config["model"]["interpolation"] == "smooth"
+    assert default.config.model.interpolation == "smooth"
     np.testing.assert_array_equal(default.predict(rgb), maps["smooth"])
     for mode in INTERPOLATIONS:
-        results = evaluate_checkpoint(checkpoint, "test", out_dir=tmp_path / mode, interpolation=mode)
+        results = evaluate_checkpoint(
+            checkpoint, "test", out_dir=tmp_path / mode, interpolation=mode
+        )
         assert results["interpolation"] == mode
-    a, b = (json.loads((tmp_path / m / "metrics.json").read_text())["methods"]["SphereDepth"]["equirect"]["MAE"]
-            for m in INTERPOLATIONS)
+    a, b = (
+        json.loads((tmp_path / m / "metrics.json").read_text())["methods"]["SphereDepth"][
+            "equirect"
+        ]["MAE"]
+        for m in INTERPOLATIONS
+    )
     assert a != b
 
 
@@ -227,18 +336,31 @@ class _Payload:
         return (os.system, (f"touch {self.marker}",))
 
 
-def test_checkpoints_are_plain_data_and_code_is_never_run(checkpoint, tmp_path):
+def test_checkpoints_are_plain_data_and_code_is_never_run(checkpoint, tmp_path, root):
     import pickle
 
-    state = torch.load(checkpoint, weights_only=True)  # our own checkpoints load without unpickling code
+    state = torch.load(
+        checkpoint, weights_only=True
+    )  # our own checkpoints load without unpickling code
     assert state["format"] == 2 and state["rng"]["numpy"]["key"].dtype == torch.int64
     marker = tmp_path / "pwned"
     evil = tmp_path / "evil.pt"
     torch.save({"format": 2, "model": {}, "x": _Payload(marker)}, evil, pickle_module=pickle)
-    with pytest.raises(ValueError, match="holds objects other than tensors and plain data.*refused"):
+    with pytest.raises(
+        ValueError, match="holds objects other than tensors and plain data.*refused"
+    ):
         load_checkpoint(evil)
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "predict.py"), str(tmp_path / "x.jpg"),
-                           "--checkpoint", str(evil)], capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(root / "scripts" / "predict.py"),
+            str(tmp_path / "x.jpg"),
+            "--checkpoint",
+            str(evil),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2 and "refused" in proc.stderr
     assert not marker.exists()  # nothing was executed
     old = tmp_path / "old.pt"

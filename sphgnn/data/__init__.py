@@ -1,7 +1,18 @@
 """Data: synthetic panoramas, the real datasets' loaders, transforms and the sphere-domain sample."""
+
 from .datasets import Matterport3D, PanoramaDataset, Stanford2D3D, ThreeD60, read_split_file
-from .sample import SphereSampler, masked_mean_pool
+from .sample import SphereSampler, ToSphere, masked_mean_pool
 from .synthetic import SyntheticPanoramas, render_panorama
 
-__all__ = ["Matterport3D", "PanoramaDataset", "SphereSampler", "Stanford2D3D", "SyntheticPanoramas", "ThreeD60",
-           "masked_mean_pool", "read_split_file", "render_panorama"]
+__all__ = [
+    "Matterport3D",
+    "PanoramaDataset",
+    "SphereSampler",
+    "ToSphere",
+    "Stanford2D3D",
+    "SyntheticPanoramas",
+    "ThreeD60",
+    "masked_mean_pool",
+    "read_split_file",
+    "render_panorama",
+]

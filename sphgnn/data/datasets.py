@@ -1,7 +1,7 @@
 """Panorama depth datasets: one base class, the three real datasets of the paper.
 
-Every dataset yields the same sample: :class:`sphgnn.data.sample.SphereSampler`'s dict when a
-``sampler`` is given, else ``{"rgb", "gt", "name"}``. Depth is range in metres with 0 = invalid.
+Every dataset yields the same sample: :class:`sphgnn.data.sample.ToSphere`'s dict when a
+``to_sphere`` is given, else ``{"rgb", "gt", "name"}``. Depth is range in metres with 0 = invalid.
 
 On-disk layouts (the community's split lists have one ``<rgb> <depth>`` pair per line, relative to
 the dataset root; they are published with UniFuse, ``UniFuse/datasets/``):
@@ -15,6 +15,7 @@ the dataset root; they are published with UniFuse, ``UniFuse/datasets/``):
   float depth in metres, 0 / inf / NaN invalid. The angle suffix of the ECCV'18 lists names a yaw:
   the ``_0.0`` files are read and rolled right by ``W * angle / 360`` columns.
 """
+
 from __future__ import annotations
 
 import re
@@ -53,7 +54,9 @@ def read_split_file(path: str | Path, root: str | Path) -> list[SplitEntry]:
             continue
         fields = text.split()
         if len(fields) != 2:
-            raise ValueError(f"{path}:{number}: expected '<rgb path> <depth path>', got {line.strip()!r}")
+            raise ValueError(
+                f"{path}:{number}: expected '<rgb path> <depth path>', got {line.strip()!r}"
+            )
         entries.append(SplitEntry(root / fields[0], root / fields[1], f"{path}:{number}"))
     if not entries:
         raise ValueError(f"split file {path} lists no panoramas")
@@ -70,16 +73,22 @@ def read_color(path: Path, where: str) -> np.ndarray:
     _check_exists(path, where)
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
-        raise ValueError(f"cannot read colour image {path} (listed at {where}): unreadable or truncated file")
+        raise ValueError(
+            f"cannot read colour image {path} (listed at {where}): unreadable or truncated file"
+        )
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
-def read_depth(path: Path, where: str, scale: float = 1.0, invalid: float | None = None) -> np.ndarray:
+def read_depth(
+    path: Path, where: str, scale: float = 1.0, invalid: float | None = None
+) -> np.ndarray:
     """Depth float32 [H, W] in metres: ``stored / scale``, with ``invalid`` (stored value) set to 0."""
     _check_exists(path, where)
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if raw is None:
-        raise ValueError(f"cannot read depth image {path} (listed at {where}): unreadable or truncated file")
+        raise ValueError(
+            f"cannot read depth image {path} (listed at {where}): unreadable or truncated file"
+        )
     if raw.ndim == 3:
         raw = raw[..., 0]
     depth = raw.astype(np.float32) / np.float32(scale)
@@ -98,7 +107,7 @@ class PanoramaDataset(torch.utils.data.Dataset):
             ``numpy.random.default_rng([augment_seed, epoch, i])``: the augmentation of a sample
             depends only on the seed, the epoch (:meth:`set_epoch`) and the index, whatever the
             number of workers or where a resumed run starts.
-        sampler: e.g. :class:`sphgnn.data.sample.SphereSampler`.
+        to_sphere: e.g. :class:`sphgnn.data.ToSphere` (panorama -> sphere inputs and targets).
         augment_seed: seed of the augmentations.
     """
 
@@ -107,10 +116,16 @@ class PanoramaDataset(torch.utils.data.Dataset):
     nonfinite_is_invalid = False
     """Whether inf / NaN are the dataset's own invalid marker (else they are masked with a warning)."""
 
-    def __init__(self, height: int, width: int, transform: Callable | None = None, sampler: Callable | None = None,
-                 augment_seed: int = 0):
+    def __init__(
+        self,
+        height: int,
+        width: int,
+        transform: Callable | None = None,
+        to_sphere: Callable | None = None,
+        augment_seed: int = 0,
+    ):
         self.height, self.width = check_size(height, width)
-        self.transform, self.sampler = transform, sampler
+        self.transform, self.to_sphere = transform, to_sphere
         self.augment_seed, self.epoch = int(augment_seed), 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -136,15 +151,22 @@ class PanoramaDataset(torch.utils.data.Dataset):
         where = self.where(i)
         h, w = rgb.shape[:2]
         if depth.shape != (h, w):
-            raise ValueError(f"{where}: depth is {depth.shape[0]}x{depth.shape[1]} but colour is {h}x{w}")
+            raise ValueError(
+                f"{where}: depth is {depth.shape[0]}x{depth.shape[1]} but colour is {h}x{w}"
+            )
         if abs(w / h - 2.0) > ASPECT_TOLERANCE:
-            raise ValueError(f"{where}: {h}x{w} is not an equirectangular panorama (width / height = {w / h:.3f}, "
-                             "expected 2)")
+            raise ValueError(
+                f"{where}: {h}x{w} is not an equirectangular panorama (width / height = {w / h:.3f}, "
+                "expected 2)"
+            )
         bad = ~np.isfinite(depth)
         if bad.any():
             if not self.nonfinite_is_invalid:
-                warnings.warn(f"{where}: {int(bad.sum())} NaN or infinite depth values masked as invalid",
-                              RuntimeWarning, stacklevel=2)
+                warnings.warn(
+                    f"{where}: {int(bad.sum())} NaN or infinite depth values masked as invalid",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
             depth = np.where(bad, 0.0, depth).astype(np.float32)
         if (depth < 0).any():
             depth = np.maximum(depth, 0.0)
@@ -157,10 +179,13 @@ class PanoramaDataset(torch.utils.data.Dataset):
         if self.transform is not None:
             rng = np.random.default_rng([self.augment_seed, self.epoch, i])
             rgb, depth = self.transform(rgb, depth, rng)
-        if self.sampler is not None:
-            return self.sampler(rgb, depth, self.name(i))
-        return {"rgb": torch.from_numpy(np.ascontiguousarray(rgb)),
-                "gt": torch.from_numpy(np.ascontiguousarray(depth)), "name": self.name(i)}
+        if self.to_sphere is not None:
+            return self.to_sphere(rgb, depth, self.name(i))
+        return {
+            "rgb": torch.from_numpy(np.ascontiguousarray(rgb)),
+            "gt": torch.from_numpy(np.ascontiguousarray(depth)),
+            "name": self.name(i),
+        }
 
 
 class ListedPanoramas(PanoramaDataset):
@@ -185,7 +210,9 @@ class ListedPanoramas(PanoramaDataset):
 
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         e = self.entries[i]
-        return read_color(e.rgb, e.where), read_depth(e.depth, e.where, self.depth_scale, self.depth_invalid)
+        return read_color(e.rgb, e.where), read_depth(
+            e.depth, e.where, self.depth_scale, self.depth_invalid
+        )
 
 
 class Stanford2D3D(ListedPanoramas):
@@ -194,18 +221,30 @@ class Stanford2D3D(ListedPanoramas):
     ``split_file`` (a UniFuse-style list) wins; without it ``split`` picks the official fold 1 by area.
     """
 
-    FOLD1 = {"train": ("area_1", "area_2", "area_3", "area_4", "area_6"), "test": ("area_5a", "area_5b")}
+    FOLD1 = {
+        "train": ("area_1", "area_2", "area_3", "area_4", "area_6"),
+        "test": ("area_5a", "area_5b"),
+    }
     depth_scale = 512.0
     depth_invalid = 65535
 
-    def __init__(self, root: str | Path, split: str = "train", split_file: str | Path | None = None,
-                 height: int = 512, width: int = 1024, **kwargs):
+    def __init__(
+        self,
+        root: str | Path,
+        split: str = "train",
+        split_file: str | Path | None = None,
+        height: int = 512,
+        width: int = 1024,
+        **kwargs,
+    ):
         root = Path(root)
         if split_file is not None:
             entries = read_split_file(split_file, root)
         else:
             if split not in self.FOLD1:
-                raise ValueError(f"split must be one of {sorted(self.FOLD1)} (official fold 1), got {split!r}")
+                raise ValueError(
+                    f"split must be one of {sorted(self.FOLD1)} (official fold 1), got {split!r}"
+                )
             entries = []
             for area in self.FOLD1[split]:
                 folder = root / area / "pano" / "rgb"
@@ -215,7 +254,8 @@ class Stanford2D3D(ListedPanoramas):
             if not entries:
                 raise FileNotFoundError(
                     f"no Stanford2D3D panoramas under {root} for split {split!r}: expected "
-                    f"{root}/<area>/pano/rgb/*_rgb.png for areas {', '.join(self.FOLD1[split])}")
+                    f"{root}/<area>/pano/rgb/*_rgb.png for areas {', '.join(self.FOLD1[split])}"
+                )
         super().__init__(entries, height, width, **kwargs)
 
 
@@ -225,7 +265,14 @@ class Matterport3D(ListedPanoramas):
     depth_scale = 4000.0
     depth_invalid = None  # 0 stays 0
 
-    def __init__(self, root: str | Path, split_file: str | Path, height: int = 512, width: int = 1024, **kwargs):
+    def __init__(
+        self,
+        root: str | Path,
+        split_file: str | Path,
+        height: int = 512,
+        width: int = 1024,
+        **kwargs,
+    ):
         super().__init__(read_split_file(split_file, Path(root)), height, width, **kwargs)
 
 
@@ -242,7 +289,14 @@ class ThreeD60(ListedPanoramas):
     max_depth = 10.0
     nonfinite_is_invalid = True
 
-    def __init__(self, root: str | Path, split_file: str | Path, height: int = 256, width: int = 512, **kwargs):
+    def __init__(
+        self,
+        root: str | Path,
+        split_file: str | Path,
+        height: int = 256,
+        width: int = 512,
+        **kwargs,
+    ):
         super().__init__(read_split_file(split_file, Path(root)), height, width, **kwargs)
 
     @staticmethod
@@ -251,19 +305,31 @@ class ThreeD60(ListedPanoramas):
         match = _ANGLE.search(path.stem)
         if match is None:
             return path, 0.0
-        return path.with_name(path.stem[: match.start()] + "_0.0" + path.suffix), float(match.group(1))
+        return path.with_name(path.stem[: match.start()] + "_0.0" + path.suffix), float(
+            match.group(1)
+        )
 
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         e = self.entries[i]
         rgb_path, angle = self.angle(e.rgb)
         depth_path, depth_angle = self.angle(e.depth)
         if angle != depth_angle:
-            raise ValueError(f"{e.where}: colour and depth name different rotations ({angle} and {depth_angle})")
+            raise ValueError(
+                f"{e.where}: colour and depth name different rotations ({angle} and {depth_angle})"
+            )
         rgb = read_color(rgb_path, e.where)
         depth = read_depth(depth_path, e.where)
         shift = int(round(rgb.shape[1] * angle / 360.0))
         return np.roll(rgb, shift, axis=1), np.roll(depth, shift, axis=1)
 
 
-__all__ = ["Matterport3D", "PanoramaDataset", "SplitEntry", "Stanford2D3D", "ThreeD60", "read_color",
-           "read_depth", "read_split_file"]
+__all__ = [
+    "Matterport3D",
+    "PanoramaDataset",
+    "SplitEntry",
+    "Stanford2D3D",
+    "ThreeD60",
+    "read_color",
+    "read_depth",
+    "read_split_file",
+]

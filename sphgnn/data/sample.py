@@ -5,6 +5,7 @@ The input is sampled at spherical resolution ``SR = MR + TR`` and packed into th
 the same way, where each face holds the masked mean of its valid descendants at SR (a face with
 no valid descendant is invalid).
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -16,19 +17,23 @@ from .. import mesh, sampling
 from .._checks import MAX_LEVEL, check_level
 
 
-def masked_mean_pool(values: np.ndarray, valid: np.ndarray, times: int) -> tuple[np.ndarray, np.ndarray]:
+def masked_mean_pool(
+    values: np.ndarray, valid: np.ndarray, times: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Pool [F] values ``times`` levels up: mean of the valid children, invalid when none is valid."""
     for _ in range(times):
         v = values.reshape(-1, 4)
         m = valid.reshape(-1, 4)
         count = m.sum(1)
-        values = np.where(count > 0, (v * m).sum(1) / np.maximum(count, 1), 0.0).astype(values.dtype)
+        values = np.where(count > 0, (v * m).sum(1) / np.maximum(count, 1), 0.0).astype(
+            values.dtype
+        )
         valid = count > 0
     return values, valid
 
 
-class SphereSampler:
-    """Builds the training sample of one panorama.
+class ToSphere:
+    """A dataset transform: one panorama (RGB, depth) -> its sample on the sphere (inputs and targets).
 
     Args:
         mr, tr: mesh and triangle resolution.
@@ -36,7 +41,7 @@ class SphereSampler:
         min_depth, max_depth: depths in ``(min_depth, max_depth]`` are valid targets (the paper's
             "preset depth range"); ``max_depth=None`` keeps every positive depth above ``min_depth``.
         labelling: the model's slot labelling (default: ``SphereDepthUNet``'s, ``"canonical"``):
-            packed sub-faces follow its frames (:func:`sphgnn.sampling.pack_subfaces`); a sampler and
+            packed sub-faces follow its frames (:func:`sphgnn.sampling.pack_subfaces`); a ToSphere and
             a model with different labellings disagree on where each packed sample lies.
 
     Returns (``__call__``) a dict of tensors:
@@ -45,8 +50,15 @@ class SphereSampler:
         (0 = invalid) for evaluation at its own resolution, ``rgb`` uint8 [H, W, 3], ``name``.
     """
 
-    def __init__(self, mr: int, tr: int, stages: Sequence[int] = (0, 1, 2, 3), min_depth: float = 0.1,
-                 max_depth: float | None = None, labelling: str = "canonical"):
+    def __init__(
+        self,
+        mr: int,
+        tr: int,
+        stages: Sequence[int] = (0, 1, 2, 3),
+        min_depth: float = 0.1,
+        max_depth: float | None = None,
+        labelling: str = "canonical",
+    ):
         self.mr = check_level(mr, "mr")
         self.tr = check_level(tr, "tr", max_level=MAX_LEVEL - self.mr)
         self.stages = tuple(int(s) for s in stages)
@@ -57,7 +69,12 @@ class SphereSampler:
 
     def __call__(self, rgb: np.ndarray, depth: np.ndarray, name: str = "") -> dict:
         sr = self.mr + self.tr
-        x = sampling.equirect_to_sphere(rgb, self.mr, "bilinear", tr=self.tr, labelling=self.labelling) / 255.0
+        x = (
+            sampling.equirect_to_sphere(
+                rgb, self.mr, "bilinear", tr=self.tr, labelling=self.labelling
+            )
+            / 255.0
+        )
         d = sampling.equirect_to_sphere(depth, sr, "nearest")
         valid = d > self.min_depth
         if self.max_depth is not None:
@@ -66,8 +83,16 @@ class SphereSampler:
         depths, masks = [], []
         for s in self.stages:
             ds, ms = masked_mean_pool(d, valid, s)
-            depths.append(torch.from_numpy(sampling.pack_subfaces(ds[:, None], self.tr, self.labelling).copy()))
-            masks.append(torch.from_numpy(sampling.pack_subfaces(ms[:, None], self.tr, self.labelling).copy()))
+            depths.append(
+                torch.from_numpy(
+                    sampling.pack_subfaces(ds[:, None], self.tr, self.labelling).copy()
+                )
+            )
+            masks.append(
+                torch.from_numpy(
+                    sampling.pack_subfaces(ms[:, None], self.tr, self.labelling).copy()
+                )
+            )
         return {
             "x": torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)),
             "depth": depths,
@@ -78,8 +103,13 @@ class SphereSampler:
         }
 
     def __repr__(self) -> str:
-        return (f"SphereSampler(mr={self.mr}, tr={self.tr}, stages={self.stages}, min_depth={self.min_depth}, "
-                f"max_depth={self.max_depth}, labelling={self.labelling!r})")
+        return (
+            f"ToSphere(mr={self.mr}, tr={self.tr}, stages={self.stages}, min_depth={self.min_depth}, "
+            f"max_depth={self.max_depth}, labelling={self.labelling!r})"
+        )
 
 
-__all__ = ["SphereSampler", "masked_mean_pool"]
+SphereSampler = ToSphere
+"""The former name of :class:`ToSphere` (it is a transform, not a ``torch.utils.data.Sampler``)."""
+
+__all__ = ["SphereSampler", "ToSphere", "masked_mean_pool"]

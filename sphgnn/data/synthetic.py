@@ -13,6 +13,7 @@ World frame: metres, ``+Z`` up, the floor at ``Z = 0``. The camera frame is the 
 The same ``(seed, index)`` gives the same panorama: every random choice comes from
 ``numpy.random.default_rng([seed, index])``.
 """
+
 from __future__ import annotations
 
 import io
@@ -73,12 +74,16 @@ class Scene:
     camera: tuple[float, float, float]
     yaw: float = 0.0
     furniture: tuple[Box | Cylinder, ...] = ()
-    lights: tuple[tuple[float, float, float, float], ...] = ((0.0, 0.0, 2.5, 6.0),)  # x, y, z, power
+    lights: tuple[tuple[float, float, float, float], ...] = (
+        (0.0, 0.0, 2.5, 6.0),
+    )  # x, y, z, power
     windows: tuple[Window, ...] = ()
     floor: tuple[str, tuple[float, float, float], float] = ("tiles", (0.55, 0.5, 0.45), 0.5)
     wall: tuple[str, tuple[float, float, float], float] = ("plain", (0.8, 0.78, 0.72), 0.3)
     ceiling_color: tuple[float, float, float] = (0.92, 0.92, 0.9)
-    dropout: tuple[tuple[float, float, float], ...] = field(default=())  # (u, v, radius) in 0..1 image units
+    dropout: tuple[tuple[float, float, float], ...] = field(
+        default=()
+    )  # (u, v, radius) in 0..1 image units
 
 
 # --------------------------------------------------------------------------- random scenes
@@ -117,8 +122,13 @@ def random_scene(rng: np.random.Generator) -> Scene:
                 h = rng.uniform(0.4, min(2.0, height - 0.3))
                 x0, y0 = rng.uniform(0.05, sx - w - 0.05), rng.uniform(0.05, sy - d - 0.05)
                 far = not (x0 - 0.5 < cam[0] < x0 + w + 0.5 and y0 - 0.5 < cam[1] < y0 + d + 0.5)
-                item: Box | Cylinder = Box((x0, y0, 0.0), (x0 + w, y0 + d, h), color,
-                                           str(rng.choice(["plain", "grain", "stripes"])), rng.uniform(0.05, 0.3))
+                item: Box | Cylinder = Box(
+                    (x0, y0, 0.0),
+                    (x0 + w, y0 + d, h),
+                    color,
+                    str(rng.choice(["plain", "grain", "stripes"])),
+                    rng.uniform(0.05, 0.3),
+                )
             else:
                 r, h = rng.uniform(0.1, 0.5), rng.uniform(0.4, height)
                 x, y = rng.uniform(r + 0.05, sx - r - 0.05), rng.uniform(r + 0.05, sy - r - 0.05)
@@ -129,7 +139,12 @@ def random_scene(rng: np.random.Generator) -> Scene:
                 break
 
     lights = tuple(
-        (rng.uniform(0.5, sx - 0.5), rng.uniform(0.5, sy - 0.5), height - 0.2, rng.uniform(3.0, 10.0))
+        (
+            rng.uniform(0.5, sx - 0.5),
+            rng.uniform(0.5, sy - 0.5),
+            height - 0.2,
+            rng.uniform(3.0, 10.0),
+        )
         for _ in range(rng.integers(1, 3))
     )
     windows = []
@@ -140,13 +155,39 @@ def random_scene(rng: np.random.Generator) -> Scene:
             span = rng.uniform(0.6, min(2.0, length - 0.6))
             u0 = rng.uniform(0.3, length - span - 0.3)
             z0 = rng.uniform(0.7, 1.1)
-            windows.append(Window(axis, 0.0 if rng.random() < 0.5 or kind == "L" else (sx, sy)[axis],
-                                  (u0, u0 + span), (z0, min(height - 0.2, z0 + rng.uniform(0.8, 1.4)))))
-    floor = (str(rng.choice(["tiles", "planks"])), tuple(rng.uniform(0.25, 0.7, 3)), rng.uniform(0.15, 0.6))
-    wall = (str(rng.choice(["plain", "stripes"])), tuple(rng.uniform(0.55, 0.9, 3)), rng.uniform(0.1, 0.4))
-    dropout = tuple((rng.random(), rng.random(), rng.uniform(0.01, 0.04)) for _ in range(rng.integers(0, 3)))
-    return Scene(tuple(rooms), cam, float(rng.uniform(-np.pi, np.pi)), tuple(furniture), lights, tuple(windows),
-                 floor, wall, tuple(rng.uniform(0.85, 0.97, 3)), dropout)
+            windows.append(
+                Window(
+                    axis,
+                    0.0 if rng.random() < 0.5 or kind == "L" else (sx, sy)[axis],
+                    (u0, u0 + span),
+                    (z0, min(height - 0.2, z0 + rng.uniform(0.8, 1.4))),
+                )
+            )
+    floor = (
+        str(rng.choice(["tiles", "planks"])),
+        tuple(rng.uniform(0.25, 0.7, 3)),
+        rng.uniform(0.15, 0.6),
+    )
+    wall = (
+        str(rng.choice(["plain", "stripes"])),
+        tuple(rng.uniform(0.55, 0.9, 3)),
+        rng.uniform(0.1, 0.4),
+    )
+    dropout = tuple(
+        (rng.random(), rng.random(), rng.uniform(0.01, 0.04)) for _ in range(rng.integers(0, 3))
+    )
+    return Scene(
+        tuple(rooms),
+        cam,
+        float(rng.uniform(-np.pi, np.pi)),
+        tuple(furniture),
+        lights,
+        tuple(windows),
+        floor,
+        wall,
+        tuple(rng.uniform(0.85, 0.97, 3)),
+        dropout,
+    )
 
 
 # --------------------------------------------------------------------------- ray casting
@@ -160,7 +201,9 @@ def _slabs(o: np.ndarray, d: np.ndarray, lo, hi) -> tuple[np.ndarray, np.ndarray
     return np.minimum(t1, t2), np.maximum(t1, t2)
 
 
-def _room_exit(o: np.ndarray, d: np.ndarray, rooms: tuple[Box, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _room_exit(
+    o: np.ndarray, d: np.ndarray, rooms: tuple[Box, ...]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where rays from inside ``rooms[0]`` leave the union of the rooms: t [N], axis [N], box index [N].
 
     A ray leaves the main box and, if it then stands inside an attached box, leaves that one (two
@@ -223,13 +266,17 @@ def _pattern(kind: str, u: np.ndarray, v: np.ndarray, scale: float, salt: int) -
     """Brightness factor [N] around 1 for a texture ``kind`` at surface coordinates (u, v) in metres."""
     if kind == "tiles":
         iu, iv = np.floor(u / scale), np.floor(v / scale)
-        grout = (np.abs(u / scale - np.round(u / scale)) < 0.03) | (np.abs(v / scale - np.round(v / scale)) < 0.03)
+        grout = (np.abs(u / scale - np.round(u / scale)) < 0.03) | (
+            np.abs(v / scale - np.round(v / scale)) < 0.03
+        )
         return np.where(grout, 0.55, 0.85 + 0.3 * ((iu + iv) % 2) * 0.5 + 0.1 * _hash(iu, iv, salt))
     if kind == "planks":
         row = np.floor(v / scale)
         seam = np.abs(v / scale - np.round(v / scale)) < 0.04
         grain = 0.06 * np.sin(u * 40.0 + 7.0 * _hash(row, row, salt))
-        return np.where(seam, 0.5, 0.8 + 0.35 * _hash(row, np.floor(u / (6 * scale) + row * 0.37), salt) + grain)
+        return np.where(
+            seam, 0.5, 0.8 + 0.35 * _hash(row, np.floor(u / (6 * scale) + row * 0.37), salt) + grain
+        )
     if kind == "stripes":
         return 0.85 + 0.2 * (np.floor(u / scale) % 2)
     if kind == "grain":
@@ -291,10 +338,16 @@ def render(scene: Scene, height: int, width: int) -> tuple[np.ndarray, np.ndarra
             continue
         if isinstance(obj, Box):
             along = np.where(np.abs(normal[m, 0]) > 0.5, p[m, 1], p[m, 0])
-            albedo[m] = np.outer(_pattern(obj.texture, along, p[m, 2], obj.scale, 10 + k), obj.color)
+            albedo[m] = np.outer(
+                _pattern(obj.texture, along, p[m, 2], obj.scale, 10 + k), obj.color
+            )
         else:
-            albedo[m] = np.outer(_pattern("plain", np.arctan2(p[m, 1] - obj.y, p[m, 0] - obj.x), p[m, 2],
-                                          0.3, 10 + k), obj.color)
+            albedo[m] = np.outer(
+                _pattern(
+                    "plain", np.arctan2(p[m, 1] - obj.y, p[m, 0] - obj.x), p[m, 2], 0.3, 10 + k
+                ),
+                obj.color,
+            )
 
     shade = np.full(n, 0.25)
     for lx, ly, lz, power in scene.lights:
@@ -307,11 +360,20 @@ def render(scene: Scene, height: int, width: int) -> tuple[np.ndarray, np.ndarra
     depth = t.copy()
     invalid = np.zeros(n, bool)
     for w in scene.windows:  # windows sit on the main room's walls
-        on_plane = (surface == 2) & (room_box == 0) & (axis == w.axis) & (np.abs(p[:, w.axis] - w.value) < 1e-6)
+        on_plane = (
+            (surface == 2)
+            & (room_box == 0)
+            & (axis == w.axis)
+            & (np.abs(p[:, w.axis] - w.value) < 1e-6)
+        )
         along = p[:, 1 - w.axis]
-        inside = on_plane & (along > w.u[0]) & (along < w.u[1]) & (p[:, 2] > w.z[0]) & (p[:, 2] < w.z[1])
+        inside = (
+            on_plane & (along > w.u[0]) & (along < w.u[1]) & (p[:, 2] > w.z[0]) & (p[:, 2] < w.z[1])
+        )
         invalid |= inside
-        rgb[inside] = np.stack([0.75 + 0.2 * d[inside, 2]] * 2 + [0.95 + 0.05 * d[inside, 2]], 1) * 1.3
+        rgb[inside] = (
+            np.stack([0.75 + 0.2 * d[inside, 2]] * 2 + [0.95 + 0.05 * d[inside, 2]], 1) * 1.3
+        )
     if scene.dropout:
         v, u = np.divmod(np.arange(n), width)
         for cu, cv, r in scene.dropout:
@@ -322,7 +384,9 @@ def render(scene: Scene, height: int, width: int) -> tuple[np.ndarray, np.ndarra
     return rgb8.reshape(height, width, 3), depth.astype(np.float32).reshape(height, width)
 
 
-def render_panorama(seed: int, index: int, height: int = 256, width: int = 512) -> tuple[np.ndarray, np.ndarray]:
+def render_panorama(
+    seed: int, index: int, height: int = 256, width: int = 512
+) -> tuple[np.ndarray, np.ndarray]:
     """Panorama ``index`` of the synthetic set ``seed``: RGB uint8 [H, W, 3], depth float32 [H, W]."""
     return render(random_scene(np.random.default_rng([int(seed), int(index)])), height, width)
 
@@ -338,13 +402,23 @@ class SyntheticPanoramas(PanoramaDataset):
     SPLITS = ("train", "val", "test")
     max_depth = 16.0
 
-    def __init__(self, split: str = "train", seed: int = 0, sizes: tuple[int, int, int] = (800, 100, 100),
-                 height: int = 256, width: int = 512, cache_dir: str | Path | None = None, **kwargs):
+    def __init__(
+        self,
+        split: str = "train",
+        seed: int = 0,
+        sizes: tuple[int, int, int] = (800, 100, 100),
+        height: int = 256,
+        width: int = 512,
+        cache_dir: str | Path | None = None,
+        **kwargs,
+    ):
         super().__init__(height, width, **kwargs)
         if split not in self.SPLITS:
             raise ValueError(f"split must be one of {self.SPLITS}, got {split!r}")
         if len(sizes) != 3 or any(int(k) < 0 for k in sizes):
-            raise ValueError(f"sizes must be three non-negative counts (train, val, test), got {sizes!r}")
+            raise ValueError(
+                f"sizes must be three non-negative counts (train, val, test), got {sizes!r}"
+            )
         self.split, self.seed = split, int(seed)
         k = self.SPLITS.index(split)
         self.offset, self.length = int(sum(sizes[:k])), int(sizes[k])
@@ -357,7 +431,11 @@ class SyntheticPanoramas(PanoramaDataset):
         return f"synthetic_s{self.seed}_{self.offset + i:06d}"
 
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        path = None if self.cache_dir is None else self.cache_dir / f"{self.name(i)}_{self.height}x{self.width}.npz"
+        path = (
+            None
+            if self.cache_dir is None
+            else self.cache_dir / f"{self.name(i)}_{self.height}x{self.width}.npz"
+        )
         if path is not None and path.exists():
             with np.load(path) as f:
                 return f["rgb"], f["depth"]
@@ -369,4 +447,13 @@ class SyntheticPanoramas(PanoramaDataset):
         return rgb, depth
 
 
-__all__ = ["Box", "Cylinder", "Scene", "SyntheticPanoramas", "Window", "random_scene", "render", "render_panorama"]
+__all__ = [
+    "Box",
+    "Cylinder",
+    "Scene",
+    "SyntheticPanoramas",
+    "Window",
+    "random_scene",
+    "render",
+    "render_panorama",
+]

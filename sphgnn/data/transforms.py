@@ -4,6 +4,7 @@ A transform is called as ``t(rgb, depth, rng) -> (rgb, depth)`` with ``rgb`` uin
 ``depth`` float32 [H, W] (0 = invalid) and a ``numpy.random.Generator``. Depth is only ever moved
 by whole pixels or taken from the nearest pixel: it is never interpolated across invalid pixels.
 """
+
 from __future__ import annotations
 
 from collections.abc import Sequence
@@ -36,7 +37,9 @@ def resize_color(rgb: np.ndarray, height: int, width: int) -> np.ndarray:
     if rgb.shape[:2] == (height, width):
         return rgb
     shrink = height * width < rgb.shape[0] * rgb.shape[1]
-    return cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_CUBIC)
+    return cv2.resize(
+        rgb, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_CUBIC
+    )
 
 
 def resize(rgb: np.ndarray, depth: np.ndarray, height: int, width: int) -> Pair:
@@ -87,9 +90,19 @@ class ColorJitter:
     """Random brightness, contrast and saturation factors in ``[1 - a, 1 + a]`` and a gamma in
     ``gamma``; colour only."""
 
-    def __init__(self, brightness: float = 0.2, contrast: float = 0.2, saturation: float = 0.2,
-                 gamma: tuple[float, float] = (0.8, 1.25)):
-        self.brightness, self.contrast, self.saturation, self.gamma = brightness, contrast, saturation, gamma
+    def __init__(
+        self,
+        brightness: float = 0.2,
+        contrast: float = 0.2,
+        saturation: float = 0.2,
+        gamma: tuple[float, float] = (0.8, 1.25),
+    ):
+        self.brightness, self.contrast, self.saturation, self.gamma = (
+            brightness,
+            contrast,
+            saturation,
+            gamma,
+        )
 
     def __call__(self, rgb, depth, rng) -> Pair:
         x = rgb.astype(np.float32) / 255.0
@@ -102,8 +115,10 @@ class ColorJitter:
         return (x * 255.0 + 0.5).astype(np.uint8), depth
 
     def __repr__(self) -> str:
-        return (f"ColorJitter(brightness={self.brightness}, contrast={self.contrast}, "
-                f"saturation={self.saturation}, gamma={self.gamma})")
+        return (
+            f"ColorJitter(brightness={self.brightness}, contrast={self.contrast}, "
+            f"saturation={self.saturation}, gamma={self.gamma})"
+        )
 
 
 def rotation_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -151,6 +166,16 @@ def training_transforms(jitter: bool = True, rotation_degrees: float = 0.0) -> C
     return Compose(steps)
 
 
-__all__ = ["ColorJitter", "Compose", "RandomFlip", "RandomRotation", "RandomYaw", "Resize", "resize", "resize_color",
-           "rotate",
-           "rotation_matrix", "training_transforms"]
+__all__ = [
+    "ColorJitter",
+    "Compose",
+    "RandomFlip",
+    "RandomRotation",
+    "RandomYaw",
+    "Resize",
+    "resize",
+    "resize_color",
+    "rotate",
+    "rotation_matrix",
+    "training_transforms",
+]

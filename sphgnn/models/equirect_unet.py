@@ -1,4 +1,5 @@
 """The equirectangular baseline: a plain 2-D convolution UNet with SphereDepth's stages and channels."""
+
 from __future__ import annotations
 
 import torch
@@ -7,7 +8,6 @@ from torch import Tensor
 
 from .sphere_depth import SKIP_STAGES, unet_plan
 
-
 PADDINGS = ("zeros", "circular")
 
 
@@ -15,8 +15,14 @@ class PanoramaConv2d(torch.nn.Conv2d):
     """``Conv2d`` with "same" padding: zeros, or ``"circular"``: longitude wraps around the seam
     (the columns are periodic), latitude is zero-padded."""
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, bias: bool = True,
-                 padding: str = "zeros"):
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        kernel_size: int = 3,
+        bias: bool = True,
+        padding: str = "zeros",
+    ):
         if padding not in PADDINGS:
             raise ValueError(f"padding must be one of {PADDINGS}, got {padding!r}")
         super().__init__(in_channels, out_channels, kernel_size, padding=0, bias=bias)
@@ -34,10 +40,18 @@ class PanoramaConv2d(torch.nn.Conv2d):
 class Conv2dBNReLU(torch.nn.Module):
     """``relu(bn(conv(x)))`` on the image (``relu`` optional)."""
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, relu: bool = True,
-                 padding: str = "zeros"):
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        kernel_size: int = 3,
+        relu: bool = True,
+        padding: str = "zeros",
+    ):
         super().__init__()
-        self.conv = PanoramaConv2d(in_channels, out_channels, kernel_size, bias=False, padding=padding)
+        self.conv = PanoramaConv2d(
+            in_channels, out_channels, kernel_size, bias=False, padding=padding
+        )
         self.bn = torch.nn.BatchNorm2d(out_channels)
         self.relu = relu
 
@@ -49,11 +63,15 @@ class Conv2dBNReLU(torch.nn.Module):
 class Conv2dBlock(torch.nn.Module):
     """Three conv layers with a residual from the first to the last (the 2-D twin of ``MeshConvBlock``)."""
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, padding: str = "zeros"):
+    def __init__(
+        self, in_channels: int, out_channels: int, kernel_size: int = 3, padding: str = "zeros"
+    ):
         super().__init__()
         self.conv1 = Conv2dBNReLU(in_channels, out_channels, kernel_size, padding=padding)
         self.conv2 = Conv2dBNReLU(out_channels, out_channels, kernel_size, padding=padding)
-        self.conv3 = Conv2dBNReLU(out_channels, out_channels, kernel_size, relu=False, padding=padding)
+        self.conv3 = Conv2dBNReLU(
+            out_channels, out_channels, kernel_size, relu=False, padding=padding
+        )
 
     def forward(self, x: Tensor) -> Tensor:
         h1 = self.conv1(x)
@@ -73,7 +91,7 @@ class EquirectUNet(torch.nn.Module):
         width: multiplies every channel count of :func:`~sphgnn.models.sphere_depth.unet_plan`.
         num_pools: encoder depth.
         kernel_size: square kernel of every convolution.
-        min_depth: floor added to the softplus of the heads.
+        depth_floor: added to the softplus of the heads (metres), so outputs stay positive.
         padding: ``"zeros"`` (the seam and the poles are what it does not know about) or
             ``"circular"`` (longitude wraps: the usual seam fix).
         pack: ``pixel_unshuffle`` factor ``p``: the network runs on ``p x p`` blocks of pixels
@@ -85,16 +103,31 @@ class EquirectUNet(torch.nn.Module):
         - **output:** list of :math:`(B, 1, H / 2^s, W / 2^s)` for the stages with a head, finest first.
     """
 
-    def __init__(self, in_channels: int = 3, width: float = 1.0, num_pools: int = 5, kernel_size: int = 3,
-                 min_depth: float = 1e-3, padding: str = "zeros", pack: int = 1):
+    def __init__(
+        self,
+        in_channels: int = 3,
+        width: float = 1.0,
+        num_pools: int = 5,
+        kernel_size: int = 3,
+        depth_floor: float = 1e-3,
+        padding: str = "zeros",
+        pack: int = 1,
+    ):
         super().__init__()
         if isinstance(pack, bool) or not isinstance(pack, int) or pack < 1:
             raise ValueError(f"pack must be a positive integer, got {pack!r}")
         encoder, decoder = unet_plan(in_channels * pack**2, width, num_pools)
-        self.in_channels, self.width, self.num_pools, self.min_depth = in_channels, width, num_pools, min_depth
+        self.in_channels, self.width, self.num_pools, self.depth_floor = (
+            in_channels,
+            width,
+            num_pools,
+            depth_floor,
+        )
         self.padding, self.pack = padding, pack
         self.encoder = torch.nn.ModuleList(
-            torch.nn.ModuleList(Conv2dBlock(c_in, c_out, kernel_size, padding) for c_in, c_out in blocks)
+            torch.nn.ModuleList(
+                Conv2dBlock(c_in, c_out, kernel_size, padding) for c_in, c_out in blocks
+            )
             for blocks in encoder
         )
         self.decoder = torch.nn.ModuleDict()
@@ -102,7 +135,9 @@ class EquirectUNet(torch.nn.Module):
         for stage, c_in, c_out, head in decoder:
             self.decoder[str(stage)] = Conv2dBNReLU(c_in, c_out, kernel_size, padding=padding)
             if head:
-                self.heads[str(stage)] = PanoramaConv2d(c_out, pack**2, kernel_size, padding=padding)
+                self.heads[str(stage)] = PanoramaConv2d(
+                    c_out, pack**2, kernel_size, padding=padding
+                )
 
     @property
     def output_stages(self) -> list[int]:
@@ -112,8 +147,10 @@ class EquirectUNet(torch.nn.Module):
     def forward(self, x: Tensor) -> list[Tensor]:
         step = self.pack * 2**self.num_pools
         if x.dim() != 4 or x.size(1) != self.in_channels or x.size(2) % step or x.size(3) % step:
-            raise ValueError(f"x must have shape [B, {self.in_channels}, H, W] with H and W divisible by {step}, "
-                             f"got {list(x.shape)}")
+            raise ValueError(
+                f"x must have shape [B, {self.in_channels}, H, W] with H and W divisible by {step}, "
+                f"got {list(x.shape)}"
+            )
         skips, h = [], F.pixel_unshuffle(x, self.pack) if self.pack > 1 else x
         for stage, blocks in enumerate(self.encoder):
             if stage:
@@ -130,11 +167,11 @@ class EquirectUNet(torch.nn.Module):
             if str(stage) in self.heads:
                 depth = self.heads[str(stage)](h)
                 depth = F.pixel_shuffle(depth, self.pack) if self.pack > 1 else depth
-                outputs.append(F.softplus(depth) + self.min_depth)
+                outputs.append(F.softplus(depth) + self.depth_floor)
         return outputs[::-1]
 
     def extra_repr(self) -> str:
-        return (f"width={self.width}, num_pools={self.num_pools}, padding={self.padding!r}, pack={self.pack}")
+        return f"width={self.width}, num_pools={self.num_pools}, padding={self.padding!r}, pack={self.pack}"
 
 
 __all__ = ["PADDINGS", "EquirectUNet", "PanoramaConv2d"]

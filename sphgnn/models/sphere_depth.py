@@ -1,4 +1,5 @@
 """SphereDepth's UNet on the icosphere (supplementary, "Network Structure")."""
+
 from __future__ import annotations
 
 from contextlib import nullcontext
@@ -11,7 +12,7 @@ from torch.utils.checkpoint import checkpoint as activation_checkpoint
 from .. import mesh
 from .._checks import check_level
 from ..graph import sphere_graph
-from ..nn import MeshConvBlock, MeshDeconv, MeshPool, MeshUnpool, Stencil, build_stencil
+from ..nn import ConvBNReLU, MeshConvBlock, MeshPool, MeshUnpool, Stencil, build_stencil
 from ..nn.blocks import conv_class, recomputation
 
 ENCODER_CHANNELS: tuple[tuple[int, ...], ...] = (
@@ -34,8 +35,9 @@ HEAD_STAGES = 4
 """Depth heads ``output_0 .. output_3``."""
 
 
-def unet_plan(in_channels: int, width: float, num_pools: int
-              ) -> tuple[list[list[tuple[int, int]]], list[tuple[int, int, int, bool]]]:
+def unet_plan(
+    in_channels: int, width: float, num_pools: int
+) -> tuple[list[list[tuple[int, int]]], list[tuple[int, int, int, bool]]]:
     """The supplementary table's channels for ``num_pools`` pools, every count scaled by ``width``.
 
     Returns the encoder stages as lists of ``(c_in, c_out)`` per block, and the decoder stages,
@@ -71,7 +73,7 @@ class SphereDepthUNet(torch.nn.Module):
     concatenate the output of the last encoder block of their level (``convb_32``, ``convb_22``,
     ``convb_11``, ``convb_01``: the only choice consistent with the table's channel counts, whose
     skip names ``convb_31`` / ``convb_21`` disagree with them); and heads ``output_3 .. output_0``
-    (a mesh conv to ``4**TR`` values, then ``softplus + min_depth``, so depths are positive).
+    (a mesh conv to ``4**TR`` values, then ``softplus + depth_floor``, so depths are positive).
 
     Args:
         mr: mesh resolution (input level).
@@ -85,9 +87,9 @@ class SphereDepthUNet(torch.nn.Module):
             (rotation-invariant, Table 3).
         labelling: slot labelling of the neighbourhoods and of the packed sub-faces,
             ``"canonical"``, ``"native"`` or ``"north"`` (see :mod:`sphgnn.mesh`).
-        checkpoint: recompute each block in the backward pass (activation checkpointing) to save
-            memory; results, gradients and BatchNorm running statistics are those without it.
-        min_depth: floor added to the softplus of the heads.
+        activation_checkpointing: recompute each block in the backward pass to save memory;
+            results, gradients and BatchNorm running statistics are those without it.
+        depth_floor: added to the softplus of the heads (metres), so outputs stay positive.
         unpool: ``"copy"`` (the paper) or ``"smooth"`` (:class:`sphgnn.nn.MeshUnpool`).
 
     Shapes:
@@ -105,8 +107,8 @@ class SphereDepthUNet(torch.nn.Module):
         num_pools: int = 5,
         kernel: str = "mesh",
         labelling: str = "canonical",
-        checkpoint: bool = False,
-        min_depth: float = 1e-3,
+        activation_checkpointing: bool = False,
+        depth_floor: float = 1e-3,
         unpool: str = "copy",
     ):
         super().__init__()
@@ -123,20 +125,25 @@ class SphereDepthUNet(torch.nn.Module):
         oriented = conv_class(kernel).num_orientations > 1  # also validates the name
         mesh.check_labelling(labelling)
         self.in_channels, self.width, self.num_pools = in_channels, width, num_pools
-        self.kernel, self.labelling, self.checkpoint = kernel, labelling, checkpoint
-        self.min_depth = min_depth
+        self.kernel, self.labelling = kernel, labelling
+        self.activation_checkpointing = activation_checkpointing
+        self.depth_floor = depth_floor
 
         self.encoder = torch.nn.ModuleList(
-            torch.nn.ModuleList(MeshConvBlock(c_in, c_out, kernel) for c_in, c_out in blocks) for blocks in encoder
+            torch.nn.ModuleList(MeshConvBlock(c_in, c_out, kernel) for c_in, c_out in blocks)
+            for blocks in encoder
         )
         self.pool = MeshPool("max")
         self.unpool = torch.nn.ModuleDict(
-            {str(s): MeshUnpool(unpool, mr - s - 1 if unpool == "smooth" else None) for s in range(num_pools)}
+            {
+                str(s): MeshUnpool(unpool, mr - s - 1 if unpool == "smooth" else None)
+                for s in range(num_pools)
+            }
         )
         self.decoder = torch.nn.ModuleDict()
         self.heads = torch.nn.ModuleDict()
         for stage, c_in, c_out, head in decoder:
-            self.decoder[str(stage)] = MeshDeconv(c_in, c_out, kernel)
+            self.decoder[str(stage)] = ConvBNReLU(c_in, c_out, kernel)
             if head:
                 self.heads[str(stage)] = conv_class(kernel)(c_out, 4**tr)
 
@@ -156,13 +163,21 @@ class SphereDepthUNet(torch.nn.Module):
 
     def stencil(self, level: int) -> Stencil:
         """The fast-path topology of ``level`` (held as non-persistent buffers, so it follows ``.to``)."""
-        return Stencil(getattr(self, f"stencil_index_{level}"), self._stencil_sizes[level],
-                       getattr(self, f"stencil_restore_{level}", None))
+        return Stencil(
+            getattr(self, f"stencil_index_{level}"),
+            self._stencil_sizes[level],
+            getattr(self, f"stencil_restore_{level}", None),
+        )
 
     def _run(self, block: torch.nn.Module, x: Tensor, stencil: Stencil) -> Tensor:
-        if self.checkpoint and self.training and torch.is_grad_enabled():
-            return activation_checkpoint(block, x, stencil=stencil, use_reentrant=False,
-                                         context_fn=lambda: (nullcontext(), recomputation()))
+        if self.activation_checkpointing and self.training and torch.is_grad_enabled():
+            return activation_checkpoint(
+                block,
+                x,
+                stencil=stencil,
+                use_reentrant=False,
+                context_fn=lambda: (nullcontext(), recomputation()),
+            )
         return block(x, stencil=stencil)
 
     def forward(self, x: Tensor) -> list[Tensor]:
@@ -190,13 +205,15 @@ class SphereDepthUNet(torch.nn.Module):
             h = self._run(self.decoder[str(stage)], h, gi)
             if str(stage) in self.heads:
                 depth = self.heads[str(stage)](h, stencil=gi)
-                outputs.append(F.softplus(depth) + self.min_depth)
+                outputs.append(F.softplus(depth) + self.depth_floor)
         return outputs[::-1]
 
     def extra_repr(self) -> str:
-        return (f"mr={self.mr}, tr={self.tr}, in_channels={self.in_channels}, width={self.width}, "
-                f"num_pools={self.num_pools}, kernel={self.kernel!r}, labelling={self.labelling!r}, "
-                f"unpool={self.unpool['0'].mode!r}")
+        return (
+            f"mr={self.mr}, tr={self.tr}, in_channels={self.in_channels}, width={self.width}, "
+            f"num_pools={self.num_pools}, kernel={self.kernel!r}, labelling={self.labelling!r}, "
+            f"unpool={self.unpool['0'].mode!r}"
+        )
 
 
 __all__ = ["DECODER_CHANNELS", "ENCODER_CHANNELS", "SphereDepthUNet", "unet_plan"]

@@ -1,7 +1,16 @@
 """Layers for graphs on the icosphere: ordered-neighbour convolutions, hierarchy pooling, UNet blocks."""
+
 from .blocks import KERNELS, ConvBNReLU, MeshConvBlock, MeshDeconv, NodeBatchNorm
-from .conv import (MeshConv, OrderedNeighbourConv, OrientedMeshConv, Stencil, SubdivNetConv, build_stencil,
-                   stencil_index, validate_slots)
+from .conv import (
+    MeshConv,
+    OrderedNeighbourConv,
+    OrientedMeshConv,
+    Stencil,
+    SubdivNetConv,
+    build_stencil,
+    stencil_index,
+    validate_slots,
+)
 from .pool import MeshPool, MeshUnpool
 
 __all__ = [

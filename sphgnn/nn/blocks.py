@@ -4,6 +4,7 @@ They take the graph like the convolutions do (:class:`sphgnn.nn.conv.OrderedNeig
 ``(x, edge_index, edge_type[, orientation])`` on any graph with slots, or ``nbr`` / ``stencil``
 on the sphere, where ``x`` may be a dense batch ``[B, F, C]`` (no loop over ``B``).
 """
+
 from __future__ import annotations
 
 from collections.abc import Iterator
@@ -13,7 +14,14 @@ from contextvars import ContextVar
 import torch
 from torch import Tensor
 
-from .conv import MeshConv, OrderedNeighbourConv, OrientedMeshConv, Stencil, SubdivNetConv, build_stencil
+from .conv import (
+    MeshConv,
+    OrderedNeighbourConv,
+    OrientedMeshConv,
+    Stencil,
+    SubdivNetConv,
+    build_stencil,
+)
 
 KERNELS: dict[str, type[OrderedNeighbourConv]] = {
     "mesh": MeshConv,
@@ -56,7 +64,9 @@ class NodeBatchNorm(torch.nn.BatchNorm1d):
         saved = [t.clone() for t in (self.running_mean, self.running_var, self.num_batches_tracked)]
         out = super().forward(flat)
         with torch.no_grad():
-            for buffer, value in zip((self.running_mean, self.running_var, self.num_batches_tracked), saved):
+            for buffer, value in zip(
+                (self.running_mean, self.running_var, self.num_batches_tracked), saved
+            ):
                 buffer.copy_(value)
         return out.view_as(x)
 
@@ -81,7 +91,9 @@ class ConvBNReLU(torch.nn.Module):
         - **output:** :math:`(*, N, C_{out})`.
     """
 
-    def __init__(self, in_channels: int, out_channels: int, kernel: str = "mesh", relu: bool = True):
+    def __init__(
+        self, in_channels: int, out_channels: int, kernel: str = "mesh", relu: bool = True
+    ):
         super().__init__()
         self.conv = conv_class(kernel)(in_channels, out_channels, bias=False)
         self.bn = NodeBatchNorm(out_channels)
@@ -96,13 +108,15 @@ class ConvBNReLU(torch.nn.Module):
         stencil: Stencil | Tensor | None = None,
         orientation: Tensor | None = None,
     ) -> Tensor:
-        x = self.bn(self.conv(x, edge_index, edge_type, nbr=nbr, stencil=stencil, orientation=orientation))
+        x = self.bn(
+            self.conv(x, edge_index, edge_type, nbr=nbr, stencil=stencil, orientation=orientation)
+        )
         return torch.relu(x) if self.relu else x
 
 
 MeshDeconv = ConvBNReLU
-"""The decoder's ``dconv`` of the paper's table (:class:`ConvBNReLU`: a mesh convolution, BatchNorm and
-ReLU after unpooling; not a transposed convolution)."""
+"""The former name of :class:`ConvBNReLU` (the paper's ``dconv``: a mesh convolution, BatchNorm and
+ReLU after unpooling, not a transposed convolution)."""
 
 
 class MeshConvBlock(torch.nn.Module):
@@ -146,4 +160,12 @@ class MeshConvBlock(torch.nn.Module):
         return torch.relu(self.conv3(self.conv2(h1, *graph), *graph) + h1)
 
 
-__all__ = ["KERNELS", "ConvBNReLU", "MeshConvBlock", "MeshDeconv", "NodeBatchNorm", "conv_class", "recomputation"]
+__all__ = [
+    "KERNELS",
+    "ConvBNReLU",
+    "MeshConvBlock",
+    "MeshDeconv",
+    "NodeBatchNorm",
+    "conv_class",
+    "recomputation",
+]

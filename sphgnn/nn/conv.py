@@ -17,6 +17,7 @@ Two ways to build the stencil give the same numbers:
 Orientation-aware layers (``num_orientations = 2``, :class:`OrientedMeshConv`) keep one weight set
 per triangle orientation class and read each node's class from ``orientation`` (or the stencil).
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -33,7 +34,9 @@ NUM_SLOTS = 3
 def stencil_index(nbr: Tensor) -> Tensor:
     """``[N, 3]`` neighbour table -> flat gather index ``[4N]`` of ``(i, n1(i), n2(i), n3(i))``."""
     if nbr.dim() != 2 or nbr.size(1) != NUM_SLOTS or nbr.dtype.is_floating_point:
-        raise ValueError(f"nbr must be an integer tensor of shape [N, 3], got {nbr.dtype} {list(nbr.shape)}")
+        raise ValueError(
+            f"nbr must be an integer tensor of shape [N, 3], got {nbr.dtype} {list(nbr.shape)}"
+        )
     own = torch.arange(nbr.size(0), device=nbr.device, dtype=nbr.dtype).unsqueeze(1)
     return torch.cat([own, nbr], dim=1).reshape(-1)
 
@@ -41,9 +44,13 @@ def stencil_index(nbr: Tensor) -> Tensor:
 def validate_slots(edge_index: Tensor, edge_type: Tensor, num_nodes: int) -> None:
     """Raise unless ``edge_type`` [E] holds slots 0..2 with at most one incoming edge per slot and node."""
     if edge_type.dim() != 1 or edge_type.numel() != edge_index.size(1):
-        raise ValueError(f"edge_type must have shape [E] = [{edge_index.size(1)}], got {list(edge_type.shape)}")
+        raise ValueError(
+            f"edge_type must have shape [E] = [{edge_index.size(1)}], got {list(edge_type.shape)}"
+        )
     if edge_type.dtype.is_floating_point or edge_type.dtype == torch.bool:
-        raise ValueError(f"edge_type must be an integer tensor of slots 0..2, got {edge_type.dtype}")
+        raise ValueError(
+            f"edge_type must be an integer tensor of slots 0..2, got {edge_type.dtype}"
+        )
     if edge_type.numel():
         if int(edge_type.min()) < 0 or int(edge_type.max()) >= NUM_SLOTS:
             raise ValueError("edge_type must hold slots 0, 1 or 2")
@@ -67,7 +74,9 @@ class Stencil(NamedTuple):
     restore: Tensor | None = None
 
 
-def build_stencil(nbr: Tensor, orientation: Tensor | None = None, num_orientations: int = 2) -> Stencil:
+def build_stencil(
+    nbr: Tensor, orientation: Tensor | None = None, num_orientations: int = 2
+) -> Stencil:
     """The :class:`Stencil` of a full neighbour table ``nbr`` [N, 3].
 
     With ``orientation`` (int [N], class 0 .. ``num_orientations - 1`` of each node, e.g.
@@ -77,14 +86,18 @@ def build_stencil(nbr: Tensor, orientation: Tensor | None = None, num_orientatio
     """
     index = stencil_index(nbr)
     if nbr.numel() and (int(nbr.min()) < 0 or int(nbr.max()) >= nbr.size(0)):
-        raise ValueError(f"nbr must hold node indices 0..{nbr.size(0) - 1} in every slot (a full neighbour "
-                         f"table), got {int(nbr.min())}..{int(nbr.max())}: use edge_index / edge_type for "
-                         "graphs with empty slots")
+        raise ValueError(
+            f"nbr must hold node indices 0..{nbr.size(0) - 1} in every slot (a full neighbour "
+            f"table), got {int(nbr.min())}..{int(nbr.max())}: use edge_index / edge_type for "
+            "graphs with empty slots"
+        )
     if orientation is None:
         return Stencil(index, (nbr.size(0),))
     if orientation.shape != (nbr.size(0),) or orientation.dtype.is_floating_point:
-        raise ValueError(f"orientation must be an integer tensor of shape [N] = [{nbr.size(0)}], "
-                         f"got {orientation.dtype} {list(orientation.shape)}")
+        raise ValueError(
+            f"orientation must be an integer tensor of shape [N] = [{nbr.size(0)}], "
+            f"got {orientation.dtype} {list(orientation.shape)}"
+        )
     counts = torch.bincount(orientation, minlength=num_orientations)
     if counts.numel() != num_orientations or int(orientation.min()) < 0:
         raise ValueError(f"orientation must hold classes 0..{num_orientations - 1}")
@@ -113,14 +126,25 @@ class OrderedNeighbourConv(MessagePassing):
     num_orientations: int = 1
     """Weight sets: 1 shared, or 2 (one per orientation class)."""
 
-    def __init__(self, in_channels: int, out_channels: int, bias: bool = True, num_orientations: int = 1,
-                 check_slots: bool = True, **kwargs):
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        bias: bool = True,
+        num_orientations: int = 1,
+        check_slots: bool = True,
+        **kwargs,
+    ):
         if kwargs.setdefault("aggr", "sum") not in ("sum", "add"):
-            raise ValueError(f"{type(self).__name__} fills one slot per edge: aggr must be 'sum', got "
-                             f"{kwargs['aggr']!r}")
+            raise ValueError(
+                f"{type(self).__name__} fills one slot per edge: aggr must be 'sum', got "
+                f"{kwargs['aggr']!r}"
+            )
         if kwargs.setdefault("flow", "source_to_target") != "source_to_target":
-            raise ValueError(f"{type(self).__name__}: flow must be 'source_to_target' (messages run "
-                             f"edge_index[0] -> edge_index[1]), got {kwargs['flow']!r}")
+            raise ValueError(
+                f"{type(self).__name__}: flow must be 'source_to_target' (messages run "
+                f"edge_index[0] -> edge_index[1]), got {kwargs['flow']!r}"
+            )
         super().__init__(**kwargs)
         if in_channels <= 0 or out_channels <= 0:
             raise ValueError(f"channels must be positive, got in={in_channels}, out={out_channels}")
@@ -162,8 +186,10 @@ class OrderedNeighbourConv(MessagePassing):
             ``[..., N, out_channels]``.
         """
         if not isinstance(x, Tensor):
-            raise ValueError(f"{type(self).__name__}: x must be one tensor of node features; bipartite "
-                             f"(x_src, x_dst) input is not supported (a face's slots are faces), got {type(x).__name__}")
+            raise ValueError(
+                f"{type(self).__name__}: x must be one tensor of node features; bipartite "
+                f"(x_src, x_dst) input is not supported (a face's slots are faces), got {type(x).__name__}"
+            )
         if x.size(-1) != self.in_channels:
             raise ValueError(
                 f"{type(self).__name__}: x must have {self.in_channels} channels in its last dim, "
@@ -179,11 +205,17 @@ class OrderedNeighbourConv(MessagePassing):
             return self._fast(x, stencil)
         if edge_index is None or edge_type is None:
             raise ValueError(f"{type(self).__name__} needs edge_index and edge_type, or nbr")
-        if not isinstance(edge_index, Tensor) or edge_index.layout != torch.strided or edge_index.dim() != 2 \
-                or edge_index.size(0) != 2:
-            raise ValueError(f"{type(self).__name__}: edge_index must be a dense [2, E] index tensor beside "
-                             f"edge_type (a sparse adjacency carries no slots), got {type(edge_index).__name__}"
-                             + (f" {list(edge_index.shape)}" if isinstance(edge_index, Tensor) else ""))
+        if (
+            not isinstance(edge_index, Tensor)
+            or edge_index.layout != torch.strided
+            or edge_index.dim() != 2
+            or edge_index.size(0) != 2
+        ):
+            raise ValueError(
+                f"{type(self).__name__}: edge_index must be a dense [2, E] index tensor beside "
+                f"edge_type (a sparse adjacency carries no slots), got {type(edge_index).__name__}"
+                + (f" {list(edge_index.shape)}" if isinstance(edge_index, Tensor) else "")
+            )
         if x.dim() != 2:
             raise ValueError(f"x must have shape [N, C] with edge_index, got {list(x.shape)}")
         if self.check_slots:
@@ -195,15 +227,21 @@ class OrderedNeighbourConv(MessagePassing):
             return self.lin(h)
         self._need_orientation(orientation)
         if orientation.shape != (x.size(0),):
-            raise ValueError(f"orientation must have shape [N] = [{x.size(0)}], got {list(orientation.shape)}")
+            raise ValueError(
+                f"orientation must have shape [N] = [{x.size(0)}], got {list(orientation.shape)}"
+            )
         # one product per class for every node, then each node keeps its own class's (no host sync)
-        out = torch.stack([F.linear(h, *self._class_weights(o)) for o in range(self.num_orientations)])
+        out = torch.stack(
+            [F.linear(h, *self._class_weights(o)) for o in range(self.num_orientations)]
+        )
         return out.gather(0, orientation.view(1, -1, 1).expand(1, -1, self.out_channels)).squeeze(0)
 
     def _need_orientation(self, orientation: Tensor | None) -> None:
         if self.num_orientations > 1 and orientation is None:
-            raise ValueError(f"{type(self).__name__} has {self.num_orientations} orientation classes: pass "
-                             "orientation (e.g. SphereGraph.orientation) or a stencil built with it")
+            raise ValueError(
+                f"{type(self).__name__} has {self.num_orientations} orientation classes: pass "
+                "orientation (e.g. SphereGraph.orientation) or a stencil built with it"
+            )
 
     def _class_weights(self, o: int) -> tuple[Tensor, Tensor | None]:
         rows = slice(o * self.out_channels, (o + 1) * self.out_channels)
@@ -212,28 +250,38 @@ class OrderedNeighbourConv(MessagePassing):
     def _fast(self, x: Tensor, stencil: Stencil) -> Tensor:
         num_nodes = x.size(-2)
         if stencil.index.numel() != 4 * num_nodes:
-            raise ValueError(f"nbr must have one row per node: {num_nodes} nodes, "
-                             f"got {stencil.index.numel() // 4} rows")
+            raise ValueError(
+                f"nbr must have one row per node: {num_nodes} nodes, "
+                f"got {stencil.index.numel() // 4} rows"
+            )
         h = self.combine(x.index_select(-2, stencil.index).unflatten(-2, (num_nodes, 4)))
         if stencil.restore is None:
             if self.num_orientations > 1:
-                raise ValueError(f"{type(self).__name__} has {self.num_orientations} orientation classes: its "
-                                 "stencil must be built with orientation (build_stencil(nbr, orientation))")
+                raise ValueError(
+                    f"{type(self).__name__} has {self.num_orientations} orientation classes: its "
+                    "stencil must be built with orientation (build_stencil(nbr, orientation))"
+                )
             return self.lin(h)
         if self.num_orientations == 1:
             out = self.lin(h)
         else:
             if len(stencil.sizes) != self.num_orientations:
-                raise ValueError(f"stencil has {len(stencil.sizes)} orientation classes, "
-                                 f"{type(self).__name__} {self.num_orientations}")
+                raise ValueError(
+                    f"stencil has {len(stencil.sizes)} orientation classes, "
+                    f"{type(self).__name__} {self.num_orientations}"
+                )
             parts = h.split(list(stencil.sizes), dim=-2)
-            out = torch.cat([F.linear(p, *self._class_weights(o)) for o, p in enumerate(parts)], dim=-2)
+            out = torch.cat(
+                [F.linear(p, *self._class_weights(o)) for o, p in enumerate(parts)], dim=-2
+            )
         return out.index_select(-2, stencil.restore)
 
     def message(self, x_j: Tensor) -> Tensor:
         return x_j
 
-    def aggregate(self, inputs: Tensor, index: Tensor, edge_type: Tensor, dim_size: int | None = None) -> Tensor:
+    def aggregate(
+        self, inputs: Tensor, index: Tensor, edge_type: Tensor, dim_size: int | None = None
+    ) -> Tensor:
         # slot buffer [N * 3, C]: row 3 i + k holds the message of the edge into i with slot k
         size = None if dim_size is None else dim_size * NUM_SLOTS
         return scatter(inputs, index * NUM_SLOTS + edge_type, dim=0, dim_size=size, reduce="sum")
@@ -280,7 +328,11 @@ class MeshConv(OrderedNeighbourConv):
     @property
     def bias(self) -> Tensor | None:
         """``[num_orientations, out_channels]`` or ``None``."""
-        return None if self.lin.bias is None else self.lin.bias.view(self.num_orientations, self.out_channels)
+        return (
+            None
+            if self.lin.bias is None
+            else self.lin.bias.view(self.num_orientations, self.out_channels)
+        )
 
     def combine(self, stencil: Tensor) -> Tensor:
         return stencil.flatten(-2)
@@ -352,5 +404,13 @@ class SubdivNetConv(OrderedNeighbourConv):
         )
 
 
-__all__ = ["MeshConv", "OrderedNeighbourConv", "OrientedMeshConv", "Stencil", "SubdivNetConv", "build_stencil",
-           "stencil_index", "validate_slots"]
+__all__ = [
+    "MeshConv",
+    "OrderedNeighbourConv",
+    "OrientedMeshConv",
+    "Stencil",
+    "SubdivNetConv",
+    "build_stencil",
+    "stencil_index",
+    "validate_slots",
+]

@@ -5,6 +5,7 @@ spheres (node-major) and in a dense ``[B, F, C]`` tensor: pooling is then a resh
 a ``repeat_interleave``. For any other graph pass the cluster assignment (``cluster[i]`` is the
 parent of node ``i``); pooling then scatters with torch_scatter.
 """
+
 from __future__ import annotations
 
 from typing import Literal
@@ -42,15 +43,21 @@ class MeshPool(torch.nn.Module):
             raise ValueError(f"reduce must be 'max' or 'mean', got {reduce!r}")
         self.reduce = reduce
 
-    def forward(self, x: Tensor, cluster: Tensor | None = None, num_clusters: int | None = None) -> Tensor:
+    def forward(
+        self, x: Tensor, cluster: Tensor | None = None, num_clusters: int | None = None
+    ) -> Tensor:
         if cluster is None:
             if x.dim() < 2 or x.size(-2) % CHILDREN:
-                raise ValueError(f"x must be [..., N, C] with N divisible by 4, got {list(x.shape)}")
+                raise ValueError(
+                    f"x must be [..., N, C] with N divisible by 4, got {list(x.shape)}"
+                )
             children = x.unflatten(-2, (x.size(-2) // CHILDREN, CHILDREN))
             return children.max(dim=-2).values if self.reduce == "max" else children.mean(dim=-2)
         if x.dim() != 2 or cluster.shape != x.shape[:1]:
-            raise ValueError(f"with cluster, x must be [N, C] and cluster [N]; got {list(x.shape)} "
-                             f"and {list(cluster.shape)}")
+            raise ValueError(
+                f"with cluster, x must be [N, C] and cluster [N]; got {list(x.shape)} "
+                f"and {list(cluster.shape)}"
+            )
         if self.reduce == "max":
             return scatter_max(x, cluster, dim=0, dim_size=num_clusters)[0]
         return scatter_mean(x, cluster, dim=0, dim_size=num_clusters)
@@ -98,8 +105,10 @@ class MeshUnpool(torch.nn.Module):
             return x.index_select(-2, cluster)
         children = self.weight.size(0)
         if x.size(-2) != children // CHILDREN:
-            raise ValueError(f"MeshUnpool(level={self.level}) expects {children // CHILDREN} faces in dim -2, "
-                             f"got shape {list(x.shape)}")
+            raise ValueError(
+                f"MeshUnpool(level={self.level}) expects {children // CHILDREN} faces in dim -2, "
+                f"got shape {list(x.shape)}"
+            )
         stencil = x.index_select(-2, self.index).unflatten(-2, (children, 4))
         return (stencil * self.weight.to(x.dtype).unsqueeze(-1)).sum(-2)
 

@@ -1,9 +1,34 @@
-"""Training, evaluation and inference: what ``scripts/train.py``, ``evaluate.py`` and ``predict.py`` run."""
-from .build import build_dataset, build_model, build_sampler, resolve_device
-from .checkpoint import load_checkpoint, save_checkpoint
-from .config import DEFAULTS, ConfigError, load_config
-from .evaluation import evaluate, to_equirect
-from .trainer import EpochSampler, Trainer
+"""Training and evaluation: the typed run config, model and dataset builders, checkpoints, the loop.
 
-__all__ = ["ConfigError", "DEFAULTS", "EpochSampler", "Trainer", "build_dataset", "build_model", "build_sampler",
-           "evaluate", "load_checkpoint", "load_config", "resolve_device", "save_checkpoint", "to_equirect"]
+Layers: :mod:`.config` -> :mod:`.build` -> :mod:`.checkpoint` -> :mod:`.domains` ->
+:mod:`.evaluation` -> :mod:`.trainer`; each imports only those before it.
+"""
+
+from .build import build_dataset, build_model, build_to_sphere, resolve_device
+from .checkpoint import load_checkpoint, load_model, save_checkpoint
+from .config import Config, ConfigError, apply_overrides, load_config
+from .domains import INTERPOLATIONS, build_domain, to_equirect
+from .evaluation import evaluate, evaluate_checkpoint
+from .trainer import EpochSampler, Trainer, TrainingInterrupted
+
+__all__ = [
+    "INTERPOLATIONS",
+    "Config",
+    "ConfigError",
+    "EpochSampler",
+    "Trainer",
+    "TrainingInterrupted",
+    "apply_overrides",
+    "build_dataset",
+    "build_domain",
+    "build_model",
+    "build_to_sphere",
+    "evaluate",
+    "evaluate_checkpoint",
+    "load_checkpoint",
+    "load_config",
+    "load_model",
+    "resolve_device",
+    "save_checkpoint",
+    "to_equirect",
+]

@@ -4,6 +4,7 @@ A checkpoint holds tensors and plain data only (dicts, lists, tuples, numbers, s
 with ``torch.load(weights_only=True)``: a file that carries anything else, code included, is refused
 without being run.
 """
+
 from __future__ import annotations
 
 import io
@@ -13,6 +14,8 @@ from pathlib import Path
 import torch
 
 from .._io import atomic_write_bytes
+from .build import build_model
+from .config import Config, ConfigError, apply_overrides
 
 FORMAT = 2
 """Version 2: plain data only (version 1 held numpy objects and was read by full unpickling)."""
@@ -33,18 +36,60 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:
-        if "GLOBAL" not in str(exc):  # no object refused by the weights-only unpickler: not a checkpoint at all
-            raise ValueError(f"checkpoint {path} is not a readable sphgnn checkpoint: {exc}") from exc
-        raise ValueError(f"checkpoint {path} holds objects other than tensors and plain data (a checkpoint of "
-                         f"sphgnn before format {FORMAT}, or not written by sphgnn): refused, since loading it could "
-                         "run code") from exc
+        if "GLOBAL" not in str(
+            exc
+        ):  # no object refused by the weights-only unpickler: not a checkpoint at all
+            raise ValueError(
+                f"checkpoint {path} is not a readable sphgnn checkpoint: {exc}"
+            ) from exc
+        raise ValueError(
+            f"checkpoint {path} holds objects other than tensors and plain data (a checkpoint of "
+            f"sphgnn before format {FORMAT}, or not written by sphgnn): refused, since loading it could "
+            "run code"
+        ) from exc
     except Exception as exc:  # noqa: BLE001 - any other read failure means the same to the user
         raise ValueError(f"checkpoint {path} is not a readable sphgnn checkpoint: {exc}") from exc
     if not isinstance(state, dict) or "model" not in state:
         raise ValueError(f"checkpoint {path} is not a sphgnn checkpoint (no model weights)")
     if state.get("format") != FORMAT:
-        raise ValueError(f"checkpoint {path} has format {state.get('format')!r}, this sphgnn reads format {FORMAT}")
+        raise ValueError(
+            f"checkpoint {path} has format {state.get('format')!r}, this sphgnn reads format {FORMAT}"
+        )
     return state
 
 
-__all__ = ["load_checkpoint", "save_checkpoint"]
+def checkpoint_config(state: dict, path: str | Path = "checkpoint") -> Config:
+    """The run config stored in a loaded checkpoint, checked like a config file."""
+    if not isinstance(state.get("config"), dict):
+        raise ValueError(f"checkpoint {path} holds no run config (key 'config')")
+    try:
+        return Config.from_dict(state["config"], legacy=True)
+    except ConfigError as exc:
+        raise ValueError(f"checkpoint {path}: its config is not valid: {exc}") from None
+
+
+def load_model(
+    checkpoint: str | Path, device: str | torch.device = "cpu", overrides: list[str] = ()
+) -> tuple[torch.nn.Module, Config]:
+    """The trained model of a checkpoint (eval mode, on ``device``) and its run config.
+
+    ``overrides`` (``key=value``) change the config before the model is built (e.g. ``data.root``).
+    A checkpoint whose weights do not fit its config is refused in one line.
+    """
+    state = load_checkpoint(checkpoint, map_location=device)
+    config = apply_overrides(checkpoint_config(state, checkpoint), list(overrides))
+    model = build_model(config)
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as exc:
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        detail = lines[1] if len(lines) > 1 else lines[0] if lines else "mismatch"
+        raise ValueError(
+            f"checkpoint {checkpoint}: the weights do not fit its config's model "
+            f"({config.model.name}, mr={config.model.mr}, tr={config.model.tr}, "
+            f"width={config.model.width:g}): {detail[:200]}"
+        ) from None
+    return model.to(device).eval(), config
+
+
+__all__ = ["FORMAT", "checkpoint_config", "load_checkpoint", "load_model", "save_checkpoint"]

@@ -1,120 +1,322 @@
-"""Run configuration: YAML files in ``configs/`` over :data:`DEFAULTS`, with ``--set key=value`` overrides.
+"""Run configuration: one typed tree of dataclasses, read from YAML with ``--set key=value`` overrides.
 
-The defaults are the schema: a key that is not in them is an error naming the closest keys, and
-so is a value whose type differs from the default's (ints are accepted where floats are expected).
-A config file may start from another with ``base: other.yaml`` (a path relative to it).
+:class:`Config` holds five sections (:class:`DataConfig`, :class:`ModelConfig`, :class:`LossConfig`,
+:class:`TrainConfig`, :class:`OutputConfig`) and ``seed``; the code reads it by attribute
+(``config.train.lr``). The dataclasses are the schema: a key that is not in them is an error that
+names the closest keys, a value of the wrong type or outside a field's choices (``Literal``) is an
+error that names the key, and :meth:`Config.validate` checks every value and their combinations in
+one place (it runs whenever a config is loaded, overridden or read back from a checkpoint).
+
+A YAML file may start from another with ``base: other.yaml`` (a path relative to it). Plain
+dataclasses and ``typing`` rather than OmegaConf or pydantic: the schema is small and flat, the
+checks it needs fit in this module, and checkpoints keep holding plain dicts (:meth:`Config.to_dict`).
 """
+
 from __future__ import annotations
 
-import copy
+import dataclasses
 import difflib
+import math
+import re
+import types
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
-DEFAULTS: dict[str, Any] = {
-    "seed": 0,
-    "data": {
-        "dataset": "synthetic",  # synthetic | stanford2d3d | matterport3d | 3d60
-        "root": None,  # dataset root (real datasets)
-        "train_split": None,  # split list files (Matterport3D, 3D60; optional for Stanford2D3D)
-        "val_split": None,
-        "test_split": None,
-        "height": 64,
-        "width": 128,
-        "max_depth": 16.0,  # valid targets (0.1, max_depth]; also the evaluation cap
-        "synthetic_seed": 0,
-        "synthetic_sizes": [400, 40, 40],  # train, val, test panoramas
-        "cache_dir": None,  # keep rendered synthetic panoramas here
-        "jitter": True,
-        "rotation_degrees": 0.0,  # random 3-D rotation on top of the paper's yaw + flip
-        "num_workers": 0,
-    },
-    "model": {
-        "name": "spheredepth",
-        "mr": 3,
-        "tr": 2,
-        "width": 0.25,
-        "num_pools": 3,
-        "kernel": "oriented",  # oriented | mesh (the paper's, one weight set) | subdivnet
-        "labelling": "north",  # north | canonical | native
-        "unpool": "copy",  # copy | smooth
-        "interpolation": "smooth",  # sphere output -> equirect map: smooth | nearest (the paper's facets)
-        "padding": "zeros",  # equirect_unet only: zeros | circular (wraps longitude)
-        "pack": 1,  # equirect_unet only: pixel_unshuffle factor (4 = the 2-D twin of TR 2)
-        "checkpoint": False,
-    },
-    "loss": {
-        "kind": "log",  # log | abs | berhu
-        "weights": [1.0, 0.5, 0.25, 0.125],  # per output stage, finest first (extra entries unused)
-        "berhu_c": 0.2,
-    },
-    "train": {
-        "epochs": 10,
-        "batch_size": 4,
-        "lr": 4.0e-4,
-        "weight_decay": 0.0,
-        "scheduler": "none",  # none | cosine
-        "amp": False,  # mixed precision (CUDA only)
-        "device": "auto",  # auto | cpu | cuda | cuda:N
-        "log_every": 10,  # steps between logged losses
-        "val_every": 1,  # epochs between validations
-        "val_limit": None,  # validate on at most this many panoramas
-        "best_metric": "MRE",
-        "init_from": None,  # checkpoint whose weights start the run (fine-tuning)
-        "max_steps": None,  # stop (and save) after this many optimizer steps in this invocation
-        "panels": 4,  # validation image panels written to TensorBoard
-    },
-    "output": {
-        "dir": "runs",
-        "name": None,  # default: the config file's name
-    },
-}
+from ..metrics import METRICS
+from ..models.sphere_depth import HEAD_STAGES
+from ..sampling import spherical_resolution
 
 
 class ConfigError(ValueError):
-    """A config file or override that does not fit the schema."""
+    """A config file, override or value that does not fit the schema."""
 
 
-def _merge(base: dict, update: dict, prefix: str = "") -> None:
+@dataclass
+class DataConfig:
+    """Where the panoramas come from, their size and the valid depth range."""
+
+    dataset: Literal["synthetic", "stanford2d3d", "matterport3d", "3d60"] = "synthetic"
+    root: str | None = None  # dataset root (real datasets)
+    train_split: str | None = (
+        None  # split list files (Matterport3D, 3D60; optional for Stanford2D3D)
+    )
+    val_split: str | None = None
+    test_split: str | None = None
+    height: int = 64  # panoramas are resized to height x width; height sets SR (Table 1)
+    width: int = 128
+    min_depth: float = (
+        0.1  # valid targets and evaluated pixels: min_depth < gt <= max_depth (metres)
+    )
+    max_depth: float = 16.0
+    synthetic_seed: int = 0
+    synthetic_sizes: list[int] = field(default_factory=lambda: [400, 40, 40])  # train, val, test
+    cache_dir: str | None = None  # keep rendered synthetic panoramas here
+    jitter: bool = True
+    rotation_degrees: float = 0.0  # random 3-D rotation on top of the paper's yaw + flip
+    num_workers: int = 0
+
+
+@dataclass
+class ModelConfig:
+    """The network: SphereDepth's UNet on the icosphere or the equirectangular 2-D baseline."""
+
+    name: Literal["spheredepth", "equirect_unet"] = "spheredepth"
+    mr: int = (
+        4  # mesh resolution; mr + tr <= SR of the panoramas (also the baseline's sphere metrics)
+    )
+    tr: int = 1  # triangle resolution: 4^tr samples per face
+    width: float = 0.3  # multiplies every channel count (1.0 is the paper)
+    num_pools: int = 3
+    kernel: Literal["oriented", "mesh", "subdivnet"] = (
+        "oriented"  # mesh: the paper's, one weight set
+    )
+    labelling: Literal["north", "canonical", "native"] = "north"
+    unpool: Literal["copy", "smooth"] = "copy"
+    interpolation: Literal["smooth", "nearest"] = "smooth"  # sphere output -> map (nearest: facets)
+    padding: Literal["zeros", "circular"] = "zeros"  # equirect_unet only (circular wraps longitude)
+    pack: int = 1  # equirect_unet only: pixel_unshuffle factor (4 = the 2-D twin of TR 2)
+    activation_checkpointing: bool = False  # recompute blocks in the backward pass (saves memory)
+
+
+@dataclass
+class LossConfig:
+    """The depth loss and the weight of each output stage."""
+
+    kind: Literal["log", "abs", "berhu"] = "log"
+    weights: list[float] = field(default_factory=lambda: [1.0, 0.5, 0.25, 0.125])  # finest first
+    berhu_c: float = 0.2
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation, validation and the device."""
+
+    epochs: int = 12
+    batch_size: int = 4
+    lr: float = 4.0e-4
+    weight_decay: float = 0.0
+    scheduler: Literal["none", "cosine"] = "cosine"
+    amp: bool = False  # mixed precision (CUDA only)
+    device: str = "auto"  # auto | cpu | cuda | cuda:N
+    log_every: int = 10  # steps between logged losses
+    val_every: int = 1  # epochs between validations
+    val_limit: int | None = None  # validate on at most this many panoramas
+    best_metric: str = "MRE"  # a name of sphgnn.metrics.METRICS
+    init_from: str | None = None  # checkpoint whose weights start the run (fine-tuning)
+    max_steps: int | None = (
+        None  # stop (and save) after this many optimizer steps in one invocation
+    )
+    panels: int = 4  # validation image panels written to TensorBoard
+
+
+@dataclass
+class OutputConfig:
+    """Where a run's folder goes: ``<dir>/<name>``."""
+
+    dir: str = "runs"
+    name: str | None = None  # default: the config file's name ("synthetic" for the defaults)
+
+
+RENAMED: dict[str, str] = {"model.checkpoint": "model.activation_checkpointing"}
+"""Old key -> new key. Configs stored in checkpoints are read with the old names; files and
+overrides that use them get an error naming the new key."""
+
+DEVICE = re.compile(r"^(auto|cpu|cuda(:\d+)?)$")
+
+
+@dataclass
+class Config:
+    """A whole run: ``seed`` and the five sections. Build it with :func:`load_config`.
+
+    The defaults are the synthetic default run (``configs/synthetic.yaml`` spells them out): a
+    CPU-sized SphereDepth {MR 4, TR 1} on 64 x 128 synthetic panoramas.
+    """
+
+    seed: int = 0
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dicts (what checkpoints and ``config.yaml`` hold)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, tree: dict[str, Any], legacy: bool = False) -> Config:
+        """Defaults updated by ``tree`` (checked like a YAML file); ``legacy`` accepts :data:`RENAMED`
+        keys (for configs stored by older versions)."""
+        config = cls()
+        config.update(tree, legacy=legacy)
+        config.validate()
+        return config
+
+    def update(self, tree: dict[str, Any], legacy: bool = False) -> Config:
+        """Set the keys of the nested mapping ``tree``, checking names and types (not :meth:`validate`)."""
+        _merge(self, tree, "", legacy)
+        return self
+
+    def validate(self) -> Config:
+        """Check every value and their combinations; raise :class:`ConfigError` naming the key."""
+        d, m, t = self.data, self.model, self.train
+        positive = {
+            "data.height": d.height,
+            "data.width": d.width,
+            "data.max_depth": d.max_depth,
+            "data.min_depth": d.min_depth,
+            "model.width": m.width,
+            "model.pack": m.pack,
+            "train.epochs": t.epochs,
+            "train.batch_size": t.batch_size,
+            "train.lr": t.lr,
+            "train.log_every": t.log_every,
+            "train.val_every": t.val_every,
+            "loss.berhu_c": self.loss.berhu_c,
+        }
+        for key, value in positive.items():
+            if not value > 0 or not math.isfinite(value):
+                raise ConfigError(f"config key {key!r} must be a positive number, got {value!r}")
+        non_negative = {
+            "data.num_workers": d.num_workers,
+            "train.weight_decay": t.weight_decay,
+            "train.panels": t.panels,
+            "data.rotation_degrees": d.rotation_degrees,
+            "model.mr": m.mr,
+            "model.tr": m.tr,
+        }
+        for key, value in non_negative.items():
+            if not value >= 0 or not math.isfinite(value):
+                raise ConfigError(f"config key {key!r} must be >= 0, got {value!r}")
+        for key, value in {"train.val_limit": t.val_limit, "train.max_steps": t.max_steps}.items():
+            if value is not None and value < 1:
+                raise ConfigError(
+                    f"config key {key!r} must be null (no limit) or >= 1, got {value!r}"
+                )
+        if d.min_depth >= d.max_depth:
+            raise ConfigError(
+                f"data.min_depth ({d.min_depth:g}) must be below data.max_depth ({d.max_depth:g})"
+            )
+        if d.width != 2 * d.height:
+            raise ConfigError(
+                f"data.width must be 2 x data.height (equirectangular), got {d.height}x{d.width}"
+            )
+        sr = spherical_resolution(d.height, d.width)
+        if (
+            m.mr + m.tr > sr
+        ):  # finer than the pixels: samples repeat pixels (a coarser sphere is the
+            # paper's {MR 5, TR 1} ablation at SR 7)
+            raise ConfigError(
+                f"model.mr + model.tr = {m.mr} + {m.tr} exceeds the spherical resolution of "
+                f"data.height={d.height} (SR {sr}, Table 1: H = 2^(SR + 1)): raise data.height to "
+                f"{2 ** (m.mr + m.tr + 1)} or lower mr / tr"
+            )
+        if m.num_pools < 1 or (m.name == "spheredepth" and m.num_pools > m.mr):
+            raise ConfigError(
+                f"model.num_pools must be in 1..model.mr = {m.mr} (each pool halves the level), "
+                f"got {m.num_pools}"
+            )
+        if len(d.synthetic_sizes) != 3 or min(d.synthetic_sizes) < 0 or d.synthetic_sizes[0] < 1:
+            raise ConfigError(
+                f"data.synthetic_sizes must be [train, val, test] counts (train >= 1), "
+                f"got {d.synthetic_sizes}"
+            )
+        stages = min(m.num_pools, HEAD_STAGES)  # output stages with a depth head, both models
+        weights = self.loss.weights
+        if len(weights) < stages or min(weights) < 0 or not any(weights[:stages]):
+            raise ConfigError(
+                f"loss.weights needs {stages} non-negative entries (one per output stage, finest "
+                f"first; not all zero), got {weights}"
+            )
+        if t.best_metric not in METRICS:
+            raise ConfigError(
+                f"train.best_metric must be one of {list(METRICS)}, got {t.best_metric!r}"
+            )
+        if not DEVICE.match(t.device):
+            raise ConfigError(f"train.device must be auto, cpu, cuda or cuda:N, got {t.device!r}")
+        if d.dataset != "synthetic" and d.root is None:
+            raise ConfigError(
+                f"data.root (the dataset folder) is required for data.dataset={d.dataset!r}"
+            )
+        if d.dataset in ("matterport3d", "3d60"):
+            for split in ("train", "val", "test"):
+                if getattr(d, f"{split}_split") is None:
+                    raise ConfigError(
+                        f"data.{split}_split (a split list file) is required for {d.dataset}"
+                    )
+        return self
+
+
+def _flat_keys(node: Any, prefix: str = ""):
+    for f in dataclasses.fields(node):
+        value = getattr(node, f.name)
+        if dataclasses.is_dataclass(value):
+            yield from _flat_keys(value, f"{prefix}{f.name}.")
+        else:
+            yield f"{prefix}{f.name}"
+
+
+def _merge(node: Any, update: dict, prefix: str, legacy: bool) -> None:
+    if not isinstance(update, dict):
+        raise ConfigError(
+            f"config section {prefix.rstrip('.') or 'root'!r} must be a mapping, got {update!r}"
+        )
+    hints = get_type_hints(type(node))
     for key, value in update.items():
         name = f"{prefix}{key}"
-        if key not in base:
-            close = difflib.get_close_matches(name, list(_flat_keys(DEFAULTS)), n=3)
+        if name in RENAMED:
+            if not legacy:
+                raise ConfigError(f"config key {name!r} was renamed {RENAMED[name]!r}")
+            name = RENAMED[name]
+            key = name.rsplit(".", 1)[-1]
+        if key not in hints:
+            close = difflib.get_close_matches(name, list(_flat_keys(Config())), n=3)
             hint = f"; did you mean {', '.join(close)}?" if close else ""
             raise ConfigError(f"unknown config key {name!r}{hint}")
-        if isinstance(base[key], dict):
+        current = getattr(node, key)
+        if dataclasses.is_dataclass(current):
             if not isinstance(value, dict):
                 raise ConfigError(f"config key {name!r} is a section, got {value!r}")
-            _merge(base[key], value, name + ".")
+            _merge(current, value, name + ".", legacy)
         else:
-            base[key] = _check_type(name, base[key], value)
+            setattr(node, key, _coerce(name, hints[key], value))
 
 
-def _check_type(name: str, default: Any, value: Any) -> Any:
-    if default is None or value is None:
+def _coerce(name: str, hint: Any, value: Any) -> Any:
+    """``value`` as the type ``hint`` (int accepted for float, "2e-3" strings for float), else an error."""
+    origin, args = get_origin(hint), get_args(hint)
+    if origin in (Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _coerce(name, inner, value)
+    if origin is Literal:
+        if value not in args:
+            close = difflib.get_close_matches(str(value), [str(a) for a in args], n=1)
+            hint_text = f"; did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(
+                f"config key {name!r} must be one of {', '.join(map(repr, args))}, got {value!r}"
+                f"{hint_text}"
+            )
         return value
-    if isinstance(default, bool) != isinstance(value, bool):
-        raise ConfigError(f"config key {name!r} expects {type(default).__name__}, got {value!r}")
-    if isinstance(default, float) and isinstance(value, int):
-        return float(value)
-    if isinstance(default, float) and isinstance(value, str):
-        try:  # YAML 1.1 reads "2e-3" (no dot) as a string
+    if origin is list:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"config key {name!r} expects a list, got {value!r}")
+        return [_coerce(f"{name}[{i}]", args[0], v) for i, v in enumerate(value)]
+    if hint is float:
+        if isinstance(value, str):
+            try:  # YAML 1.1 reads "2e-3" (no dot) as a string
+                value = float(value)
+            except ValueError:
+                pass
+        if isinstance(value, int) and not isinstance(value, bool):
             return float(value)
-        except ValueError:
-            pass
-    if not isinstance(value, type(default)):
-        raise ConfigError(f"config key {name!r} expects {type(default).__name__}, got {value!r}")
+    if isinstance(value, bool) != (hint is bool) or not isinstance(value, hint):
+        raise ConfigError(f"config key {name!r} expects {hint.__name__}, got {value!r}")
     return value
-
-
-def _flat_keys(tree: dict, prefix: str = ""):
-    for key, value in tree.items():
-        if isinstance(value, dict):
-            yield from _flat_keys(value, f"{prefix}{key}.")
-        else:
-            yield f"{prefix}{key}"
 
 
 def parse_override(text: str) -> dict:
@@ -138,7 +340,10 @@ def _layers(path: Path, seen: tuple[Path, ...] = ()) -> list[dict]:
         raise ConfigError(f"config file {path} not found")
     if path.resolve() in seen:
         raise ConfigError(f"config file {path} includes itself through 'base'")
-    loaded = yaml.safe_load(path.read_text()) or {}
+    try:
+        loaded = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {path} is not valid YAML: {exc}") from None
     if not isinstance(loaded, dict):
         raise ConfigError(f"config file {path} must hold a mapping, got {type(loaded).__name__}")
     base = loaded.pop("base", None)
@@ -147,30 +352,46 @@ def _layers(path: Path, seen: tuple[Path, ...] = ()) -> list[dict]:
     return _layers(path.parent / base, (*seen, path.resolve())) + [loaded]
 
 
-def apply_overrides(config: dict, overrides: list[str]) -> dict:
-    """Apply ``key=value`` overrides in place (checked against the schema); returns ``config``."""
+def apply_overrides(config: Config, overrides: list[str]) -> Config:
+    """Apply ``key=value`` overrides in place and validate; returns ``config``."""
     for text in overrides:
-        _merge(config, parse_override(text))
-    return config
+        config.update(parse_override(text))
+    return config.validate()
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> dict:
-    """Defaults, then the YAML file ``path`` (if given), then each ``key=value`` override."""
-    config = copy.deepcopy(DEFAULTS)
+def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Config:
+    """Defaults, then the YAML file ``path`` (if given), then each ``key=value`` override; validated."""
+    config = Config()
     if path is not None:
         path = Path(path)
         for layer in _layers(path):
-            _merge(config, layer)
-        if config["output"]["name"] is None:
-            config["output"]["name"] = path.stem
-    apply_overrides(config, overrides)
-    if config["output"]["name"] is None:
-        config["output"]["name"] = "run"
-    return config
+            try:
+                config.update(layer)
+            except ConfigError as exc:
+                raise ConfigError(f"{path}: {exc}") from None
+    for text in overrides:
+        config.update(parse_override(text))
+    if config.output.name is None:
+        config.output.name = "synthetic" if path is None else path.stem
+    return config.validate()
 
 
-def dump_config(config: dict) -> str:
-    return yaml.safe_dump(config, sort_keys=False)
+def dump_config(config: Config) -> str:
+    """The YAML text of ``config`` (every key, in schema order)."""
+    return yaml.safe_dump(config.to_dict(), sort_keys=False)
 
 
-__all__ = ["ConfigError", "DEFAULTS", "apply_overrides", "dump_config", "load_config", "parse_override"]
+__all__ = [
+    "Config",
+    "ConfigError",
+    "DataConfig",
+    "LossConfig",
+    "ModelConfig",
+    "OutputConfig",
+    "RENAMED",
+    "TrainConfig",
+    "apply_overrides",
+    "dump_config",
+    "load_config",
+    "parse_override",
+]

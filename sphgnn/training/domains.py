@@ -4,6 +4,7 @@ A domain tells the one training and evaluation loop what a model eats, what it i
 and how its output becomes an equirectangular depth map and a sphere signal, so that both kinds
 of model see the same data, augmentation, loss and metrics.
 """
+
 from __future__ import annotations
 
 import cv2
@@ -13,7 +14,28 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from .. import sampling
-from .evaluation import to_equirect
+from .config import Config
+
+INTERPOLATIONS = ("smooth", "nearest")
+"""How a sphere prediction becomes an equirectangular map (:func:`sphgnn.sampling.sphere_to_equirect`):
+``"smooth"`` interpolates across the faces of SR (barycentric over vertex averages), ``"nearest"``
+gives every pixel its face's value (the paper's output; the mesh's facets show)."""
+
+
+def to_equirect(
+    depth: Tensor | np.ndarray,
+    tr: int,
+    height: int,
+    width: int,
+    labelling: str = "native",
+    interpolation: str = "nearest",
+) -> np.ndarray:
+    """Stage-0 prediction [F_MR, 4^TR] packed in the frames of ``labelling`` -> equirectangular [H, W]."""
+    if interpolation not in INTERPOLATIONS:
+        raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
+    depth = depth.detach().float().cpu().numpy() if isinstance(depth, Tensor) else np.asarray(depth)
+    values = sampling.unpack_subfaces(depth, tr, labelling)[:, 0]
+    return sampling.sphere_to_equirect(values, height, width, mode=interpolation)
 
 
 class SphereDomain:
@@ -24,15 +46,24 @@ class SphereDomain:
         self.tr, self.labelling, self.interpolation = model.tr, model.labelling, interpolation
 
     def inputs(self, batch: dict, device: torch.device) -> Tensor:
+        """The packed sphere colours of a batch, on ``device``."""
         return batch["x"].to(device, non_blocking=True)
 
-    def targets(self, batch: dict, device: torch.device, max_depth: float) -> tuple[list[Tensor], list[Tensor]]:
-        return ([t.to(device, non_blocking=True) for t in batch["depth"]],
-                [m.to(device, non_blocking=True) for m in batch["mask"]])
+    def targets(self, batch: dict, device: torch.device) -> tuple[list[Tensor], list[Tensor]]:
+        """The sphere targets and validity masks of every output stage (made by the dataset's ToSphere)."""
+        return (
+            [t.to(device, non_blocking=True) for t in batch["depth"]],
+            [m.to(device, non_blocking=True) for m in batch["mask"]],
+        )
 
     def prepare(self, rgb: np.ndarray) -> dict:
         """A batch of one from an RGB uint8 panorama at the training size."""
-        x = sampling.equirect_to_sphere(rgb, self.model.mr, "bilinear", tr=self.tr, labelling=self.labelling) / 255.0
+        x = (
+            sampling.equirect_to_sphere(
+                rgb, self.model.mr, "bilinear", tr=self.tr, labelling=self.labelling
+            )
+            / 255.0
+        )
         return {"x": torch.from_numpy(x).float()[None]}
 
     def constant(self, x: Tensor, value: float) -> list[Tensor]:
@@ -52,31 +83,47 @@ class EquirectDomain:
     """Input the RGB image [B, 3, H, W]; stage ``s`` predicts [B, 1, H / 2^s, W / 2^s] and is
     compared with the masked mean of the valid ground truth over each 2^s x 2^s block."""
 
-    def __init__(self, model: torch.nn.Module, mr: int, tr: int, labelling: str = "native"):
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        mr: int,
+        tr: int,
+        labelling: str = "native",
+        min_depth: float = 0.1,
+        max_depth: float = 16.0,
+    ):
         self.model, self.mr, self.tr, self.labelling = model, mr, tr, labelling
+        self.min_depth, self.max_depth = min_depth, max_depth
 
     def inputs(self, batch: dict, device: torch.device) -> Tensor:
+        """The RGB images of a batch as [B, 3, H, W] in [0, 1], on ``device``."""
         return batch["rgb"].to(device, non_blocking=True).permute(0, 3, 1, 2).float() / 255.0
 
-    def targets(self, batch: dict, device: torch.device, max_depth: float) -> tuple[list[Tensor], list[Tensor]]:
+    def targets(self, batch: dict, device: torch.device) -> tuple[list[Tensor], list[Tensor]]:
+        """Block means of the valid ground truth (``min_depth < gt <= max_depth``) for every stage."""
         gt = batch["gt"].to(device, non_blocking=True)[:, None]
-        valid = ((gt > 0.1) & (gt <= max_depth)).float()
+        valid = ((gt > self.min_depth) & (gt <= self.max_depth)).float()
         targets, masks = [], []
         for stage in self.model.output_stages:
             k = 2**stage
             total = F.avg_pool2d(gt * valid, k) if k > 1 else gt * valid
             count = F.avg_pool2d(valid, k) if k > 1 else valid
-            targets.append(torch.where(count > 0, total / count.clamp_min(1e-12), torch.zeros_like(total)))
+            targets.append(
+                torch.where(count > 0, total / count.clamp_min(1e-12), torch.zeros_like(total))
+            )
             masks.append(count > 0)
         return targets, masks
 
     def prepare(self, rgb: np.ndarray) -> dict:
+        """A batch of one from an RGB uint8 panorama at the training size."""
         return {"rgb": torch.from_numpy(np.ascontiguousarray(rgb))[None]}
 
     def constant(self, x: Tensor, value: float) -> list[Tensor]:
+        """What a model predicting ``value`` everywhere would output (the trivial baseline)."""
         return [torch.full((x.shape[0], 1, *x.shape[2:]), float(value), device=x.device)]
 
     def equirect(self, finest: Tensor, height: int, width: int) -> np.ndarray:
+        """Stage-0 output of one panorama -> depth [H, W] (nearest resize if the sizes differ)."""
         depth = finest.detach().float().cpu().numpy()[0]
         if depth.shape != (height, width):
             depth = cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST)
@@ -85,17 +132,22 @@ class EquirectDomain:
     def sphere(self, finest: Tensor) -> np.ndarray:
         """The prediction at the face centres of SR (the pixel that contains each), packed like the targets."""
         depth = finest.detach().float().cpu().numpy()[0]
-        values = sampling.equirect_to_sphere(np.ascontiguousarray(depth), self.mr + self.tr, "nearest")
+        values = sampling.equirect_to_sphere(
+            np.ascontiguousarray(depth), self.mr + self.tr, "nearest"
+        )
         return sampling.pack_subfaces(values[:, None], self.tr, self.labelling)
 
 
-def build_domain(config: dict, model: torch.nn.Module, interpolation: str | None = None
-                 ) -> SphereDomain | EquirectDomain:
+def build_domain(
+    config: Config, model: torch.nn.Module, interpolation: str | None = None
+) -> SphereDomain | EquirectDomain:
     """The domain of ``config``'s model; ``interpolation`` overrides ``model.interpolation``."""
-    m = config["model"]
-    if m["name"] == "equirect_unet":
-        return EquirectDomain(model, m["mr"], m["tr"], m["labelling"])
-    return SphereDomain(model, interpolation or m["interpolation"])
+    m = config.model
+    if m.name == "equirect_unet":
+        return EquirectDomain(
+            model, m.mr, m.tr, m.labelling, config.data.min_depth, config.data.max_depth
+        )
+    return SphereDomain(model, interpolation or m.interpolation)
 
 
-__all__ = ["EquirectDomain", "SphereDomain", "build_domain"]
+__all__ = ["INTERPOLATIONS", "EquirectDomain", "SphereDomain", "build_domain", "to_equirect"]

@@ -1,11 +1,11 @@
 """Evaluation on the equirectangular grid at the ground truth's resolution (and area-weighted on the sphere)."""
+
 from __future__ import annotations
 
 import json
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from torch import Tensor
@@ -13,37 +13,33 @@ from torch import Tensor
 from .. import mesh, sampling
 from .._checks import level_of_faces
 from .._io import atomic_write_bytes
+from ..images import write_rgb_png
 from ..metrics import METRICS, MetricAverager, depth_metrics, latitude_band, seam_jumps
 from ..pointcloud import equirect_to_points, write_ply
 from ..visualize import depth_panel
-
-
-INTERPOLATIONS = ("smooth", "nearest")
-"""How a sphere prediction becomes an equirectangular map (:func:`sphgnn.sampling.sphere_to_equirect`):
-``"smooth"`` interpolates across the faces of SR (barycentric over vertex averages), ``"nearest"``
-gives every pixel its face's value (the paper's output; the mesh's facets show)."""
-
-
-def to_equirect(depth: Tensor | np.ndarray, tr: int, height: int, width: int, labelling: str = "native",
-                interpolation: str = "nearest") -> np.ndarray:
-    """Stage-0 prediction [F_MR, 4^TR] packed in the frames of ``labelling`` -> equirectangular [H, W]."""
-    if interpolation not in INTERPOLATIONS:
-        raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
-    depth = depth.detach().float().cpu().numpy() if isinstance(depth, Tensor) else np.asarray(depth)
-    values = sampling.unpack_subfaces(depth, tr, labelling)[:, 0]
-    return sampling.sphere_to_equirect(values, height, width, mode=interpolation)
+from .build import build_dataset, build_to_sphere, resolve_device
+from .checkpoint import load_model
+from .domains import INTERPOLATIONS, build_domain, to_equirect
 
 
 @torch.no_grad()
-def evaluate(domain, batches: Iterable[dict], max_depth: float, device: torch.device = torch.device("cpu"),
-             median_scaling: bool = False, limit: int | None = None,
-             on_image: Callable[[dict, np.ndarray], None] | None = None,
-             predict: Callable[[Tensor], list[Tensor]] | None = None) -> dict:
+def evaluate(
+    domain,
+    batches: Iterable[dict],
+    max_depth: float,
+    device: torch.device = torch.device("cpu"),
+    median_scaling: bool = False,
+    limit: int | None = None,
+    on_image: Callable[[dict, np.ndarray], None] | None = None,
+    predict: Callable[[Tensor], list[Tensor]] | None = None,
+    min_depth: float = 0.1,
+) -> dict:
     """Mean per-image metrics of ``domain.model`` (or ``predict``) over ``batches``.
 
     Returns ``{"equirect", "sphere" (area-weighted), "polar" (|latitude| > 60 deg, equirect grid):
     metrics, "seam": {"pred_jump", "gt_jump", "ratio"}, "images", "skipped"}``. ``on_image(sample,
-    prediction [H, W])`` sees every evaluated image (for panels, point clouds).
+    prediction [H, W])`` sees every evaluated image (for panels, point clouds). Valid pixels:
+    ``min_depth < gt <= max_depth``.
     """
     predict = domain.model if predict is None else predict
     equirect, sphere, polar = MetricAverager(), MetricAverager(), MetricAverager()
@@ -57,10 +53,20 @@ def evaluate(domain, batches: Iterable[dict], max_depth: float, device: torch.de
                 break
             gt = batch["gt"][b].numpy()
             pred_eq = domain.equirect(finest[b], *gt.shape)
-            equirect.add(depth_metrics(pred_eq, gt, max_depth, median_scaling=median_scaling))
+            equirect.add(
+                depth_metrics(pred_eq, gt, max_depth, min_depth, median_scaling=median_scaling)
+            )
             if band is None:
                 band = latitude_band(*gt.shape)
-            polar.add(depth_metrics(pred_eq, np.where(band, gt, 0.0), max_depth, median_scaling=median_scaling))
+            polar.add(
+                depth_metrics(
+                    pred_eq,
+                    np.where(band, gt, 0.0),
+                    max_depth,
+                    min_depth,
+                    median_scaling=median_scaling,
+                )
+            )
             jump = seam_jumps(pred_eq, gt)
             if jump is not None:
                 jumps.append(jump)
@@ -68,34 +74,63 @@ def evaluate(domain, batches: Iterable[dict], max_depth: float, device: torch.de
             if area is None:  # solid angle of every sub-face, in the packed layout
                 areas = mesh.face_areas(level_of_faces(target.size))[:, None]
                 area = sampling.pack_subfaces(areas, domain.tr, domain.labelling)
-            sphere.add(depth_metrics(domain.sphere(finest[b]), np.where(mask, target, 0.0), max_depth,
-                                     median_scaling=median_scaling, weights=area))
+            sphere.add(
+                depth_metrics(
+                    domain.sphere(finest[b]),
+                    np.where(mask, target, 0.0),
+                    max_depth,
+                    min_depth,
+                    median_scaling=median_scaling,
+                    weights=area,
+                )
+            )
             if on_image is not None:
-                on_image({key: [v[b] for v in value] if key in ("depth", "mask") else value[b]
-                          for key, value in batch.items()}, pred_eq)
+                on_image(
+                    {
+                        key: [v[b] for v in value] if key in ("depth", "mask") else value[b]
+                        for key, value in batch.items()
+                    },
+                    pred_eq,
+                )
             seen += 1
         if limit is not None and seen >= limit:
             break
     pred_jump, gt_jump = (np.mean([j[k] for j in jumps]) if jumps else float("nan") for k in (0, 1))
-    return {"equirect": equirect.result(), "sphere": sphere.result(), "polar": polar.result(),
-            "seam": {"pred_jump": float(pred_jump), "gt_jump": float(gt_jump),
-                     "ratio": float(pred_jump / gt_jump) if jumps and gt_jump > 0 else float("nan")},
-            "images": equirect.count, "skipped": equirect.skipped}
+    return {
+        "equirect": equirect.result(),
+        "sphere": sphere.result(),
+        "polar": polar.result(),
+        "seam": {
+            "pred_jump": float(pred_jump),
+            "gt_jump": float(gt_jump),
+            "ratio": float(pred_jump / gt_jump) if jumps and gt_jump > 0 else float("nan"),
+        },
+        "images": equirect.count,
+        "skipped": equirect.skipped,
+    }
 
 
-def train_median_depth(dataset, limit: int = 200) -> float:
+def train_median_depth(dataset, limit: int = 200, min_depth: float = 0.1) -> float:
     """Median valid ground-truth depth over (up to ``limit``) training panoramas: the constant baseline."""
     values = []
     for i in range(min(len(dataset), limit)):
         gt = dataset[i]["gt"].numpy()
-        values.append(gt[gt > 0.1])
+        values.append(gt[gt > min_depth])
     return float(np.median(np.concatenate(values)))
 
 
-def evaluate_checkpoint(checkpoint: str | Path, split: str = "test", overrides: list[str] = (),
-                        out_dir: str | Path | None = None, panels: int = 0, point_clouds: int = 0,
-                        median_scaling: bool = False, baseline: bool = False, device: str = "auto",
-                        interpolation: str | None = None) -> dict:
+def evaluate_checkpoint(
+    checkpoint: str | Path,
+    split: str = "test",
+    overrides: list[str] = (),
+    out_dir: str | Path | None = None,
+    panels: int = 0,
+    point_clouds: int = 0,
+    median_scaling: bool = False,
+    baseline: bool = False,
+    device: str = "auto",
+    interpolation: str | None = None,
+) -> dict:
     """Evaluate a checkpoint on a split of its own config (with ``overrides``) and write the results.
 
     Writes ``metrics.json`` and ``metrics.csv`` (one row per method and grid) in ``out_dir``
@@ -103,27 +138,20 @@ def evaluate_checkpoint(checkpoint: str | Path, split: str = "test", overrides: 
     point clouds. ``baseline`` adds a constant prediction: the median training depth.
     ``interpolation`` overrides the config's ``model.interpolation`` (sphere models).
     """
-    from .build import build_dataset, build_model, build_sampler, resolve_device
-    from .checkpoint import load_checkpoint
-    from .config import apply_overrides
-    from .domains import build_domain
-
     checkpoint = Path(checkpoint)
-    state = load_checkpoint(checkpoint)
-    config = apply_overrides(state["config"], list(overrides))
     dev = resolve_device(device)
-    model = build_model(config).to(dev).eval()
-    model.load_state_dict(state["model"])
-    sampler = build_sampler(config, model)
+    model, config = load_model(checkpoint, dev, overrides)
+    to_sphere = build_to_sphere(config, model)
     domain = build_domain(config, model, interpolation)
-    dataset = build_dataset(config, split, sampler, augment=False)
+    dataset = build_dataset(config, split, to_sphere, augment=False)
     if len(dataset) == 0:
         raise ValueError(f"the {split} split is empty")
     out = Path(out_dir) if out_dir is not None else checkpoint.parent / f"eval_{split}"
     out.mkdir(parents=True, exist_ok=True)
-    max_depth = config["data"]["max_depth"]
-    loader = torch.utils.data.DataLoader(dataset, batch_size=config["train"]["batch_size"],
-                                         num_workers=config["data"]["num_workers"])
+    max_depth, min_depth = config.data.max_depth, config.data.min_depth
+    loader = torch.utils.data.DataLoader(
+        dataset, batch_size=config.train.batch_size, num_workers=config.data.num_workers
+    )
     written = {"panels": [], "point_clouds": []}
 
     def save_pictures(sample: dict, pred: np.ndarray) -> None:
@@ -131,28 +159,50 @@ def evaluate_checkpoint(checkpoint: str | Path, split: str = "test", overrides: 
         if len(written["panels"]) < panels:
             panel = depth_panel(sample["rgb"].numpy(), sample["gt"].numpy(), [pred])
             path = out / f"{name}_panel.png"
-            atomic_write_bytes(path, cv2.imencode(".png", panel[..., ::-1])[1].tobytes())
+            write_rgb_png(path, panel)
             written["panels"].append(str(path))
         if len(written["point_clouds"]) < point_clouds:
             points, colors = equirect_to_points(pred, sample["rgb"].numpy(), z_up=True)
-            written["point_clouds"].append(str(write_ply(out / f"{name}.ply", points, colors, z_up=True)))
+            written["point_clouds"].append(
+                str(write_ply(out / f"{name}.ply", points, colors, z_up=True))
+            )
 
-    results = {"checkpoint": str(checkpoint), "split": split, "max_depth": max_depth,
-               "median_scaling": median_scaling, "interpolation": getattr(domain, "interpolation", None),
-               "methods": {}}
-    name = "SphereDepth" if config["model"]["name"] == "spheredepth" else config["model"]["name"]
-    results["methods"][name] = evaluate(domain, loader, max_depth, dev, median_scaling, on_image=save_pictures)
+    results = {
+        "checkpoint": str(checkpoint),
+        "split": split,
+        "min_depth": min_depth,
+        "max_depth": max_depth,
+        "median_scaling": median_scaling,
+        "interpolation": getattr(domain, "interpolation", None),
+        "methods": {},
+    }
+    name = "SphereDepth" if config.model.name == "spheredepth" else config.model.name
+    results["methods"][name] = evaluate(
+        domain, loader, max_depth, dev, median_scaling, on_image=save_pictures, min_depth=min_depth
+    )
     if baseline:
-        median = train_median_depth(build_dataset(config, "train", None, augment=False))
-        results["methods"]["constant median"] = evaluate(domain, loader, max_depth, dev, median_scaling,
-                                                         predict=lambda x: domain.constant(x, median))
+        median = train_median_depth(
+            build_dataset(config, "train", None, augment=False), min_depth=min_depth
+        )
+        results["methods"]["constant median"] = evaluate(
+            domain,
+            loader,
+            max_depth,
+            dev,
+            median_scaling,
+            predict=lambda x: domain.constant(x, median),
+            min_depth=min_depth,
+        )
         results["baseline_depth"] = median
     results.update(written)
     atomic_write_bytes(out / "metrics.json", json.dumps(results, indent=2).encode())
     rows = ["method,grid," + ",".join(METRICS)]
     for method, r in results["methods"].items():
         for grid in ("equirect", "sphere"):
-            rows.append(f"{method},{grid}," + ",".join(f"{r[grid].get(k, float('nan')):.6f}" for k in METRICS))
+            rows.append(
+                f"{method},{grid},"
+                + ",".join(f"{r[grid].get(k, float('nan')):.6f}" for k in METRICS)
+            )
     atomic_write_bytes(out / "metrics.csv", ("\n".join(rows) + "\n").encode())
     results["out_dir"] = str(out)
     return results
@@ -163,8 +213,19 @@ def format_table(results: dict) -> str:
     head = "| method | " + " | ".join(METRICS) + " |"
     lines = [head, "|---|" + "---:|" * len(METRICS)]
     for method, r in results["methods"].items():
-        lines.append(f"| {method} | " + " | ".join(f"{r['equirect'].get(k, float('nan')):.4f}" for k in METRICS) + " |")
+        lines.append(
+            f"| {method} | "
+            + " | ".join(f"{r['equirect'].get(k, float('nan')):.4f}" for k in METRICS)
+            + " |"
+        )
     return "\n".join(lines)
 
 
-__all__ = ["INTERPOLATIONS", "evaluate", "evaluate_checkpoint", "format_table", "to_equirect", "train_median_depth"]
+__all__ = [
+    "INTERPOLATIONS",
+    "evaluate",
+    "evaluate_checkpoint",
+    "format_table",
+    "to_equirect",
+    "train_median_depth",
+]

@@ -1,17 +1,27 @@
 """Time and memory of a model's forward pass and training step (used by scripts/benchmark.py and
-scripts/results.py). Run :func:`profile_in_subprocess` so that the peak memory is the run's own."""
+scripts/results.py). Run :func:`profile_in_subprocess` so that the peak memory is the run's own.
+
+    python scripts/studies/profiling.py '{"config": {...}, "batch": 4, "repeat": 3}'   # one JSON line
+"""
+
 from __future__ import annotations
 
 import json
+import os
+import platform
 import statistics
 import subprocess
 import sys
 import time
 
+import cv2
+import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from .losses import multi_scale_loss
+from sphgnn import __version__
+from sphgnn.losses import multi_scale_loss
+from sphgnn.training import Config, build_model
 
 
 def _rss_kib(field: str) -> int:
@@ -29,18 +39,16 @@ def median_time(fn, repeat: int) -> float:
     return statistics.median(times)
 
 
-def profile_model(config: dict, batch: int = 4, repeat: int = 3) -> dict:
+def profile_model(config: Config, batch: int = 4, repeat: int = 3) -> dict:
     """Forward (eval, no grad) and training-step (forward, multi-scale log loss, backward, Adam) times
     in seconds, their matrix-product FLOPs, the parameter count and the peak extra memory (MiB)."""
-    from .training.build import build_model  # late: training imports this module's neighbours
-
     torch.manual_seed(0)
-    m = config["model"]
+    m = config.model
     model = build_model(config)
-    if m["name"] == "equirect_unet":
-        x = torch.rand(batch, 3, config["data"]["height"], config["data"]["width"])
+    if m.name == "equirect_unet":
+        x = torch.rand(batch, 3, config.data.height, config.data.width)
     else:
-        x = torch.rand(batch, 20 * 4 ** m["mr"], 3 * 4 ** m["tr"])
+        x = torch.rand(batch, 20 * 4**m.mr, 3 * 4**m.tr)
     with torch.no_grad():
         shapes = [o.shape for o in model(x[:1])]
     targets = [torch.rand(batch, *s[1:]) + 0.5 for s in shapes]
@@ -77,35 +85,37 @@ def profile_model(config: dict, batch: int = 4, repeat: int = 3) -> dict:
 
 def machine_description() -> str:
     """CPU model, cores, memory and the versions that matter, for benchmark and results reports."""
-    import os
-    import platform
-
-    import cv2
-    import numpy as np
-
-    from . import __version__
-
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as fh:
-            cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
+            cpu = next(
+                line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")
+            )
     except (OSError, StopIteration):
         pass
     try:
         mem = f", {os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES') / 2**30:.0f} GiB RAM"
     except (ValueError, OSError, AttributeError):
         mem = ""
-    return (f"{cpu}, {os.cpu_count()} cores{mem}; Python {platform.python_version()}, torch {torch.__version__}, "
-            f"numpy {np.__version__}, OpenCV {cv2.__version__}, sphgnn {__version__}")
+    return (
+        f"{cpu}, {os.cpu_count()} cores{mem}; Python {platform.python_version()}, torch {torch.__version__}, "
+        f"numpy {np.__version__}, OpenCV {cv2.__version__}, sphgnn {__version__}"
+    )
 
 
-def profile_in_subprocess(config: dict, batch: int = 4, repeat: int = 3) -> dict:
-    """:func:`profile_model` in a fresh Python process."""
-    code = ("import json, sys; from sphgnn.profiling import profile_model; "
-            "a = json.loads(sys.argv[1]); print(json.dumps(profile_model(a['config'], a['batch'], a['repeat'])))")
-    arg = json.dumps({"config": config, "batch": batch, "repeat": repeat})
-    out = subprocess.run([sys.executable, "-c", code, arg], check=True, capture_output=True, text=True).stdout
+def profile_in_subprocess(config: Config, batch: int = 4, repeat: int = 3) -> dict:
+    """:func:`profile_model` in a fresh Python process (this file run as a script)."""
+    arg = json.dumps({"config": config.to_dict(), "batch": batch, "repeat": repeat})
+    out = subprocess.run(
+        [sys.executable, __file__, arg], check=True, capture_output=True, text=True
+    ).stdout
     return json.loads(out.splitlines()[-1])
+
+
+if __name__ == "__main__":
+    request = json.loads(sys.argv[1])
+    config = Config.from_dict(request["config"])
+    print(json.dumps(profile_model(config, request["batch"], request["repeat"])))
 
 
 __all__ = ["machine_description", "median_time", "profile_in_subprocess", "profile_model"]

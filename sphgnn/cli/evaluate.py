@@ -1,0 +1,66 @@
+"""Evaluate a checkpoint: the paper's Table 5 columns (MRE, MAE, RMSE, RMSE(log), delta 1-3).
+
+python scripts/evaluate.py --checkpoint runs/synthetic/best.pt
+python scripts/evaluate.py --checkpoint best.pt --split test --baseline --panels 4 --point-clouds 2
+python scripts/evaluate.py --checkpoint m3d.pt --set data.root=/data/m3d data.test_split=m3d_test.txt
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..training import INTERPOLATIONS, ConfigError
+from ..training.evaluation import evaluate_checkpoint, format_table
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--split", default="test", choices=("train", "val", "test"))
+    parser.add_argument(
+        "--set", nargs="+", default=[], metavar="KEY=VALUE", help="override the run's config"
+    )
+    parser.add_argument("--out", help="output folder (default: <run>/eval_<split>)")
+    parser.add_argument(
+        "--panels", type=int, default=0, help="write this many RGB | GT | prediction panels"
+    )
+    parser.add_argument(
+        "--point-clouds", type=int, default=0, help="write this many coloured PLY point clouds"
+    )
+    parser.add_argument(
+        "--median-scaling",
+        action="store_true",
+        help="scale each prediction by median(gt)/median(pred)",
+    )
+    parser.add_argument(
+        "--baseline", action="store_true", help="also evaluate a constant (median training depth)"
+    )
+    parser.add_argument("--device", default="auto")
+    parser.add_argument(
+        "--interpolation",
+        choices=INTERPOLATIONS,
+        help="sphere output -> equirect map (default: the run's model.interpolation)",
+    )
+    args = parser.parse_args(argv)
+    try:
+        results = evaluate_checkpoint(
+            args.checkpoint,
+            args.split,
+            args.set,
+            args.out,
+            args.panels,
+            args.point_clouds,
+            args.median_scaling,
+            args.baseline,
+            args.device,
+            args.interpolation,
+        )
+    except (ConfigError, FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(format_table(results))
+    print(f"\nwritten to {results['out_dir']} (metrics.json, metrics.csv)")
+    return 0

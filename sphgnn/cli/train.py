@@ -1,0 +1,76 @@
+"""Train SphereDepth (or the equirectangular baseline): ``sphgnn-train`` / ``python scripts/train.py``.
+
+python scripts/train.py                                   # configs/synthetic.yaml: CPU-sized, minutes
+python scripts/train.py --config configs/3d60.yaml --set data.root=/data/3d60 data.train_split=...
+python scripts/train.py --resume runs/synthetic           # continue exactly where it stopped
+python scripts/train.py --model equirect_unet --set model.width=0.1667 output.name=baseline
+torchrun --nproc_per_node 4 scripts/train.py --config configs/matterport3d.yaml ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..training import (
+    Config,
+    ConfigError,
+    Trainer,
+    TrainingInterrupted,
+    apply_overrides,
+    load_checkpoint,
+    load_config,
+)
+from ..training.checkpoint import checkpoint_config
+from . import setup_logging
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--config",
+        default=None,
+        help="YAML config (default: the built-in synthetic default, "
+        "configs/synthetic.yaml, or the resumed run's own config)",
+    )
+    parser.add_argument(
+        "--set", nargs="+", default=[], metavar="KEY=VALUE", help="override config keys"
+    )
+    parser.add_argument("--resume", help="a run folder or checkpoint to continue")
+    parser.add_argument(
+        "--model",
+        choices=("spheredepth", "equirect_unet"),
+        help="shortcut for --set model.name=... (equirect_unet: the 2-D baseline)",
+    )
+    args = parser.parse_args(argv)
+    if args.model:
+        args.set = [*args.set, f"model.name={args.model}"]
+    try:
+        resume = args.resume
+        if (
+            resume is not None
+        ):  # read once: the run's config (unless --config) and the state to restore
+            path = Path(resume)
+            resume = load_checkpoint(path / "last.pt" if path.is_dir() else path)
+        if resume is not None and args.config is None:
+            config: Config = apply_overrides(checkpoint_config(resume, args.resume), args.set)
+        else:
+            config = load_config(args.config, args.set)
+        setup_logging()
+        trainer = Trainer(config, resume=resume)
+    except (ConfigError, FileNotFoundError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        trainer.fit()
+    except TrainingInterrupted as exc:
+        print(f"\n{exc}", file=sys.stderr)
+        return 130
+    if trainer.main:
+        print(
+            f"checkpoints: {trainer.run_dir / 'last.pt'}, {trainer.run_dir / 'best.pt'}", flush=True
+        )
+    return 0

@@ -1,0 +1,73 @@
+"""Shared fixtures: the repository root, tiny run configs, the mesh convolution's reference formula."""
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from sphgnn.training import Config, load_config
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def root() -> Path:
+    """The repository root (configs/, scripts/)."""
+    return ROOT
+
+
+def make_tiny_config(tmp_path: Path, *overrides: str) -> Config:
+    """configs/synthetic.yaml shrunk to seconds: 8/2/2 panoramas at 32x64 (SR 4 = MR 3 + TR 1)."""
+    return load_config(
+        ROOT / "configs" / "synthetic.yaml",
+        [
+            "data.height=32",
+            "data.width=64",
+            "data.synthetic_sizes=[8,2,2]",
+            "model.mr=3",
+            "model.tr=1",
+            "model.width=0.125",
+            "train.batch_size=2",
+            "train.epochs=2",
+            "train.panels=1",
+            "train.log_every=1",
+            f"output.dir={tmp_path}",
+            "output.name=run",
+            *overrides,
+        ],
+    )
+
+
+@pytest.fixture(scope="session")
+def tiny_config():
+    """``tiny_config(tmp_path, *overrides)``: a run of seconds in ``tmp_path/run``."""
+    return make_tiny_config
+
+
+def _naive_mesh_conv(conv, x, edge_index, edge_type, orientation=None):
+    """The formula node by node: weights ``[classes, 4, out, in]``, class 0 unless ``orientation``."""
+    out = torch.zeros(x.size(0), conv.out_channels, dtype=x.dtype)
+    for i in range(x.size(0)):
+        o = 0 if orientation is None else int(orientation[i])
+        W, b = conv.weight[o], conv.bias[o]
+        out[i] = W[0] @ x[i] + b
+        for e in range(edge_index.size(1)):
+            if edge_index[1, e] == i:
+                out[i] += W[1 + edge_type[e]] @ x[edge_index[0, e]]
+    return out
+
+
+@pytest.fixture(scope="session")
+def naive_mesh_conv():
+    """``naive_mesh_conv(conv, x, edge_index, edge_type, orientation=None)``: Eq. (2) by loops."""
+    return _naive_mesh_conv
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    """best.pt of a one-epoch tiny run (shared by the tests of a module)."""
+    from sphgnn.training import Trainer
+
+    tmp = tmp_path_factory.mktemp("ckpt")
+    Trainer(make_tiny_config(tmp, "train.epochs=1"), progress=False).fit()
+    return tmp / "run" / "best.pt"
