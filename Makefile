@@ -1,4 +1,4 @@
-# make test   create .venv, install torch (CPU), torch-scatter, sphgnn[test]; run the test suite.
+# make test   create .venv, install torch (CPU), torch-scatter, sphgnn[test]; lint; run the test suite.
 # Each install step leaves a stamp in .venv, so a second `make test` installs nothing.
 # GPU users: `make test TORCH=torch` installs PyPI's default (CUDA) build instead of the CPU one.
 
@@ -10,12 +10,18 @@ PYTEST_ARGS ?=
 PY  := $(VENV)/bin/python
 PIP := $(PY) -m pip
 
-.PHONY: test install demo results benchmark clean
+.PHONY: test lint install demo results benchmark clean
 
 DEMO_RUN := runs/demo
 
-test: $(VENV)/.sphgnn
+test: lint
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+# ruff (pyproject.toml): pycodestyle at 100 columns, pyflakes, imports, bugbear, a docstring on every
+# public definition; and the formatter's layout.
+lint: $(VENV)/.sphgnn
+	$(PY) -m ruff check .
+	$(PY) -m ruff format --check .
 
 install: $(VENV)/.sphgnn
 

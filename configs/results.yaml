@@ -35,5 +35,5 @@ ablations:
     "paper: shared weights, canonical": {config: synthetic.yaml, set: [model.kernel=mesh, model.labelling=canonical]}
   "Tried to close the gap to the best 2-D baseline (MR 4, TR 1, width 0.3)":
     "the default": {config: synthetic.yaml}
-    "4 pools (the level-0 stage added; 1.02x the FLOPs)": {config: synthetic.yaml, set: [model.num_pools=4]}
+    "4 pools (the level-0 stage added; 1.02x the equirect UNet's FLOPs)": {config: synthetic.yaml, set: [model.num_pools=4]}
     "smooth unpooling (MeshUnpool smooth)": {config: synthetic.yaml, set: [model.unpool=smooth]}

@@ -27,14 +27,17 @@ from studies.profiling import machine_description, median_time, profile_in_subpr
 
 
 def once(fn: Callable[[], object]) -> float:
+    """Seconds taken by one call of ``fn``."""
     return median_time(fn, 1)
 
 
 def ms(seconds: float) -> str:
+    """Seconds as milliseconds with one decimal, for the tables."""
     return f"{seconds * 1e3:.1f}"
 
 
 def clear_geometry_caches() -> None:
+    """Clear the mesh, graph and sampling caches, so that the next call builds from scratch."""
     for cached in (mesh._native, mesh._get_level, graph._level_tensors):
         cached.cache_clear()
     for name in dir(sampling):
@@ -44,9 +47,11 @@ def clear_geometry_caches() -> None:
 
 
 def section_geometry(repeat: int) -> list[str]:
+    """Markdown lines of the geometry section: hierarchy build times, panorama <-> sphere maps."""
     lines = ["## Geometry", ""]
     lines += [
-        "Icosphere hierarchy, cold (caches cleared): building every level up to `l` as numpy arrays",
+        "Icosphere hierarchy, cold (caches cleared): building every level up to `l` as numpy "
+        "arrays",
         "(`mesh.get_level`), then `SphereHierarchy(l)` from those (tensors and cluster maps).",
         "",
         "| level | faces | levels 0..l (ms) | SphereHierarchy(l) after that (ms) |",
@@ -89,7 +94,8 @@ def section_geometry(repeat: int) -> list[str]:
     mesh.get_level(level)
     lines += [
         "",
-        f"Panorama {height}x{width} <-> level {level} ({mesh.num_faces(level):,} faces). First call builds",
+        f"Panorama {height}x{width} <-> level {level} ({mesh.num_faces(level):,} faces). "
+        "First call builds",
         f"and caches the maps for (level, H, W); cached is the median of {repeat} calls.",
         "",
         "| operation | first call (ms) | cached (ms) |",
@@ -118,22 +124,27 @@ def matmul_gflops(n: int = 2048, repeat: int = 5) -> float:
 
 
 def count_flops(fn: Callable[[], object]) -> int:
+    """Floating-point operations of one call of ``fn``, as ``FlopCounterMode`` counts them."""
     with FlopCounterMode(display=False) as counter:
         fn()
     return counter.get_total_flops()
 
 
 def section_layers(repeat: int) -> list[str]:
+    """Markdown lines of the layers section: convolutions, pooling and the whole SphereDepthUNet."""
     torch.manual_seed(0)
     batch, channels = 4, 64
     peak = matmul_gflops()
     lines = [
         "## Layers",
         "",
-        f"Batch {batch}, {channels} -> {channels} channels, float32, {torch.get_num_threads()} threads; median of "
-        f"{repeat} calls. Reference: gather the 3 neighbours, concatenate with the node, one Linear. Conv2d:",
-        "a 2x2 kernel (the same 4 taps) on an image with as many pixels as the level has faces. The",
-        f"machine's measured fp32 matrix-multiply throughput (2048^3 torch.mm): **{peak:.0f} GFLOP/s**.",
+        f"Batch {batch}, {channels} -> {channels} channels, float32, {torch.get_num_threads()} "
+        f"threads; median of {repeat} calls. Reference: gather the 3 neighbours, concatenate with "
+        "the node, one Linear. Conv2d:",
+        "a 2x2 kernel (the same 4 taps) on an image with as many pixels as the level has faces. "
+        "The",
+        "machine's measured fp32 matrix-multiply throughput (2048^3 torch.mm): "
+        f"**{peak:.0f} GFLOP/s**.",
         "",
         "| level | faces | layer | forward (ms) | forward+backward (ms) | vs reference (f+b) |",
         "|---:|---:|---|---:|---:|---:|",
@@ -170,7 +181,7 @@ def section_layers(repeat: int) -> list[str]:
             "Conv2d 2x2": (lambda: conv2d(img), img),
         }
         results = {}
-        for name, (fn, inp) in variants.items():
+        for name, (fn, _) in variants.items():
             with torch.no_grad():
                 t_fwd = median_time(fn, repeat)
             t_fb = median_time(lambda: fn().sum().backward(), repeat)
@@ -202,14 +213,16 @@ def section_layers(repeat: int) -> list[str]:
         "",
         "### SphereDepthUNet",
         "",
-        f"Parameters at width 1.0 (the paper's channels), TR 2: **{params:,}**. Forward: eval mode, no",
+        f"Parameters at width 1.0 (the paper's channels), TR 2: **{params:,}**. "
+        "Forward: eval mode, no",
         "grad. Training step: forward, multi-scale log loss, backward, Adam step. Each row runs",
-        "in a fresh process; memory is the process's peak resident set minus its size once the model,",
+        "in a fresh process; memory is the process's peak resident set minus its size once the "
+        "model,",
         "optimizer and input exist (activations, gradients, optimizer state). GFLOP/s from",
         "`torch.utils.flop_counter` (matrix products only) over the measured time.",
         "",
-        "| MR,TR | width | batch | checkpoint | forward (ms) | train step (ms) | peak extra memory (MiB) "
-        "| forward GFLOP/s | train GFLOP/s |",
+        "| MR,TR | width | batch | checkpoint | forward (ms) | train step (ms) "
+        "| peak extra memory (MiB) | forward GFLOP/s | train GFLOP/s |",
         "|---|---:|---:|---|---:|---:|---:|---:|---:|",
     ]
     configs = [(mr, 2, w, b, False) for mr in (5, 6) for w in (0.25, 1.0) for b in (1, 4)]
@@ -230,7 +243,8 @@ def section_layers(repeat: int) -> list[str]:
         )
         r = profile_in_subprocess(config, batch=b, repeat=max(2, repeat // 3))
         lines.append(
-            f"| {mr},{tr} | {width} | {b} | {'yes' if ckpt else 'no'} | {ms(r['forward'])} | {ms(r['train'])} "
+            f"| {mr},{tr} | {width} | {b} | {'yes' if ckpt else 'no'} "
+            f"| {ms(r['forward'])} | {ms(r['train'])} "
             f"| {r['memory_mib']:.0f} | {r['forward_flops'] / r['forward'] / 1e9:.1f} "
             f"| {r['train_flops'] / r['train'] / 1e9:.1f} |"
         )
@@ -239,6 +253,7 @@ def section_layers(repeat: int) -> list[str]:
 
 
 def section_data(repeat: int) -> list[str]:
+    """Markdown lines of the data section: synthetic rendering and the loading pipeline's rate."""
     import tempfile
 
     from sphgnn.data import SyntheticPanoramas, ToSphere, render_panorama
@@ -249,14 +264,18 @@ def section_data(repeat: int) -> list[str]:
     for h, w in ((256, 512), (512, 1024)):
         t = statistics.median(once(lambda i=i: render_panorama(0, i, h, w)) for i in range(count))
         lines.append(
-            f"Synthetic render {h}x{w}: **{ms(t)} ms** per panorama (median of {count} scenes, one process)."
+            f"Synthetic render {h}x{w}: **{ms(t)} ms** per panorama "
+            f"(median of {count} scenes, one process)."
         )
     lines += [
         "",
-        "Full loading pipeline in one process (render or read the cached `.npz`, random yaw + flip + colour",
-        "jitter, sample to the sphere at SR = MR + TR with targets for output stages 0..3), samples per second:",
+        "Full loading pipeline in one process (render or read the cached `.npz`, "
+        "random yaw + flip + colour",
+        "jitter, sample to the sphere at SR = MR + TR with targets for output stages 0..3), "
+        "samples per second:",
         "",
-        "| MR,TR | panorama | render each time | from the on-disk cache | with a random 3-D rotation too |",
+        "| MR,TR | panorama | render each time | from the on-disk cache "
+        "| with a random 3-D rotation too |",
         "|---|---|---:|---:|---:|",
     ]
     for (mr, tr), (h, w) in (((5, 2), (256, 512)), ((6, 2), (512, 1024))):
@@ -291,6 +310,7 @@ SECTIONS: dict[str, Callable[[int], list[str]]] = {
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Run the chosen sections and print the markdown (also written to ``--output`` if given)."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

@@ -1,6 +1,7 @@
 """Evaluate a checkpoint: the paper's Table 5 columns (MRE, MAE, RMSE, RMSE(log), delta 1-3).
 
-The program is :mod:`sphgnn.cli.evaluate` (also installed as ``sphgnn-evaluate``); ``--help`` lists its options.
+The program is :mod:`sphgnn.cli.evaluate` (also installed as ``sphgnn-evaluate``); ``--help`` lists
+its options.
 """
 
 import sys

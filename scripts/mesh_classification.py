@@ -63,7 +63,8 @@ def radial_remesh(shape: trimesh.Trimesh, directions: np.ndarray) -> np.ndarray:
 
 def face_features(vertices: np.ndarray, faces: np.ndarray, nbr: np.ndarray) -> np.ndarray:
     """Rotation- and scale-invariant features per face [F, 4]: normalised centroid distance, area,
-    alignment of the normal with the radial direction, and mean cosine to the three neighbours' normals."""
+    alignment of the normal with the radial direction, and mean cosine to the three neighbours'
+    normals."""
     tri = vertices[faces]
     centroid = tri.mean(axis=1)
     centroid = centroid - centroid.mean(axis=0)
@@ -115,6 +116,7 @@ class MeshClassifier(torch.nn.Module):
         self.head = torch.nn.Linear(channels[-1], num_classes)
 
     def forward(self, data) -> torch.Tensor:
+        """Class logits ``[num_graphs, num_classes]`` of a batch of hierarchies."""
         x = data.x
         for k, level in enumerate(range(self.max_level, -1, -1)):
             g = data.graph(level)
@@ -162,6 +164,7 @@ def run(epochs: int = 12, train: int = 240, test: int = 80, level: int = 3, seed
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Parse the arguments, train and test once, and print the result."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -182,8 +185,9 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result))
     else:
         print(
-            f"test accuracy {result['accuracy']:.3f} (chance {result['chance']:.2f}) on {args.test} shapes, "
-            f"{args.epochs} epochs on {args.train}, {result['seconds']:.0f} s"
+            f"test accuracy {result['accuracy']:.3f} (chance {result['chance']:.2f}) "
+            f"on {args.test} shapes, {args.epochs} epochs on {args.train}, "
+            f"{result['seconds']:.0f} s"
         )
     return 0
 

@@ -1,6 +1,7 @@
 """Predict depth for equirectangular photos of any size.
 
-The program is :mod:`sphgnn.cli.predict` (also installed as ``sphgnn-predict``); ``--help`` lists its options.
+The program is :mod:`sphgnn.cli.predict` (also installed as ``sphgnn-predict``); ``--help`` lists
+its options.
 """
 
 import sys

@@ -1,4 +1,5 @@
-"""Render synthetic panoramas to files (colour PNG, 16-bit depth PNG in millimetres, a depth preview).
+"""Render synthetic panoramas to files (colour PNG, 16-bit depth PNG in millimetres, a depth
+preview).
 
 python scripts/render_synthetic.py --out samples/ --seed 0 --index 900 --count 2 --height 256
 """
@@ -15,6 +16,7 @@ from sphgnn.visualize import colorize_depth
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Render the panoramas named on the command line; returns the exit code."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

@@ -1,7 +1,9 @@
-"""Train and evaluate the study of configs/results.yaml on synthetic scenes and write docs/results.md.
+"""Train and evaluate the study of configs/results.yaml on synthetic scenes and write
+docs/results.md.
 
-    python scripts/results.py                          # the full study (about an hour on 2 CPU cores)
-    python scripts/results.py --seeds 0 --budget train.epochs=2 --out /tmp/study --report /tmp/results.md
+    python scripts/results.py      # the full study (about an hour on 2 CPU cores)
+    python scripts/results.py --seeds 0 --budget train.epochs=2 --out /tmp/study \
+        --report /tmp/results.md
 
 Finished runs are kept in --out and not trained again, so an interrupted study resumes.
 """
@@ -19,6 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the study; returns the exit code."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

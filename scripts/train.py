@@ -1,6 +1,7 @@
-"""Train SphereDepth (or the equirectangular baseline): ``sphgnn-train`` / ``python scripts/train.py``.
+"""Train SphereDepth (or the equirectangular baseline): ``sphgnn-train``, ``scripts/train.py``.
 
-The program is :mod:`sphgnn.cli.train` (also installed as ``sphgnn-train``); ``--help`` lists its options.
+The program is :mod:`sphgnn.cli.train` (also installed as ``sphgnn-train``); ``--help`` lists its
+options.
 """
 
 import sys

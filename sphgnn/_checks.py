@@ -1,4 +1,5 @@
-"""Argument checks shared by the geometry modules: each error names the argument and what was expected."""
+"""Argument checks shared by the geometry modules: each error names the argument and what was
+expected."""
 
 from __future__ import annotations
 
@@ -27,7 +28,8 @@ def level_of_faces(num_faces: int, name: str = "values") -> int:
         if num_faces == 20 * 4**level:
             return level
     raise ValueError(
-        f"{name} must have 20 * 4**level rows (one per icosphere face, level 0..{MAX_LEVEL}), got {num_faces}"
+        f"{name} must have 20 * 4**level rows (one per icosphere face, level 0..{MAX_LEVEL}), "
+        f"got {num_faces}"
     )
 
 
@@ -38,7 +40,8 @@ def check_size(height: object, width: object) -> tuple[int, int]:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
     if width != 2 * height:
         raise ValueError(
-            f"an equirectangular panorama must have width == 2 * height, got height={height}, width={width}"
+            f"an equirectangular panorama must have width == 2 * height, got height={height}, "
+            f"width={width}"
         )
     return int(height), int(width)
 
@@ -47,7 +50,8 @@ SUPPORTED_IMAGE_DTYPES = (np.uint8, np.uint16, np.float32, np.float64)
 
 
 def check_image(image: object, name: str = "image") -> np.ndarray:
-    """Validate an equirectangular image ``[H, W]`` or ``[H, W, C]``: 2:1, supported dtype, finite values."""
+    """Validate an equirectangular image ``[H, W]`` or ``[H, W, C]``: 2:1, supported dtype, finite
+    values."""
     if not isinstance(image, np.ndarray):
         raise TypeError(
             f"{name} must be a numpy array [H, W] or [H, W, C], got {type(image).__name__}"
@@ -65,20 +69,23 @@ def check_image(image: object, name: str = "image") -> np.ndarray:
     height, width = image.shape[:2]
     if width != 2 * height:
         raise ValueError(
-            f"{name} must be an equirectangular panorama with width == 2 * height, got {height}x{width} "
+            f"{name} must be an equirectangular panorama with width == 2 * height, "
+            f"got {height}x{width} "
             "(resize it first, e.g. with cv2.resize)"
         )
     if image.dtype.kind == "f":
         bad = int(np.count_nonzero(~np.isfinite(image)))
         if bad:
             raise ValueError(
-                f"{name} contains {bad} NaN or infinite values; mark invalid depth as 0 before sampling"
+                f"{name} contains {bad} NaN or infinite values; mark invalid depth as 0 before "
+                "sampling"
             )
     return image
 
 
 def check_directions(directions: object, name: str = "directions") -> np.ndarray:
-    """Validate unit-ish direction vectors ``[..., 3]`` (non-zero, finite) and return them as float64."""
+    """Validate unit-ish direction vectors ``[..., 3]`` (non-zero, finite) and return them as
+    float64."""
     arr = np.asarray(directions, dtype=np.float64)
     if arr.ndim == 0 or arr.shape[-1] != 3:
         raise ValueError(f"{name} must have shape [..., 3], got {list(arr.shape)}")

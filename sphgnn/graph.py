@@ -27,12 +27,14 @@ from ._checks import check_level
 
 @lru_cache(maxsize=None)
 def _level_tensors(level: int, labelling: str) -> dict[str, Tensor]:
-    """Tensors of one icosphere level, built once per process (shared by every graph built from them)."""
+    """Tensors of one icosphere level, built once per process (shared by every graph built from
+    them)."""
     return _tensors(mesh.get_level(level, labelling))
 
 
 def _slot_edges(nbr: Tensor) -> dict[str, Tensor]:
-    """``edge_index`` (neighbour -> face, sorted by face then slot) and ``edge_type`` (the slot) of ``nbr`` [F, 3]."""
+    """``edge_index`` (neighbour -> face, sorted by face then slot) and ``edge_type`` (the slot) of
+    ``nbr`` [F, 3]."""
     num = nbr.size(0)
     own = torch.arange(num, device=nbr.device).repeat_interleave(3)
     return {
@@ -76,12 +78,13 @@ class MeshGraph(Data):
         return super().__inc__(key, value, *args, **kwargs)
 
     def subgraph(self, subset: Tensor) -> MeshGraph:
-        """PyG's ``Data.subgraph`` (nodes ``subset``: an index or a boolean mask) with the slot tables kept true.
+        """PyG's ``Data.subgraph`` (nodes ``subset``: an index or a boolean mask) with the slot
+        tables kept true.
 
-        ``edge_index`` / ``edge_type`` are filtered by PyG, so the generic path stays exact. ``nbr`` is
-        renumbered to the new node order when every neighbour of a kept node is kept (a permutation,
-        or whole connected components), with ``rev`` unchanged; otherwise ``nbr`` and ``rev`` are
-        dropped, since a face would lose a slot: the fast path then has no table to use.
+        ``edge_index`` / ``edge_type`` are filtered by PyG, so the generic path stays exact. ``nbr``
+        is renumbered to the new node order when every neighbour of a kept node is kept (a
+        permutation, or whole connected components), with ``rev`` unchanged; otherwise ``nbr`` and
+        ``rev`` are dropped, since a face would lose a slot: the fast path then has no table to use.
         """
         out = super().subgraph(subset)
         if getattr(self, "nbr", None) is None:
@@ -102,8 +105,8 @@ def mesh_dual_graph(pos: Tensor, face: Tensor) -> MeshGraph:
 
     Args:
         pos: float [V, 3] vertex positions.
-        face: int64 [3, F] (PyG's ``Data.face``): vertex indices of each triangle. Edge ``k`` of face
-            ``f`` runs from vertex ``face[k, f]`` to ``face[(k + 1) % 3, f]``: its slot.
+        face: int64 [3, F] (PyG's ``Data.face``): vertex indices of each triangle. Edge ``k`` of
+            face ``f`` runs from vertex ``face[k, f]`` to ``face[(k + 1) % 3, f]``: its slot.
 
     Returns:
         A :class:`MeshGraph` with ``pos`` (face centroids), ``edge_index``, ``edge_type``, ``nbr``,
@@ -147,6 +150,7 @@ class MeshDualGraph(BaseTransform):
     """
 
     def forward(self, data: Data) -> MeshGraph:
+        """The dual graph of ``data`` (needs ``data.pos`` [V, 3] and ``data.face`` [3, F])."""
         if getattr(data, "pos", None) is None or getattr(data, "face", None) is None:
             raise ValueError("MeshDualGraph needs data.pos [V, 3] and data.face [3, F]")
         return mesh_dual_graph(data.pos, data.face)
@@ -174,7 +178,8 @@ def _fresh(tensors: dict[str, Tensor]) -> dict[str, Tensor]:
 
 
 def sphere_graph(level: int, labelling: str = "canonical") -> SphereGraph:
-    """The dual graph of icosphere ``level`` (0..9) as a :class:`SphereGraph` with ``20 * 4**level`` nodes.
+    """The dual graph of icosphere ``level`` (0..9) as a :class:`SphereGraph` with ``20 * 4**level``
+    nodes.
 
     The geometry is built once per process; every call returns its own copies of the tensors.
     """
@@ -187,8 +192,8 @@ _LEVEL_KEY = re.compile(r"^(pos|edge_index|edge_type|nbr|rev|orientation|cluster
 
 
 class MeshHierarchy(Data):
-    """The dual graphs of the subdivision levels ``0 .. max_level`` of a closed triangle mesh and the
-    cluster maps between them: what :class:`sphgnn.nn.MeshPool` / ``MeshUnpool`` pool along.
+    """The dual graphs of the subdivision levels ``0 .. max_level`` of a closed triangle mesh and
+    the cluster maps between them: what :class:`sphgnn.nn.MeshPool` / ``MeshUnpool`` pool along.
 
     For each level ``l`` the attributes ``pos_l``, ``edge_index_l``, ``edge_type_l``, ``nbr_l``,
     ``rev_l``, ``orientation_l`` are those of its :class:`MeshGraph`, and for ``l >= 1``,
@@ -279,7 +284,8 @@ class MeshHierarchy(Data):
         return value if isinstance(value, str) else value[0]
 
     def graph(self, level: int) -> MeshGraph:
-        """Level ``level`` as a :class:`MeshGraph` (for a batch: the disjoint union of its copies)."""
+        """Level ``level`` as a :class:`MeshGraph` (for a batch: the disjoint union of its
+        copies)."""
         check_level(level, "level", max_level=self.max_level)
         return MeshGraph(**self._level_attrs(level))
 
@@ -304,7 +310,8 @@ class SphereHierarchy(MeshHierarchy):
 
     Args:
         max_level: finest level, 0..9.
-        labelling: ``"canonical"`` (default), ``"native"`` or ``"north"`` slot labelling (see :mod:`sphgnn.mesh`).
+        labelling: ``"canonical"`` (default), ``"native"`` or ``"north"`` slot labelling (see
+            :mod:`sphgnn.mesh`).
     """
 
     def __init__(self, max_level: int | None = None, labelling: str = "canonical", **kwargs: Any):
@@ -317,7 +324,8 @@ class SphereHierarchy(MeshHierarchy):
         self._init_levels(levels, labelling, kwargs)
 
     def graph(self, level: int) -> SphereGraph:
-        """Level ``level`` as a :class:`SphereGraph` (for a batch: the disjoint union of its copies)."""
+        """Level ``level`` as a :class:`SphereGraph` (for a batch: the disjoint union of its
+        copies)."""
         check_level(level, "level", max_level=self.max_level)
         return SphereGraph(**self._level_attrs(level), level=level, labelling=self.labelling_name)
 

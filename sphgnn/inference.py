@@ -1,4 +1,5 @@
-"""Depth of any equirectangular photo from a trained checkpoint, written as files a person can use."""
+"""Depth of any equirectangular photo from a trained checkpoint, written as files a person can
+use."""
 
 from __future__ import annotations
 
@@ -17,13 +18,15 @@ from .visualize import colorize_depth
 
 
 class DepthPredictor:
-    """A trained model (any of the project's: SphereDepth or the equirectangular baseline) that turns
+    """A trained model (any of the project's: SphereDepth or the equirectangular baseline) that
+    turns
     panoramas of any size into metric range depth.
 
     Args:
         checkpoint: a ``best.pt`` / ``last.pt`` written by training.
         device: ``"auto"``, ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
-        interpolation: overrides the run's ``model.interpolation`` (how a sphere output becomes a map
+        interpolation: overrides the run's ``model.interpolation`` (how a sphere output becomes a
+        map
             at the input's resolution: ``"smooth"`` or ``"nearest"``,
             :data:`~sphgnn.training.INTERPOLATIONS`).
     """
@@ -57,7 +60,8 @@ class DepthPredictor:
         return cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST) if w != 2 * h else depth
 
     def predict_file(self, path: str | Path, out_dir: str | Path) -> dict[str, Path]:
-        """Write ``<stem>_depth.png`` (uint16 millimetres), ``<stem>_depth_color.png`` and ``<stem>.ply``."""
+        """Write ``<stem>_depth.png`` (uint16 millimetres), ``<stem>_depth_color.png`` and
+        ``<stem>.ply``."""
         path, out_dir = Path(path), Path(out_dir)
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:

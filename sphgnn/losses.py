@@ -1,4 +1,5 @@
-"""Masked depth losses: the paper's multi-scale log loss (Eq. 3) and the supplementary's L1 and BerHu.
+"""Masked depth losses: the paper's multi-scale log loss (Eq. 3) and the supplementary's L1 and
+BerHu.
 
 Every loss takes predictions and targets of any (equal) shape with a boolean ``mask`` of valid
 targets; invalid entries never contribute and never produce NaN (their logs are never taken).
@@ -29,8 +30,9 @@ def depth_loss(
 ) -> Tensor:
     """Mean over the valid entries of one stage.
 
-    ``"log"``: ``|log gt - log pred|``; ``"abs"``: ``|gt - pred|``; ``"berhu"``: ``|e|`` below ``c``,
-    ``(e^2 + c^2) / 2c`` above, with ``c = berhu_c * max |e|`` over the batch (BiFuse's choice).
+    ``"log"``: ``|log gt - log pred|``; ``"abs"``: ``|gt - pred|``; ``"berhu"``: ``|e|`` below
+    ``c``, ``(e^2 + c^2) / 2c`` above, with ``c = berhu_c * max |e|`` over the batch (BiFuse's
+    choice).
     A stage without a valid entry contributes 0 (with a gradient of 0).
     """
     if kind not in LOSSES:

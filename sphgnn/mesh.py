@@ -20,12 +20,13 @@ Layout (fixed for the whole package)
 Neighbour slots
 ---------------
 ``nbr[f, k]`` is the face across edge ``k`` of face ``f``, the edge from vertex ``k`` to vertex
-``(k + 1) % 3``; ``rev[f, k]`` is the slot of ``f`` in that neighbour (``nbr[nbr[f, k], rev[f, k]] == f``).
-Since every slot of a mesh convolution has its own weight, the cyclic vertex order of each face
-matters. The labellings share vertices, faces and children and differ only in that order:
+``(k + 1) % 3``; ``rev[f, k]`` is the slot of ``f`` in that neighbour
+(``nbr[nbr[f, k], rev[f, k]] == f``). Since every slot of a mesh convolution has its own weight, the
+cyclic vertex order of each face matters. The labellings share vertices, faces and children and
+differ only in that order:
 
-Face ``f`` is the same triangle in all of them (the index layout is the native one: child ``j < 3`` of a
-face is the corner at its native vertex ``j``), so positions, sampling maps and pooling do not
+Face ``f`` is the same triangle in all of them (the index layout is the native one: child ``j < 3``
+of a face is the corner at its native vertex ``j``), so positions, sampling maps and pooling do not
 depend on the labelling.
 
 ``"native"``
@@ -40,13 +41,14 @@ depend on the labelling.
     ``nbr[f, k]`` descend from the same base face. The frame's up still differs between base faces.
 ``"north"``
     Every face's order is chosen so that its frame's up is the closest of its six candidates to the
-    local north (up is ``-z``, see :mod:`sphgnn.sampling`). The *frame up* of ``(v0, v1, v2)`` is the
-    tangent direction from the midpoint of edge 0 to ``v2``; an *upright* face (apex up, class 0)
-    has edge 0 at the bottom, an *inverted* one (class 1) has edge 0 at the top, and its up is the
-    opposite direction. North then lies within about 30 degrees of every face's up, on every base face
-    (:func:`north_deviation`). Pole rule: north is taken at the face centre; the faces around a pole
-    vertex have that vertex (north pole, ``z = -1``) as apex, or the edge opposite it (south pole) on
-    top. A centre within 1e-9 of a pole (never on the icosphere) would take ``+x`` as its north.
+    local north (up is ``-z``, see :mod:`sphgnn.sampling`). The *frame up* of ``(v0, v1, v2)`` is
+    the tangent direction from the midpoint of edge 0 to ``v2``; an *upright* face (apex up,
+    class 0) has edge 0 at the bottom, an *inverted* one (class 1) has edge 0 at the top, and its up
+    is the opposite direction. North then lies within about 30 degrees of every face's up, on every
+    base face (:func:`north_deviation`). Pole rule: north is taken at the face centre; the faces
+    around a pole vertex have that vertex (north pole, ``z = -1``) as apex, or the edge opposite it
+    (south pole) on top. A centre within 1e-9 of a pole (never on the icosphere) would take ``+x``
+    as its north.
 
 Orientation classes
 -------------------
@@ -58,9 +60,9 @@ for ``"canonical"`` and ``"native"``, relative to north for ``"north"``.
 Sub-face packing
 ----------------
 The ``4**TR`` descendants of a face are ordered in that face's frame (:func:`subface_order`): sample
-``s`` with base-4 digits ``(k_1, .., k_TR)`` is child ``k_1`` (corner at frame vertex ``k_1``, or the
-central child for 3), then child ``k_2`` of that, each child framed by the canonical rule from its
-parent (``"native"``: by its own rule, so that its packing stays a plain reshape). Sample ``s``
+``s`` with base-4 digits ``(k_1, .., k_TR)`` is child ``k_1`` (corner at frame vertex ``k_1``, or
+the central child for 3), then child ``k_2`` of that, each child framed by the canonical rule from
+its parent (``"native"``: by its own rule, so that its packing stays a plain reshape). Sample ``s``
 therefore sits at the same place of every face's frame for every labelling.
 """
 
@@ -234,7 +236,8 @@ class Level:
         rev: int64 [F, 3], slot of ``f`` in ``nbr[f, k]``.
         centers: float64 [F, 3], face centres (icosphere: ``normalize(a + b + c)``).
         edge_vertices: int64 [E, 2], the sorted vertex pair of each undirected edge.
-        rotation: int64 [F], cyclic shift ``r`` with ``faces[f, k] == native_faces[f, (k + r) % 3]``.
+        rotation: int64 [F], cyclic shift ``r`` with
+            ``faces[f, k] == native_faces[f, (k + r) % 3]``.
         orientation: int8 [F], +1 upright, -1 inverted (see the module docstring).
     """
 
@@ -258,10 +261,11 @@ def subdivide(
 ) -> tuple[np.ndarray, np.ndarray]:
     """One 1-to-4 split of every face at its edge midpoints, in this module's native layout.
 
-    Face ``(a, b, c)`` becomes faces ``4i .. 4i+3``: ``(a, ab, ca)``, ``(ab, b, bc)``, ``(ca, bc, c)``
-    and the central ``(ab, bc, ca)``; the old vertices are a prefix of the new ones and the midpoint
-    of an edge is numbered by its sorted vertex pair. ``project`` pushes midpoints to the unit sphere.
-    ``edges`` = ``(edge_id [F, 3], edge_vertices [E, 2])`` of :func:`half_edge_twins`, if known.
+    Face ``(a, b, c)`` becomes faces ``4i .. 4i+3``: ``(a, ab, ca)``, ``(ab, b, bc)``,
+    ``(ca, bc, c)`` and the central ``(ab, bc, ca)``; the old vertices are a prefix of the new ones
+    and the midpoint of an edge is numbered by its sorted vertex pair. ``project`` pushes midpoints
+    to the unit sphere. ``edges`` = ``(edge_id [F, 3], edge_vertices [E, 2])`` of
+    :func:`half_edge_twins`, if known.
 
     Returns:
         vertices float64 [V + E, 3] and faces int64 [4F, 3].
@@ -281,7 +285,8 @@ def subdivide(
 
 
 def _native_level(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, ...]:
-    """vertices, faces, edge_id [F, 3], edge_vertices [E, 2], nbr, rev of one native level (read-only)."""
+    """vertices, faces, edge_id [F, 3], edge_vertices [E, 2], nbr, rev of one native level
+    (read-only)."""
     twin, edge_id, edge_vertices = half_edge_twins(faces, len(vertices))
     edge_id = edge_id.reshape(-1, 3)
     nbr = (twin // 3).reshape(-1, 3)
@@ -311,11 +316,12 @@ def _child_rotations(rot: np.ndarray, central: int = 1) -> np.ndarray:
 
 
 def canonical_rotation(level: int, num_base_faces: int = 20) -> np.ndarray:
-    """Cyclic shift ``r[f]`` in 0..2 with ``canonical_faces[f, k] == native_faces[f, (k + r[f]) % 3]``.
+    """Cyclic shift ``r[f]`` in 0..2 with
+    ``canonical_faces[f, k] == native_faces[f, (k + r[f]) % 3]``.
 
     Canonical subdivision of ``(p0, p1, p2)`` has the corner children of native subdivision (child
-    ``j`` keeps ``p_j`` at position ``j``) and the central child ``(p1p2, p2p0, p0p1)``. Written against
-    the native faces this is a shift of ``r[parent]`` for the corner children and
+    ``j`` keeps ``p_j`` at position ``j``) and the central child ``(p1p2, p2p0, p0p1)``. Written
+    against the native faces this is a shift of ``r[parent]`` for the corner children and
     ``(1 + r[parent]) % 3`` for the central one.
     """
     check_level(level)
@@ -357,7 +363,8 @@ def frame_up(
 ) -> np.ndarray:
     """Unit tangent direction from the midpoint of edge 0 to vertex 2 of each face, [F, 3].
 
-    Tangent to ``normals`` [F, 3]; default the unit centroid directions (the icosphere's tangent planes).
+    Tangent to ``normals`` [F, 3]; default the unit centroid directions (the icosphere's tangent
+    planes).
     """
     tri = vertices[faces]
     normals = _unit_centroids(vertices, faces) if normals is None else normals
@@ -420,7 +427,8 @@ def _label(
     num_base_faces: int,
     centers: np.ndarray | None = None,
 ) -> Level:
-    """One level in ``labelling`` from its native arrays; ``normals`` are the tangent planes of north."""
+    """One level in ``labelling`` from its native arrays; ``normals`` are the tangent planes of
+    north."""
     vertices, faces, _, edge_vertices, nbr, rev = native
     orient = _base_orientation(level, num_base_faces)
     if labelling == "north":
@@ -445,7 +453,8 @@ def subdivision_levels(
     labelling: str = "canonical",
     project: bool = False,
 ) -> list[Level]:
-    """Levels ``0 .. max_level`` of 1-to-4 subdivisions of any closed triangle mesh (:func:`subdivide`).
+    """Levels ``0 .. max_level`` of 1-to-4 subdivisions of any closed triangle mesh
+    (:func:`subdivide`).
 
     The layout, labellings and orientation classes are those of the icosphere: children of face
     ``i`` are faces ``4i .. 4i+3``; ``"canonical"`` frames follow each base face, ``"north"``
@@ -474,11 +483,12 @@ def subdivision_levels(
 
 
 def icosphere(level: int, labelling: str = "canonical") -> tuple[np.ndarray, np.ndarray]:
-    """Vertices float64 [10 * 4**level + 2, 3] on the unit sphere and faces int64 [20 * 4**level, 3].
+    """Vertices float64 [10 * 4**level + 2, 3] on the unit sphere and faces int64
+    [20 * 4**level, 3].
 
     Levels 0..9. Children of face ``i`` are faces ``4i .. 4i+3`` of the next level; coarse vertices
-    are a prefix of fine ones; winding is outward. ``labelling`` picks the cyclic vertex order of each
-    face (see the module docstring). The arrays are cached and read-only: copy before editing.
+    are a prefix of fine ones; winding is outward. ``labelling`` picks the cyclic vertex order of
+    each face (see the module docstring). The arrays are cached and read-only: copy before editing.
     """
     lv = get_level(level, labelling)
     return lv.vertices, lv.faces
@@ -495,7 +505,8 @@ def neighbours(level: int, labelling: str = "canonical") -> tuple[np.ndarray, np
 
 
 def edge_midpoints(level: int) -> np.ndarray:
-    """Vertex index (at ``level + 1``) of the midpoint of native edges 0, 1, 2 of each face, int64 [F, 3].
+    """Vertex index (at ``level + 1``) of the midpoint of native edges 0, 1, 2 of each face, int64
+    [F, 3].
 
     With native faces ``(a, b, c)`` these are ``ab, bc, ca``: the corner children ``4f + j`` are
     ``(a, ab, ca)``, ``(ab, b, bc)``, ``(ca, bc, c)`` and child 3 is the central triangle.
@@ -525,8 +536,9 @@ def _base_orientation(level: int, num_base_faces: int = 20) -> np.ndarray:
 def orientation(level: int, labelling: str = "canonical") -> np.ndarray:
     """Orientation class of each face, int8 [F]: +1 upright, -1 inverted (read-only).
 
-    ``"canonical"`` and ``"native"``: relative to the base face (each central child flips its parent's
-    orientation, corner children keep it). ``"north"``: relative to north (+1 apex up, -1 edge up).
+    ``"canonical"`` and ``"native"``: relative to the base face (each central child flips its
+    parent's orientation, corner children keep it). ``"north"``: relative to north (+1 apex up, -1
+    edge up).
     """
     return get_level(level, labelling).orientation
 
@@ -534,11 +546,12 @@ def orientation(level: int, labelling: str = "canonical") -> np.ndarray:
 def subface_order(level: int, tr: int, labelling: str = "canonical") -> np.ndarray:
     """Face of level ``level + tr`` at each packed position, int64 [20 * 4**(level + tr)].
 
-    Position ``f * 4**tr + s`` holds sub-face ``s`` of face ``f`` in ``f``'s frame (module docstring):
-    for digit ``k < 3`` the corner child at frame vertex ``k``, which is native child ``(k + r) % 3``
-    of a face with shift ``r``, keeping ``r``; for ``k = 3`` the central child, with shift ``r + 1``
-    (the canonical rule; ``"native"`` keeps ``r``, its own rule, so that its order is the identity:
-    a plain reshape). Either rule puts sample ``s`` at the same place of every face's frame.
+    Position ``f * 4**tr + s`` holds sub-face ``s`` of face ``f`` in ``f``'s frame (module
+    docstring): for digit ``k < 3`` the corner child at frame vertex ``k``, which is native child
+    ``(k + r) % 3`` of a face with shift ``r``, keeping ``r``; for ``k = 3`` the central child, with
+    shift ``r + 1`` (the canonical rule; ``"native"`` keeps ``r``, its own rule, so that its order
+    is the identity: a plain reshape). Either rule puts sample ``s`` at the same place of every
+    face's frame.
     """
     tr = check_level(tr, "tr", max_level=MAX_LEVEL - check_level(level))
     lv = get_level(level, labelling)
@@ -595,10 +608,10 @@ def subface_spread(
 def smooth_unpool_stencil(level: int) -> tuple[np.ndarray, np.ndarray]:
     """Linear interpolation from the faces of ``level`` to the centres of their children.
 
-    Child ``4f + j`` takes ``sum_k weight[4f + j, k] * x[index[4f + j, k]]`` over ``f`` and its three
-    neighbours: the least-squares plane through their four centres (in the gnomonic tangent plane of
-    ``f``), evaluated at the child's centre. Exact for constants (weights sum to 1) and, up to the
-    projection, for linear functions.
+    Child ``4f + j`` takes ``sum_k weight[4f + j, k] * x[index[4f + j, k]]`` over ``f`` and its
+    three neighbours: the least-squares plane through their four centres (in the gnomonic tangent
+    plane of ``f``), evaluated at the child's centre. Exact for constants (weights sum to 1) and, up
+    to the projection, for linear functions.
 
     Returns:
         index int64 [4F, 4] into level ``level`` and weight float64 [4F, 4].

@@ -62,14 +62,16 @@ def depth_metrics(
 
 
 def latitude_band(height: int, width: int, min_abs_latitude: float = 60.0) -> np.ndarray:
-    """Pixels whose centre has ``|latitude| > min_abs_latitude`` degrees (the polar caps), bool [H, W]."""
+    """Pixels whose centre has ``|latitude| > min_abs_latitude`` degrees (the polar caps), bool
+    [H, W]."""
     lat = (np.arange(height) + 0.5) / height * 180.0 - 90.0
     return np.repeat((np.abs(lat) > min_abs_latitude)[:, None], width, axis=1)
 
 
 def seam_jumps(pred: np.ndarray, gt: np.ndarray) -> tuple[float, float] | None:
     """Mean |depth(first column) - depth(last column)| of the prediction and of the ground truth,
-    over the rows where both ground-truth pixels are valid: the discontinuity across 0/360 degrees."""
+    over the rows where both ground-truth pixels are valid: the discontinuity across 0/360
+    degrees."""
     rows = (gt[:, 0] > 0) & (gt[:, -1] > 0)
     if not rows.any():
         return None
@@ -88,6 +90,7 @@ class MetricAverager:
         self.skipped = 0
 
     def add(self, metrics: dict[str, float] | None) -> None:
+        """Add one image's metrics; ``None`` (no valid pixel) counts as skipped."""
         if metrics is None:
             self.skipped += 1
             return
@@ -96,6 +99,8 @@ class MetricAverager:
         self.count += 1
 
     def result(self) -> dict[str, float]:
+        """The mean of each metric over the counted images, in :data:`METRICS` order (``{}`` if
+        none)."""
         if not self.count:
             return {}
         return {key: self.sums[key] / self.count for key in METRICS if key in self.sums}

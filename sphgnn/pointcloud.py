@@ -50,7 +50,8 @@ def equirect_to_points(
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Equirectangular range depth [H, W] -> points float64 [N, 3] at the pixel centres.
 
-    Pixels with depth ``<= 0`` or non-finite are dropped; ``colors`` [H, W, 3] follow the kept pixels.
+    Pixels with depth ``<= 0`` or non-finite are dropped; ``colors`` [H, W, 3] follow the kept
+    pixels.
     """
     depth = np.asarray(depth)
     if depth.ndim != 2:

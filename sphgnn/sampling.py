@@ -51,7 +51,8 @@ _REMAP_BLOCK = 1024  # cv2.remap maps must stay below 32767 in each dimension
 
 
 def direction_to_pixel(xyz: np.ndarray, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. (1): directions [..., 3] (any non-zero length) -> continuous pixel coordinates ``(u, v)``.
+    """Eq. (1): directions [..., 3] (any non-zero length) -> continuous pixel coordinates
+    ``(u, v)``.
 
     ``u = (1 + atan2(y, x) / pi) * W / 2`` wrapped into ``[0, W)``;
     ``v = (0.5 + atan2(z, hypot(x, y)) / pi) * H`` in ``[0, H]``. Both float64 [...].
@@ -68,8 +69,8 @@ def direction_to_pixel(xyz: np.ndarray, height: int, width: int) -> tuple[np.nda
 def pixel_to_direction(u: np.ndarray, v: np.ndarray, height: int, width: int) -> np.ndarray:
     """Inverse of Eq. (1): continuous pixel coordinates -> unit directions float64 [..., 3].
 
-    Longitude ``pi * (2u / W - 1)``, latitude ``pi * (v / H - 0.5)``; ``u`` may lie outside ``[0, W)``
-    (it wraps). Pixel ``(i, j)`` has its centre at ``(u, v) = (j + 0.5, i + 0.5)``.
+    Longitude ``pi * (2u / W - 1)``, latitude ``pi * (v / H - 0.5)``; ``u`` may lie outside
+    ``[0, W)`` (it wraps). Pixel ``(i, j)`` has its centre at ``(u, v) = (j + 0.5, i + 0.5)``.
     """
     height, width = check_size(height, width)
     u, v = np.broadcast_arrays(np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64))
@@ -110,7 +111,8 @@ def image_resolution(sr: int) -> tuple[int, int]:
 
 
 def _inside_score(d: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """min over the three edge planes of ``d . normalize(v_k x v_k+1)``; >= 0 inside the triangle."""
+    """min over the three edge planes of ``d . normalize(v_k x v_k+1)``; >= 0 inside the
+    triangle."""
     scores = []
     for p, q in ((a, b), (b, c), (c, a)):
         n = np.cross(p, q)
@@ -155,7 +157,8 @@ def locate(directions: np.ndarray, level: int) -> np.ndarray:
 def contains(
     directions: np.ndarray, faces: np.ndarray, level: int, tol: float = 1e-12
 ) -> np.ndarray:
-    """Whether each direction [N, 3] lies in the spherical triangle of the matching face [N] (bool)."""
+    """Whether each direction [N, 3] lies in the spherical triangle of the matching face [N]
+    (bool)."""
     d = check_directions(directions)
     vertices, tri = mesh.icosphere(check_level(level), "native")
     d = d / np.linalg.norm(d, axis=-1, keepdims=True)
@@ -181,7 +184,8 @@ def _center_pixels(level: int, height: int, width: int) -> tuple[np.ndarray, np.
 
 def _remap_maps(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """cv2.remap maps float32 [rows, 1024] into the padded image (one wrapped column each side,
-    one row beyond each pole) for continuous pixel coordinates; entries past ``len(u)`` are padding."""
+    one row beyond each pole) for continuous pixel coordinates; entries past ``len(u)`` are
+    padding."""
     n = len(u)
     rows = max(1, -(-n // _REMAP_BLOCK))
     map_x = np.zeros(rows * _REMAP_BLOCK, np.float32)
@@ -257,7 +261,8 @@ def _vertex_average(level: int) -> tuple[np.ndarray, np.ndarray]:
 def _subface_permutation(
     level: int, tr: int, labelling: str
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """``(order, inverse)`` of :func:`sphgnn.mesh.subface_order`, or ``None`` for the plain index order."""
+    """``(order, inverse)`` of :func:`sphgnn.mesh.subface_order`, or ``None`` for the plain index
+    order."""
     order = mesh.subface_order(
         level, tr, labelling
     ).copy()  # private and writable: torch indexes with it
@@ -269,7 +274,8 @@ def _subface_permutation(
 
 
 def pack_subfaces(values, tr: int, labelling: str = "native"):
-    """``[..., 20 * 4**(MR + TR), C] -> [..., 20 * 4**MR, 4**TR * C]`` (numpy array or torch tensor).
+    """``[..., 20 * 4**(MR + TR), C] -> [..., 20 * 4**MR, 4**TR * C]`` (numpy array or torch
+    tensor).
 
     Feature ``s * C + c`` of face ``f`` is channel ``c`` of its sub-face ``s`` in the frame of ``f``
     under ``labelling`` (:func:`sphgnn.mesh.subface_order`): pass the model's labelling. With
@@ -313,7 +319,8 @@ def _sample(
     index: np.ndarray | None,
     count: int,
 ) -> np.ndarray:
-    """Sample ``img`` [H, W, C] with remap maps (bilinear) or a flat pixel index (nearest): float32 [count, C]."""
+    """Sample ``img`` [H, W, C] with remap maps (bilinear) or a flat pixel index (nearest): float32
+    [count, C]."""
     height, width, channels = img.shape
     if index is not None:
         return img.reshape(height * width, channels)[index].astype(np.float32)
@@ -380,7 +387,8 @@ def equirect_to_sphere(
 
 
 def _remap_bilinear(img: np.ndarray, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
-    """cv2.remap of [H, W, C] float32 with a wrapped column on each side and a row past each pole."""
+    """cv2.remap of [H, W, C] float32 with a wrapped column on each side and a row past each
+    pole."""
     height, width, channels = img.shape
     half = width // 2
     padded = np.empty((height + 2, width + 2, channels), np.float32)

@@ -1,4 +1,5 @@
-"""Pictures of depth: colour-mapped depth with invalid pixels in red (as in the paper's figures), panels."""
+"""Pictures of depth: colour-mapped depth with invalid pixels in red (as in the paper's figures),
+panels."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ INVALID_COLOR = (255, 0, 0)
 
 
 def display_range(depth: np.ndarray) -> float:
-    """The 99th percentile of the valid depths: a colour scale that shows the room, not the outliers."""
+    """The 99th percentile of the valid depths: a colour scale that shows the room, not the
+    outliers."""
     valid = np.asarray(depth)[np.isfinite(depth) & (np.asarray(depth) > 0)]
     return float(np.percentile(valid, 99)) if valid.size else 1.0
 

@@ -1,4 +1,5 @@
-"""Shared fixtures: the repository root, tiny run configs, the mesh convolution's reference formula."""
+"""Shared fixtures: the repository root, tiny run configs, the mesh convolution's reference
+formula."""
 
 from pathlib import Path
 
@@ -45,7 +46,8 @@ def tiny_config():
 
 
 def _naive_mesh_conv(conv, x, edge_index, edge_type, orientation=None):
-    """The formula node by node: weights ``[classes, 4, out, in]``, class 0 unless ``orientation``."""
+    """The formula node by node: weights ``[classes, 4, out, in]``, class 0 unless
+    ``orientation``."""
     out = torch.zeros(x.size(0), conv.out_channels, dtype=x.dtype)
     for i in range(x.size(0)):
         o = 0 if orientation is None else int(orientation[i])

@@ -1,4 +1,5 @@
-"""MeshConv / SubdivNetConv against the formula, invariances, batching, gradients, PyG composition."""
+"""MeshConv / SubdivNetConv against the formula, invariances, batching, gradients, PyG
+composition."""
 
 import pytest
 import torch
@@ -171,7 +172,7 @@ def test_bad_input():
         conv(torch.randn(81, 4), nbr=g.nbr)
 
 
-# ----------------------------------------------------------------------------- orientation-aware kernel
+# ------------------------------------------------------------------------- orientation-aware kernel
 
 
 def test_oriented_conv_matches_the_formula_with_per_class_weights(naive_mesh_conv):
@@ -265,7 +266,8 @@ def test_a_directional_filter_keeps_its_sign_on_both_orientations_only_with_the_
     assert (shared[cls == 0] < 0).float().mean() > 0.99 and (
         shared[cls == 1] > 0
     ).float().mean() > 0.99
-    # canonical frames: the classes get their own weights, but up differs from base face to base face
+    # canonical frames: the classes get their own weights,
+    # but up differs from base face to base face
     canonical, _ = _ramp_response(OrientedMeshConv, "canonical")
     assert 0.2 < (canonical < 0).float().mean() < 0.8
 

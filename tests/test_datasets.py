@@ -1,4 +1,5 @@
-"""Loaders for Stanford2D3D, Matterport3D and 3D60 on tiny trees in each dataset's on-disk format."""
+"""Loaders for Stanford2D3D, Matterport3D and 3D60 on tiny trees in each dataset's on-disk
+format."""
 
 import os
 

@@ -102,7 +102,7 @@ def test_bad_meshes_are_named():
         MeshDualGraph()(Data(pos=pos))
 
 
-# ----------------------------------------------------------------------------- hierarchies of any mesh
+# -------------------------------------------------------------------------- hierarchies of any mesh
 
 
 def test_mesh_hierarchy_subdivides_any_closed_mesh_with_the_sphere_layout():
@@ -112,7 +112,8 @@ def test_mesh_hierarchy_subdivides_any_closed_mesh_with_the_sphere_layout():
     for level in range(4):
         g = h.graph(level)
         assert isinstance(g, MeshGraph) and g.num_nodes == 12 * 4**level
-        # each level is the dual graph of its own mesh, and its classes are (4^l + 2^l) / 2 upright per base face
+        # each level is the dual graph of its own mesh,
+        # and its classes are (4^l + 2^l) / 2 upright per base face
         assert int((g.orientation == 0).sum()) == 12 * (4**level + 2**level) // 2
     levels = mesh.subdivision_levels(box.pos.double().numpy(), box.face.t().numpy(), 3, "native")
     native = MeshHierarchy(box, 2, labelling="native")
@@ -123,7 +124,8 @@ def test_mesh_hierarchy_subdivides_any_closed_mesh_with_the_sphere_layout():
         assert torch.equal(native[f"nbr_{lv.level}"], ref.nbr) and torch.equal(
             native[f"rev_{lv.level}"], ref.rev
         )
-    # children of face i are 4i..4i+3 and tile it: corner child j keeps the parent's (native) vertex j
+    # children of face i are 4i..4i+3 and tile it:
+    # corner child j keeps the parent's (native) vertex j
     for j in range(3):
         np.testing.assert_array_equal(levels[2].faces[j::4][:, j], levels[1].faces[:, j])
     np.testing.assert_allclose(

@@ -102,7 +102,8 @@ def test_neighbours_are_three_distinct_edge_adjacent_faces_and_symmetric(level, 
     assert nbr.shape == rev.shape == (len(faces), 3)
     assert np.all(nbr != f[:, None])
     assert np.all((nbr[:, 0] != nbr[:, 1]) & (nbr[:, 1] != nbr[:, 2]) & (nbr[:, 0] != nbr[:, 2]))
-    # reverse slots: the neighbour across edge k sees f in slot rev[f, k], across the same edge reversed
+    # reverse slots: the neighbour across edge k sees f in slot rev[f, k],
+    # across the same edge reversed
     assert np.array_equal(nbr[nbr, rev], np.broadcast_to(f[:, None], nbr.shape))
     g, j = nbr, rev
     for k in range(3):
@@ -127,7 +128,8 @@ def test_labellings_share_vertices_and_faces_up_to_rotation():
 
 
 def _edge_alignment(level, labelling):
-    """cos of the angle between edge k of each face and edge k of its base face (sign times orientation)."""
+    """cos of the angle between edge k of each face and edge k of its base face (sign times
+    orientation)."""
     v, f = mesh.icosphere(level, labelling)
     v0, f0 = mesh.icosphere(0, labelling)
     e = v[np.roll(f, -1, 1)] - v[f]

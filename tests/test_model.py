@@ -103,12 +103,12 @@ def test_subdivnet_kernel_smooth_unpool_and_checkpointing_run(kernel, labelling)
 
 def test_blocks_run_on_any_slot_graph_and_agree_with_the_fast_path():
     from sphgnn.graph import sphere_graph
-    from sphgnn.nn import MeshConvBlock, MeshDeconv
+    from sphgnn.nn import ConvBNReLU, MeshConvBlock
 
     g = sphere_graph(2, "north")
     x = torch.randn(g.num_nodes, 6)
     for kernel in ("mesh", "oriented"):
-        for block in (MeshConvBlock(6, 8, kernel), MeshDeconv(6, 8, kernel)):
+        for block in (MeshConvBlock(6, 8, kernel), ConvBNReLU(6, 8, kernel)):
             out = block(x, g.edge_index, g.edge_type, orientation=g.orientation)
             assert out.shape == (g.num_nodes, 8) and (out >= 0).all()
             torch.testing.assert_close(

@@ -35,7 +35,8 @@ def test_equirect_points_of_a_cube_room_lie_on_its_planes():
     pts, col = equirect_to_points(depth, np.full((h, w, 3), 0.5))
     assert len(pts) == h * w - 4 and col.dtype == np.uint8 and np.all(col == 128)
     np.testing.assert_allclose(np.abs(pts).max(axis=1), a)
-    # the first kept point is in the top row: on the ceiling, z = -a in the paper's frame, +a with z_up
+    # the first kept point is in the top row:
+    # on the ceiling, z = -a in the paper's frame, +a with z_up
     up, _ = equirect_to_points(depth, z_up=True)
     assert pts[0, 2] == pytest.approx(-a) and up[0, 2] == pytest.approx(a)
     np.testing.assert_allclose(up, pts * [1, -1, -1])

@@ -38,7 +38,8 @@ def test_max_pool_passes_the_whole_gradient_when_children_tie(use_cluster):
     out = pool(x, torch.arange(80) // 4, 20) if use_cluster else pool(x)
     (grad,) = torch.autograd.grad(out.sum(), x)
     torch.testing.assert_close(grad.view(20, 4, 3).sum(1), torch.ones(20, 3))
-    # torch's native scatter_reduce would not: it hands each tied child 1/5 (counting the absent self)
+    # torch's native scatter_reduce would not:
+    # it hands each tied child 1/5 (counting the absent self)
     native = torch.zeros(20, 3).scatter_reduce(
         0, (torch.arange(80) // 4)[:, None].expand(-1, 3), x, "amax", include_self=False
     )
@@ -71,7 +72,8 @@ def test_smooth_unpool_keeps_constants_and_interpolates_linear_signals():
     assert smooth_err < copy_err / 20
     x = torch.randn(20, 2, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(MeshUnpool("smooth", 0), (x,))
-    # float64 is exact: the weights are held in float64 (float32 weights kept a constant to 7.8e-8 only)
+    # float64 is exact: the weights are held in float64
+    # (float32 weights kept a constant to 7.8e-8 only)
     const64 = torch.full((20 * 4**level, 1), 2.5, dtype=torch.float64)
     assert (unpool(const64) - 2.5).abs().max() < 1e-13
 

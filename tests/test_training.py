@@ -92,9 +92,8 @@ def test_two_process_gloo_run_agrees_on_the_weights(tmp_path, tiny_config):
     assert proc.returncode == 0, proc.stderr[-3000:]
     a, b = torch.load(tmp_path / "rank0.pt"), torch.load(tmp_path / "rank1.pt")
     for key in a:
-        if (
-            "running" not in key and "num_batches" not in key
-        ):  # BatchNorm statistics are per process
+        # BatchNorm statistics are per process
+        if "running" not in key and "num_batches" not in key:
             assert torch.equal(a[key], b[key]), key
     assert (
         load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 2

@@ -1,7 +1,7 @@
 """Time and memory of a model's forward pass and training step (used by scripts/benchmark.py and
 scripts/results.py). Run :func:`profile_in_subprocess` so that the peak memory is the run's own.
 
-    python scripts/studies/profiling.py '{"config": {...}, "batch": 4, "repeat": 3}'   # one JSON line
+    python scripts/studies/profiling.py '{"config": {...}, "batch": 4, "repeat": 3}'
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ def median_time(fn, repeat: int) -> float:
 
 
 def profile_model(config: Config, batch: int = 4, repeat: int = 3) -> dict:
-    """Forward (eval, no grad) and training-step (forward, multi-scale log loss, backward, Adam) times
+    """Forward (eval, no grad) and training-step (forward, multi-scale log loss, backward, Adam)
+    times
     in seconds, their matrix-product FLOPs, the parameter count and the peak extra memory (MiB)."""
     torch.manual_seed(0)
     m = config.model
@@ -98,7 +99,8 @@ def machine_description() -> str:
     except (ValueError, OSError, AttributeError):
         mem = ""
     return (
-        f"{cpu}, {os.cpu_count()} cores{mem}; Python {platform.python_version()}, torch {torch.__version__}, "
+        f"{cpu}, {os.cpu_count()} cores{mem}; Python {platform.python_version()}, "
+        f"torch {torch.__version__}, "
         f"numpy {np.__version__}, OpenCV {cv2.__version__}, sphgnn {__version__}"
     )
 

@@ -57,7 +57,8 @@ def run_config(
 
 
 def run(config_dir: Path, out_root: Path, config: str, overrides: list[str], seed: int) -> dict:
-    """Train, evaluate (with the constant baseline) and profile one run, or read its saved results."""
+    """Train, evaluate (with the constant baseline) and profile one run, or read its saved
+    results."""
     name = run_name(config, overrides, seed)
     done = out_root / name / "results.json"
     if done.is_file():
@@ -70,9 +71,8 @@ def run(config_dir: Path, out_root: Path, config: str, overrides: list[str], see
     best = out_root / name / "best.pt"
     evaluation = evaluate_checkpoint(best, "test", out_dir=out_root / name / "eval", baseline=True)
     interpolations = {}
-    if (
-        cfg.model.name == "spheredepth"
-    ):  # the run's own interpolation was just evaluated; add the other
+    # the run's own interpolation was just evaluated; add the other
+    if cfg.model.name == "spheredepth":
         for mode in INTERPOLATIONS:
             interpolations[mode] = (
                 _method(evaluation)
@@ -144,10 +144,12 @@ def _unique(groups: list[list[dict]]) -> list[dict]:
 
 
 def compare(ours: list[dict], theirs: list[dict], grid: str, metric: str) -> tuple[bool, str]:
-    """Whether ``ours`` beats ``theirs`` by more than the spread over seeds, and the sentence saying so.
+    """Whether ``ours`` beats ``theirs`` by more than the spread over seeds, and the sentence saying
+    so.
 
-    The margin must exceed the sum of both standard deviations (a difference inside the seed spread is
-    not a finding). ``grid`` is ``equirect``, ``polar`` or ``seam`` (the jump ratio, lower is better).
+    The margin must exceed the sum of both standard deviations (a difference inside the seed spread
+    is not a finding). ``grid`` is ``equirect``, ``polar`` or ``seam`` (the jump ratio, lower is
+    better).
     """
     a, b = _values(ours, grid, metric), _values(theirs, grid, metric)
     spread = (np.std(a, ddof=1) + np.std(b, ddof=1)) if len(a) > 1 and len(b) > 1 else 0.0
@@ -196,8 +198,8 @@ def _main_section(
         "",
         "### Seam",
         "",
-        "The mean jump of the predicted depth between the first and the last column (0° / 360°), over the "
-        "ground truth's own jump there (1.0 = as continuous as the scene):",
+        "The mean jump of the predicted depth between the first and the last column (0° / 360°), "
+        "over the ground truth's own jump there (1.0 = as continuous as the scene):",
         "",
         "| method | runs | predicted jump (m) | ground-truth jump (m) | ratio |",
         "|---|---:|---:|---:|---:|",
@@ -242,10 +244,12 @@ def _main_section(
     baselines = [label for label, role in roles.items() if role == "baseline"]
     best = min(baselines, key=lambda label: np.mean(_values(main[label], "equirect", "MRE")))
     headline = (
-        f"**Verdict.** {ours_label} beats {len(beaten)} of the {len(baselines)} 2-D baselines at equal or "
-        f"higher FLOPs on every measure (MRE and delta1 overall and in the polar caps, and the seam)"
+        f"**Verdict.** {ours_label} beats {len(beaten)} of the {len(baselines)} 2-D baselines "
+        f"at equal or higher FLOPs on every measure (MRE and delta1 overall and in the polar caps, "
+        f"and the seam)"
         + (f": {', '.join(beaten)}." if beaten else ".")
-        + f" The best 2-D baseline by MRE is {best} ({np.mean(_values(main[best], 'equirect', 'MRE')):.4f} "
+        + f" The best 2-D baseline by MRE is {best} "
+        f"({np.mean(_values(main[best], 'equirect', 'MRE')):.4f} "
         f"against {np.mean(_values(ours, 'equirect', 'MRE')):.4f})."
     )
     return lines, [headline, "", *verdicts]
@@ -258,8 +262,9 @@ def _interpolation_section(main: dict[str, list[dict]]) -> list[str]:
     lines = [
         "### Output interpolation",
         "",
-        "The same checkpoints written to the equirectangular grid with each face's value (`nearest`, the "
-        "paper's facets) or interpolated across the faces of SR (`smooth`: barycentric over vertex averages):",
+        "The same checkpoints written to the equirectangular grid with each face's value "
+        "(`nearest`, the paper's facets) or interpolated across the faces of SR (`smooth`: "
+        "barycentric over vertex averages):",
         "",
         *_table_head("method, interpolation"),
     ]
@@ -279,17 +284,19 @@ def _interpolation_section(main: dict[str, list[dict]]) -> list[str]:
 
 
 def _geometry_section(settings: tuple[tuple[int, int], ...] = ((3, 2), (4, 1))) -> list[str]:
-    """Where north and the packed samples fall in the slot frames of each labelling (computed here)."""
+    """Where north and the packed samples fall in the slot frames of each labelling (computed
+    here)."""
     lines = [
         "### Slot frames: north and the packed samples",
         "",
-        "North in each face's frame (`sphgnn.mesh.north_deviation`: the angle from the face's up, its frame "
-        "up turned by 180° for inverted faces, to the local north) and how far packed sample k wanders "
-        "between faces (`sphgnn.mesh.subface_spread`, largest angle from its circular mean; index order: "
-        "descendant f·4^TR + k, what the packing was before it followed the frames):",
+        "North in each face's frame (`sphgnn.mesh.north_deviation`: the angle from the face's up, "
+        "its frame up turned by 180° for inverted faces, to the local north) and how far packed "
+        "sample k wanders between faces (`sphgnn.mesh.subface_spread`, largest angle from its "
+        "circular mean; index order: descendant f·4^TR + k, what the packing was before it "
+        "followed the frames):",
         "",
-        "| labelling | MR, TR | max abs north angle | 30° bins holding north | sample spread, frame order "
-        "| sample spread, index order |",
+        "| labelling | MR, TR | max abs north angle | 30° bins holding north "
+        "| sample spread, frame order | sample spread, index order |",
         "|---|---|---:|---:|---:|---:|",
     ]
     for labelling in mesh.LABELLINGS:
@@ -358,15 +365,17 @@ def write_report(
     lines = [
         f"# {study.get('title', 'Results')}",
         "",
-        f"Produced by `{command}` on {time.strftime('%Y-%m-%d')} ({machine}). Synthetic indoor scenes "
-        f"(`sphgnn.data.SyntheticPanoramas`, {sizes} panoramas at {data.height}x{data.width}, a new scene "
-        f"set per seed), the budget `{' '.join(study['budget'])}` for every run, best validation checkpoint, test "
-        f"split. Main rows: {len(seeds)} runs each (seeds {', '.join(map(str, seeds))}), mean ± standard deviation; "
-        f"ablations: one run (seed {seeds[0]}). Metrics as the paper's Table 5 (equirectangular grid at the ground "
-        f"truth's resolution, {data.min_depth:g} < gt <= {data.max_depth:g} m).",
+        f"Produced by `{command}` on {time.strftime('%Y-%m-%d')} ({machine}). "
+        f"Synthetic indoor scenes (`sphgnn.data.SyntheticPanoramas`, {sizes} panoramas at "
+        f"{data.height}x{data.width}, a new scene set per seed), the budget "
+        f"`{' '.join(study['budget'])}` for every run, best validation checkpoint, test split. "
+        f"Main rows: {len(seeds)} runs each (seeds {', '.join(map(str, seeds))}), "
+        f"mean ± standard deviation; ablations: one run (seed {seeds[0]}). Metrics as the paper's "
+        f"Table 5 (equirectangular grid at the ground truth's resolution, "
+        f"{data.min_depth:g} < gt <= {data.max_depth:g} m).",
         "",
-        f"CPU budget: {sum(r['train_seconds'] for r in every) / 60:.0f} minutes of training in all ({len(every)} "
-        "runs; a run shared between tables is trained once).",
+        f"CPU budget: {sum(r['train_seconds'] for r in every) / 60:.0f} minutes of training in all "
+        f"({len(every)} runs; a run shared between tables is trained once).",
         "",
         *main_lines,
         "",
@@ -380,7 +389,8 @@ def write_report(
         *verdicts,
         *ablation_verdicts,
         "",
-        "One run of an ablation is weak evidence: a difference smaller than the main rows' spread is not a finding.",
+        "One run of an ablation is weak evidence: a difference smaller than the main rows' spread "
+        "is not a finding.",
         "",
         "## Figures",
         "",
@@ -455,8 +465,8 @@ def make_figures(
     plt.close(fig)
     figures.append(
         (
-            "Test panoramas of the evaluated split: RGB | GT | every main row (first seed), one colour "
-            "scale per row",
+            "Test panoramas of the evaluated split: RGB | GT | every main row (first seed), "
+            "one colour scale per row",
             "figures/panels.png",
         )
     )
@@ -495,7 +505,8 @@ def run_study(
     seeds: list[int] | None = None,
     budget: list[str] | None = None,
 ) -> str:
-    """Train (or read back) every run of ``config_dir/results.yaml``, write ``report`` and its figures."""
+    """Train (or read back) every run of ``config_dir/results.yaml``, write ``report`` and its
+    figures."""
     study = yaml.safe_load((config_dir / "results.yaml").read_text())
     study["config_dir"] = str(config_dir)
     if seeds is not None:

@@ -2,7 +2,7 @@
 
 python scripts/evaluate.py --checkpoint runs/synthetic/best.pt
 python scripts/evaluate.py --checkpoint best.pt --split test --baseline --panels 4 --point-clouds 2
-python scripts/evaluate.py --checkpoint m3d.pt --set data.root=/data/m3d data.test_split=m3d_test.txt
+python scripts/evaluate.py --checkpoint m3d.pt --set data.root=/data/m3d data.test_split=test.txt
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from ..training.evaluation import evaluate_checkpoint, format_table
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``sphgnn-evaluate``: evaluate a checkpoint; returns the exit code."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

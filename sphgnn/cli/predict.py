@@ -1,10 +1,11 @@
 """Predict depth for equirectangular photos of any size.
 
-    python scripts/predict.py panorama.jpg more.png a_folder/ --checkpoint runs/synthetic/best.pt --out preds/
+    python scripts/predict.py pano.jpg more.png folder/ --checkpoint runs/demo/best.pt --out preds/
 
-For each input: <name>_depth.png (uint16, millimetres: metres = value / 1000), <name>_depth_color.png
-(a preview) and <name>.ply (coloured point cloud, up axis +z). A file that is not a readable
-image, or not near 2:1, is reported and the others still run (exit code 1 if any failed).
+For each input: <name>_depth.png (uint16, millimetres: metres = value / 1000),
+<name>_depth_color.png (a preview) and <name>.ply (coloured point cloud, up axis +z). A file that
+is not a readable image, or not near 2:1, is reported and the others still run (exit code 1 if
+any failed).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ def expand(paths: list[str]) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``sphgnn-predict``: predict every input; returns the exit code (module docstring)."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

@@ -1,8 +1,8 @@
-"""Train SphereDepth (or the equirectangular baseline): ``sphgnn-train`` / ``python scripts/train.py``.
+"""Train SphereDepth (or the equirectangular baseline): ``sphgnn-train``, ``scripts/train.py``.
 
-python scripts/train.py                                   # configs/synthetic.yaml: CPU-sized, minutes
-python scripts/train.py --config configs/3d60.yaml --set data.root=/data/3d60 data.train_split=...
-python scripts/train.py --resume runs/synthetic           # continue exactly where it stopped
+python scripts/train.py                         # the synthetic default: CPU-sized, minutes
+python scripts/train.py --config configs/3d60.yaml --set data.root=/data/3d60 ...
+python scripts/train.py --resume runs/synthetic  # continue exactly where it stopped
 python scripts/train.py --model equirect_unet --set model.width=0.1667 output.name=baseline
 torchrun --nproc_per_node 4 scripts/train.py --config configs/matterport3d.yaml ...
 """
@@ -27,6 +27,7 @@ from . import setup_logging
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``sphgnn-train``: train or resume a run; returns the exit code."""
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -50,9 +51,8 @@ def main(argv: list[str] | None = None) -> int:
         args.set = [*args.set, f"model.name={args.model}"]
     try:
         resume = args.resume
-        if (
-            resume is not None
-        ):  # read once: the run's config (unless --config) and the state to restore
+        # read once: the run's config (unless --config) and the state to restore
+        if resume is not None:
             path = Path(resume)
             resume = load_checkpoint(path / "last.pt" if path.is_dir() else path)
         if resume is not None and args.config is None:

@@ -1,4 +1,5 @@
-"""Data: synthetic panoramas, the real datasets' loaders, transforms and the sphere-domain sample."""
+"""Data: synthetic panoramas, the real datasets' loaders, transforms and the sphere-domain
+sample."""
 
 from .datasets import Matterport3D, PanoramaDataset, Stanford2D3D, ThreeD60, read_split_file
 from .sample import SphereSampler, ToSphere, masked_mean_pool

@@ -6,7 +6,8 @@ Every dataset yields the same sample: :class:`sphgnn.data.sample.ToSphere`'s dic
 On-disk layouts (the community's split lists have one ``<rgb> <depth>`` pair per line, relative to
 the dataset root; they are published with UniFuse, ``UniFuse/datasets/``):
 
-* Stanford2D3D: ``area_X/pano/{rgb,depth}/camera_<hash>_<room>_<k>_frame_equirectangular_domain_{rgb,depth}.png``;
+* Stanford2D3D:
+  ``area_X/pano/{rgb,depth}/camera_<hash>_<room>_<k>_frame_equirectangular_domain_{rgb,depth}.png``;
   depth uint16, metres = value / 512, 65535 = invalid. Without a list, the official fold 1 by area
   (train: areas 1, 2, 3, 4, 6; test: 5a, 5b).
 * Matterport3D: ``<scene>/pano_skybox_color/<pano>.jpg`` + ``<scene>/pano_depth/<pano>.png``;
@@ -37,13 +38,16 @@ ASPECT_TOLERANCE = 0.04
 
 @dataclass(frozen=True)
 class SplitEntry:
+    """One listed (colour, depth) pair of paths and where it was listed, for error messages."""
+
     rgb: Path
     depth: Path
     where: str  # "split.txt:12" or the folder it was found in, for error messages
 
 
 def read_split_file(path: str | Path, root: str | Path) -> list[SplitEntry]:
-    """Parse a ``<rgb> <depth>`` list (blank lines and ``#`` comments skipped), paths under ``root``."""
+    """Parse a ``<rgb> <depth>`` list (blank lines and ``#`` comments skipped), paths under
+    ``root``."""
     path, root = Path(path), Path(root)
     if not path.is_file():
         raise FileNotFoundError(f"split file {path} not found")
@@ -82,7 +86,8 @@ def read_color(path: Path, where: str) -> np.ndarray:
 def read_depth(
     path: Path, where: str, scale: float = 1.0, invalid: float | None = None
 ) -> np.ndarray:
-    """Depth float32 [H, W] in metres: ``stored / scale``, with ``invalid`` (stored value) set to 0."""
+    """Depth float32 [H, W] in metres: ``stored / scale``, with ``invalid`` (stored value)
+    set to 0."""
     _check_exists(path, where)
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if raw is None:
@@ -114,7 +119,8 @@ class PanoramaDataset(torch.utils.data.Dataset):
     max_depth: float = 16.0
     """Evaluation cap of the dataset's protocol (metres)."""
     nonfinite_is_invalid = False
-    """Whether inf / NaN are the dataset's own invalid marker (else they are masked with a warning)."""
+    """Whether inf / NaN are the dataset's own invalid marker (else they are masked with a
+    warning)."""
 
     def __init__(
         self,
@@ -136,9 +142,11 @@ class PanoramaDataset(torch.utils.data.Dataset):
         raise NotImplementedError
 
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Sample ``i`` as stored, at any size: RGB uint8 [H, W, 3] and depth float32 [H, W] (m)."""
         raise NotImplementedError
 
     def name(self, i: int) -> str:
+        """The name of sample ``i`` (e.g. its file stem)."""
         raise NotImplementedError
 
     def where(self, i: int) -> str:
@@ -146,7 +154,8 @@ class PanoramaDataset(torch.utils.data.Dataset):
         return self.name(i)
 
     def checked(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """``read(i)`` validated: same size, near 2:1, finite non-negative depth (bad values masked)."""
+        """``read(i)`` validated: same size, near 2:1, finite non-negative depth (bad values
+        masked)."""
         rgb, depth = self.read(i)
         where = self.where(i)
         h, w = rgb.shape[:2]
@@ -156,8 +165,8 @@ class PanoramaDataset(torch.utils.data.Dataset):
             )
         if abs(w / h - 2.0) > ASPECT_TOLERANCE:
             raise ValueError(
-                f"{where}: {h}x{w} is not an equirectangular panorama (width / height = {w / h:.3f}, "
-                "expected 2)"
+                f"{where}: {h}x{w} is not an equirectangular panorama "
+                f"(width / height = {w / h:.3f}, expected 2)"
             )
         bad = ~np.isfinite(depth)
         if bad.any():
@@ -218,7 +227,8 @@ class ListedPanoramas(PanoramaDataset):
 class Stanford2D3D(ListedPanoramas):
     """Stanford2D3D panoramas (depth / 512 m, 65535 invalid), 512x1024 by default.
 
-    ``split_file`` (a UniFuse-style list) wins; without it ``split`` picks the official fold 1 by area.
+    ``split_file`` (a UniFuse-style list) wins; without it ``split`` picks the official fold 1 by
+    area.
     """
 
     FOLD1 = {
@@ -260,7 +270,8 @@ class Stanford2D3D(ListedPanoramas):
 
 
 class Matterport3D(ListedPanoramas):
-    """Matterport3D panoramas (UniFuse stitching; depth / 4000 m, 0 invalid), 512x1024 by default."""
+    """Matterport3D panoramas (UniFuse stitching; depth / 4000 m, 0 invalid), 512x1024 by
+    default."""
 
     depth_scale = 4000.0
     depth_invalid = None  # 0 stays 0
@@ -280,7 +291,8 @@ _ANGLE = re.compile(r"_(-?\d+(?:\.\d+)?)$")
 
 
 class ThreeD60(ListedPanoramas):
-    """3D60 (360D) panoramas: colour PNG, float EXR depth (0 / inf / NaN invalid), 256x512 by default.
+    """3D60 (360D) panoramas: colour PNG, float EXR depth (0 / inf / NaN invalid), 256x512 by
+    default.
 
     A list line whose files end in ``_<angle>`` (0.0, 90.0, 180.0, 270.0) is read from the ``_0.0``
     files and rolled right by ``W * angle / 360`` columns.
@@ -301,7 +313,8 @@ class ThreeD60(ListedPanoramas):
 
     @staticmethod
     def angle(path: Path) -> tuple[Path, float]:
-        """``(the _0.0 file, angle in degrees)`` of a listed path (angle 0 when there is no suffix)."""
+        """``(the _0.0 file, angle in degrees)`` of a listed path (angle 0 when there is no
+        suffix)."""
         match = _ANGLE.search(path.stem)
         if match is None:
             return path, 0.0
@@ -310,6 +323,7 @@ class ThreeD60(ListedPanoramas):
         )
 
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Entry ``i`` read from its ``_0.0`` files and rolled right by its listed angle."""
         e = self.entries[i]
         rgb_path, angle = self.angle(e.rgb)
         depth_path, depth_angle = self.angle(e.depth)

@@ -20,7 +20,8 @@ from .._checks import MAX_LEVEL, check_level
 def masked_mean_pool(
     values: np.ndarray, valid: np.ndarray, times: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Pool [F] values ``times`` levels up: mean of the valid children, invalid when none is valid."""
+    """Pool [F] values ``times`` levels up: mean of the valid children, invalid when none is
+    valid."""
     for _ in range(times):
         v = values.reshape(-1, 4)
         m = valid.reshape(-1, 4)
@@ -33,21 +34,23 @@ def masked_mean_pool(
 
 
 class ToSphere:
-    """A dataset transform: one panorama (RGB, depth) -> its sample on the sphere (inputs and targets).
+    """A dataset transform: one panorama (RGB, depth) -> its sample on the sphere (inputs and
+    targets).
 
     Args:
         mr, tr: mesh and triangle resolution.
         stages: output stages to make targets for (e.g. ``SphereDepthUNet.output_stages``).
         min_depth, max_depth: depths in ``(min_depth, max_depth]`` are valid targets (the paper's
-            "preset depth range"); ``max_depth=None`` keeps every positive depth above ``min_depth``.
+            "preset depth range"); ``max_depth=None`` keeps every positive depth above
+            ``min_depth``.
         labelling: the model's slot labelling (default: ``SphereDepthUNet``'s, ``"canonical"``):
-            packed sub-faces follow its frames (:func:`sphgnn.sampling.pack_subfaces`); a ToSphere and
-            a model with different labellings disagree on where each packed sample lies.
+            packed sub-faces follow its frames (:func:`sphgnn.sampling.pack_subfaces`); a ToSphere
+            and a model with different labellings disagree on where each packed sample lies.
 
     Returns (``__call__``) a dict of tensors:
         ``x`` float32 [20*4^MR, 3*4^TR] (colour in 0..1), ``depth`` / ``mask`` lists with one
-        float32 / bool [20*4^(MR-s), 4^TR] per stage, ``gt`` float32 [H, W] the equirectangular depth
-        (0 = invalid) for evaluation at its own resolution, ``rgb`` uint8 [H, W, 3], ``name``.
+        float32 / bool [20*4^(MR-s), 4^TR] per stage, ``gt`` float32 [H, W] the equirectangular
+        depth (0 = invalid) for evaluation at its own resolution, ``rgb`` uint8 [H, W, 3], ``name``.
     """
 
     def __init__(
@@ -68,6 +71,7 @@ class ToSphere:
         self.labelling = mesh.check_labelling(labelling)
 
     def __call__(self, rgb: np.ndarray, depth: np.ndarray, name: str = "") -> dict:
+        """Sample one panorama onto the sphere: the dict of tensors described above."""
         sr = self.mr + self.tr
         x = (
             sampling.equirect_to_sphere(
@@ -104,8 +108,8 @@ class ToSphere:
 
     def __repr__(self) -> str:
         return (
-            f"ToSphere(mr={self.mr}, tr={self.tr}, stages={self.stages}, min_depth={self.min_depth}, "
-            f"max_depth={self.max_depth}, labelling={self.labelling!r})"
+            f"ToSphere(mr={self.mr}, tr={self.tr}, stages={self.stages}, "
+            f"min_depth={self.min_depth}, max_depth={self.max_depth}, labelling={self.labelling!r})"
         )
 
 

@@ -1,4 +1,5 @@
-"""Procedural indoor panoramas, rendered analytically by numpy ray casting (the embedded default data).
+"""Procedural indoor panoramas, rendered analytically by numpy ray casting (the embedded default
+data).
 
 A scene is a room (a union of axis-aligned boxes: a box, an L-shape or a box with alcoves), some
 furniture (boxes and vertical cylinders standing on the floor), point lights and optional windows.
@@ -68,7 +69,8 @@ class Window:
 
 @dataclass(frozen=True)
 class Scene:
-    """Everything the renderer needs. ``rooms[0]`` holds the camera; the others are attached to it."""
+    """Everything the renderer needs. ``rooms[0]`` holds the camera; the others are attached to
+    it."""
 
     rooms: tuple[Box, ...]
     camera: tuple[float, float, float]
@@ -204,7 +206,8 @@ def _slabs(o: np.ndarray, d: np.ndarray, lo, hi) -> tuple[np.ndarray, np.ndarray
 def _room_exit(
     o: np.ndarray, d: np.ndarray, rooms: tuple[Box, ...]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Where rays from inside ``rooms[0]`` leave the union of the rooms: t [N], axis [N], box index [N].
+    """Where rays from inside ``rooms[0]`` leave the union of the rooms: t [N], axis [N],
+    box index [N].
 
     A ray leaves the main box and, if it then stands inside an attached box, leaves that one (two
     convex boxes: it cannot come back into the first)."""
@@ -225,7 +228,8 @@ def _room_exit(
 
 
 def _hit_box(o, d, box: Box) -> tuple[np.ndarray, np.ndarray]:
-    """Entry distance (inf when missed) and the entered face's axis, for a camera outside ``box``."""
+    """Entry distance (inf when missed) and the entered face's axis, for a camera outside
+    ``box``."""
     near, far = _slabs(o, d, box.lo, box.hi)
     axis = near.argmax(1)
     t_near = near[np.arange(len(d)), axis]
@@ -263,7 +267,8 @@ def _hash(ix: np.ndarray, iy: np.ndarray, salt: int) -> np.ndarray:
 
 
 def _pattern(kind: str, u: np.ndarray, v: np.ndarray, scale: float, salt: int) -> np.ndarray:
-    """Brightness factor [N] around 1 for a texture ``kind`` at surface coordinates (u, v) in metres."""
+    """Brightness factor [N] around 1 for a texture ``kind`` at surface coordinates (u, v) in
+    metres."""
     if kind == "tiles":
         iu, iv = np.floor(u / scale), np.floor(v / scale)
         grout = (np.abs(u / scale - np.round(u / scale)) < 0.03) | (
@@ -288,7 +293,8 @@ def _pattern(kind: str, u: np.ndarray, v: np.ndarray, scale: float, salt: int) -
 
 
 def render(scene: Scene, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
-    """Ray-cast ``scene`` into an equirectangular RGB uint8 [H, W, 3] and range depth float32 [H, W]."""
+    """Ray-cast ``scene`` into an equirectangular RGB uint8 [H, W, 3] and range depth float32
+    [H, W]."""
     height, width = check_size(height, width)
     cam_dir = pixel_directions(height, width).reshape(-1, 3)
     c, s = np.cos(scene.yaw), np.sin(scene.yaw)
@@ -387,12 +393,14 @@ def render(scene: Scene, height: int, width: int) -> tuple[np.ndarray, np.ndarra
 def render_panorama(
     seed: int, index: int, height: int = 256, width: int = 512
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Panorama ``index`` of the synthetic set ``seed``: RGB uint8 [H, W, 3], depth float32 [H, W]."""
+    """Panorama ``index`` of the synthetic set ``seed``: RGB uint8 [H, W, 3], depth float32
+    [H, W]."""
     return render(random_scene(np.random.default_rng([int(seed), int(index)])), height, width)
 
 
 class SyntheticPanoramas(PanoramaDataset):
-    """The synthetic data set: panorama ``i`` of a split is :func:`render_panorama` ``(seed, offset + i)``.
+    """The synthetic data set: panorama ``i`` of a split is :func:`render_panorama`
+    ``(seed, offset + i)``.
 
     Splits are disjoint index ranges: ``train`` ``[0, n_train)``, then ``val``, then ``test``. Items
     are the samples of :class:`sphgnn.data.datasets.PanoramaDataset`. With ``cache_dir`` every
@@ -428,9 +436,11 @@ class SyntheticPanoramas(PanoramaDataset):
         return self.length
 
     def name(self, i: int) -> str:
+        """The name of panorama ``i``: ``synthetic_s<seed>_<offset + i>`` (six digits)."""
         return f"synthetic_s{self.seed}_{self.offset + i:06d}"
 
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Render panorama ``i`` (or read it from ``cache_dir``, where a miss is stored)."""
         path = (
             None
             if self.cache_dir is None

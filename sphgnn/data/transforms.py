@@ -24,6 +24,7 @@ class Compose:
         self.transforms = list(transforms)
 
     def __call__(self, rgb: np.ndarray, depth: np.ndarray, rng: np.random.Generator) -> Pair:
+        """Apply each transform in turn to the pair."""
         for t in self.transforms:
             rgb, depth = t(rgb, depth, rng)
         return rgb, depth
@@ -50,10 +51,13 @@ def resize(rgb: np.ndarray, depth: np.ndarray, height: int, width: int) -> Pair:
 
 
 class Resize:
+    """Bring the pair to ``(height, width)``: :func:`resize` (colour area/cubic, depth nearest)."""
+
     def __init__(self, height: int, width: int):
         self.height, self.width = height, width
 
     def __call__(self, rgb, depth, rng=None) -> Pair:
+        """The pair resized to ``(height, width)``; ``rng`` is unused."""
         return resize(rgb, depth, self.height, self.width)
 
     def __repr__(self) -> str:
@@ -64,6 +68,7 @@ class RandomYaw:
     """Rotate about the vertical axis by a whole number of pixel columns: exact on the sphere."""
 
     def __call__(self, rgb, depth, rng) -> Pair:
+        """The pair rolled by the same random number of columns."""
         shift = int(rng.integers(rgb.shape[1]))
         return np.roll(rgb, shift, axis=1), np.roll(depth, shift, axis=1)
 
@@ -78,6 +83,7 @@ class RandomFlip:
         self.p = p
 
     def __call__(self, rgb, depth, rng) -> Pair:
+        """The pair mirrored left-right with probability ``p``, else unchanged."""
         if rng.random() < self.p:
             return np.ascontiguousarray(rgb[:, ::-1]), np.ascontiguousarray(depth[:, ::-1])
         return rgb, depth
@@ -105,6 +111,7 @@ class ColorJitter:
         )
 
     def __call__(self, rgb, depth, rng) -> Pair:
+        """The colour with random factors applied (uint8 again); depth unchanged."""
         x = rgb.astype(np.float32) / 255.0
         x = x * rng.uniform(1 - self.brightness, 1 + self.brightness)
         mean = x.mean()
@@ -148,6 +155,7 @@ class RandomRotation:
         self.max_degrees = max_degrees
 
     def __call__(self, rgb, depth, rng) -> Pair:
+        """The pair seen after a random rotation of the sphere (:func:`rotate`)."""
         axis = rng.normal(size=3)
         angle = np.radians(rng.uniform(-self.max_degrees, self.max_degrees))
         return rotate(rgb, depth, rotation_matrix(axis, angle))
@@ -157,7 +165,8 @@ class RandomRotation:
 
 
 def training_transforms(jitter: bool = True, rotation_degrees: float = 0.0) -> Compose:
-    """The paper's augmentation (random yaw, left-right flip, colour jitter) plus an optional rotation."""
+    """The paper's augmentation (random yaw, left-right flip, colour jitter) plus an optional
+    rotation."""
     steps: list = [RandomYaw(), RandomFlip()]
     if jitter:
         steps.append(ColorJitter())

@@ -1,4 +1,5 @@
-"""The equirectangular baseline: a plain 2-D convolution UNet with SphereDepth's stages and channels."""
+"""The equirectangular baseline: a plain 2-D convolution UNet with SphereDepth's stages and
+channels."""
 
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ class PanoramaConv2d(torch.nn.Conv2d):
         self.wrap = padding == "circular"
 
     def forward(self, x: Tensor) -> Tensor:
+        """Pad ``x`` ``[B, C, H, W]`` as set by ``padding`` and convolve: same ``H`` and ``W``."""
         p = self.kernel_size[0] // 2
         if self.wrap:
             x = F.pad(F.pad(x, (p, p, 0, 0), mode="circular"), (0, 0, p, p))
@@ -61,7 +63,8 @@ class Conv2dBNReLU(torch.nn.Module):
 
 
 class Conv2dBlock(torch.nn.Module):
-    """Three conv layers with a residual from the first to the last (the 2-D twin of ``MeshConvBlock``)."""
+    """Three conv layers with a residual from the first to the last (the 2-D twin of
+    ``MeshConvBlock``)."""
 
     def __init__(
         self, in_channels: int, out_channels: int, kernel_size: int = 3, padding: str = "zeros"
@@ -99,8 +102,10 @@ class EquirectUNet(torch.nn.Module):
             of SphereDepth's triangle resolution: ``p = 2**TR``).
 
     Shapes:
-        - **input:** ``x`` :math:`(B, C, H, W)` with ``H`` and ``W`` divisible by ``pack * 2**num_pools``.
-        - **output:** list of :math:`(B, 1, H / 2^s, W / 2^s)` for the stages with a head, finest first.
+        - **input:** ``x`` :math:`(B, C, H, W)` with ``H`` and ``W`` divisible by
+          ``pack * 2**num_pools``.
+        - **output:** list of :math:`(B, 1, H / 2^s, W / 2^s)` for the stages with a head, finest
+          first.
     """
 
     def __init__(
@@ -141,15 +146,17 @@ class EquirectUNet(torch.nn.Module):
 
     @property
     def output_stages(self) -> list[int]:
-        """Stages with a depth head, finest first (output ``s`` is at ``1 / 2**s`` of the input size)."""
+        """Stages with a depth head, finest first (output ``s`` is at ``1 / 2**s`` of the input
+        size)."""
         return sorted(int(s) for s in self.heads)
 
     def forward(self, x: Tensor) -> list[Tensor]:
+        """Depth maps ``[B, 1, H / 2**s, W / 2**s]`` of :attr:`output_stages`, finest first."""
         step = self.pack * 2**self.num_pools
         if x.dim() != 4 or x.size(1) != self.in_channels or x.size(2) % step or x.size(3) % step:
             raise ValueError(
-                f"x must have shape [B, {self.in_channels}, H, W] with H and W divisible by {step}, "
-                f"got {list(x.shape)}"
+                f"x must have shape [B, {self.in_channels}, H, W] with H and W divisible by "
+                f"{step}, got {list(x.shape)}"
             )
         skips, h = [], F.pixel_unshuffle(x, self.pack) if self.pack > 1 else x
         for stage, blocks in enumerate(self.encoder):
@@ -171,7 +178,11 @@ class EquirectUNet(torch.nn.Module):
         return outputs[::-1]
 
     def extra_repr(self) -> str:
-        return f"width={self.width}, num_pools={self.num_pools}, padding={self.padding!r}, pack={self.pack}"
+        """Describe the width, depth, padding and packing in the module's repr."""
+        return (
+            f"width={self.width}, num_pools={self.num_pools}, padding={self.padding!r}, "
+            f"pack={self.pack}"
+        )
 
 
 __all__ = ["PADDINGS", "EquirectUNet", "PanoramaConv2d"]

@@ -23,13 +23,15 @@ ENCODER_CHANNELS: tuple[tuple[int, ...], ...] = (
     (512, 512, 512),  # convb_40 .. convb_42
     (512, 512, 512),  # convb_50 .. convb_52
 )
-"""Output channels of the ``convb`` blocks of each encoder stage (stage ``s`` at level ``MR - s``)."""
+"""Output channels of the ``convb`` blocks of each encoder stage (stage ``s`` at level
+``MR - s``)."""
 
 DECODER_CHANNELS: tuple[int, ...] = (32, 64, 128, 256, 512)
 """Output channels of ``dconv_s`` for decoder stages ``s = 0 .. 4``."""
 
 SKIP_STAGES = 4
-"""Decoder stages 0..3 concatenate the encoder's features of their level; ``dconv_4`` has no skip."""
+"""Decoder stages 0..3 concatenate the encoder's features of their level; ``dconv_4`` has no
+skip."""
 
 HEAD_STAGES = 4
 """Depth heads ``output_0 .. output_3``."""
@@ -77,7 +79,8 @@ class SphereDepthUNet(torch.nn.Module):
 
     Args:
         mr: mesh resolution (input level).
-        tr: triangle resolution: each face carries ``4**tr`` samples (:func:`sphgnn.sampling.pack_subfaces`).
+        tr: triangle resolution: each face carries ``4**tr`` samples
+            (:func:`sphgnn.sampling.pack_subfaces`).
         in_channels: channels per sample (3 for RGB).
         width: multiplies every channel count (1.0 is the paper; e.g. 0.25 for CPU-sized models).
         num_pools: encoder depth, at most ``mr``. Fewer pools drop the deepest stages (and the heads
@@ -117,8 +120,8 @@ class SphereDepthUNet(torch.nn.Module):
         encoder, decoder = unet_plan(in_channels * 4**tr, width, num_pools)
         if num_pools > mr:
             raise ValueError(
-                f"num_pools={num_pools} exceeds mr={mr}: every pool halves the level, so at most mr pools "
-                f"fit; pass num_pools={max(1, mr)} (fewer stages) or a larger mr"
+                f"num_pools={num_pools} exceeds mr={mr}: every pool halves the level, so at most "
+                f"mr pools fit; pass num_pools={max(1, mr)} (fewer stages) or a larger mr"
             )
         if in_channels <= 0 or width <= 0:
             raise ValueError(f"in_channels and width must be positive, got {in_channels}, {width}")
@@ -162,7 +165,8 @@ class SphereDepthUNet(torch.nn.Module):
         return sorted(int(s) for s in self.heads)
 
     def stencil(self, level: int) -> Stencil:
-        """The fast-path topology of ``level`` (held as non-persistent buffers, so it follows ``.to``)."""
+        """The fast-path topology of ``level`` (held as non-persistent buffers, so it follows
+        ``.to``)."""
         return Stencil(
             getattr(self, f"stencil_index_{level}"),
             self._stencil_sizes[level],
@@ -181,6 +185,7 @@ class SphereDepthUNet(torch.nn.Module):
         return block(x, stencil=stencil)
 
     def forward(self, x: Tensor) -> list[Tensor]:
+        """Depths ``[B, 20 * 4**(mr - s), 4**tr]`` of :attr:`output_stages`, finest first."""
         expect = (mesh.num_faces(self.mr), self.in_channels * 4**self.tr)
         if x.dim() != 3 or tuple(x.shape[1:]) != expect:
             raise ValueError(
@@ -209,6 +214,7 @@ class SphereDepthUNet(torch.nn.Module):
         return outputs[::-1]
 
     def extra_repr(self) -> str:
+        """Describe the resolutions, width, depth, kernel, labelling and unpooling in the repr."""
         return (
             f"mr={self.mr}, tr={self.tr}, in_channels={self.in_channels}, width={self.width}, "
             f"num_pools={self.num_pools}, kernel={self.kernel!r}, labelling={self.labelling!r}, "

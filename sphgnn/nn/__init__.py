@@ -1,4 +1,5 @@
-"""Layers for graphs on the icosphere: ordered-neighbour convolutions, hierarchy pooling, UNet blocks."""
+"""Layers for graphs on the icosphere: ordered-neighbour convolutions, hierarchy pooling, UNet
+blocks."""
 
 from .blocks import KERNELS, ConvBNReLU, MeshConvBlock, MeshDeconv, NodeBatchNorm
 from .conv import (

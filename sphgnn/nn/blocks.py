@@ -29,7 +29,8 @@ KERNELS: dict[str, type[OrderedNeighbourConv]] = {
     "subdivnet": SubdivNetConv,
 }
 """``"mesh"``: SphereDepth's kernel (one weight set); ``"oriented"``: one weight set per orientation
-class (:class:`~sphgnn.nn.OrientedMeshConv`); ``"subdivnet"``: the rotation-invariant kernel of Table 3."""
+class (:class:`~sphgnn.nn.OrientedMeshConv`); ``"subdivnet"``: the rotation-invariant kernel of
+Table 3."""
 
 
 def conv_class(kernel: str) -> type[OrderedNeighbourConv]:
@@ -45,7 +46,8 @@ _RECOMPUTING: ContextVar[bool] = ContextVar("sphgnn_recomputing", default=False)
 @contextmanager
 def recomputation() -> Iterator[None]:
     """Marks the recomputation of activation checkpointing: :class:`NodeBatchNorm` then normalises
-    with the batch statistics as before but does not update its running statistics a second time."""
+    with the batch statistics as before but does not update its running statistics a second
+    time."""
     token = _RECOMPUTING.set(True)
     try:
         yield
@@ -54,13 +56,16 @@ def recomputation() -> Iterator[None]:
 
 
 class NodeBatchNorm(torch.nn.BatchNorm1d):
-    """BatchNorm over the channel (last) dim of ``[..., N, C]``: statistics over all nodes of all graphs."""
+    """BatchNorm over the channel (last) dim of ``[..., N, C]``: statistics over all nodes of all
+    graphs."""
 
     def forward(self, x: Tensor) -> Tensor:
+        """Normalise ``x`` ``[..., N, C]`` per channel; returns the same shape."""
         flat = x.reshape(-1, x.size(-1))
         if not (self.training and self.track_running_stats and _RECOMPUTING.get()):
             return super().forward(flat).view_as(x)
-        # the same kernel as the first pass (checkpointing compares what it saves), then undo its update
+        # the same kernel as the first pass (checkpointing compares what it saves),
+        # then undo its update
         saved = [t.clone() for t in (self.running_mean, self.running_var, self.num_batches_tracked)]
         out = super().forward(flat)
         with torch.no_grad():
@@ -72,8 +77,8 @@ class NodeBatchNorm(torch.nn.BatchNorm1d):
 
 
 class ConvBNReLU(torch.nn.Module):
-    r"""One mesh convolution, BatchNorm over all nodes, then ReLU: the paper's ``dconv`` and the layers
-    of ``convb``.
+    r"""One mesh convolution, BatchNorm over all nodes, then ReLU: the paper's ``dconv`` and the
+    layers of ``convb``.
 
     .. math::
         \mathbf{y} = \mathrm{ReLU}(\mathrm{BN}(\mathrm{conv}(\mathbf{x})))
@@ -81,8 +86,8 @@ class ConvBNReLU(torch.nn.Module):
     Args:
         in_channels: input features per node.
         out_channels: output features per node.
-        kernel: a name of :data:`KERNELS` (``"mesh"``, ``"oriented"``, ``"subdivnet"``); the conv has no
-            bias (BatchNorm follows).
+        kernel: a name of :data:`KERNELS` (``"mesh"``, ``"oriented"``, ``"subdivnet"``); the conv
+            has no bias (BatchNorm follows).
         relu: apply the ReLU (``False`` for the last layer of a residual block).
 
     Shapes:
@@ -108,6 +113,7 @@ class ConvBNReLU(torch.nn.Module):
         stencil: Stencil | Tensor | None = None,
         orientation: Tensor | None = None,
     ) -> Tensor:
+        """Convolve, normalise and (with ``relu``) rectify: ``[*, N, C_in] -> [*, N, C_out]``."""
         x = self.bn(
             self.conv(x, edge_index, edge_type, nbr=nbr, stencil=stencil, orientation=orientation)
         )
@@ -152,6 +158,7 @@ class MeshConvBlock(torch.nn.Module):
         stencil: Stencil | Tensor | None = None,
         orientation: Tensor | None = None,
     ) -> Tensor:
+        """Apply the three layers and the residual: ``[*, F, C_in] -> [*, F, C_out]``."""
         if stencil is None and nbr is not None:  # once for the three layers
             oriented = self.conv1.conv.num_orientations > 1
             stencil = build_stencil(nbr, orientation if oriented else None)

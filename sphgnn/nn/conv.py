@@ -42,7 +42,8 @@ def stencil_index(nbr: Tensor) -> Tensor:
 
 
 def validate_slots(edge_index: Tensor, edge_type: Tensor, num_nodes: int) -> None:
-    """Raise unless ``edge_type`` [E] holds slots 0..2 with at most one incoming edge per slot and node."""
+    """Raise unless ``edge_type`` [E] holds slots 0..2 with at most one incoming edge per slot and
+    node."""
     if edge_type.dim() != 1 or edge_type.numel() != edge_index.size(1):
         raise ValueError(
             f"edge_type must have shape [E] = [{edge_index.size(1)}], got {list(edge_type.shape)}"
@@ -66,7 +67,8 @@ class Stencil(NamedTuple):
         index: int64 ``[4N]``, the flat gather index of ``(i, n1(i), n2(i), n3(i))`` with the nodes
             grouped by orientation class (class 0 first).
         sizes: nodes per class, in that order (one entry when the nodes are not grouped).
-        restore: int64 ``[N]``, the row of node ``i`` among the grouped rows (``None`` if not grouped).
+        restore: int64 ``[N]``, the row of node ``i`` among the grouped rows (``None`` if not
+            grouped).
     """
 
     index: Tensor
@@ -158,6 +160,7 @@ class OrderedNeighbourConv(MessagePassing):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
+        """Reinitialise the base class's state and the weights of ``self.lin``."""
         super().reset_parameters()
         if hasattr(self, "lin"):
             self.lin.reset_parameters()
@@ -188,7 +191,8 @@ class OrderedNeighbourConv(MessagePassing):
         if not isinstance(x, Tensor):
             raise ValueError(
                 f"{type(self).__name__}: x must be one tensor of node features; bipartite "
-                f"(x_src, x_dst) input is not supported (a face's slots are faces), got {type(x).__name__}"
+                f"(x_src, x_dst) input is not supported (a face's slots are faces), "
+                f"got {type(x).__name__}"
             )
         if x.size(-1) != self.in_channels:
             raise ValueError(
@@ -277,11 +281,13 @@ class OrderedNeighbourConv(MessagePassing):
         return out.index_select(-2, stencil.restore)
 
     def message(self, x_j: Tensor) -> Tensor:
+        """Send the source's features ``x_j`` unchanged."""
         return x_j
 
     def aggregate(
         self, inputs: Tensor, index: Tensor, edge_type: Tensor, dim_size: int | None = None
     ) -> Tensor:
+        """Sum each message into slot ``edge_type`` of its target: ``[N * 3, C]`` slot rows."""
         # slot buffer [N * 3, C]: row 3 i + k holds the message of the edge into i with slot k
         size = None if dim_size is None else dim_size * NUM_SLOTS
         return scatter(inputs, index * NUM_SLOTS + edge_type, dim=0, dim_size=size, reduce="sum")
@@ -299,7 +305,8 @@ class MeshConv(OrderedNeighbourConv):
     r"""SphereDepth's mesh convolution: one weight matrix per neighbour slot (paper, Eq. (2)).
 
     .. math::
-        \mathbf{x}'_i = \mathbf{W}_0 \mathbf{x}_i + \sum_{k=1}^{3} \mathbf{W}_k \mathbf{x}_{n_k(i)} + \mathbf{b}
+        \mathbf{x}'_i = \mathbf{W}_0 \mathbf{x}_i + \sum_{k=1}^{3} \mathbf{W}_k \mathbf{x}_{n_k(i)}
+            + \mathbf{b}
 
     where :math:`n_k(i)` is the source of the edge into :math:`i` with ``edge_type == k - 1``. Not
     invariant to the order of the slots (unlike :class:`SubdivNetConv`): the slot labelling of the
@@ -313,15 +320,16 @@ class MeshConv(OrderedNeighbourConv):
             class; :class:`OrientedMeshConv`).
 
     Shapes:
-        - **input:** ``x`` :math:`(|\mathcal{V}|, F_{in})`, ``edge_index`` :math:`(2, |\mathcal{E}|)`,
-          ``edge_type`` :math:`(|\mathcal{E}|)`; or ``x`` :math:`(*, |\mathcal{V}|, F_{in})` with
-          ``nbr`` :math:`(|\mathcal{V}|, 3)`.
+        - **input:** ``x`` :math:`(|\mathcal{V}|, F_{in})`, ``edge_index``
+          :math:`(2, |\mathcal{E}|)`, ``edge_type`` :math:`(|\mathcal{E}|)`; or ``x``
+          :math:`(*, |\mathcal{V}|, F_{in})` with ``nbr`` :math:`(|\mathcal{V}|, 3)`.
         - **output:** :math:`(*, |\mathcal{V}|, F_{out})`.
     """
 
     @property
     def weight(self) -> Tensor:
-        """The slot weights ``[num_orientations, 4, out_channels, in_channels]`` (``W_0``: the node)."""
+        """The slot weights ``[num_orientations, 4, out_channels, in_channels]`` (``W_0``: the
+        node)."""
         w = self.lin.weight.view(self.num_orientations, self.out_channels, 4, self.in_channels)
         return w.transpose(1, 2)
 
@@ -335,6 +343,7 @@ class MeshConv(OrderedNeighbourConv):
         )
 
     def combine(self, stencil: Tensor) -> Tensor:
+        """Concatenate the four stencil rows: ``[..., N, 4, C] -> [..., N, 4 * C]``."""
         return stencil.flatten(-2)
 
 
@@ -357,8 +366,8 @@ class OrientedMeshConv(MeshConv):
         in_channels, out_channels, bias: as :class:`MeshConv`.
 
     Shapes:
-        - **input:** as :class:`MeshConv`, plus ``orientation`` :math:`(|\mathcal{V}|)` (int, 0 or 1)
-          unless ``stencil`` carries it.
+        - **input:** as :class:`MeshConv`, plus ``orientation`` :math:`(|\mathcal{V}|)`
+          (int, 0 or 1) unless ``stencil`` carries it.
         - **output:** :math:`(*, |\mathcal{V}|, F_{out})`.
     """
 
@@ -385,13 +394,15 @@ class SubdivNetConv(OrderedNeighbourConv):
         bias: learn the additive bias :math:`\mathbf{b}`.
 
     Shapes:
-        - **input:** ``x`` :math:`(|\mathcal{V}|, F_{in})`, ``edge_index`` :math:`(2, |\mathcal{E}|)`,
-          ``edge_type`` :math:`(|\mathcal{E}|)`; or ``x`` :math:`(*, |\mathcal{V}|, F_{in})` with
-          ``nbr`` :math:`(|\mathcal{V}|, 3)` or a :class:`Stencil`.
+        - **input:** ``x`` :math:`(|\mathcal{V}|, F_{in})`, ``edge_index``
+          :math:`(2, |\mathcal{E}|)`, ``edge_type`` :math:`(|\mathcal{E}|)`; or ``x``
+          :math:`(*, |\mathcal{V}|, F_{in})` with ``nbr`` :math:`(|\mathcal{V}|, 3)` or a
+          :class:`Stencil`.
         - **output:** :math:`(*, |\mathcal{V}|, F_{out})`.
     """
 
     def combine(self, stencil: Tensor) -> Tensor:
+        """The four invariant terms of the formula, concatenated: ``[..., N, 4 * C]``."""
         own, nb = stencil[..., 0, :], stencil[..., 1:, :]
         return torch.cat(
             [

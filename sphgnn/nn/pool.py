@@ -20,7 +20,8 @@ CHILDREN = 4
 
 
 class MeshPool(torch.nn.Module):
-    r"""Merge each face's children: :math:`\mathbf{x}'_p = \mathrm{reduce}_{i : c(i) = p}\, \mathbf{x}_i`.
+    r"""Merge each face's children:
+    :math:`\mathbf{x}'_p = \mathrm{reduce}_{i : c(i) = p}\, \mathbf{x}_i`.
 
     Without ``cluster`` the children of parent ``p`` are nodes ``4p .. 4p+3`` (the layout of every
     :class:`~sphgnn.graph.MeshHierarchy` level, and of PyG batches of them): a reshape. With
@@ -28,12 +29,13 @@ class MeshPool(torch.nn.Module):
 
     Args:
         reduce: ``"max"`` (the paper) or ``"mean"``. With ``"max"``, tied children (for example all
-            zero after a ReLU) pass the whole gradient to one of them, as ``torch_scatter.scatter_max``
-            does (``torch.Tensor.scatter_reduce("amax", include_self=False)`` would lose part of it).
+            zero after a ReLU) pass the whole gradient to one of them, as
+            ``torch_scatter.scatter_max`` does
+            (``torch.Tensor.scatter_reduce("amax", include_self=False)`` would lose part of it).
 
     Shapes:
-        - **input:** ``x`` :math:`(*, N, C)`; optional ``cluster`` :math:`(N)` with ``x`` :math:`(N, C)`
-          and ``num_clusters`` (default ``cluster.max() + 1``, a host sync).
+        - **input:** ``x`` :math:`(*, N, C)`; optional ``cluster`` :math:`(N)` with ``x``
+          :math:`(N, C)` and ``num_clusters`` (default ``cluster.max() + 1``, a host sync).
         - **output:** :math:`(*, N / 4, C)`, or ``(num_clusters, C)`` with ``cluster``.
     """
 
@@ -46,6 +48,7 @@ class MeshPool(torch.nn.Module):
     def forward(
         self, x: Tensor, cluster: Tensor | None = None, num_clusters: int | None = None
     ) -> Tensor:
+        """Reduce the children of each parent (shapes as in the class docstring)."""
         if cluster is None:
             if x.dim() < 2 or x.size(-2) % CHILDREN:
                 raise ValueError(
@@ -63,6 +66,7 @@ class MeshPool(torch.nn.Module):
         return scatter_mean(x, cluster, dim=0, dim_size=num_clusters)
 
     def extra_repr(self) -> str:
+        """Describe the reduction in the module's repr."""
         return f"reduce={self.reduce!r}"
 
 
@@ -99,6 +103,7 @@ class MeshUnpool(torch.nn.Module):
             self.register_buffer("weight", torch.from_numpy(weight), persistent=False)
 
     def forward(self, x: Tensor, cluster: Tensor | None = None) -> Tensor:
+        """Split each face into its children: ``x`` ``[*, N, C]`` to ``[*, 4N, C]``."""
         if self.mode == "copy":
             if cluster is None:
                 return x.repeat_interleave(CHILDREN, dim=-2)
@@ -113,6 +118,7 @@ class MeshUnpool(torch.nn.Module):
         return (stencil * self.weight.to(x.dtype).unsqueeze(-1)).sum(-2)
 
     def extra_repr(self) -> str:
+        """Describe the mode (and level) in the module's repr."""
         return f"mode={self.mode!r}" + (f", level={self.level}" if self.level is not None else "")
 
 

@@ -35,7 +35,8 @@ def build_model(config: Config) -> torch.nn.Module:
 
 
 def build_to_sphere(config: Config, model: torch.nn.Module) -> ToSphere:
-    """The transform that puts a panorama and its depth on ``model``'s sphere (inputs and targets)."""
+    """The transform that puts a panorama and its depth on ``model``'s sphere (inputs and
+    targets)."""
     m = config.model
     return ToSphere(
         m.mr,

@@ -1,4 +1,5 @@
-"""Checkpoints: written atomically (a kill mid-write leaves the previous file intact), read with clear errors.
+"""Checkpoints: written atomically (a kill mid-write leaves the previous file intact), read with
+clear errors.
 
 A checkpoint holds tensors and plain data only (dicts, lists, tuples, numbers, strings) and is read
 with ``torch.load(weights_only=True)``: a file that carries anything else, code included, is refused
@@ -22,30 +23,31 @@ FORMAT = 2
 
 
 def save_checkpoint(path: str | Path, state: dict) -> Path:
-    """Write ``state`` (tensors and plain data) with the format tag, atomically; returns the path."""
+    """Write ``state`` (tensors and plain data) with the format tag, atomically; returns the
+    path."""
     buf = io.BytesIO()
     torch.save({"format": FORMAT, **state}, buf)
     return atomic_write_bytes(path, buf.getvalue())
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict:
-    """Read a checkpoint without unpickling code (``weights_only=True``); a clear ValueError otherwise."""
+    """Read a checkpoint without unpickling code (``weights_only=True``); a clear ValueError
+    otherwise."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint {path} not found")
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:
-        if "GLOBAL" not in str(
-            exc
-        ):  # no object refused by the weights-only unpickler: not a checkpoint at all
+        # no object refused by the weights-only unpickler: not a checkpoint at all
+        if "GLOBAL" not in str(exc):
             raise ValueError(
                 f"checkpoint {path} is not a readable sphgnn checkpoint: {exc}"
             ) from exc
         raise ValueError(
             f"checkpoint {path} holds objects other than tensors and plain data (a checkpoint of "
-            f"sphgnn before format {FORMAT}, or not written by sphgnn): refused, since loading it could "
-            "run code"
+            f"sphgnn before format {FORMAT}, or not written by sphgnn): refused, since loading it "
+            "could run code"
         ) from exc
     except Exception as exc:  # noqa: BLE001 - any other read failure means the same to the user
         raise ValueError(f"checkpoint {path} is not a readable sphgnn checkpoint: {exc}") from exc
@@ -53,7 +55,8 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         raise ValueError(f"checkpoint {path} is not a sphgnn checkpoint (no model weights)")
     if state.get("format") != FORMAT:
         raise ValueError(
-            f"checkpoint {path} has format {state.get('format')!r}, this sphgnn reads format {FORMAT}"
+            f"checkpoint {path} has format {state.get('format')!r}, "
+            f"this sphgnn reads format {FORMAT}"
         )
     return state
 

@@ -1,4 +1,5 @@
-"""Run configuration: one typed tree of dataclasses, read from YAML with ``--set key=value`` overrides.
+"""Run configuration: one typed tree of dataclasses, read from YAML with ``--set key=value``
+overrides.
 
 :class:`Config` holds five sections (:class:`DataConfig`, :class:`ModelConfig`, :class:`LossConfig`,
 :class:`TrainConfig`, :class:`OutputConfig`) and ``seed``; the code reads it by attribute
@@ -9,7 +10,8 @@ one place (it runs whenever a config is loaded, overridden or read back from a c
 
 A YAML file may start from another with ``base: other.yaml`` (a path relative to it). Plain
 dataclasses and ``typing`` rather than OmegaConf or pydantic: the schema is small and flat, the
-checks it needs fit in this module, and checkpoints keep holding plain dicts (:meth:`Config.to_dict`).
+checks it needs fit in this module, and checkpoints keep holding plain dicts
+(:meth:`Config.to_dict`).
 """
 
 from __future__ import annotations
@@ -148,7 +150,8 @@ class Config:
 
     @classmethod
     def from_dict(cls, tree: dict[str, Any], legacy: bool = False) -> Config:
-        """Defaults updated by ``tree`` (checked like a YAML file); ``legacy`` accepts :data:`RENAMED`
+        """Defaults updated by ``tree`` (checked like a YAML file); ``legacy`` accepts
+        :data:`RENAMED`
         keys (for configs stored by older versions)."""
         config = cls()
         config.update(tree, legacy=legacy)
@@ -156,7 +159,8 @@ class Config:
         return config
 
     def update(self, tree: dict[str, Any], legacy: bool = False) -> Config:
-        """Set the keys of the nested mapping ``tree``, checking names and types (not :meth:`validate`)."""
+        """Set the keys of the nested mapping ``tree``, checking names and types (not
+        :meth:`validate`)."""
         _merge(self, tree, "", legacy)
         return self
 
@@ -205,10 +209,9 @@ class Config:
                 f"data.width must be 2 x data.height (equirectangular), got {d.height}x{d.width}"
             )
         sr = spherical_resolution(d.height, d.width)
-        if (
-            m.mr + m.tr > sr
-        ):  # finer than the pixels: samples repeat pixels (a coarser sphere is the
-            # paper's {MR 5, TR 1} ablation at SR 7)
+        # finer than the pixels, samples repeat pixels (a coarser sphere is the paper's
+        # {MR 5, TR 1} ablation at SR 7)
+        if m.mr + m.tr > sr:
             raise ConfigError(
                 f"model.mr + model.tr = {m.mr} + {m.tr} exceeds the spherical resolution of "
                 f"data.height={d.height} (SR {sr}, Table 1: H = 2^(SR + 1)): raise data.height to "
@@ -286,7 +289,8 @@ def _merge(node: Any, update: dict, prefix: str, legacy: bool) -> None:
 
 
 def _coerce(name: str, hint: Any, value: Any) -> Any:
-    """``value`` as the type ``hint`` (int accepted for float, "2e-3" strings for float), else an error."""
+    """``value`` as the type ``hint`` (int accepted for float, "2e-3" strings for float), else an
+    error."""
     origin, args = get_origin(hint), get_args(hint)
     if origin in (Union, types.UnionType):
         if value is None and type(None) in args:
@@ -335,7 +339,8 @@ def parse_override(text: str) -> dict:
 
 
 def _layers(path: Path, seen: tuple[Path, ...] = ()) -> list[dict]:
-    """The mappings of ``path`` and of the files it names with ``base:`` (relative to it), base first."""
+    """The mappings of ``path`` and of the files it names with ``base:`` (relative to it), base
+    first."""
     if not path.is_file():
         raise ConfigError(f"config file {path} not found")
     if path.resolve() in seen:
@@ -360,7 +365,8 @@ def apply_overrides(config: Config, overrides: list[str]) -> Config:
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Config:
-    """Defaults, then the YAML file ``path`` (if given), then each ``key=value`` override; validated."""
+    """Defaults, then the YAML file ``path`` (if given), then each ``key=value`` override;
+    validated."""
     config = Config()
     if path is not None:
         path = Path(path)

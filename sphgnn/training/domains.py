@@ -17,7 +17,8 @@ from .. import sampling
 from .config import Config
 
 INTERPOLATIONS = ("smooth", "nearest")
-"""How a sphere prediction becomes an equirectangular map (:func:`sphgnn.sampling.sphere_to_equirect`):
+"""How a sphere prediction becomes an equirectangular map
+(:func:`sphgnn.sampling.sphere_to_equirect`):
 ``"smooth"`` interpolates across the faces of SR (barycentric over vertex averages), ``"nearest"``
 gives every pixel its face's value (the paper's output; the mesh's facets show)."""
 
@@ -30,7 +31,8 @@ def to_equirect(
     labelling: str = "native",
     interpolation: str = "nearest",
 ) -> np.ndarray:
-    """Stage-0 prediction [F_MR, 4^TR] packed in the frames of ``labelling`` -> equirectangular [H, W]."""
+    """Stage-0 prediction [F_MR, 4^TR] packed in the frames of ``labelling`` -> equirectangular [H,
+    W]."""
     if interpolation not in INTERPOLATIONS:
         raise ValueError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
     depth = depth.detach().float().cpu().numpy() if isinstance(depth, Tensor) else np.asarray(depth)
@@ -50,7 +52,8 @@ class SphereDomain:
         return batch["x"].to(device, non_blocking=True)
 
     def targets(self, batch: dict, device: torch.device) -> tuple[list[Tensor], list[Tensor]]:
-        """The sphere targets and validity masks of every output stage (made by the dataset's ToSphere)."""
+        """The sphere targets and validity masks of every output stage (made by the dataset's
+        ToSphere)."""
         return (
             [t.to(device, non_blocking=True) for t in batch["depth"]],
             [m.to(device, non_blocking=True) for m in batch["mask"]],
@@ -71,7 +74,8 @@ class SphereDomain:
         return [torch.full((x.shape[0], x.shape[1], 4**self.tr), float(value), device=x.device)]
 
     def equirect(self, finest: Tensor, height: int, width: int) -> np.ndarray:
-        """Stage-0 output of one panorama -> depth [H, W] (``interpolation``: see :func:`to_equirect`)."""
+        """Stage-0 output of one panorama -> depth [H, W] (``interpolation``: see
+        :func:`to_equirect`)."""
         return to_equirect(finest, self.tr, height, width, self.labelling, self.interpolation)
 
     def sphere(self, finest: Tensor) -> np.ndarray:
@@ -100,7 +104,8 @@ class EquirectDomain:
         return batch["rgb"].to(device, non_blocking=True).permute(0, 3, 1, 2).float() / 255.0
 
     def targets(self, batch: dict, device: torch.device) -> tuple[list[Tensor], list[Tensor]]:
-        """Block means of the valid ground truth (``min_depth < gt <= max_depth``) for every stage."""
+        """Block means of the valid ground truth (``min_depth < gt <= max_depth``) for every
+        stage."""
         gt = batch["gt"].to(device, non_blocking=True)[:, None]
         valid = ((gt > self.min_depth) & (gt <= self.max_depth)).float()
         targets, masks = [], []
@@ -130,7 +135,8 @@ class EquirectDomain:
         return depth
 
     def sphere(self, finest: Tensor) -> np.ndarray:
-        """The prediction at the face centres of SR (the pixel that contains each), packed like the targets."""
+        """The prediction at the face centres of SR (the pixel that contains each), packed like the
+        targets."""
         depth = finest.detach().float().cpu().numpy()[0]
         values = sampling.equirect_to_sphere(
             np.ascontiguousarray(depth), self.mr + self.tr, "nearest"

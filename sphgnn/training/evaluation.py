@@ -1,4 +1,5 @@
-"""Evaluation on the equirectangular grid at the ground truth's resolution (and area-weighted on the sphere)."""
+"""Evaluation on the equirectangular grid at the ground truth's resolution (and area-weighted on the
+sphere)."""
 
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ def evaluate(
     domain,
     batches: Iterable[dict],
     max_depth: float,
-    device: torch.device = torch.device("cpu"),
+    device: torch.device | str = "cpu",
     median_scaling: bool = False,
     limit: int | None = None,
     on_image: Callable[[dict, np.ndarray], None] | None = None,
@@ -111,7 +112,8 @@ def evaluate(
 
 
 def train_median_depth(dataset, limit: int = 200, min_depth: float = 0.1) -> float:
-    """Median valid ground-truth depth over (up to ``limit``) training panoramas: the constant baseline."""
+    """Median valid ground-truth depth over (up to ``limit``) training panoramas: the constant
+    baseline."""
     values = []
     for i in range(min(len(dataset), limit)):
         gt = dataset[i]["gt"].numpy()
@@ -131,7 +133,8 @@ def evaluate_checkpoint(
     device: str = "auto",
     interpolation: str | None = None,
 ) -> dict:
-    """Evaluate a checkpoint on a split of its own config (with ``overrides``) and write the results.
+    """Evaluate a checkpoint on a split of its own config (with ``overrides``) and write the
+    results.
 
     Writes ``metrics.json`` and ``metrics.csv`` (one row per method and grid) in ``out_dir``
     (default ``<run>/eval_<split>``), and optionally RGB | GT | prediction panels and coloured PLY

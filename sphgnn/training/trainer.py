@@ -1,4 +1,5 @@
-"""The training loop: Adam, multi-scale loss, validation, TensorBoard, atomic checkpoints, exact resume, DDP.
+"""The training loop: Adam, multi-scale loss, validation, TensorBoard, atomic checkpoints, exact
+resume, DDP.
 
 Distributed training uses PyTorch's own engine: launched by ``torchrun --nproc_per_node N``, each
 process trains on its shard of every epoch (DistributedDataParallel, gloo on CPU, NCCL on GPUs);
@@ -6,7 +7,8 @@ rank 0 validates, logs and writes checkpoints.
 
 A run lives in ``<output.dir>/<output.name>/``: ``config.yaml`` (resolved), ``last.pt`` and
 ``best.pt``, ``val_metrics.json`` (the last validation), ``history.json`` (every validation with
-the mean training loss since the one before) and ``tb/`` (TensorBoard). ``resume`` continues exactly where
+the mean training loss since the one before) and ``tb/`` (TensorBoard). ``resume`` continues exactly
+where
 ``last.pt`` stopped: weights, optimizer, scheduler, epoch, position inside the epoch and RNG states;
 the data order and the augmentations depend only on (seed, epoch, index).
 """
@@ -41,7 +43,8 @@ log = logging.getLogger(__name__)
 
 
 class TrainingInterrupted(KeyboardInterrupt):
-    """Ctrl-C during :meth:`Trainer.fit`: the state was saved to ``checkpoint`` first; resume from ``run_dir``."""
+    """Ctrl-C during :meth:`Trainer.fit`: the state was saved to ``checkpoint`` first; resume from
+    ``run_dir``."""
 
     def __init__(self, checkpoint: Path | None, run_dir: Path):
         super().__init__(f"interrupted: saved {checkpoint}; continue with --resume {run_dir}")
@@ -49,7 +52,8 @@ class TrainingInterrupted(KeyboardInterrupt):
 
 
 class EpochSampler(Sampler[int]):
-    """A permutation of ``range(n)`` fixed by ``(seed, epoch)``, split across ranks, from position ``start``."""
+    """A permutation of ``range(n)`` fixed by ``(seed, epoch)``, split across ranks, from position
+    ``start``."""
 
     def __init__(
         self, n: int, seed: int, epoch: int, rank: int = 0, world: int = 1, start: int = 0
@@ -173,7 +177,8 @@ class Trainer:
         torch.manual_seed(seed)
 
     def state(self) -> dict:
-        """Everything a resumed run needs: weights, optimiser, schedule, position, RNGs (plain data)."""
+        """Everything a resumed run needs: weights, optimiser, schedule, position, RNGs (plain
+        data)."""
         return {
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -261,7 +266,8 @@ class Trainer:
         return float(loss.detach())
 
     def fit(self) -> dict:
-        """Train until ``train.epochs`` (or ``train.max_steps`` in this call); returns the last validation."""
+        """Train until ``train.epochs`` (or ``train.max_steps`` in this call); returns the last
+        validation."""
         t = self.config.train
         steps_this_call, result = 0, {}
         try:
@@ -314,7 +320,8 @@ class Trainer:
         return result
 
     def validate(self) -> dict:
-        """Rank 0 evaluates the val split; checkpoints ``best.pt`` when ``train.best_metric`` improves."""
+        """Rank 0 evaluates the val split; checkpoints ``best.pt`` when ``train.best_metric``
+        improves."""
         if self.world > 1:
             dist.barrier()
         if not self.main or len(self.val_set) == 0:
