@@ -1,5 +1,15 @@
-"""Shared fixtures: the repository root, tiny run configs, the mesh convolution's reference
-formula."""
+"""Shared fixtures: the repository root, tiny run configs, the mesh convolution's reference formula.
+
+Tolerances across the suite follow one rule, stated here once:
+
+- float64, one formula evaluated two ways (a path against the loop-by-loop reference, geometry
+  against its closed form): 1e-12, the rounding of a few dozen terms;
+- float32, the same numbers summed in another order (gather vs scatter, a batch vs single
+  graphs, recomputation under activation checkpointing): rtol 1e-5, atol 1e-6 (gradients, which
+  sum over every node, 1e-4 / 1e-5);
+- values that went through float32 storage (PyG positions, trimesh, PLY files): 1e-6 .. 1e-5;
+- anything else says why where it is used.
+"""
 
 from pathlib import Path
 

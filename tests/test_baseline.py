@@ -76,6 +76,7 @@ def test_circular_padding_makes_the_unet_equivariant_to_yaw(pack):
         net = EquirectUNet(width=0.125, num_pools=2, padding=padding, pack=pack).eval()
         with torch.no_grad():
             out, rolled = net(x)[0], net(x.roll(shift, dims=3))[0]
+        # float32 through a whole UNet: 1e-5; without wrap-around the error is O(1) at the seam
         assert torch.allclose(rolled, out.roll(shift, dims=3), atol=1e-5) is equivariant
         # one layer: with wrap-around the first column sees the last one, so any roll commutes
         conv = net.encoder[0][0].conv1.conv

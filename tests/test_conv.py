@@ -71,6 +71,7 @@ def test_edge_order_does_not_matter_but_slot_labels_do():
     perm = torch.randperm(g.edge_index.size(1))
     torch.testing.assert_close(conv(x, g.edge_index[:, perm], g.edge_type[perm]), out)
     rotated = (g.edge_type + 1) % 3
+    # O(1) apart, far beyond any rounding: the slots matter
     assert not torch.allclose(conv(x, g.edge_index, rotated), out, atol=1e-3)
 
 

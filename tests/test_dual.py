@@ -209,4 +209,5 @@ def test_meshes_load_from_files_with_trimesh(tmp_path, suffix):
     shape.export(path)
     g = MeshDualGraph()(from_trimesh(trimesh.load(path, force="mesh")))
     assert g.num_nodes == len(shape.faces)
+    # a sum of float32 areas over the whole shape against trimesh's float64 total
     np.testing.assert_allclose(g.area.sum().item(), shape.area, rtol=1e-4)

@@ -28,6 +28,7 @@ def test_shapes_are_deterministic_remeshed_and_rotation_invariant():
     np.testing.assert_allclose(outside, 0, atol=1e-9)
     faces, nbr = mesh.icosphere(2, "north")[1], mesh.neighbours(2, "north")[0]
     rotation = np.linalg.qr(np.random.default_rng(1).normal(size=(3, 3)))[0]
+    # float32 features of rotated float64 vertices (angles and lengths, O(1) values)
     np.testing.assert_allclose(
         ex.face_features(v @ rotation.T, faces, nbr), ex.face_features(v, faces, nbr), atol=1e-4
     )

@@ -6,7 +6,6 @@ import torch
 
 from sphgnn import mesh
 from sphgnn.models import SphereDepthUNet
-from sphgnn.models.sphere_depth import DECODER_CHANNELS, ENCODER_CHANNELS
 
 SMALL = 1 / 16  # 4 channels where the paper has 64
 
@@ -26,7 +25,9 @@ def test_output_shapes_and_positive_depths(mr, tr):
 def test_paper_width_layer_by_layer():
     model = SphereDepthUNet(5, 2)
     convb = [[b.conv1.conv.out_channels for b in stage] for stage in model.encoder]
-    assert convb == [list(c) for c in ENCODER_CHANNELS]
+    # the supplementary table's convb_s0 .. convb_s2 output channels, stage by stage
+    table = [[64, 64], [64, 128], [128, 128, 256], [256, 256, 512], [512] * 3, [512] * 3]
+    assert convb == table
     assert model.encoder[0][0].conv1.conv.in_channels == 3 * 16
     dconv = {int(s): (m.conv.in_channels, m.conv.out_channels) for s, m in model.decoder.items()}
     assert dconv == {4: (512, 512), 3: (1024, 256), 2: (512, 128), 1: (256, 64), 0: (128, 32)}
@@ -36,7 +37,6 @@ def test_paper_width_layer_by_layer():
         1: (64, 16),
         0: (32, 16),
     }
-    assert DECODER_CHANNELS == (32, 64, 128, 256, 512)
 
 
 def test_fewer_pools_for_small_mr():

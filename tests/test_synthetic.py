@@ -26,12 +26,11 @@ def test_centre_of_an_empty_cube():
     from sphgnn.sampling import pixel_directions
 
     d = pixel_directions(2 * H, 2 * W)
-    np.testing.assert_allclose(
-        depth, a / np.abs(d).max(axis=2), rtol=1e-5
-    )  # range to the cube: a / max |d|
-    assert depth.min() == pytest.approx(
-        a, rel=2e-3
-    )  # face centres; toward the corners a * sqrt(3):
+    # range to the cube: a / max |d| (float32 depth)
+    np.testing.assert_allclose(depth, a / np.abs(d).max(axis=2), rtol=1e-5)
+    # the pixel centres nearest the face centres and the corners are within a pixel of them
+    # (2e-3 and 2e-2 at this resolution); toward the corners a * sqrt(3)
+    assert depth.min() == pytest.approx(a, rel=2e-3)
     assert depth.max() == pytest.approx(a * np.sqrt(3), rel=2e-2) and depth.max() <= a * np.sqrt(3)
 
 
@@ -57,8 +56,9 @@ def test_points_of_an_empty_box_room_lie_on_its_six_planes():
         depth[H // 2 - 1, W // 2 - 1 : W // 2 + 1].mean()
         + depth[H // 2, W // 2 - 1 : W // 2 + 1].mean()
     )
-    assert horizon == pytest.approx(t_wall, rel=0.02)
+    assert horizon == pytest.approx(t_wall, rel=0.02)  # two pixels' mean beside the wall point
     # the floor (Z = 0) is at the bottom of the panorama, the ceiling at the top
+    # float32 depth times float64 directions, metres
     assert np.allclose(world[-W:, 2], 0, atol=1e-4) and np.allclose(world[:W, 2], 2.5, atol=1e-4)
 
 

@@ -26,11 +26,10 @@ from sphgnn.inference import DepthPredictor
 from sphgnn.metrics import HIGHER_IS_BETTER, METRICS
 from sphgnn.pointcloud import equirect_to_points
 from sphgnn.training import INTERPOLATIONS, Config, Trainer, evaluate_checkpoint, load_config
+from sphgnn.training.evaluation import CONSTANT
 from sphgnn.visualize import depth_panel
 
 from .profiling import profile_in_subprocess
-
-CONSTANT = "constant median"
 
 
 def run_name(config: str, overrides: list[str], seed: int) -> str:

@@ -64,4 +64,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(format_table(results))
     print(f"\nwritten to {results['out_dir']} (metrics.json, metrics.csv)")
+    method = next(iter(results["methods"].values()))
+    if method["images"] == 0:
+        print(
+            f"error: no panorama of the {args.split} split had valid depth ({method['skipped']} "
+            "skipped): nothing was evaluated",
+            file=sys.stderr,
+        )
+        return 1
     return 0

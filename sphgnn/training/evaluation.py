@@ -4,6 +4,7 @@ sphere)."""
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -21,6 +22,9 @@ from ..visualize import depth_panel
 from .build import build_dataset, build_to_sphere, resolve_device
 from .checkpoint import load_model
 from .domains import INTERPOLATIONS, build_domain, to_equirect
+
+CONSTANT = "constant median"
+"""The method name of the constant baseline (the median training depth) in evaluation results."""
 
 
 @torch.no_grad()
@@ -144,71 +148,92 @@ def evaluate_checkpoint(
     checkpoint = Path(checkpoint)
     dev = resolve_device(device)
     model, config = load_model(checkpoint, dev, overrides)
-    to_sphere = build_to_sphere(config, model)
     domain = build_domain(config, model, interpolation)
-    dataset = build_dataset(config, split, to_sphere, augment=False)
+    dataset = build_dataset(config, split, build_to_sphere(config, model), augment=False)
     if len(dataset) == 0:
         raise ValueError(f"the {split} split is empty")
     out = Path(out_dir) if out_dir is not None else checkpoint.parent / f"eval_{split}"
     out.mkdir(parents=True, exist_ok=True)
-    max_depth, min_depth = config.data.max_depth, config.data.min_depth
+    d = config.data
     loader = torch.utils.data.DataLoader(
-        dataset, batch_size=config.train.batch_size, num_workers=config.data.num_workers
+        dataset, batch_size=config.train.batch_size, num_workers=d.num_workers
     )
-    written = {"panels": [], "point_clouds": []}
-
-    def save_pictures(sample: dict, pred: np.ndarray) -> None:
-        name = sample["name"]
-        if len(written["panels"]) < panels:
-            panel = depth_panel(sample["rgb"].numpy(), sample["gt"].numpy(), [pred])
-            path = out / f"{name}_panel.png"
-            write_rgb_png(path, panel)
-            written["panels"].append(str(path))
-        if len(written["point_clouds"]) < point_clouds:
-            points, colors = equirect_to_points(pred, sample["rgb"].numpy(), z_up=True)
-            written["point_clouds"].append(
-                str(write_ply(out / f"{name}.ply", points, colors, z_up=True))
-            )
-
+    pictures = _Pictures(out, panels, point_clouds)
     results = {
         "checkpoint": str(checkpoint),
         "split": split,
-        "min_depth": min_depth,
-        "max_depth": max_depth,
+        "min_depth": d.min_depth,
+        "max_depth": d.max_depth,
         "median_scaling": median_scaling,
         "interpolation": getattr(domain, "interpolation", None),
         "methods": {},
     }
+    common = {
+        "max_depth": d.max_depth,
+        "device": dev,
+        "median_scaling": median_scaling,
+        "min_depth": d.min_depth,
+    }
     name = "SphereDepth" if config.model.name == "spheredepth" else config.model.name
-    results["methods"][name] = evaluate(
-        domain, loader, max_depth, dev, median_scaling, on_image=save_pictures, min_depth=min_depth
-    )
+    results["methods"][name] = evaluate(domain, loader, on_image=pictures, **common)
     if baseline:
-        median = train_median_depth(
-            build_dataset(config, "train", None, augment=False), min_depth=min_depth
-        )
-        results["methods"]["constant median"] = evaluate(
-            domain,
-            loader,
-            max_depth,
-            dev,
-            median_scaling,
-            predict=lambda x: domain.constant(x, median),
-            min_depth=min_depth,
-        )
+        train = build_dataset(config, "train", None, augment=False)
+        median = train_median_depth(train, min_depth=d.min_depth)
+        constant = lambda x: domain.constant(x, median)  # noqa: E731
+        results["methods"][CONSTANT] = evaluate(domain, loader, predict=constant, **common)
         results["baseline_depth"] = median
-    results.update(written)
-    atomic_write_bytes(out / "metrics.json", json.dumps(results, indent=2).encode())
+    results.update(pictures.written)
+    write_metrics(out, results)
+    results["out_dir"] = str(out)
+    return results
+
+
+class _Pictures:
+    """``on_image`` of :func:`evaluate`: the first ``panels`` RGB | GT | prediction panels and the
+    first ``point_clouds`` coloured PLY point clouds, written into ``out``."""
+
+    def __init__(self, out: Path, panels: int, point_clouds: int):
+        self.out, self.panels, self.point_clouds = out, panels, point_clouds
+        self.written: dict[str, list[str]] = {"panels": [], "point_clouds": []}
+
+    def __call__(self, sample: dict, pred: np.ndarray) -> None:
+        name, rgb = sample["name"], sample["rgb"].numpy()
+        if len(self.written["panels"]) < self.panels:
+            path = write_rgb_png(
+                self.out / f"{name}_panel.png", depth_panel(rgb, sample["gt"].numpy(), [pred])
+            )
+            self.written["panels"].append(str(path))
+        if len(self.written["point_clouds"]) < self.point_clouds:
+            points, colors = equirect_to_points(pred, rgb, z_up=True)
+            path = write_ply(self.out / f"{name}.ply", points, colors, z_up=True)
+            self.written["point_clouds"].append(str(path))
+
+
+def strict_json(value):
+    """``value`` with every non-finite float as ``None`` (JSON has no NaN or infinity)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    return value
+
+
+def write_metrics(out: Path, results: dict) -> None:
+    """``metrics.json`` (strict JSON: a metric no image could give is ``null``; ``images`` and
+    ``skipped`` count them) and ``metrics.csv`` (one row per method and grid; empty cells)."""
+    text = json.dumps(strict_json(results), indent=2, allow_nan=False)
+    atomic_write_bytes(out / "metrics.json", text.encode())
     rows = ["method,grid," + ",".join(METRICS)]
     for method, r in results["methods"].items():
         for grid in ("equirect", "sphere"):
+            cells = (r[grid].get(k, float("nan")) for k in METRICS)
             rows.append(
                 f"{method},{grid},"
-                + ",".join(f"{r[grid].get(k, float('nan')):.6f}" for k in METRICS)
+                + ",".join(f"{v:.6f}" if math.isfinite(v) else "" for v in cells)
             )
     atomic_write_bytes(out / "metrics.csv", ("\n".join(rows) + "\n").encode())
-    results["out_dir"] = str(out)
-    return results
 
 
 def format_table(results: dict) -> str:
