@@ -1,4 +1,4 @@
-"""File helpers: atomic writes (a file appears complete or not at all)."""
+"""File helpers: atomic writes (a file complete or not at all; a set of files all or none)."""
 
 from __future__ import annotations
 
@@ -30,3 +30,29 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
             os.unlink(tmp)
         raise
     return path
+
+
+def atomic_write_files(files: dict[str | os.PathLike, bytes]) -> list[Path]:
+    """Write several files all or none: every one goes to a temporary file in its folder first
+    (a failure there, e.g. a full disk, removes them and leaves every target as it was); then
+    each is renamed over its target."""
+    staged: list[tuple[str, Path]] = []
+    try:
+        for path, data in files.items():
+            path = Path(path)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+            staged.append((tmp, path))
+            os.chmod(tmp, 0o666 & ~_umask())
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fsync(fh.fileno())
+    except BaseException:
+        for tmp, _ in staged:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        raise
+    for tmp, path in staged:
+        os.replace(tmp, path)
+    return [path for _, path in staged]

@@ -1,5 +1,4 @@
-"""Depth of any equirectangular photo from a trained checkpoint, written as files a person can
-use."""
+"""Depth of any equirectangular photo from a trained checkpoint, as files a person can use."""
 
 from __future__ import annotations
 
@@ -9,25 +8,47 @@ import cv2
 import numpy as np
 import torch
 
+from ._io import atomic_write_files
 from .data.datasets import ASPECT_TOLERANCE
 from .data.transforms import resize, resize_color
-from .images import DEPTH_PNG_SCALE, write_depth_png, write_rgb_png
-from .pointcloud import equirect_to_points, write_ply
+from .images import DEPTH_PNG_SCALE, MAX_MEGAPIXELS, encode_depth_png, encode_rgb_png, read_rgb
+from .pointcloud import equirect_to_points, ply_bytes
 from .training import build_domain, load_model, resolve_device
 from .visualize import colorize_depth
+
+MAP_HEIGHT = 1024
+"""The prediction is interpolated to a map of at most this many rows, then resized to the input
+(linear for ``smooth``, nearest for ``nearest``): memory stays bounded for any input size."""
+
+PREVIEW_HEIGHT = 2048
+"""Rows of the colour preview and of the point cloud's grid at most (inputs above are shrunk)."""
+
+CLOUD_HEIGHT = 1024
+"""Rows of the equirectangular grid behind the PLY point cloud at most (2M points)."""
+
+OUTPUTS = ("depth", "preview", "ply")
+"""The files of one input: ``<stem>_depth.png``, ``<stem>_depth_color.png``, ``<stem>.ply``."""
+
+
+def output_paths(out_dir: str | Path, stem: str) -> dict[str, Path]:
+    """Where :meth:`DepthPredictor.predict_file` writes the outputs of ``stem``."""
+    out_dir = Path(out_dir)
+    return {
+        "depth": out_dir / f"{stem}_depth.png",
+        "preview": out_dir / f"{stem}_depth_color.png",
+        "ply": out_dir / f"{stem}.ply",
+    }
 
 
 class DepthPredictor:
     """A trained model (any of the project's: SphereDepth or the equirectangular baseline) that
-    turns
-    panoramas of any size into metric range depth.
+    turns panoramas of any size into metric range depth.
 
     Args:
         checkpoint: a ``best.pt`` / ``last.pt`` written by training.
         device: ``"auto"``, ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
         interpolation: overrides the run's ``model.interpolation`` (how a sphere output becomes a
-        map
-            at the input's resolution: ``"smooth"`` or ``"nearest"``,
+            map at the input's resolution: ``"smooth"`` or ``"nearest"``,
             :data:`~sphgnn.training.INTERPOLATIONS`).
     """
 
@@ -54,35 +75,55 @@ class DepthPredictor:
             )
         batch = self.domain.prepare(resize_color(rgb, self.height, self.width))
         finest = self.model(self.domain.inputs(batch, self.device))[0][0]
-        depth = self.domain.equirect(
-            finest, h, 2 * h
-        )  # at the input's height (model.interpolation)
-        return cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST) if w != 2 * h else depth
+        rows = min(h, MAP_HEIGHT)
+        depth = self.domain.equirect(finest, rows, 2 * rows)
+        if depth.shape == (h, w):
+            return depth
+        smooth = getattr(self.domain, "interpolation", "nearest") == "smooth"
+        flag = cv2.INTER_LINEAR if smooth else cv2.INTER_NEAREST
+        return cv2.resize(depth, (w, h), interpolation=flag)
 
-    def predict_file(self, path: str | Path, out_dir: str | Path) -> dict[str, Path]:
-        """Write ``<stem>_depth.png`` (uint16 millimetres), ``<stem>_depth_color.png`` and
-        ``<stem>.ply``."""
-        path, out_dir = Path(path), Path(out_dir)
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if image is None:
-            raise ValueError(f"{path} is not a readable image")
-        rgb = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    def predict_file(
+        self,
+        path: str | Path,
+        out_dir: str | Path,
+        stem: str | None = None,
+        overwrite: bool = False,
+        max_megapixels: float = MAX_MEGAPIXELS,
+    ) -> dict[str, Path]:
+        """Write ``<stem>_depth.png`` (uint16 millimetres, the input's size),
+        ``<stem>_depth_color.png`` (a preview) and ``<stem>.ply`` (coloured point cloud, up axis
+        +z): all three or none.
+
+        ``stem`` defaults to the file's. Raises ``FileExistsError`` when an output exists and not
+        ``overwrite``; ``FileNotFoundError`` / ``ValueError`` (naming the file) for inputs that are
+        missing, unreadable, truncated, too large or not panoramas.
+        """
+        path = Path(path)
+        out = output_paths(out_dir, path.stem if stem is None else stem)
+        existing = [p.name for p in out.values() if p.exists()]
+        if existing and not overwrite:
+            raise FileExistsError(f"{', '.join(existing)} exist in {Path(out_dir)} (--overwrite)")
+        rgb = read_rgb(path, max_megapixels)
         try:
             depth = self.predict(rgb)
         except ValueError as exc:
             raise ValueError(f"{path}: {exc}") from None
-        out = {
-            "depth": out_dir / f"{path.stem}_depth.png",
-            "preview": out_dir / f"{path.stem}_depth_color.png",
-            "ply": out_dir / f"{path.stem}.ply",
-        }
-        write_depth_png(out["depth"], depth)
-        write_rgb_png(out["preview"], colorize_depth(depth))
         h = rgb.shape[0]
-        cloud_rgb, cloud_depth = resize(rgb, depth, h, 2 * h)
+        rows = min(h, PREVIEW_HEIGHT)
+        preview_size = (rows, max(1, round(rgb.shape[1] * rows / h)))
+        preview = colorize_depth(depth if rows == h else resize(rgb, depth, *preview_size)[1])
+        cloud_rows = min(h, CLOUD_HEIGHT)
+        cloud_rgb, cloud_depth = resize(rgb, depth, cloud_rows, 2 * cloud_rows)
         points, colors = equirect_to_points(cloud_depth, cloud_rgb, z_up=True)
-        write_ply(out["ply"], points, colors, z_up=True)
+        atomic_write_files(
+            {
+                out["depth"]: encode_depth_png(depth),
+                out["preview"]: encode_rgb_png(preview),
+                out["ply"]: ply_bytes(points, colors, z_up=True),
+            }
+        )
         return out
 
 
-__all__ = ["DEPTH_PNG_SCALE", "DepthPredictor"]
+__all__ = ["CLOUD_HEIGHT", "DEPTH_PNG_SCALE", "MAP_HEIGHT", "DepthPredictor", "output_paths"]

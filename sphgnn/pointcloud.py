@@ -83,18 +83,12 @@ def _as_rgb8(colors: np.ndarray, count: int, name: str) -> np.ndarray:
     raise TypeError(f"{name} must be uint8 or float in 0..1, got {colors.dtype}")
 
 
-def write_ply(
-    path: str | os.PathLike,
-    points: np.ndarray,
-    colors: np.ndarray | None = None,
-    z_up: bool = False,
-) -> Path:
-    """Write points [N, 3] (and uint8 colours [N, 3]) as a binary PLY, atomically.
+def ply_bytes(points: np.ndarray, colors: np.ndarray | None = None, z_up: bool = False) -> bytes:
+    """Points [N, 3] (and uint8 colours [N, 3]) as a binary PLY file's bytes.
 
     ``z_up`` only records the frame in the header comment: pass the same value that produced the
-    points. The file appears complete or not at all (written to a temporary file, then renamed).
+    points.
     """
-    path = Path(path)
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must have shape [N, 3], got {list(points.shape)}")
@@ -105,7 +99,17 @@ def write_ply(
     head, sep, body = data.partition(b"end_header\n")
     comment = f"comment sphgnn point cloud, metres, up axis {'+z' if z_up else '-z'}\n".encode()
     head = head.replace(b"\nelement", b"\n" + comment + b"element", 1)
-    return atomic_write_bytes(path, head + sep + body)
+    return head + sep + body
 
 
-__all__ = ["equirect_to_points", "sphere_to_points", "write_ply"]
+def write_ply(
+    path: str | os.PathLike,
+    points: np.ndarray,
+    colors: np.ndarray | None = None,
+    z_up: bool = False,
+) -> Path:
+    """Write :func:`ply_bytes` to ``path`` atomically (complete or not at all)."""
+    return atomic_write_bytes(path, ply_bytes(points, colors, z_up))
+
+
+__all__ = ["equirect_to_points", "ply_bytes", "sphere_to_points", "write_ply"]

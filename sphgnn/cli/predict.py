@@ -2,34 +2,73 @@
 
     python scripts/predict.py pano.jpg more.png folder/ --checkpoint runs/demo/best.pt --out preds/
 
-For each input: <name>_depth.png (uint16, millimetres: metres = value / 1000),
-<name>_depth_color.png (a preview) and <name>.ply (coloured point cloud, up axis +z). A file that
-is not a readable image, or not near 2:1, is reported and the others still run (exit code 1 if
-any failed).
+For each input: <name>_depth.png (uint16, millimetres: metres = value / 1000, at the input's size),
+<name>_depth_color.png (a preview) and <name>.ply (coloured point cloud, up axis +z), written all
+three or none. <name> is the file's stem; inputs that share one keep their suffix (pano_jpg,
+pano_png) and, if that is not enough, their path (a__room_jpg). Existing outputs are kept unless
+--overwrite. Every input is reported (written, skipped, failed) and the others go on.
+
+Exit codes: 0 every input written; 1 some input failed (missing, unreadable, truncated, too large,
+not 2:1, or an output could not be written); 3 none failed but some were skipped because their
+outputs exist; 2 bad arguments or checkpoint (nothing ran).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from collections import Counter
 from pathlib import Path
 
+from ..images import MAX_MEGAPIXELS
 from ..inference import DepthPredictor
 from ..training import INTERPOLATIONS
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 
 
-def expand(paths: list[str]) -> list[Path]:
-    """The image files named or inside the named folders (sorted per folder)."""
-    files = []
+def expand(paths: list[str]) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """The image files named or inside the named folders (sorted per folder; a file named twice
+    once), and the entries that cannot be predicted with the reason (a missing path, a folder
+    named like an image)."""
+    files, problems = [], []
     for p in map(Path, paths):
-        files += (
-            sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
-            if p.is_dir()
-            else [p]
-        )
-    return files
+        if p.is_dir():
+            for f in sorted(p.iterdir()):
+                if f.suffix.lower() not in IMAGE_SUFFIXES:
+                    continue
+                if f.is_dir():
+                    problems.append((f, "is a folder, not an image"))
+                else:
+                    files.append(f)
+        elif p.exists():
+            files.append(p)
+        else:
+            problems.append((p, "not found"))
+    unique = {f.resolve(): f for f in reversed(files)}  # the first mention of each file
+    return [f for f in files if unique[f.resolve()] is f], problems
+
+
+def output_stems(files: list[Path]) -> list[str]:
+    """A distinct output stem per input: the stem, then stem_suffix, then the path from the inputs'
+    common folder (``a/room.jpg`` -> ``a__room_jpg``) for the names that still collide."""
+    stems = [f.stem for f in files]
+    for attempt in (1, 2):
+        counts = Counter(stems)
+        if all(counts[s] == 1 for s in stems):
+            break
+        resolved = [f.resolve() for f in files]
+        base = Path(os.path.commonpath([r.parent for r in resolved])) if resolved else Path()
+        for i, f in enumerate(files):
+            if counts[stems[i]] > 1:
+                suffixed = f"{f.stem}_{f.suffix.lstrip('.').lower()}" if f.suffix else f.stem
+                if attempt == 1:
+                    stems[i] = suffixed
+                else:
+                    parts = resolved[i].relative_to(base).parent.parts
+                    stems[i] = "__".join([*parts, suffixed])
+    return stems
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,23 +80,50 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", required=True)
     parser.add_argument("--out", default="predictions")
     parser.add_argument("--device", default="auto")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    parser.add_argument(
+        "--max-megapixels",
+        type=float,
+        default=MAX_MEGAPIXELS,
+        help=f"refuse larger inputs before decoding them (default {MAX_MEGAPIXELS:g})",
+    )
     parser.add_argument(
         "--interpolation",
         choices=INTERPOLATIONS,
         help="sphere output -> depth map (default: the run's model.interpolation)",
     )
     args = parser.parse_args(argv)
+    out_dir = Path(args.out)
+    if out_dir.exists() and not out_dir.is_dir():
+        print(f"error: --out {out_dir} exists and is not a folder", file=sys.stderr)
+        return 2
     try:
         predictor = DepthPredictor(args.checkpoint, args.device, args.interpolation)
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    failed = 0
-    for path in expand(args.inputs):
+    files, problems = expand(args.inputs)
+    for path, reason in problems:
+        print(f"failed {path}: {reason}", file=sys.stderr)
+    written = skipped = 0
+    failed = len(problems)
+    for path, stem in zip(files, output_stems(files)):
         try:
-            out = predictor.predict_file(path, args.out)
-            print(f"{path} -> {out['depth']}, {out['preview']}, {out['ply']}")
-        except (FileNotFoundError, ValueError) as exc:
-            failed += 1
+            out = predictor.predict_file(
+                path, out_dir, stem, overwrite=args.overwrite, max_megapixels=args.max_megapixels
+            )
+        except FileExistsError as exc:
+            skipped += 1
             print(f"skipped {path}: {exc}", file=sys.stderr)
-    return 1 if failed else 0
+        except (FileNotFoundError, ValueError, OSError) as exc:
+            failed += 1
+            print(f"failed {path}: {exc}", file=sys.stderr)
+        else:
+            written += 1
+            print(f"{path} -> {out['depth']}, {out['preview']}, {out['ply']}")
+    print(f"{written} written, {skipped} skipped, {failed} failed (outputs in {out_dir})")
+    return 1 if failed else 3 if skipped else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -74,3 +74,7 @@ def main(argv: list[str] | None = None) -> int:
             f"checkpoints: {trainer.run_dir / 'last.pt'}, {trainer.run_dir / 'best.pt'}", flush=True
         )
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,206 @@
+"""predict.py never loses or hides an output: names, overwrite, all-or-none, strict reading."""
+
+import struct
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from sphgnn._io import atomic_write_files
+from sphgnn.cli.predict import expand, output_stems
+from sphgnn.cli.predict import main as predict_main
+from sphgnn.data import render_panorama
+from sphgnn.images import read_rgb
+from sphgnn.inference import MAP_HEIGHT, DepthPredictor, output_paths
+
+
+def panorama(path, h=32, seed=0):
+    rgb, _ = render_panorama(seed, 1, h, 2 * h)
+    cv2.imwrite(str(path), rgb[..., ::-1])
+    return rgb
+
+
+def run(checkpoint, *args):
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sphgnn.cli.predict",
+            "--checkpoint",
+            str(checkpoint),
+            *map(str, args),
+        ],
+        capture_output=True,
+        text=True,
+    )
+
+
+def test_colliding_names_keep_their_suffix_then_their_path(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    files = [
+        tmp_path / "pano.jpg",
+        tmp_path / "pano.png",
+        tmp_path / "a" / "room.jpg",
+        tmp_path / "b" / "room.jpg",
+        tmp_path / "solo.jpg",
+    ]
+    assert output_stems(files) == ["pano_jpg", "pano_png", "a__room_jpg", "b__room_jpg", "solo"]
+    for f in files:
+        f.write_bytes(b"")
+    named, _ = expand([str(files[-1]), str(files[-1]), str(files[0])])
+    assert named == [files[-1], files[0]]  # a file named twice is predicted once
+
+
+def test_every_input_gets_its_own_outputs_and_reruns_keep_them(checkpoint, tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    for i, p in enumerate(["pano.jpg", "pano.png", "a/room.jpg", "b/room.jpg"]):
+        panorama(tmp_path / p, seed=i)
+    out = tmp_path / "out"
+    inputs = [tmp_path / "pano.jpg", tmp_path / "pano.png", tmp_path / "a", tmp_path / "b"]
+    proc = run(checkpoint, *inputs, "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    assert "4 written, 0 skipped, 0 failed" in proc.stdout
+    stems = {p.name.removesuffix("_depth.png") for p in out.glob("*_depth.png")}
+    assert stems == {"pano_jpg", "pano_png", "a__room_jpg", "b__room_jpg"}
+    assert len(list(out.glob("*.ply"))) == 4 and len(list(out.glob("*_depth_color.png"))) == 4
+    before = {p: p.read_bytes() for p in out.iterdir()}
+    proc = run(checkpoint, *inputs, "--out", out)  # a rerun: nothing replaced, said so, exit 3
+    assert proc.returncode == 3 and "0 written, 4 skipped, 0 failed" in proc.stdout
+    assert "--overwrite" in proc.stderr
+    assert {p: p.read_bytes() for p in out.iterdir()} == before
+    proc = run(
+        checkpoint, tmp_path / "pano.jpg", tmp_path / "pano.png", "--out", out, "--overwrite"
+    )
+    assert proc.returncode == 0 and "2 written" in proc.stdout
+
+
+def test_bad_inputs_are_reported_one_by_one_and_the_good_ones_still_run(checkpoint, tmp_path):
+    good = tmp_path / "good.jpg"
+    panorama(good)
+    data = good.read_bytes()
+    (tmp_path / "cut.jpg").write_bytes(data[: len(data) // 2])  # truncated JPEG
+    ok, png = cv2.imencode(".png", np.zeros((16, 32, 3), np.uint8))
+    (tmp_path / "cut.png").write_bytes(png.tobytes()[:-20])  # truncated PNG
+    (tmp_path / "notes.jpg").write_text("not an image")
+    cv2.imwrite(str(tmp_path / "square.png"), np.zeros((40, 40, 3), np.uint8))
+    folder = tmp_path / "inputs"
+    (folder / "x.jpg").mkdir(parents=True)  # a folder named like an image, inside an input folder
+    proc = run(
+        checkpoint,
+        tmp_path / "cut.jpg",
+        tmp_path / "cut.png",
+        tmp_path / "notes.jpg",
+        tmp_path / "square.png",
+        tmp_path / "missing.jpg",
+        folder,
+        good,
+        "--out",
+        tmp_path / "o",
+    )
+    assert proc.returncode == 1
+    err = proc.stderr
+    assert "cut.jpg is truncated" in err and "cut.png is truncated" in err
+    assert "notes.jpg is not a readable image" in err and "not an equirectangular panorama" in err
+    assert "missing.jpg: not found" in err and "x.jpg: is a folder, not an image" in err
+    assert "1 written, 0 skipped, 6 failed" in proc.stdout
+    assert (tmp_path / "o" / "good_depth.png").is_file()
+    assert not list((tmp_path / "o").glob("cut*")) and not list((tmp_path / "o").glob(".*.tmp"))
+
+
+def test_too_large_inputs_are_refused_before_decoding(checkpoint, tmp_path):
+    big = tmp_path / "big.png"
+    # a PNG header claiming 40000 x 80000 pixels (3.2 gigapixels) and nothing else
+    big.write_bytes(
+        b"\x89PNG\r\n\x1a\n"
+        + struct.pack(">I", 13)
+        + b"IHDR"
+        + struct.pack(">IIBBBBB", 80000, 40000, 8, 2, 0, 0, 0)
+        + b"\0" * 4
+    )
+    with pytest.raises(
+        ValueError, match=r"big.png is 40000x80000 \(3200 megapixels\), above the limit"
+    ):
+        read_rgb(big)
+    small = tmp_path / "small.jpg"
+    panorama(small)
+    proc = run(checkpoint, small, "--out", tmp_path / "o", "--max-megapixels", "0.001")
+    assert proc.returncode == 1 and "above the limit of 0.001 megapixels" in proc.stderr
+
+
+def test_exif_orientation_is_ignored(tmp_path):
+    rgb = np.zeros((16, 32, 3), np.uint8)
+    rgb[:4] = 255  # a bright top: a 180 degree turn would put it at the bottom
+    ok, jpg = cv2.imencode(".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 100])
+    jpg = jpg.tobytes()
+    # APP1 Exif: little-endian TIFF, one IFD entry: Orientation (0x0112) = 3 (rotate 180)
+    tiff = b"II*\x00" + struct.pack("<I", 8) + struct.pack("<H", 1)
+    tiff += struct.pack("<HHII", 0x0112, 3, 1, 3) + struct.pack("<I", 0)
+    app1 = b"\xff\xe1" + struct.pack(">H", 2 + 6 + len(tiff)) + b"Exif\x00\x00" + tiff
+    path = tmp_path / "tagged.jpg"
+    path.write_bytes(jpg[:2] + app1 + jpg[2:])
+    rotated = cv2.imread(str(path))  # OpenCV's default applies the tag ...
+    assert rotated[:4].mean() < 50 and rotated[-4:].mean() > 200
+    read = read_rgb(path)  # ... a panorama keeps its stored orientation
+    assert read[:4].mean() > 200 and read[-4:].mean() < 50
+
+
+def test_outputs_are_written_all_or_none(tmp_path):
+    first = tmp_path / "keep.png"
+    first.write_bytes(b"old")
+    (tmp_path / "blocker").write_text("a file where a folder should be")
+    with pytest.raises(OSError):
+        atomic_write_files({first: b"new", tmp_path / "blocker" / "x.ply": b"data"})
+    assert first.read_bytes() == b"old"  # untouched: the set failed before any rename
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["blocker", "keep.png"]  # no temporaries
+
+
+def test_a_write_failure_fails_that_input_only(checkpoint, tmp_path, monkeypatch, capsys):
+    for name in ("a.jpg", "b.jpg"):
+        panorama(tmp_path / name)
+    import sphgnn.inference as inference
+
+    real = inference.atomic_write_files
+
+    def flaky(files):
+        if any("a_depth" in str(p) for p in files):
+            raise OSError(28, "No space left on device")
+        return real(files)
+
+    monkeypatch.setattr(inference, "atomic_write_files", flaky)
+    code = predict_main(
+        [
+            str(tmp_path / "a.jpg"),
+            str(tmp_path / "b.jpg"),
+            "--checkpoint",
+            str(checkpoint),
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
+    captured = capsys.readouterr()
+    assert code == 1 and "a.jpg: [Errno 28] No space left on device" in captured.err
+    assert "1 written, 0 skipped, 1 failed" in captured.out
+    assert not output_paths(tmp_path / "o", "a")["depth"].exists()
+    assert all(p.exists() for p in output_paths(tmp_path / "o", "b").values())
+
+
+def test_output_folder_must_be_a_folder(checkpoint, tmp_path):
+    (tmp_path / "file").write_text("x")
+    proc = run(checkpoint, tmp_path / "x.jpg", "--out", tmp_path / "file")
+    assert proc.returncode == 2 and "--out" in proc.stderr and "not a folder" in proc.stderr
+
+
+def test_large_inputs_interpolate_a_bounded_map(checkpoint, monkeypatch):
+    predictor = DepthPredictor(checkpoint)
+    sizes = []
+    real = predictor.domain.equirect
+    monkeypatch.setattr(
+        predictor.domain, "equirect", lambda f, h, w: sizes.append((h, w)) or real(f, h, w)
+    )
+    rgb = np.zeros((2 * MAP_HEIGHT, 4 * MAP_HEIGHT, 3), np.uint8)
+    depth = predictor.predict(rgb)
+    assert depth.shape == rgb.shape[:2] and sizes == [(MAP_HEIGHT, 2 * MAP_HEIGHT)]
