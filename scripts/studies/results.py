@@ -64,7 +64,8 @@ def run(config_dir: Path, out_root: Path, config: str, overrides: list[str], see
         return json.loads(done.read_text())
     cfg = run_config(config_dir, out_root, config, overrides, seed)
     start = time.perf_counter()
-    trainer = Trainer(cfg, progress=False)
+    last = out_root / name / "last.pt"  # a run killed before it finished continues
+    trainer = Trainer(cfg, resume=last if last.is_file() else None, progress=False)
     trainer.fit()
     train_seconds = time.perf_counter() - start
     best = out_root / name / "best.pt"

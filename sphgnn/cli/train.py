@@ -23,6 +23,7 @@ from ..training import (
     load_config,
 )
 from ..training.checkpoint import checkpoint_config
+from ..training.lock import RunLockedError
 from . import setup_logging
 
 
@@ -42,6 +43,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--resume", help="a run folder or checkpoint to continue")
     parser.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start again in a run folder that already holds a run (its files are removed)",
+    )
+    parser.add_argument(
         "--model",
         choices=("spheredepth", "equirect_unet"),
         help="shortcut for --set model.name=... (equirect_unet: the 2-D baseline)",
@@ -60,8 +66,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             config = load_config(args.config, args.set)
         setup_logging()
-        trainer = Trainer(config, resume=resume)
-    except (ConfigError, FileNotFoundError, ValueError) as exc:
+        trainer = Trainer(config, resume=resume, overwrite=args.overwrite)
+    except (ConfigError, FileNotFoundError, ValueError, RunLockedError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     try:
@@ -70,9 +76,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n{exc}", file=sys.stderr)
         return 130
     if trainer.main:
-        print(
-            f"checkpoints: {trainer.run_dir / 'last.pt'}, {trainer.run_dir / 'best.pt'}", flush=True
-        )
+        saved = [str(trainer.run_dir / n) for n in ("last.pt", "best.pt")]
+        print(f"checkpoints: {', '.join(p for p in saved if Path(p).is_file())}", flush=True)
     return 0
 
 

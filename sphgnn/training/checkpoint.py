@@ -71,6 +71,21 @@ def checkpoint_config(state: dict, path: str | Path = "checkpoint") -> Config:
         raise ValueError(f"checkpoint {path}: its config is not valid: {exc}") from None
 
 
+def load_weights(model: torch.nn.Module, weights: dict, source: str | Path, config: Config) -> None:
+    """``model.load_state_dict(weights)``, or one ValueError line saying that the weights from
+    ``source`` do not fit ``config``'s model (instead of a page of size mismatches)."""
+    try:
+        model.load_state_dict(weights)
+    except RuntimeError as exc:
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        detail = lines[1] if len(lines) > 1 else lines[0] if lines else "mismatch"
+        m = config.model
+        raise ValueError(
+            f"{source}: the weights do not fit the config's model ({m.name}, mr={m.mr}, "
+            f"tr={m.tr}, width={m.width:g}, kernel={m.kernel}): {detail[:200]}"
+        ) from None
+
+
 def load_model(
     checkpoint: str | Path, device: str | torch.device = "cpu", overrides: list[str] = ()
 ) -> tuple[torch.nn.Module, Config]:
@@ -82,17 +97,15 @@ def load_model(
     state = load_checkpoint(checkpoint, map_location=device)
     config = apply_overrides(checkpoint_config(state, checkpoint), list(overrides))
     model = build_model(config)
-    try:
-        model.load_state_dict(state["model"])
-    except RuntimeError as exc:
-        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
-        detail = lines[1] if len(lines) > 1 else lines[0] if lines else "mismatch"
-        raise ValueError(
-            f"checkpoint {checkpoint}: the weights do not fit its config's model "
-            f"({config.model.name}, mr={config.model.mr}, tr={config.model.tr}, "
-            f"width={config.model.width:g}): {detail[:200]}"
-        ) from None
+    load_weights(model, state["model"], f"checkpoint {checkpoint}", config)
     return model.to(device).eval(), config
 
 
-__all__ = ["FORMAT", "checkpoint_config", "load_checkpoint", "load_model", "save_checkpoint"]
+__all__ = [
+    "FORMAT",
+    "checkpoint_config",
+    "load_checkpoint",
+    "load_model",
+    "load_weights",
+    "save_checkpoint",
+]

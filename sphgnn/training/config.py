@@ -382,6 +382,58 @@ def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Co
     return config.validate()
 
 
+RESUMABLE: frozenset[str] = frozenset(
+    {
+        "train.epochs",  # train longer (a cosine schedule is stretched to the new end)
+        "train.max_steps",
+        "train.log_every",
+        "train.val_every",
+        "train.val_limit",
+        "train.panels",
+        "train.device",
+        "data.root",  # the data moved
+        "data.train_split",
+        "data.val_split",
+        "data.test_split",
+        "data.cache_dir",
+        "data.num_workers",
+        "output.dir",  # the run folder moved
+        "output.name",
+    }
+)
+"""The keys ``--resume`` may change: how long and where, never what is trained."""
+
+
+def config_changes(old: Config, new: Config) -> dict[str, tuple[Any, Any]]:
+    """``{"section.key": (old value, new value)}`` for every key that differs."""
+    flat_old, flat_new = _flatten(old.to_dict()), _flatten(new.to_dict())
+    return {k: (flat_old[k], flat_new[k]) for k in flat_new if flat_old.get(k) != flat_new[k]}
+
+
+def check_resumable(old: Config, new: Config) -> dict[str, tuple[Any, Any]]:
+    """The changes of ``new`` against the run's ``old`` config, if all are in :data:`RESUMABLE`;
+    else a :class:`ConfigError` that names the others."""
+    changes = config_changes(old, new)
+    refused = {k: v for k, v in changes.items() if k not in RESUMABLE}
+    if refused:
+        shown = ", ".join(f"{k} ({a!r} -> {b!r})" for k, (a, b) in refused.items())
+        raise ConfigError(
+            f"--resume cannot change {shown}: a resumed run keeps what it trains (it may change "
+            f"{', '.join(sorted(RESUMABLE))}); start a new run with another output.name instead"
+        )
+    return changes
+
+
+def _flatten(tree: dict, prefix: str = "") -> dict[str, Any]:
+    flat = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
 def dump_config(config: Config) -> str:
     """The YAML text of ``config`` (every key, in schema order)."""
     return yaml.safe_dump(config.to_dict(), sort_keys=False)
@@ -395,8 +447,11 @@ __all__ = [
     "ModelConfig",
     "OutputConfig",
     "RENAMED",
+    "RESUMABLE",
     "TrainConfig",
     "apply_overrides",
+    "check_resumable",
+    "config_changes",
     "dump_config",
     "load_config",
     "parse_override",

@@ -5,21 +5,31 @@ Distributed training uses PyTorch's own engine: launched by ``torchrun --nproc_p
 process trains on its shard of every epoch (DistributedDataParallel, gloo on CPU, NCCL on GPUs);
 rank 0 validates, logs and writes checkpoints.
 
-A run lives in ``<output.dir>/<output.name>/``: ``config.yaml`` (resolved), ``last.pt`` and
-``best.pt``, ``val_metrics.json`` (the last validation), ``history.json`` (every validation with
-the mean training loss since the one before) and ``tb/`` (TensorBoard). ``resume`` continues exactly
-where
-``last.pt`` stopped: weights, optimizer, scheduler, epoch, position inside the epoch and RNG states;
-the data order and the augmentations depend only on (seed, epoch, index).
+A run lives in ``<output.dir>/<output.name>/``: ``config.yaml`` (the config of ``last.pt``),
+``last.pt`` and ``best.pt``, ``val_metrics.json`` (the last validation), ``history.json`` (every
+validation with the mean training loss since the one before), ``resumes.json`` (what each
+``--resume`` changed) and ``tb/`` (TensorBoard). One process trains into a folder at a time
+(:class:`~sphgnn.training.lock.RunLock`); a folder that holds a run is continued with ``resume``
+or started again with ``overwrite``, never replaced silently.
+
+``resume`` continues exactly where ``last.pt`` stopped: weights, optimizer, scheduler, epoch,
+position inside the epoch, a validation still due, and RNG states; the data order and the
+augmentations depend only on (seed, epoch, index). Ctrl-C is taken between steps (or between
+validation batches), so the saved state is never half a step.
 """
 
 from __future__ import annotations
 
+import datetime
 import json
 import logging
 import math
 import os
 import random
+import shutil
+import signal
+import threading
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -33,10 +43,11 @@ from ..losses import multi_scale_loss
 from ..metrics import HIGHER_IS_BETTER
 from ..visualize import depth_panel
 from .build import build_dataset, build_model, build_to_sphere, resolve_device
-from .checkpoint import load_checkpoint, save_checkpoint
-from .config import Config, ConfigError, dump_config
+from .checkpoint import checkpoint_config, load_checkpoint, load_weights, save_checkpoint
+from .config import Config, ConfigError, check_resumable, dump_config
 from .domains import build_domain
 from .evaluation import evaluate
+from .lock import RunLock
 
 log = logging.getLogger(__name__)
 """Run folder and validation lines at INFO (the scripts show them; a library user opts in)."""
@@ -99,12 +110,31 @@ class Trainer:
     Args:
         config: the run (:func:`~sphgnn.training.load_config`).
         resume: a checkpoint file, a run folder (its ``last.pt``) or a checkpoint already loaded
-            with :func:`~sphgnn.training.load_checkpoint`.
+            with :func:`~sphgnn.training.load_checkpoint`. ``config`` may differ from the run's
+            own only in :data:`~sphgnn.training.config.RESUMABLE` keys (recorded in
+            ``resumes.json``).
         progress: show a progress bar per epoch (tqdm, on stderr).
+        overwrite: start again in a run folder that already holds a run (its checkpoints, metrics
+            and logs are removed, with a log line); without it such a folder is refused.
     """
 
+    RUN_FILES = (
+        "last.pt",
+        "best.pt",
+        "config.yaml",
+        "val_metrics.json",
+        "history.json",
+        "resumes.json",
+        "tb",
+    )
+    """What a run writes into its folder (``overwrite`` removes them)."""
+
     def __init__(
-        self, config: Config, resume: str | Path | dict | None = None, progress: bool = True
+        self,
+        config: Config,
+        resume: str | Path | dict | None = None,
+        progress: bool = True,
+        overwrite: bool = False,
     ):
         if not isinstance(config, Config):
             raise TypeError(
@@ -112,19 +142,14 @@ class Trainer:
             )
         self.config = config.validate()
         self.progress = progress
-        self.world = int(os.environ.get("WORLD_SIZE", "1"))
-        self.rank = int(os.environ.get("RANK", "0"))
-        t = config.train
-        self.device = resolve_device(t.device)
-        if self.world > 1:
-            if self.device.type == "cuda":
-                self.device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
-                torch.cuda.set_device(self.device)
-            if not dist.is_initialized():
-                dist.init_process_group("nccl" if self.device.type == "cuda" else "gloo")
-        self.main = self.rank == 0
+        self._setup_device()
         self._seed(config.seed)
-
+        state = self._resume_state(resume)
+        self.resume_changes = (
+            {}
+            if state is None
+            else check_resumable(checkpoint_config(state, "the resumed checkpoint"), config)
+        )
         self.model = build_model(config).to(self.device)
         self.to_sphere = build_to_sphere(config, self.model)
         self.domain = build_domain(config, self.model)
@@ -132,10 +157,56 @@ class Trainer:
         self.val_set = build_dataset(config, "val", self.to_sphere)
         if len(self.train_set) == 0:
             raise ConfigError("the training split is empty")
+        if len(self.val_set) == 0:
+            log.warning("the validation split is empty: no validation, no best.pt")
         self.net = self.model
         if self.world > 1:
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.net = torch.nn.parallel.DistributedDataParallel(self.model, device_ids=ids)
+        self._setup_optimisation()
+
+        self.run_dir = Path(config.output.dir) / config.output.name
+        self.epoch = self.step = self.batch_in_epoch = 0
+        self.pending_validation = False
+        self.best: float | None = None
+        self.history: list[dict] = []  # one entry per validation, also in history.json
+        self._loss_sum, self._loss_count = 0.0, 0
+        self.writer = None
+        self._stop = False
+        if config.train.init_from and state is None:
+            load_weights(
+                self.model,
+                load_checkpoint(config.train.init_from)["model"],
+                config.train.init_from,
+                config,
+            )
+        if state is not None:
+            self._restore(state)
+        self.lock = RunLock(self.run_dir)
+        weakref.finalize(self, self.lock.release)  # a Trainer dropped without fit or close
+        if self.main:
+            self._claim_run_dir(resumed=state is not None, overwrite=overwrite)
+
+    # ----------------------------------------------------------------- setup
+
+    def _setup_device(self) -> None:
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.device = resolve_device(self.config.train.device)
+        self._wait_group = None
+        if self.world > 1:
+            if self.device.type == "cuda":
+                self.device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+                torch.cuda.set_device(self.device)
+            if not dist.is_initialized():
+                dist.init_process_group("nccl" if self.device.type == "cuda" else "gloo")
+            # the other ranks wait out rank 0's validation here (CPU, a day's timeout), not inside
+            # the next step's collective, whose timeout is the process group's
+            self._wait_group = dist.new_group(backend="gloo", timeout=datetime.timedelta(days=1))
+        self.main = self.rank == 0
+
+    def _setup_optimisation(self) -> None:
+        t = self.config.train
         self.optimizer = torch.optim.Adam(
             self.model.parameters(), lr=t.lr, weight_decay=t.weight_decay
         )
@@ -149,24 +220,69 @@ class Trainer:
             self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda step: 1.0)
         self.amp = bool(t.amp) and self.device.type == "cuda"
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
-        self.loss_weights = config.loss.weights[: len(self.model.output_stages)]
+        self.loss_weights = self.config.loss.weights[: len(self.model.output_stages)]
 
-        self.run_dir = Path(config.output.dir) / config.output.name
-        self.epoch = self.step = self.batch_in_epoch = 0
-        self.best: float | None = None
-        self.history: list[dict] = []  # one entry per validation, also in history.json
-        self._loss_sum, self._loss_count = 0.0, 0
-        self.writer = None
-        if t.init_from:
-            self.model.load_state_dict(load_checkpoint(t.init_from)["model"])
-        if resume is not None:
-            self._restore(resume)
-        if self.main:
-            self.run_dir.mkdir(parents=True, exist_ok=True)
-            atomic_write_bytes(self.run_dir / "config.yaml", dump_config(config).encode())
-            log.info(
-                "run folder: %s  (device %s, %d process(es))", self.run_dir, self.device, self.world
-            )
+    def _resume_state(self, resume: str | Path | dict | None) -> dict | None:
+        if resume is None or isinstance(resume, dict):
+            return resume
+        path = Path(resume)
+        return load_checkpoint(
+            path / "last.pt" if path.is_dir() else path, map_location=self.device
+        )
+
+    def _claim_run_dir(self, resumed: bool, overwrite: bool) -> None:
+        """Lock the run folder, refuse to replace a run in it silently, clear stale temporaries."""
+        self.lock.acquire()
+        try:
+            held = [n for n in ("last.pt", "best.pt") if (self.run_dir / n).exists()]
+            if held and not resumed:
+                if not overwrite:
+                    raise ConfigError(
+                        f"run folder {self.run_dir} already holds a run ({', '.join(held)}): "
+                        "continue it with --resume, start it again with --overwrite, or choose "
+                        "another output.name"
+                    )
+                log.warning("--overwrite: removing the earlier run in %s", self.run_dir)
+                for name in self.RUN_FILES:
+                    target = self.run_dir / name
+                    if target.is_dir():
+                        shutil.rmtree(target)
+                    elif target.exists():
+                        target.unlink()
+            for tmp in self.run_dir.glob(".*.tmp"):  # left by a kill during an atomic write
+                log.info("removing the stale temporary %s", tmp)
+                tmp.unlink()
+            atomic_write_bytes(self.run_dir / "config.yaml", dump_config(self.config).encode())
+            if self.resume_changes:
+                self._record_resume()
+        except BaseException:
+            self.lock.release()
+            raise
+        log.info(
+            "run folder: %s  (device %s, %d process(es))", self.run_dir, self.device, self.world
+        )
+
+    def _record_resume(self) -> None:
+        path = self.run_dir / "resumes.json"
+        entries = json.loads(path.read_text()) if path.is_file() else []
+        entries.append(
+            {
+                "step": self.step,
+                "epoch": self.epoch,
+                "changed": {k: list(v) for k, v in self.resume_changes.items()},
+            }
+        )
+        atomic_write_bytes(path, json.dumps(entries, indent=1).encode())
+        log.info(
+            "resumed with changes: %s",
+            ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in self.resume_changes.items()),
+        )
+
+    def close(self) -> None:
+        """Release the run folder (also done when :meth:`fit` returns or raises)."""
+        self.lock.release()
+        if self.writer is not None:
+            self.writer.flush()
 
     # ----------------------------------------------------------------- state
 
@@ -187,6 +303,7 @@ class Trainer:
             "epoch": self.epoch,
             "step": self.step,
             "batch_in_epoch": self.batch_in_epoch,
+            "pending_validation": self.pending_validation,
             "best": self.best,
             "history": self.history,
             "loss_since_validation": (self._loss_sum, self._loss_count),
@@ -199,20 +316,16 @@ class Trainer:
             },
         }
 
-    def _restore(self, resume: str | Path | dict) -> None:
-        if isinstance(resume, dict):
-            state = resume
-        else:
-            path = Path(resume)
-            state = load_checkpoint(
-                path / "last.pt" if path.is_dir() else path, map_location=self.device
-            )
-        self.model.load_state_dict(state["model"])
+    def _restore(self, state: dict) -> None:
+        load_weights(self.model, state["model"], "the resumed checkpoint", self.config)
         self.optimizer.load_state_dict(state["optimizer"])
         self.scheduler.load_state_dict(state["scheduler"])
+        if isinstance(self.scheduler, torch.optim.lr_scheduler.CosineAnnealingLR):
+            self.scheduler.T_max = max(1, self.config.train.epochs * self.steps_per_epoch)
         self.scaler.load_state_dict(state["scaler"])
         self.epoch, self.step = state["epoch"], state["step"]
         self.batch_in_epoch, self.best = state["batch_in_epoch"], state["best"]
+        self.pending_validation = bool(state.get("pending_validation", False))
         self.history = state["history"]
         self._loss_sum, self._loss_count = state["loss_since_validation"]
         rng = state["rng"]
@@ -223,10 +336,14 @@ class Trainer:
             torch.cuda.set_rng_state_all([s.cpu() for s in rng["cuda"]])
 
     def save(self, name: str = "last.pt") -> Path | None:
-        """Checkpoint the state into the run folder (rank 0 only); returns the path."""
+        """Checkpoint the state into the run folder (rank 0 only); returns the path. ``last.pt``
+        comes with its ``config.yaml``."""
         if not self.main:
             return None
-        return save_checkpoint(self.run_dir / name, self.state())
+        path = save_checkpoint(self.run_dir / name, self.state())
+        if name == "last.pt":
+            atomic_write_bytes(self.run_dir / "config.yaml", dump_config(self.config).encode())
+        return path
 
     # ----------------------------------------------------------------- loop
 
@@ -267,10 +384,14 @@ class Trainer:
 
     def fit(self) -> dict:
         """Train until ``train.epochs`` (or ``train.max_steps`` in this call); returns the last
-        validation."""
+        validation. Ctrl-C saves the state between steps and raises :class:`TrainingInterrupted`
+        (a second Ctrl-C stops at once, without saving)."""
         t = self.config.train
         steps_this_call, result = 0, {}
+        restore = self._catch_interrupts()
         try:
+            if self.pending_validation:  # the run stopped before this epoch's validation
+                result = self._validate_due()
             while self.epoch < t.epochs:
                 self.train_set.set_epoch(self.epoch)
                 sampler = EpochSampler(
@@ -306,25 +427,56 @@ class Trainer:
                     if t.max_steps is not None and steps_this_call >= t.max_steps:
                         self.save()
                         return result
+                    self._check_interrupt()
                 bar.close()
                 self.epoch += 1
                 self.batch_in_epoch = 0
-                if self.epoch % t.val_every == 0 or self.epoch == t.epochs:
-                    result = self.validate()
+                self.pending_validation = self.epoch % t.val_every == 0 or self.epoch == t.epochs
                 self.save()
-        except KeyboardInterrupt:
+                if self.pending_validation:
+                    result = self._validate_due()
+        except _Interrupt:
             raise TrainingInterrupted(self.save(), self.run_dir) from None
         finally:
-            if self.writer is not None:
-                self.writer.flush()
+            restore()
+            self.close()
         return result
+
+    def _validate_due(self) -> dict:
+        result = self.validate()
+        self.pending_validation = False
+        self.save()
+        return result
+
+    def _catch_interrupts(self):
+        """Make Ctrl-C a request checked between steps; returns the function that undoes it."""
+        if threading.current_thread() is not threading.main_thread():
+            return lambda: None
+        previous = signal.getsignal(signal.SIGINT)
+
+        def request(signum, frame):
+            if self._stop:  # a second Ctrl-C: stop now
+                raise KeyboardInterrupt
+            self._stop = True
+
+        signal.signal(signal.SIGINT, request)
+        return lambda: signal.signal(signal.SIGINT, previous)
+
+    def _check_interrupt(self) -> None:
+        stop = self._stop
+        if self.world > 1:  # every rank stops at the same step
+            flag = torch.tensor([float(stop)], device=self.device)
+            dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+            stop = bool(flag.item())
+        if stop:
+            raise _Interrupt
 
     def validate(self) -> dict:
         """Rank 0 evaluates the val split; checkpoints ``best.pt`` when ``train.best_metric``
         improves."""
-        if self.world > 1:
-            dist.barrier()
         if not self.main or len(self.val_set) == 0:
+            if self.world > 1:
+                dist.barrier(group=self._wait_group)
             return {}
         t = self.config.train
         panels: list[np.ndarray] = []
@@ -336,7 +488,7 @@ class Trainer:
         self.model.eval()
         result = evaluate(
             self.domain,
-            self._loader(self.val_set),
+            self._interruptible(self._loader(self.val_set)),
             self.config.data.max_depth,
             self.device,
             limit=t.val_limit,
@@ -371,7 +523,15 @@ class Trainer:
         log.info(
             "epoch %d: val %s", self.epoch, "  ".join(f"{k} {v:.4f}" for k, v in metrics.items())
         )
+        if self.world > 1:
+            dist.barrier(group=self._wait_group)
         return result
+
+    def _interruptible(self, batches):
+        for batch in batches:
+            if self._stop:
+                raise _Interrupt
+            yield batch
 
     def _tb(self):
         if self.writer is None:
@@ -384,6 +544,10 @@ class Trainer:
         if self.main:
             for key, value in values.items():
                 self._tb().add_scalar(key, value, self.step)
+
+
+class _Interrupt(Exception):
+    """Ctrl-C seen at a safe point of :meth:`Trainer.fit`."""
 
 
 __all__ = ["EpochSampler", "Trainer", "TrainingInterrupted"]

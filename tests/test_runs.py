@@ -1,0 +1,96 @@
+"""One run per folder, resume that keeps what it trains, exact resume after Ctrl-C anywhere."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from sphgnn.training import ConfigError, Trainer, load_checkpoint
+from sphgnn.training.lock import LOCK_NAME, RunLockedError
+
+
+def weights_equal(a, b):
+    return all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+
+
+def test_one_process_per_run_folder_and_stale_locks_are_taken_over(tmp_path, tiny_config):
+    first = Trainer(tiny_config(tmp_path), progress=False)
+    with pytest.raises(RunLockedError, match=rf"is in use by process {os.getpid()}"):
+        Trainer(tiny_config(tmp_path), progress=False)
+    first.close()
+    assert not (tmp_path / "run" / LOCK_NAME).exists()
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()  # a pid that no longer runs
+    lock = tmp_path / "run" / LOCK_NAME
+    lock.write_text(json.dumps({"host": os.uname().nodename, "pid": gone.pid, "started": 0}))
+    Trainer(tiny_config(tmp_path), progress=False).close()  # stale: taken over
+    assert not lock.exists()
+
+
+def test_a_folder_with_a_run_is_never_replaced_silently(tmp_path, tiny_config):
+    Trainer(tiny_config(tmp_path, "train.max_steps=1"), progress=False).fit()
+    (tmp_path / "run" / ".last.pt.x1.tmp").write_bytes(b"left by a kill")
+    with pytest.raises(ConfigError, match="already holds a run .*--resume.*--overwrite"):
+        Trainer(tiny_config(tmp_path), progress=False)
+    assert load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 1  # untouched
+    again = Trainer(tiny_config(tmp_path, "train.max_steps=2"), progress=False, overwrite=True)
+    assert not (tmp_path / "run" / "last.pt").exists()  # the earlier run was removed, and said so
+    assert not list((tmp_path / "run").glob(".*.tmp"))  # stale temporaries removed
+    again.fit()
+    assert load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 2
+
+
+def test_resume_may_only_change_how_long_and_where(tmp_path, tiny_config):
+    Trainer(tiny_config(tmp_path, "train.max_steps=2"), progress=False).fit()
+    run = tmp_path / "run"
+    with pytest.raises(ConfigError, match=r"--resume cannot change model.width \(0.125 -> 0.25\)"):
+        Trainer(tiny_config(tmp_path, "model.width=0.25"), resume=run, progress=False)
+    longer = Trainer(
+        tiny_config(tmp_path, "train.epochs=3", "train.max_steps=1"), resume=run, progress=False
+    )
+    assert longer.scheduler.T_max == 3 * longer.steps_per_epoch  # the schedule runs to the new end
+    longer.fit()
+    record = json.loads((run / "resumes.json").read_text())
+    assert record[-1]["changed"]["train.epochs"] == [2, 3] and record[-1]["step"] == 2
+    saved = load_checkpoint(run / "last.pt")["config"]
+    assert saved["train"]["epochs"] == 3
+    assert "epochs: 3" in (run / "config.yaml").read_text()  # config.yaml is last.pt's config
+
+
+def _interrupt_at(trainer, method, call):
+    """Send this process a SIGINT at the start of the ``call``-th call of ``trainer.<method>``."""
+    real, count = getattr(trainer, method), [0]
+
+    def wrapped(*args, **kwargs):
+        count[0] += 1
+        if count[0] == call:
+            os.kill(os.getpid(), signal.SIGINT)
+        return real(*args, **kwargs)
+
+    setattr(trainer, method, wrapped)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method, call", [("train_step", 3), ("validate", 1)])
+def test_ctrl_c_inside_a_step_or_a_validation_resumes_bit_identically(
+    tmp_path, tiny_config, method, call
+):
+    full = Trainer(tiny_config(tmp_path / "a"), progress=False)
+    full.fit()
+    cut = Trainer(tiny_config(tmp_path / "b"), progress=False)
+    _interrupt_at(cut, method, call)
+    with pytest.raises(KeyboardInterrupt, match="interrupted: saved"):
+        cut.fit()
+    state = load_checkpoint(tmp_path / "b" / "run" / "last.pt")
+    if method == "train_step":  # the step in flight finished; nothing of a later one is saved
+        assert (state["step"], state["pending_validation"]) == (3, False)
+    else:  # the first epoch is done, its validation still due
+        assert (state["epoch"], state["pending_validation"], state["history"]) == (1, True, [])
+    resumed = Trainer(tiny_config(tmp_path / "b"), resume=tmp_path / "b" / "run", progress=False)
+    resumed.fit()
+    assert resumed.step == full.step and resumed.history == full.history
+    assert weights_equal(resumed.model, full.model)
