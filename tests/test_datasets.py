@@ -40,6 +40,9 @@ def test_stanford_official_fold_by_area(tmp_path):
     assert (
         len(train) == len(test) == 1 and "office_0" in train.name(0) and "office_1" in test.name(0)
     )
+    assert (
+        len(Stanford2D3D(root, "val", height=H, width=W, to_sphere=None)) == 0
+    )  # 1 of 20 held out
     s = train[0]
     np.testing.assert_array_equal(s["rgb"].numpy(), _rgb(0))
     gt = s["gt"].numpy()
@@ -215,3 +218,68 @@ def test_not_a_panorama(tmp_path):
 def test_empty_stanford_root(tmp_path):
     with pytest.raises(FileNotFoundError, match="no Stanford2D3D panoramas .*area_5a"):
         Stanford2D3D(tmp_path, "test")
+
+
+def test_stanford_validation_is_held_out_of_the_training_areas_not_the_test_fold(tmp_path):
+    for k in range(40):  # 40 training-area panoramas, 2 test-area ones
+        area = "area_1" if k < 40 else "area_5a"
+        _write(
+            tmp_path
+            / area
+            / "pano"
+            / "rgb"
+            / f"camera_{k:02d}_office_{k}_frame_equirectangular_domain_rgb.png",
+            _rgb(0)[..., ::-1],
+        )
+    for k in range(2):
+        _write(
+            tmp_path
+            / "area_5a"
+            / "pano"
+            / "rgb"
+            / f"camera_t{k}_office_{k}_frame_equirectangular_domain_rgb.png",
+            _rgb(0)[..., ::-1],
+        )
+    names = {
+        s: {e.rgb.name for e in Stanford2D3D(tmp_path, s, height=H, width=W).entries}
+        for s in ("train", "val", "test")
+    }
+    assert (len(names["train"]), len(names["val"]), len(names["test"])) == (38, 2, 2)
+    assert not names["val"] & names["train"] and not names["val"] & names["test"]
+    assert all("area" not in n and "camera_t" not in n for n in names["val"])
+
+
+@pytest.mark.parametrize("listed", ["../outside.png", "/etc/passwd", "a/../../x.png"])
+def test_split_list_paths_must_stay_inside_the_root(tmp_path, listed):
+    split = tmp_path / "list.txt"
+    split.write_text(f"ok.png {listed}\n")
+    with pytest.raises(ValueError, match=r"list.txt:1: .* is not a path inside the dataset root"):
+        read_split_file(split, tmp_path)
+
+
+def test_check_finds_every_missing_file_before_training(tmp_path):
+    split = matterport_tree(tmp_path, 4)
+    ds = Matterport3D(tmp_path, split, height=H, width=W)
+    ds.check()  # all there, valid depth
+    for line in split.read_text().splitlines()[1:3]:
+        (tmp_path / line.split()[0]).unlink()
+    with pytest.raises(
+        FileNotFoundError,
+        match=r"2 listed file\(s\) of Matterport3D not found: .*txt:2\); .*txt:3\)",
+    ):
+        ds.check()
+
+
+def test_check_refuses_depth_without_a_valid_pixel_and_8_bit_depth(tmp_path):
+    split = matterport_tree(tmp_path, 2)
+    depth = tmp_path / split.read_text().splitlines()[1].split()[1]
+    _write(depth, np.zeros((H, W), np.uint16))  # all invalid
+    ds = Matterport3D(tmp_path, split, height=H, width=W)
+    with pytest.raises(ValueError, match=r"no depth in \(0.1, 16\] m \(all zero\)"):
+        ds.check()
+    _write(depth, np.full((H, W), 4000 * 15, np.uint16))  # 15 m everywhere, beyond 10 m
+    with pytest.raises(ValueError, match=r"no depth in \(0.1, 10\] m \(median 15 m\)"):
+        ds.check(max_depth=10)
+    _write(depth, np.full((H, W), 200, np.uint8))  # a picture of depth, not depth
+    with pytest.raises(ValueError, match="is 8-bit"):
+        ds.check()

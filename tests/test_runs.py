@@ -94,3 +94,37 @@ def test_ctrl_c_inside_a_step_or_a_validation_resumes_bit_identically(
     resumed.fit()
     assert resumed.step == full.step and resumed.history == full.history
     assert weights_equal(resumed.model, full.model)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_kill_9_at_a_random_point_then_resume_gives_the_same_run(tmp_path, tiny_config, seed):
+    import random
+    import time
+
+    full = Trainer(tiny_config(tmp_path / "a", "train.epochs=3"), progress=False)
+    full.fit()
+    config = tiny_config(tmp_path / "b", "train.epochs=3")
+    (tmp_path / "config.json").write_text(json.dumps(config.to_dict()))
+    worker = (
+        "import json, sys\\n"
+        "from sphgnn.training import Config, Trainer\\n"
+        "Trainer(Config.from_dict(json.load(open(sys.argv[1]))), progress=False).fit()\\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", worker, str(tmp_path / "config.json")],
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    run = tmp_path / "b" / "run"
+    while not (run / "config.yaml").exists() and proc.poll() is None:  # wait until it trains
+        time.sleep(0.05)
+    time.sleep(random.Random(seed).uniform(0.0, 3.0))  # anywhere: a step, a validation, a write
+    proc.kill()
+    proc.wait()
+    if (run / "last.pt").exists():
+        resumed = Trainer(config, resume=run, progress=False)  # the dead process's lock is stale
+    else:  # killed before the first checkpoint: nothing to resume, a fresh start is allowed
+        resumed = Trainer(config, progress=False, overwrite=True)
+    resumed.fit()
+    assert resumed.step == full.step and resumed.history == full.history
+    assert weights_equal(resumed.model, full.model)

@@ -61,10 +61,24 @@ def read_split_file(path: str | Path, root: str | Path) -> list[SplitEntry]:
             raise ValueError(
                 f"{path}:{number}: expected '<rgb path> <depth path>', got {line.strip()!r}"
             )
+        for field in fields:
+            if Path(field).is_absolute() or not _inside(root / field, root):
+                raise ValueError(
+                    f"{path}:{number}: {field!r} is not a path inside the dataset root {root} "
+                    "(split lists name files relative to the root)"
+                )
         entries.append(SplitEntry(root / fields[0], root / fields[1], f"{path}:{number}"))
     if not entries:
         raise ValueError(f"split file {path} lists no panoramas")
     return entries
+
+
+def _inside(path: Path, root: Path) -> bool:
+    try:
+        path.resolve().relative_to(root.resolve())
+    except ValueError:
+        return False
+    return True
 
 
 def _check_exists(path: Path, where: str) -> None:
@@ -96,6 +110,11 @@ def read_depth(
         )
     if raw.ndim == 3:
         raw = raw[..., 0]
+    if raw.dtype == np.uint8:
+        raise ValueError(
+            f"depth image {path} (listed at {where}) is 8-bit: depth is stored as 16-bit integers "
+            f"(metres = value / {scale:g}) or floats, an 8-bit image is a picture of depth"
+        )
     depth = raw.astype(np.float32) / np.float32(scale)
     if invalid is not None:
         depth[raw == invalid] = 0.0
@@ -181,6 +200,34 @@ class PanoramaDataset(torch.utils.data.Dataset):
             depth = np.maximum(depth, 0.0)
         return rgb, depth
 
+    def check(self, min_depth: float = 0.1, max_depth: float = 16.0, samples: int = 8) -> None:
+        """Check the data before a run uses it: every listed file exists (all of them), and
+        ``samples`` panoramas spread over the set read, fit, and hold valid depth in
+        ``(min_depth, max_depth]``. Raises ``FileNotFoundError`` / ``ValueError`` naming the
+        file."""
+        missing = self.missing_files()
+        if missing:
+            shown = "; ".join(missing[:3])
+            raise FileNotFoundError(
+                f"{len(missing)} listed file(s) of {type(self).__name__} not found: {shown}"
+                + (" ..." if len(missing) > 3 else "")
+            )
+        n = len(self)
+        for i in sorted({int(k) for k in np.linspace(0, n - 1, min(samples, n))} if n else ()):
+            _, depth = self.checked(i)
+            valid = (depth > min_depth) & (depth <= max_depth)
+            if not valid.any():
+                positive = depth[depth > 0]
+                seen = f"median {np.median(positive):.3g} m" if positive.size else "all zero"
+                raise ValueError(
+                    f"{self.where(i)}: no depth in ({min_depth:g}, {max_depth:g}] m ({seen}): "
+                    "check data.max_depth and the depth files' scale"
+                )
+
+    def missing_files(self) -> list[str]:
+        """The listed files that do not exist, with where they were listed (none by default)."""
+        return []
+
     def __getitem__(self, i: int) -> dict:
         if not 0 <= i < len(self):
             raise IndexError(f"index {i} out of range for {type(self).__name__} of {len(self)}")
@@ -217,6 +264,18 @@ class ListedPanoramas(PanoramaDataset):
         e = self.entries[i]
         return f"{e.rgb} (listed at {e.where})"
 
+    def missing_files(self) -> list[str]:
+        """The listed colour and depth files that do not exist, with where they were listed."""
+        return [
+            f"{p} (listed at {e.where})"
+            for e in self.entries
+            for p in self._files(e)
+            if not p.is_file()
+        ]
+
+    def _files(self, e: SplitEntry) -> tuple[Path, ...]:
+        return e.rgb, e.depth
+
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         e = self.entries[i]
         return read_color(e.rgb, e.where), read_depth(
@@ -227,9 +286,14 @@ class ListedPanoramas(PanoramaDataset):
 class Stanford2D3D(ListedPanoramas):
     """Stanford2D3D panoramas (depth / 512 m, 65535 invalid), 512x1024 by default.
 
-    ``split_file`` (a UniFuse-style list) wins; without it ``split`` picks the official fold 1 by
-    area.
+    ``split_file`` (a UniFuse-style list) wins; without it ``split`` picks from the official fold 1
+    by area: ``"test"`` is areas 5a and 5b; ``"val"`` every 20th panorama of the training areas
+    (the 20th, 40th, ... sorted by path) and ``"train"`` the others, so that a model is never
+    selected on test data.
     """
+
+    VAL_EVERY = 20
+    """Without a list, the validation set is every 20th panorama of the training areas."""
 
     FOLD1 = {
         "train": ("area_1", "area_2", "area_3", "area_4", "area_6"),
@@ -251,12 +315,12 @@ class Stanford2D3D(ListedPanoramas):
         if split_file is not None:
             entries = read_split_file(split_file, root)
         else:
-            if split not in self.FOLD1:
+            if split not in ("train", "val", "test"):
                 raise ValueError(
-                    f"split must be one of {sorted(self.FOLD1)} (official fold 1), got {split!r}"
+                    f"split must be 'train', 'val' or 'test' (official fold 1), got {split!r}"
                 )
             entries = []
-            for area in self.FOLD1[split]:
+            for area in self.FOLD1["test" if split == "test" else "train"]:
                 folder = root / area / "pano" / "rgb"
                 for rgb in sorted(folder.glob("*_rgb.png")):
                     depth = rgb.parent.parent / "depth" / rgb.name.replace("_rgb.png", "_depth.png")
@@ -264,8 +328,12 @@ class Stanford2D3D(ListedPanoramas):
             if not entries:
                 raise FileNotFoundError(
                     f"no Stanford2D3D panoramas under {root} for split {split!r}: expected "
-                    f"{root}/<area>/pano/rgb/*_rgb.png for areas {', '.join(self.FOLD1[split])}"
+                    f"{root}/<area>/pano/rgb/*_rgb.png for areas "
+                    f"{', '.join(self.FOLD1['test' if split == 'test' else 'train'])}"
                 )
+            if split != "test":
+                held_out = [k % self.VAL_EVERY == self.VAL_EVERY - 1 for k in range(len(entries))]
+                entries = [e for e, out in zip(entries, held_out) if out == (split == "val")]
         super().__init__(entries, height, width, **kwargs)
 
 
@@ -321,6 +389,9 @@ class ThreeD60(ListedPanoramas):
         return path.with_name(path.stem[: match.start()] + "_0.0" + path.suffix), float(
             match.group(1)
         )
+
+    def _files(self, e: SplitEntry) -> tuple[Path, ...]:
+        return self.angle(e.rgb)[0], self.angle(e.depth)[0]
 
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """Entry ``i`` read from its ``_0.0`` files and rolled right by its listed angle."""

@@ -75,8 +75,7 @@ def build_dataset(
         raise ConfigError(f"data.dataset must be one of {DATASETS}, got {name!r}")
     split_file = getattr(d, f"{split}_split")
     if name == "stanford2d3d":
-        official = "test" if split in ("val", "test") else "train"
-        return Stanford2D3D(Path(d.root), official, split_file=split_file, **common)
+        return Stanford2D3D(Path(d.root), split, split_file=split_file, **common)
     cls = Matterport3D if name == "matterport3d" else ThreeD60
     return cls(Path(d.root), split_file, **common)
 

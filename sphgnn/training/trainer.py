@@ -157,6 +157,8 @@ class Trainer:
         self.val_set = build_dataset(config, "val", self.to_sphere)
         if len(self.train_set) == 0:
             raise ConfigError("the training split is empty")
+        for dataset in (self.train_set, self.val_set):  # before the run folder exists
+            dataset.check(config.data.min_depth, config.data.max_depth)
         if len(self.val_set) == 0:
             log.warning("the validation split is empty: no validation, no best.pt")
         self.net = self.model
@@ -364,6 +366,12 @@ class Trainer:
         self.net.train()
         x = self.domain.inputs(batch, self.device)
         targets, masks = self.domain.targets(batch, self.device)
+        if not any(bool(m.any()) for m in masks):
+            raise ValueError(
+                f"no valid depth target in ({self.config.data.min_depth:g}, "
+                f"{self.config.data.max_depth:g}] m in the batch of {', '.join(batch['name'])}: "
+                "check data.max_depth and these depth files"
+            )
         with torch.autocast(self.device.type, enabled=self.amp):
             preds = self.net(x)
         loss_cfg = self.config.loss

@@ -1,0 +1,146 @@
+"""The command lines under bad input: one line naming the argument or file, the documented exit
+code, and nothing written where nothing could be done."""
+
+import json
+
+import pytest
+import torch
+
+from sphgnn.cli.evaluate import main as evaluate_main
+from sphgnn.cli.predict import main as predict_main
+from sphgnn.cli.train import main as train_main
+
+TINY = [
+    "data.height=32",
+    "data.width=64",
+    "model.mr=3",
+    "model.tr=1",
+    "model.width=0.125",
+    "data.synthetic_sizes=[4,2,2]",
+    "train.batch_size=2",
+    "train.epochs=1",
+]
+
+
+def error_of(main, args, capsys, code=2):
+    assert main([str(a) for a in args]) == code
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and len(err.strip().splitlines()) == 1, err
+    return err
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("model.kernal=mesh", "unknown config key 'model.kernal'; did you mean model.kernel"),
+        ("train.epochs=0", "'train.epochs' must be a positive number"),
+        ("train.batch_size=0", "'train.batch_size' must be a positive number"),
+        ("data.max_depth=-1", "'data.max_depth' must be a positive number"),
+        ("loss.kind=l3", "'loss.kind' must be one of"),
+        ("data.height=32 data.width=64", "exceeds the spherical resolution of data.height=32"),
+        ("model.num_pools=9", "model.num_pools must be in 1..model.mr"),
+        ("train.device=tpu", "train.device must be auto, cpu, cuda or cuda:N"),
+        ("data.dataset=3d60", "data.root (the dataset folder) is required"),
+        (
+            "model.checkpoint=true",
+            "'model.checkpoint' was renamed 'model.activation_checkpointing'",
+        ),
+    ],
+)
+def test_train_refuses_bad_config_values_before_making_a_run_folder(
+    tmp_path, capsys, override, message
+):
+    err = error_of(train_main, ["--set", *override.split(), f"output.dir={tmp_path}"], capsys)
+    assert message in err
+    assert not any(tmp_path.iterdir())
+
+
+def test_train_refuses_bad_files_and_folders(tmp_path, capsys, root):
+    out = [f"output.dir={tmp_path / 'runs'}"]
+    assert "config file" in error_of(train_main, ["--config", tmp_path / "none.yaml"], capsys)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train: [1, 2\n")
+    assert "is not valid YAML" in error_of(train_main, ["--config", bad], capsys)
+    assert "not found" in error_of(train_main, ["--resume", tmp_path / "no_run"], capsys)
+    (tmp_path / "junk.pt").write_bytes(b"junk")
+    assert "not a readable sphgnn checkpoint" in error_of(
+        train_main, ["--resume", tmp_path / "junk.pt"], capsys
+    )
+    err = error_of(
+        train_main, ["--set", "train.init_from=" + str(tmp_path / "none.pt"), *out], capsys
+    )
+    assert "none.pt not found" in err and not (tmp_path / "runs").exists()
+    split = tmp_path / "list.txt"
+    split.write_text("a/rgb.png a/depth.png\n")
+    real = [
+        f"data.root={tmp_path}",
+        "data.train_split=" + str(split),
+        f"data.val_split={split}",
+        f"data.test_split={split}",
+        *out,
+    ]
+    err = error_of(train_main, ["--config", root / "configs" / "3d60.yaml", "--set", *real], capsys)
+    assert "listed file(s) of ThreeD60 not found" in err and "list.txt:1" in err
+    assert not (tmp_path / "runs").exists()  # checked before the run folder exists
+
+
+def test_train_refuses_to_replace_or_redirect_a_run(tmp_path, capsys):
+    args = ["--set", *TINY, f"output.dir={tmp_path}", "output.name=r", "train.max_steps=1"]
+    assert train_main(args) == 0
+    capsys.readouterr()
+    assert "already holds a run" in error_of(train_main, args, capsys)
+    err = error_of(train_main, ["--resume", tmp_path / "r", "--set", "model.width=0.5"], capsys)
+    assert "--resume cannot change model.width (0.125 -> 0.5)" in err
+    assert train_main([*args, "--overwrite"]) == 0
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("cli")
+    assert train_main(["--set", *TINY, f"output.dir={tmp}", "output.name=r"]) == 0
+    return tmp / "r" / "best.pt"
+
+
+def test_evaluate_refuses_bad_checkpoints_and_keys(trained, tmp_path, capsys):
+    assert "not found" in error_of(evaluate_main, ["--checkpoint", tmp_path / "x.pt"], capsys)
+    err = error_of(evaluate_main, ["--checkpoint", trained, "--set", "data.maxdepth=3"], capsys)
+    assert "unknown config key 'data.maxdepth'; did you mean data.max_depth" in err
+    state = torch.load(trained, weights_only=True)
+    no_config = {k: v for k, v in state.items() if k != "config"}
+    torch.save(no_config, tmp_path / "no_config.pt")
+    err = error_of(evaluate_main, ["--checkpoint", tmp_path / "no_config.pt"], capsys)
+    assert "holds no run config" in err
+    state["config"]["model"]["mr"] = 2  # a config that disagrees with its weights
+    state["config"]["model"]["num_pools"] = 2
+    torch.save(state, tmp_path / "mismatch.pt")
+    err = error_of(evaluate_main, ["--checkpoint", tmp_path / "mismatch.pt"], capsys)
+    assert "the weights do not fit the config's model (spheredepth, mr=2" in err
+
+
+def test_evaluate_exits_1_with_strict_json_when_nothing_had_valid_depth(trained, tmp_path, capsys):
+    out = tmp_path / "eval"
+    args = [
+        "--checkpoint",
+        trained,
+        "--out",
+        out,
+        "--set",
+        "data.min_depth=15",
+        "data.max_depth=16",
+    ]
+    assert evaluate_main([str(a) for a in args]) == 1
+    assert "nothing was evaluated" in capsys.readouterr().err
+
+    def no_nan(name):
+        raise AssertionError(f"metrics.json holds {name}: not strict JSON")
+
+    saved = json.loads((out / "metrics.json").read_text(), parse_constant=no_nan)
+    method = saved["methods"]["SphereDepth"]
+    assert method["images"] == 0 and method["skipped"] == 2 and method["equirect"] == {}
+    assert ",,," in (out / "metrics.csv").read_text()  # empty cells, not "nan"
+
+
+def test_predict_refuses_a_bad_checkpoint(tmp_path, capsys):
+    err = error_of(predict_main, [tmp_path / "a.jpg", "--checkpoint", tmp_path / "none.pt"], capsys)
+    assert "none.pt not found" in err
+    assert not (tmp_path / "predictions").exists()
