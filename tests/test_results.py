@@ -5,12 +5,21 @@ import pytest
 from studies.results import compare, run_name, run_study
 
 
-def test_run_names_are_stable_and_distinct():
-    assert run_name("synthetic.yaml", ["b=1", "a=2"], 0) == run_name(
-        "synthetic.yaml", ["a=2", "b=1"], 0
+def test_run_names_follow_the_whole_resolved_config(root, tmp_path):
+    configs = root / "configs"
+    name = run_name(configs, "synthetic.yaml", ["train.lr=1e-3", "train.epochs=3"], 0)
+    assert name == run_name(configs, "synthetic.yaml", ["train.epochs=3", "train.lr=1e-3"], 0)
+    assert run_name(configs, "synthetic.yaml", [], 0) != run_name(configs, "synthetic.yaml", [], 1)
+    assert run_name(configs, "synthetic.yaml", [], 0) != run_name(
+        configs, "synthetic.yaml", ["model.width=0.5"], 0
     )
-    assert run_name("synthetic.yaml", [], 0) != run_name("synthetic.yaml", [], 1)
-    assert run_name("synthetic.yaml", [], 0) != run_name("synthetic.yaml", ["model.tr=1"], 0)
+    # the same run spelt two ways is one run; an edited config file is a new one
+    assert run_name(configs, "synthetic.yaml", ["model.width=0.3"], 0) == run_name(
+        configs, "synthetic.yaml", [], 0
+    )
+    edited = tmp_path / "synthetic.yaml"
+    edited.write_text((configs / "synthetic.yaml").read_text().replace("width: 0.3", "width: 0.4"))
+    assert run_name(tmp_path, "synthetic.yaml", [], 0) != run_name(configs, "synthetic.yaml", [], 0)
 
 
 def _runs(values, metric="MRE"):
@@ -61,9 +70,8 @@ def test_tiny_study_writes_the_report_and_its_figures(tmp_path, root):
         assert (report.parent / "figures" / figure).stat().st_size > 1000
         assert f"figures/{figure}" in text
     runs = sorted(p.name for p in (tmp_path / "runs").iterdir())
-    assert (
-        len(runs) == 4 * 2 + 7 + 1 + 2
-    )  # main rows x seeds, ablations; shared runs are trained once
+    # main rows x seeds, then the ablations that no other row already trains
+    assert len(runs) == 5 * 2 + 7 + 1 + 1
     again = run_study(
         root / "configs",
         tmp_path / "runs",

@@ -32,17 +32,26 @@ from sphgnn.visualize import depth_panel
 from .profiling import profile_in_subprocess
 
 
-def run_name(config: str, overrides: list[str], seed: int) -> str:
-    """A stable folder name for one run: config stem, a digest of the overrides, the seed."""
-    digest = hashlib.sha1(json.dumps([config, sorted(overrides)]).encode()).hexdigest()[:8]
+def run_name(config_dir: Path, config: str, overrides: list[str], seed: int) -> str:
+    """The folder of one run: the config's stem, a digest of the whole resolved config (so that
+    editing a config file, not only the overrides, makes a new run), the seed."""
+    resolved = _resolve(config_dir, config, overrides, seed).to_dict()
+    del resolved["output"]
+    digest = hashlib.sha1(json.dumps(resolved, sort_keys=True).encode()).hexdigest()[:8]
     return f"{Path(config).stem}_{digest}_seed{seed}"
+
+
+def _resolve(config_dir: Path, config: str, overrides: list[str], seed: int) -> Config:
+    return load_config(
+        config_dir / config, [*overrides, f"seed={seed}", f"data.synthetic_seed={seed}"]
+    )
 
 
 def run_config(
     config_dir: Path, out_root: Path, config: str, overrides: list[str], seed: int
 ) -> Config:
     """The resolved config of one run of the study."""
-    name = run_name(config, overrides, seed)
+    name = run_name(config_dir, config, overrides, seed)
     return load_config(
         config_dir / config,
         [
@@ -58,7 +67,7 @@ def run_config(
 def run(config_dir: Path, out_root: Path, config: str, overrides: list[str], seed: int) -> dict:
     """Train, evaluate (with the constant baseline) and profile one run, or read its saved
     results."""
-    name = run_name(config, overrides, seed)
+    name = run_name(config_dir, config, overrides, seed)
     done = out_root / name / "results.json"
     if done.is_file():
         return json.loads(done.read_text())
