@@ -5,7 +5,8 @@ docs/results.md.
     python scripts/results.py --seeds 0 --budget train.epochs=2 --out /tmp/study \
         --report /tmp/results.md
 
-Finished runs are kept in --out and not trained again, so an interrupted study resumes.
+Finished runs are kept in --out and not trained again, and a run killed midway continues from
+its last.pt: an interrupted study resumes.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from sphgnn.cli import setup_logging
 from studies.profiling import machine_description
 from studies.results import run_study
 
@@ -32,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
         "--budget", nargs="+", metavar="KEY=VALUE", help="override the study's budget"
     )
     args = parser.parse_args(argv)
+    setup_logging()  # each run's folder and validation lines
     command = "python scripts/results.py " + " ".join(sys.argv[1:] if argv is None else argv)
     run_study(
         ROOT / "configs",

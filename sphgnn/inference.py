@@ -14,6 +14,7 @@ from .data.transforms import resize, resize_color
 from .images import DEPTH_PNG_SCALE, MAX_MEGAPIXELS, encode_depth_png, encode_rgb_png, read_rgb
 from .pointcloud import equirect_to_points, ply_bytes
 from .training import build_domain, load_model, resolve_device
+from .training.precision import check_precision, precision_context
 from .visualize import colorize_depth
 
 MAP_HEIGHT = 1024
@@ -50,11 +51,17 @@ class DepthPredictor:
         interpolation: overrides the run's ``model.interpolation`` (how a sphere output becomes a
             map at the input's resolution: ``"smooth"`` or ``"nearest"``,
             :data:`~sphgnn.training.INTERPOLATIONS`).
+        precision: ``"fp32"`` or ``"bf16"`` (autocast; :mod:`sphgnn.training.precision`).
     """
 
     def __init__(
-        self, checkpoint: str | Path, device: str = "auto", interpolation: str | None = None
+        self,
+        checkpoint: str | Path,
+        device: str = "auto",
+        interpolation: str | None = None,
+        precision: str = "fp32",
     ):
+        self.precision = check_precision(precision)
         self.device = resolve_device(device)
         self.model, self.config = load_model(checkpoint, self.device)
         self.domain = build_domain(self.config, self.model, interpolation)
@@ -74,7 +81,8 @@ class DepthPredictor:
                 "expected 2)"
             )
         batch = self.domain.prepare(resize_color(rgb, self.height, self.width))
-        finest = self.model(self.domain.inputs(batch, self.device))[0][0]
+        with precision_context(self.device, self.precision):
+            finest = self.model(self.domain.inputs(batch, self.device))[0][0].float()
         rows = min(h, MAP_HEIGHT)
         depth = self.domain.equirect(finest, rows, 2 * rows)
         if depth.shape == (h, w):

@@ -7,6 +7,7 @@ import sys
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from sphgnn._io import atomic_write_files
 from sphgnn.cli.predict import expand, output_stems
@@ -204,3 +205,18 @@ def test_large_inputs_interpolate_a_bounded_map(checkpoint, monkeypatch):
     rgb = np.zeros((2 * MAP_HEIGHT, 4 * MAP_HEIGHT, 3), np.uint8)
     depth = predictor.predict(rgb)
     assert depth.shape == rgb.shape[:2] and sizes == [(MAP_HEIGHT, 2 * MAP_HEIGHT)]
+
+
+def test_bf16_inference_multiplies_in_bfloat16_and_stays_close(checkpoint):
+    rgb, _ = render_panorama(5, 2, 32, 64)
+    fp32, bf16 = DepthPredictor(checkpoint), DepthPredictor(checkpoint, precision="bf16")
+    seen = []
+    conv = bf16.model.encoder[0][0].conv1.conv
+    conv.register_forward_hook(lambda m, i, o: seen.append(o.dtype))
+    a, b = fp32.predict(rgb), bf16.predict(rgb)
+    assert seen and set(seen) == {torch.bfloat16}  # the matrix products ran in bf16
+    assert a.dtype == b.dtype == np.float32
+    rel = np.abs(a - b) / a
+    assert 0 < np.median(rel) < 0.02 and rel.max() < 0.1  # 8 mantissa bits: about 0.4% per product
+    with pytest.raises(ValueError, match="precision must be one of"):
+        DepthPredictor(checkpoint, precision="fp16")

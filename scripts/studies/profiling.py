@@ -22,6 +22,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from sphgnn import __version__
 from sphgnn.losses import multi_scale_loss
 from sphgnn.training import Config, build_model
+from sphgnn.training.precision import precision_context
 
 
 def _rss_kib(field: str) -> int:
@@ -39,10 +40,10 @@ def median_time(fn, repeat: int) -> float:
     return statistics.median(times)
 
 
-def profile_model(config: Config, batch: int = 4, repeat: int = 3) -> dict:
-    """Forward (eval, no grad) and training-step (forward, multi-scale log loss, backward, Adam)
-    times
-    in seconds, their matrix-product FLOPs, the parameter count and the peak extra memory (MiB)."""
+def profile_model(config: Config, batch: int = 4, repeat: int = 3, precision: str = "fp32") -> dict:
+    """Forward (eval, no grad, at ``precision``) and training-step (forward, multi-scale log loss,
+    backward, Adam; float32) times in seconds, their matrix-product FLOPs, the parameter count and
+    the peak extra memory (MiB)."""
     torch.manual_seed(0)
     m = config.model
     model = build_model(config)
@@ -59,7 +60,7 @@ def profile_model(config: Config, batch: int = 4, repeat: int = 3) -> dict:
 
     def forward():
         model.eval()
-        with torch.no_grad():
+        with torch.no_grad(), precision_context("cpu", precision):
             return model(x)
 
     def train_step():
@@ -105,19 +106,24 @@ def machine_description() -> str:
     )
 
 
-def profile_in_subprocess(config: Config, batch: int = 4, repeat: int = 3) -> dict:
+def profile_in_subprocess(
+    config: Config, batch: int = 4, repeat: int = 3, precision: str = "fp32"
+) -> dict:
     """:func:`profile_model` in a fresh Python process (this file run as a script)."""
-    arg = json.dumps({"config": config.to_dict(), "batch": batch, "repeat": repeat})
+    arg = json.dumps(
+        {"config": config.to_dict(), "batch": batch, "repeat": repeat, "precision": precision}
+    )
     out = subprocess.run(
         [sys.executable, __file__, arg], check=True, capture_output=True, text=True
     ).stdout
     return json.loads(out.splitlines()[-1])
 
 
+__all__ = ["machine_description", "median_time", "profile_in_subprocess", "profile_model"]
+
+
 if __name__ == "__main__":
     request = json.loads(sys.argv[1])
     config = Config.from_dict(request["config"])
-    print(json.dumps(profile_model(config, request["batch"], request["repeat"])))
-
-
-__all__ = ["machine_description", "median_time", "profile_in_subprocess", "profile_model"]
+    args = request["batch"], request["repeat"], request.get("precision", "fp32")
+    print(json.dumps(profile_model(config, *args)))

@@ -26,7 +26,9 @@ from sphgnn.inference import DepthPredictor
 from sphgnn.metrics import HIGHER_IS_BETTER, METRICS
 from sphgnn.pointcloud import equirect_to_points
 from sphgnn.training import INTERPOLATIONS, Config, Trainer, evaluate_checkpoint, load_config
+from sphgnn.training.checkpoint import load_checkpoint
 from sphgnn.training.evaluation import CONSTANT
+from sphgnn.training.precision import PRECISIONS
 from sphgnn.visualize import depth_panel
 
 from .profiling import profile_in_subprocess
@@ -104,6 +106,29 @@ def run(config_dir: Path, out_root: Path, config: str, overrides: list[str], see
         "profile": profile_in_subprocess(cfg),
     }
     atomic_write_bytes(done, json.dumps(result, indent=1).encode())
+    return result
+
+
+def add_precisions(out_root: Path, result: dict) -> dict:
+    """The run's test metrics and batch-1 forward time in fp32 and bf16 (autocast), added to its
+    ``results.json`` once (sphere models)."""
+    if "precisions" in result:
+        return result
+    best = out_root / result["name"] / "best.pt"
+    cfg = Config.from_dict(load_checkpoint(best)["config"], legacy=True)
+    result["precisions"] = {}
+    for precision in PRECISIONS:
+        evaluation = evaluate_checkpoint(
+            best,
+            "test",
+            out_dir=out_root / result["name"] / f"eval_{precision}",
+            precision=precision,
+        )
+        timing = profile_in_subprocess(cfg, batch=1, repeat=5, precision=precision)
+        result["precisions"][precision] = {**_method(evaluation), "forward": timing["forward"]}
+    atomic_write_bytes(
+        out_root / result["name"] / "results.json", json.dumps(result, indent=1).encode()
+    )
     return result
 
 
@@ -292,6 +317,52 @@ def _interpolation_section(main: dict[str, list[dict]]) -> list[str]:
     return lines + ["", f"`smooth` has the lower MRE in {smoother} of {len(every)} runs.", ""]
 
 
+def _precision_section(main: dict[str, list[dict]]) -> list[str]:
+    rows = {label: rs for label, rs in main.items() if rs[0].get("precisions")}
+    if not rows:
+        return []
+    lines = [
+        "### bfloat16 inference",
+        "",
+        "The same checkpoints evaluated with `--precision bf16` (autocast: matrix products in "
+        "bfloat16) and in float32; forward: median wall time of one panorama (batch 1) on this "
+        "CPU, in a fresh process:",
+        "",
+        "| method, precision | runs | MRE | delta1 | forward (ms) |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for label, rs in rows.items():
+        for p in PRECISIONS:
+            mre = _mean_std([r["precisions"][p]["equirect"]["MRE"] for r in rs])
+            d1 = _mean_std([r["precisions"][p]["equirect"]["delta1"] for r in rs])
+            ms = np.median([r["precisions"][p]["forward"] for r in rs]) * 1000
+            lines.append(f"| {label}, {p} | {len(rs)} | {mre} | {d1} | {ms:.1f} |")
+    every = [r for rs in rows.values() for r in rs]
+    d_mre = max(
+        abs(
+            r["precisions"]["bf16"]["equirect"]["MRE"] / r["precisions"]["fp32"]["equirect"]["MRE"]
+            - 1
+        )
+        for r in every
+    )
+    d_d1 = max(
+        abs(
+            r["precisions"]["bf16"]["equirect"]["delta1"]
+            - r["precisions"]["fp32"]["equirect"]["delta1"]
+        )
+        for r in every
+    )
+    speed = np.median(
+        [r["precisions"]["fp32"]["forward"] / r["precisions"]["bf16"]["forward"] for r in every]
+    )
+    return lines + [
+        "",
+        f"Largest change over {len(every)} runs: MRE {100 * d_mre:.2f}% (relative), delta1 "
+        f"{d_d1:.4f} (absolute); bf16 forward {speed:.2f}x as fast (median).",
+        "",
+    ]
+
+
 def _geometry_section(settings: tuple[tuple[int, int], ...] = ((3, 2), (4, 1))) -> list[str]:
     """Where north and the packed samples fall in the slot frames of each labelling (computed
     here)."""
@@ -389,6 +460,7 @@ def write_report(
         *main_lines,
         "",
         *_interpolation_section(main),
+        *_precision_section(main),
         *ablation_lines,
         *_geometry_section(),
         "## What holds here",
@@ -531,6 +603,10 @@ def run_study(
         return run(config_dir, out_root, spec["config"], budget + list(spec.get("set", [])), seed)
 
     main = {label: [one(spec, s) for s in study["seeds"]] for label, spec in study["main"].items()}
+    main = {  # sphere models: also evaluated and timed in bf16
+        label: [add_precisions(out_root, r) if r["interpolations"] else r for r in rs]
+        for label, rs in main.items()
+    }
     ablations = {
         group: {label: one(spec, study["seeds"][0]) for label, spec in rows.items()}
         for group, rows in study["ablations"].items()

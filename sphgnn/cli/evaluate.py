@@ -12,6 +12,7 @@ import sys
 
 from ..training import INTERPOLATIONS, ConfigError
 from ..training.evaluation import evaluate_checkpoint, format_table
+from ..training.precision import PRECISIONS
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,6 +46,12 @@ def main(argv: list[str] | None = None) -> int:
         choices=INTERPOLATIONS,
         help="sphere output -> equirect map (default: the run's model.interpolation)",
     )
+    parser.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="fp32",
+        help="bf16: autocast to bfloat16 (fast on CPUs with AVX-512 BF16 / AMX and on GPUs)",
+    )
     args = parser.parse_args(argv)
     try:
         results = evaluate_checkpoint(
@@ -58,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
             args.baseline,
             args.device,
             args.interpolation,
+            args.precision,
         )
     except (ConfigError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

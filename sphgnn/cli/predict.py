@@ -24,6 +24,7 @@ from pathlib import Path
 from ..images import MAX_MEGAPIXELS
 from ..inference import DepthPredictor
 from ..training import INTERPOLATIONS
+from ..training.precision import PRECISIONS
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 
@@ -92,13 +93,19 @@ def main(argv: list[str] | None = None) -> int:
         choices=INTERPOLATIONS,
         help="sphere output -> depth map (default: the run's model.interpolation)",
     )
+    parser.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="fp32",
+        help="bf16: autocast to bfloat16 (fast on CPUs with AVX-512 BF16 / AMX and on GPUs)",
+    )
     args = parser.parse_args(argv)
     out_dir = Path(args.out)
     if out_dir.exists() and not out_dir.is_dir():
         print(f"error: --out {out_dir} exists and is not a folder", file=sys.stderr)
         return 2
     try:
-        predictor = DepthPredictor(args.checkpoint, args.device, args.interpolation)
+        predictor = DepthPredictor(args.checkpoint, args.device, args.interpolation, args.precision)
     except (FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -22,6 +22,7 @@ from ..visualize import depth_panel
 from .build import build_dataset, build_to_sphere, resolve_device
 from .checkpoint import load_model
 from .domains import INTERPOLATIONS, build_domain, to_equirect
+from .precision import check_precision, precision_context
 
 CONSTANT = "constant median"
 """The method name of the constant baseline (the median training depth) in evaluation results."""
@@ -38,13 +39,14 @@ def evaluate(
     on_image: Callable[[dict, np.ndarray], None] | None = None,
     predict: Callable[[Tensor], list[Tensor]] | None = None,
     min_depth: float = 0.1,
+    precision: str = "fp32",
 ) -> dict:
     """Mean per-image metrics of ``domain.model`` (or ``predict``) over ``batches``.
 
     Returns ``{"equirect", "sphere" (area-weighted), "polar" (|latitude| > 60 deg, equirect grid):
     metrics, "seam": {"pred_jump", "gt_jump", "ratio"}, "images", "skipped"}``. ``on_image(sample,
     prediction [H, W])`` sees every evaluated image (for panels, point clouds). Valid pixels:
-    ``min_depth < gt <= max_depth``.
+    ``min_depth < gt <= max_depth``. ``precision``: ``"fp32"`` or ``"bf16"`` (autocast).
     """
     predict = domain.model if predict is None else predict
     equirect, sphere, polar = MetricAverager(), MetricAverager(), MetricAverager()
@@ -52,7 +54,8 @@ def evaluate(
     area = band = None
     seen = 0
     for batch in batches:
-        finest = predict(domain.inputs(batch, device))[0].float().cpu()
+        with precision_context(device, precision):
+            finest = predict(domain.inputs(batch, device))[0].float().cpu()
         for b in range(finest.shape[0]):
             if limit is not None and seen >= limit:
                 break
@@ -136,6 +139,7 @@ def evaluate_checkpoint(
     baseline: bool = False,
     device: str = "auto",
     interpolation: str | None = None,
+    precision: str = "fp32",
 ) -> dict:
     """Evaluate a checkpoint on a split of its own config (with ``overrides``) and write the
     results.
@@ -143,9 +147,11 @@ def evaluate_checkpoint(
     Writes ``metrics.json`` and ``metrics.csv`` (one row per method and grid) in ``out_dir``
     (default ``<run>/eval_<split>``), and optionally RGB | GT | prediction panels and coloured PLY
     point clouds. ``baseline`` adds a constant prediction: the median training depth.
-    ``interpolation`` overrides the config's ``model.interpolation`` (sphere models).
+    ``interpolation`` overrides the config's ``model.interpolation`` (sphere models);
+    ``precision`` is ``"fp32"`` or ``"bf16"`` (:mod:`sphgnn.training.precision`).
     """
     checkpoint = Path(checkpoint)
+    check_precision(precision)
     dev = resolve_device(device)
     model, config = load_model(checkpoint, dev, overrides)
     domain = build_domain(config, model, interpolation)
@@ -166,6 +172,7 @@ def evaluate_checkpoint(
         "max_depth": d.max_depth,
         "median_scaling": median_scaling,
         "interpolation": getattr(domain, "interpolation", None),
+        "precision": precision,
         "methods": {},
     }
     common = {
@@ -173,6 +180,7 @@ def evaluate_checkpoint(
         "device": dev,
         "median_scaling": median_scaling,
         "min_depth": d.min_depth,
+        "precision": precision,
     }
     name = "SphereDepth" if config.model.name == "spheredepth" else config.model.name
     results["methods"][name] = evaluate(domain, loader, on_image=pictures, **common)
