@@ -13,7 +13,8 @@ from .data.datasets import ASPECT_TOLERANCE
 from .data.transforms import resize, resize_color
 from .images import DEPTH_PNG_SCALE, MAX_MEGAPIXELS, encode_depth_png, encode_rgb_png, read_rgb
 from .pointcloud import equirect_to_points, ply_bytes
-from .training import build_domain, load_model, resolve_device
+from .training import build_domain, resolve_device
+from .training.export import load_for_inference
 from .training.precision import check_precision, precision_context
 from .visualize import colorize_depth
 
@@ -46,7 +47,8 @@ class DepthPredictor:
     turns panoramas of any size into metric range depth.
 
     Args:
-        checkpoint: a ``best.pt`` / ``last.pt`` written by training.
+        checkpoint: a ``best.pt`` / ``last.pt`` written by training, or a ``.onnx`` file written
+            by :func:`~sphgnn.training.export.export_onnx` (run by onnxruntime on the CPU).
         device: ``"auto"``, ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
         interpolation: overrides the run's ``model.interpolation`` (how a sphere output becomes a
             map at the input's resolution: ``"smooth"`` or ``"nearest"``,
@@ -63,7 +65,11 @@ class DepthPredictor:
     ):
         self.precision = check_precision(precision)
         self.device = resolve_device(device)
-        self.model, self.config = load_model(checkpoint, self.device)
+        self.model, self.forward, self.config = load_for_inference(checkpoint, self.device)
+        if self.forward is not self.model and precision != "fp32":
+            raise ValueError(
+                f"precision {precision!r} applies to PyTorch checkpoints, not {checkpoint}"
+            )
         self.domain = build_domain(self.config, self.model, interpolation)
         self.height, self.width = self.config.data.height, self.config.data.width
 
@@ -82,7 +88,7 @@ class DepthPredictor:
             )
         batch = self.domain.prepare(resize_color(rgb, self.height, self.width))
         with precision_context(self.device, self.precision):
-            finest = self.model(self.domain.inputs(batch, self.device))[0][0].float()
+            finest = self.forward(self.domain.inputs(batch, self.device))[0][0].float()
         rows = min(h, MAP_HEIGHT)
         depth = self.domain.equirect(finest, rows, 2 * rows)
         if depth.shape == (h, w):

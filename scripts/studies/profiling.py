@@ -21,7 +21,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from sphgnn import __version__
 from sphgnn.losses import multi_scale_loss
-from sphgnn.training import Config, build_model
+from sphgnn.training import Config, build_model, example_input
 from sphgnn.training.precision import precision_context
 
 
@@ -45,12 +45,8 @@ def profile_model(config: Config, batch: int = 4, repeat: int = 3, precision: st
     backward, Adam; float32) times in seconds, their matrix-product FLOPs, the parameter count and
     the peak extra memory (MiB)."""
     torch.manual_seed(0)
-    m = config.model
     model = build_model(config)
-    if m.name == "equirect_unet":
-        x = torch.rand(batch, 3, config.data.height, config.data.width)
-    else:
-        x = torch.rand(batch, 20 * 4**m.mr, 3 * 4**m.tr)
+    x = example_input(config, batch)
     with torch.no_grad():
         shapes = [o.shape for o in model(x[:1])]
     targets = [torch.rand(batch, *s[1:]) + 0.5 for s in shapes]

@@ -4,7 +4,7 @@ Layers: :mod:`.config` -> :mod:`.build` -> :mod:`.checkpoint` -> :mod:`.domains`
 :mod:`.evaluation` -> :mod:`.trainer`; each imports only those before it.
 """
 
-from .build import build_dataset, build_model, build_to_sphere, resolve_device
+from .build import build_dataset, build_model, build_to_sphere, example_input, resolve_device
 from .checkpoint import load_checkpoint, load_model, save_checkpoint
 from .config import Config, ConfigError, apply_overrides, load_config
 from .domains import INTERPOLATIONS, build_domain, to_equirect
@@ -25,6 +25,7 @@ __all__ = [
     "build_to_sphere",
     "evaluate",
     "evaluate_checkpoint",
+    "example_input",
     "load_checkpoint",
     "load_config",
     "load_model",

@@ -80,6 +80,16 @@ def build_dataset(
     return cls(Path(d.root), split_file, **common)
 
 
+def example_input(config: Config, batch: int = 1, seed: int = 0) -> torch.Tensor:
+    """A random input batch of ``config``'s model: ``[B, 20 * 4^MR, 3 * 4^TR]`` packed sphere
+    colours, or ``[B, 3, H, W]`` for the equirectangular baseline (values in [0, 1))."""
+    g = torch.Generator().manual_seed(seed)
+    m = config.model
+    if m.name == "equirect_unet":
+        return torch.rand(batch, 3, config.data.height, config.data.width, generator=g)
+    return torch.rand(batch, 20 * 4**m.mr, 3 * 4**m.tr, generator=g)
+
+
 def resolve_device(name: str) -> torch.device:
     """``"auto"`` (CUDA when available), ``"cpu"``, ``"cuda"`` or ``"cuda:N"`` as a device."""
     if name == "auto":
@@ -90,4 +100,11 @@ def resolve_device(name: str) -> torch.device:
     return device
 
 
-__all__ = ["DATASETS", "build_dataset", "build_model", "build_to_sphere", "resolve_device"]
+__all__ = [
+    "DATASETS",
+    "build_dataset",
+    "build_model",
+    "build_to_sphere",
+    "example_input",
+    "resolve_device",
+]

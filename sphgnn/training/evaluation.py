@@ -20,8 +20,8 @@ from ..metrics import METRICS, MetricAverager, depth_metrics, latitude_band, sea
 from ..pointcloud import equirect_to_points, write_ply
 from ..visualize import depth_panel
 from .build import build_dataset, build_to_sphere, resolve_device
-from .checkpoint import load_model
 from .domains import INTERPOLATIONS, build_domain, to_equirect
+from .export import load_for_inference
 from .precision import check_precision, precision_context
 
 CONSTANT = "constant median"
@@ -141,8 +141,8 @@ def evaluate_checkpoint(
     interpolation: str | None = None,
     precision: str = "fp32",
 ) -> dict:
-    """Evaluate a checkpoint on a split of its own config (with ``overrides``) and write the
-    results.
+    """Evaluate a checkpoint (or an exported ``.onnx`` model) on a split of its own config (with
+    ``overrides``) and write the results.
 
     Writes ``metrics.json`` and ``metrics.csv`` (one row per method and grid) in ``out_dir``
     (default ``<run>/eval_<split>``), and optionally RGB | GT | prediction panels and coloured PLY
@@ -153,7 +153,11 @@ def evaluate_checkpoint(
     checkpoint = Path(checkpoint)
     check_precision(precision)
     dev = resolve_device(device)
-    model, config = load_model(checkpoint, dev, overrides)
+    model, forward, config = load_for_inference(checkpoint, dev, overrides)
+    if forward is not model and precision != "fp32":
+        raise ValueError(
+            f"precision {precision!r} applies to PyTorch checkpoints, not {checkpoint}"
+        )
     domain = build_domain(config, model, interpolation)
     dataset = build_dataset(config, split, build_to_sphere(config, model), augment=False)
     if len(dataset) == 0:
@@ -183,7 +187,9 @@ def evaluate_checkpoint(
         "precision": precision,
     }
     name = "SphereDepth" if config.model.name == "spheredepth" else config.model.name
-    results["methods"][name] = evaluate(domain, loader, on_image=pictures, **common)
+    results["methods"][name] = evaluate(
+        domain, loader, on_image=pictures, predict=forward, **common
+    )
     if baseline:
         train = build_dataset(config, "train", None, augment=False)
         median = train_median_depth(train, min_depth=d.min_depth)

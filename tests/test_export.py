@@ -1,0 +1,45 @@
+"""ONNX export: the whole model with its gather maps, equal to PyTorch, usable by predict and
+evaluate (runs when onnxruntime is installed, as `make test` installs it)."""
+
+import numpy as np
+import pytest
+
+from sphgnn.cli.export import main as export_main
+from sphgnn.data import render_panorama
+from sphgnn.inference import DepthPredictor
+from sphgnn.training import evaluate_checkpoint
+
+pytest.importorskip("onnxruntime")
+pytest.importorskip("onnxscript")
+
+
+@pytest.fixture(scope="module")
+def exported(checkpoint, tmp_path_factory):
+    path = tmp_path_factory.mktemp("onnx") / "model.onnx"
+    assert export_main([str(checkpoint), str(path)]) == 0
+    return path
+
+
+def test_the_exported_model_equals_pytorch_and_carries_its_config(checkpoint, exported, capsys):
+    from sphgnn.training.export import OnnxModel, export_onnx
+
+    result = export_onnx(checkpoint, exported.with_name("again.onnx"))
+    assert result["max_abs_diff"] < 1e-4  # float32 kernels of two runtimes
+    onnx_model = OnnxModel(exported)
+    torch_predictor = DepthPredictor(checkpoint)
+    assert onnx_model.config == torch_predictor.config
+    rgb, _ = render_panorama(3, 4, 32, 64)
+    a = torch_predictor.predict(rgb)
+    b = DepthPredictor(exported).predict(rgb)
+    np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-5)
+    assert export_main([str(checkpoint), str(exported)]) == 2  # no silent overwrite
+    assert "exists" in capsys.readouterr().err
+
+
+def test_evaluate_runs_the_onnx_file_like_the_checkpoint(checkpoint, exported, tmp_path):
+    a = evaluate_checkpoint(checkpoint, "test", out_dir=tmp_path / "pt")["methods"]["SphereDepth"]
+    b = evaluate_checkpoint(exported, "test", out_dir=tmp_path / "onnx")["methods"]["SphereDepth"]
+    for k, v in a["equirect"].items():
+        assert b["equirect"][k] == pytest.approx(v, rel=1e-4)
+    with pytest.raises(ValueError, match="applies to PyTorch checkpoints"):
+        evaluate_checkpoint(exported, "test", out_dir=tmp_path / "x", precision="bf16")
