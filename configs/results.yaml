@@ -14,7 +14,7 @@ main:
     {config: synthetic_equirect.yaml, set: [model.padding=circular], role: baseline}
   "Packed 2-D control, 2x2 pixel_unshuffle, circular (width 0.32)":
     {config: synthetic_equirect.yaml, set: [model.pack=2, model.width=0.32, model.padding=circular], role: baseline}
-  "SphereDepth as ours, with smooth unpooling (a candidate: the best try of seed 0)":
+  "SphereDepth as ours, smooth unpooling (a candidate)":
     {config: synthetic.yaml, set: [model.unpool=smooth], role: reference}
 ablations:
   "Kernel x slot labelling (MR 3, TR 2, width 0.25)":

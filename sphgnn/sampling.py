@@ -121,6 +121,30 @@ def _inside_score(d: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) ->
     return np.minimum(np.minimum(scores[0], scores[1]), scores[2])
 
 
+@lru_cache(maxsize=1)
+def _base_planes() -> np.ndarray:
+    """Unit normals of the 3 edge planes of each base face, [20 * 3, 3] (face-major): the
+    inside score of :func:`_inside_score` for all 20 faces is one matrix product."""
+    v0, f0 = mesh.icosphere(0, "native")
+    a, b, c = (v0[f0[:, k]] for k in range(3))
+    n = np.stack([np.cross(a, b), np.cross(b, c), np.cross(c, a)], axis=1)  # [20, 3, 3]
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    _freeze(n)
+    return n.reshape(60, 3)
+
+
+@lru_cache(maxsize=16)
+def _child_planes(level: int) -> np.ndarray:
+    """For every face of ``level``, the normals of the planes through its inner edges that bound
+    its corner children 0, 1, 2 (positive inside), float64 [F, 3, 3]; the centre child 3 is what
+    none of them claims."""
+    vertices = mesh.icosphere(level + 1, "native")[0]
+    ab, bc, ca = (vertices[mesh.edge_midpoints(level)[:, k]] for k in range(3))
+    planes = np.stack([np.cross(ab, ca), np.cross(bc, ab), np.cross(ca, bc)], axis=1)
+    _freeze(planes)
+    return planes
+
+
 def locate(directions: np.ndarray, level: int) -> np.ndarray:
     """The face of ``level`` whose spherical triangle contains each direction, int64 [N].
 
@@ -134,20 +158,9 @@ def locate(directions: np.ndarray, level: int) -> np.ndarray:
     if d.ndim != 2:
         raise ValueError(f"directions must have shape [N, 3], got {list(d.shape)}")
     d = d / np.linalg.norm(d, axis=1, keepdims=True)
-    v0, f0 = mesh.icosphere(0, "native")
-    a, b, c = (v0[f0[:, k]] for k in range(3))
-    face = np.argmax(_inside_score(d[:, None, :], a[None], b[None], c[None]), axis=1)
-    vertices = mesh.icosphere(level, "native")[0]
+    face = np.argmax((d @ _base_planes().T).reshape(len(d), 20, 3).min(axis=2), axis=1)
     for lv in range(level):
-        ab, bc, ca = (vertices[mesh.edge_midpoints(lv)[face, k]] for k in range(3))
-        s = np.stack(
-            [
-                np.einsum("ij,ij->i", d, np.cross(ab, ca)),  # corner child 0 (a, ab, ca)
-                np.einsum("ij,ij->i", d, np.cross(bc, ab)),  # corner child 1 (ab, b, bc)
-                np.einsum("ij,ij->i", d, np.cross(ca, bc)),  # corner child 2 (ca, bc, c)
-            ],
-            axis=1,
-        )
+        s = np.einsum("ij,ikj->ik", d, _child_planes(lv)[face])
         best = np.argmax(s, axis=1)
         child = np.where(s[np.arange(len(d)), best] > 0, best, 3)
         face = 4 * face + child
