@@ -303,14 +303,15 @@ def section_data(repeat: int) -> list[str]:
 
 
 PREDICT_WORKER = """
-import json, resource, sys, time
+import json, sys, time
 from sphgnn.inference import DepthPredictor
 predictor = DepthPredictor(sys.argv[1], device="cpu")
 start = time.perf_counter()
 predictor.predict_file(sys.argv[2], sys.argv[3], overwrite=True)
 seconds = time.perf_counter() - start
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-print(json.dumps({"seconds": seconds, "peak_mib": peak}))
+# VmHWM, not ru_maxrss: Linux carries ru_maxrss over from the parent through fork and exec
+status = open("/proc/self/status").read().split("VmHWM:")[1].split()[0]
+print(json.dumps({"seconds": seconds, "peak_mib": int(status) / 1024}))
 """
 
 

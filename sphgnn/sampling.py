@@ -158,11 +158,35 @@ def locate(directions: np.ndarray, level: int) -> np.ndarray:
     if d.ndim != 2:
         raise ValueError(f"directions must have shape [N, 3], got {list(d.shape)}")
     d = d / np.linalg.norm(d, axis=1, keepdims=True)
-    face = np.argmax((d @ _base_planes().T).reshape(len(d), 20, 3).min(axis=2), axis=1)
+    if len(d) <= _LOCATE_BLOCK:
+        return _locate_block(d, level)
+    # blocks keep the temporaries (60 base-plane scores per direction) small and in cache
+    return np.concatenate(
+        [_locate_block(d[i : i + _LOCATE_BLOCK], level) for i in range(0, len(d), _LOCATE_BLOCK)]
+    )
+
+
+_LOCATE_BLOCK = 1 << 16
+
+
+def _locate_block(d: np.ndarray, level: int) -> np.ndarray:
+    """:func:`locate` of unit directions [N, 3]."""
+    scores = d @ _base_planes().T  # [N, 60]: 3 edge planes per base face
+    inside = np.minimum(np.minimum(scores[:, 0::3], scores[:, 1::3]), scores[:, 2::3])
+    face = np.argmax(inside, axis=1)
+    x, y, z = (np.ascontiguousarray(d[:, k]) for k in range(3))
+    rows = np.arange(len(d))
     for lv in range(level):
-        s = np.einsum("ij,ikj->ik", d, _child_planes(lv)[face])
+        planes = _child_planes(lv).reshape(-1, 9)  # one gather per coefficient: no [N, 3, 3]
+        s = np.stack(
+            [
+                planes[face, 3 * k] * x + planes[face, 3 * k + 1] * y + planes[face, 3 * k + 2] * z
+                for k in range(3)
+            ],
+            axis=1,
+        )
         best = np.argmax(s, axis=1)
-        child = np.where(s[np.arange(len(d)), best] > 0, best, 3)
+        child = np.where(s[rows, best] > 0, best, 3)
         face = 4 * face + child
     return face.astype(np.int64)
 

@@ -46,15 +46,19 @@ def test_compare_needs_a_margin_beyond_the_seed_spread():
 def test_tiny_study_writes_the_report_and_its_figures(tmp_path, root):
     budget = ["train.epochs=1", "data.synthetic_sizes=[4,2,2]"]
     report = tmp_path / "docs" / "results.md"
-    text = run_study(
-        root / "configs",
-        tmp_path / "runs",
-        report,
-        "test",
-        "this machine",
-        seeds=[0, 1],
-        budget=budget,
-    )
+
+    def study():
+        return run_study(
+            root / "configs",
+            tmp_path / "runs",
+            report,
+            "test",
+            "this machine",
+            seeds=[0, 1],
+            budget=budget,
+        )
+
+    text = study()
     assert report.read_text() == text
     for section in (
         "## The sphere against the 2-D baselines",
@@ -72,13 +76,5 @@ def test_tiny_study_writes_the_report_and_its_figures(tmp_path, root):
     runs = sorted(p.name for p in (tmp_path / "runs").iterdir())
     # main rows x seeds, then the ablations that no other row already trains
     assert len(runs) == 5 * 2 + 7 + 1 + 1
-    again = run_study(
-        root / "configs",
-        tmp_path / "runs",
-        report,
-        "test",
-        "this machine",
-        seeds=[0, 1],
-        budget=budget,
-    )
+    again = study()
     assert again == text  # finished runs are read back, not retrained

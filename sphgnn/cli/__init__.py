@@ -5,7 +5,12 @@ exit code: 0 done, 1 some inputs failed (predict), 2 bad arguments, config or fi
 interrupted.
 """
 
+import argparse
 import logging
+import sys
+
+from ..training import INTERPOLATIONS
+from ..training.precision import PRECISIONS
 
 
 def setup_logging() -> None:
@@ -14,5 +19,21 @@ def setup_logging() -> None:
         level=logging.INFO,
         format="%(message)s",
         force=True,
-        handlers=[logging.StreamHandler(__import__("sys").stdout)],
+        handlers=[logging.StreamHandler(sys.stdout)],
+    )
+
+
+def add_inference_options(parser: argparse.ArgumentParser, target: str) -> None:
+    """``--device``, ``--interpolation`` and ``--precision``, shared by evaluate and predict."""
+    parser.add_argument("--device", default="auto")
+    parser.add_argument(
+        "--interpolation",
+        choices=INTERPOLATIONS,
+        help=f"sphere output -> {target} (default: the run's model.interpolation)",
+    )
+    parser.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="fp32",
+        help="bf16: autocast to bfloat16 (fast on CPUs with AVX-512 BF16 / AMX and on GPUs)",
     )

@@ -10,9 +10,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..training import INTERPOLATIONS, ConfigError
+from ..training import ConfigError
 from ..training.evaluation import evaluate_checkpoint, format_table
-from ..training.precision import PRECISIONS
+from . import add_inference_options
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,18 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--baseline", action="store_true", help="also evaluate a constant (median training depth)"
     )
-    parser.add_argument("--device", default="auto")
-    parser.add_argument(
-        "--interpolation",
-        choices=INTERPOLATIONS,
-        help="sphere output -> equirect map (default: the run's model.interpolation)",
-    )
-    parser.add_argument(
-        "--precision",
-        choices=PRECISIONS,
-        default="fp32",
-        help="bf16: autocast to bfloat16 (fast on CPUs with AVX-512 BF16 / AMX and on GPUs)",
-    )
+    add_inference_options(parser, "equirect map")
     args = parser.parse_args(argv)
     try:
         results = evaluate_checkpoint(

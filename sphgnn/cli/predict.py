@@ -23,8 +23,7 @@ from pathlib import Path
 
 from ..images import MAX_MEGAPIXELS
 from ..inference import DepthPredictor
-from ..training import INTERPOLATIONS
-from ..training.precision import PRECISIONS
+from . import add_inference_options
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 
@@ -80,7 +79,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("inputs", nargs="+", help="images or folders of images")
     parser.add_argument("--checkpoint", required=True)
     parser.add_argument("--out", default="predictions")
-    parser.add_argument("--device", default="auto")
     parser.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     parser.add_argument(
         "--max-megapixels",
@@ -88,17 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         default=MAX_MEGAPIXELS,
         help=f"refuse larger inputs before decoding them (default {MAX_MEGAPIXELS:g})",
     )
-    parser.add_argument(
-        "--interpolation",
-        choices=INTERPOLATIONS,
-        help="sphere output -> depth map (default: the run's model.interpolation)",
-    )
-    parser.add_argument(
-        "--precision",
-        choices=PRECISIONS,
-        default="fp32",
-        help="bf16: autocast to bfloat16 (fast on CPUs with AVX-512 BF16 / AMX and on GPUs)",
-    )
+    add_inference_options(parser, "depth map")
     args = parser.parse_args(argv)
     out_dir = Path(args.out)
     if out_dir.exists() and not out_dir.is_dir():
