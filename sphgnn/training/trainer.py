@@ -396,6 +396,8 @@ class Trainer:
         (a second Ctrl-C stops at once, without saving)."""
         t = self.config.train
         steps_this_call, result = 0, {}
+        if self.main and not self.lock.held:  # a second fit() of this trainer
+            self.lock.acquire()
         restore = self._catch_interrupts()
         try:
             if self.pending_validation:  # the run stopped before this epoch's validation
