@@ -45,12 +45,13 @@ $(VENV)/.sphgnn: $(VENV)/.torch-scatter pyproject.toml
 	touch $@
 
 # Train on the synthetic default (a few minutes on 2 CPU cores), evaluate against a constant
-# baseline, predict on a rendered test-split panorama; everything lands in $(DEMO_RUN).
+# baseline, predict on a rendered test-split panorama; everything lands in $(DEMO_RUN). A rerun
+# starts the demo again (--overwrite replaces the earlier demo's run and predictions).
 demo: $(VENV)/.sphgnn
 	$(PY) scripts/train.py --set output.name=demo --overwrite
 	$(PY) scripts/evaluate.py --checkpoint $(DEMO_RUN)/best.pt --baseline --panels 4 --point-clouds 2
 	$(PY) scripts/render_synthetic.py --out $(DEMO_RUN)/sample --seed 0 --index 470 --height 256
-	$(PY) scripts/predict.py $(DEMO_RUN)/sample/synthetic_s0_000470_rgb.png --checkpoint $(DEMO_RUN)/best.pt \
+	$(PY) scripts/predict.py $(DEMO_RUN)/sample/synthetic_s0_000470_rgb.png --checkpoint $(DEMO_RUN)/best.pt --overwrite \
 		--out $(DEMO_RUN)/predictions
 	@echo "demo run folder: $(DEMO_RUN) (best.pt, eval_test/metrics.json and panels, predictions/)"
 
