@@ -1,7 +1,8 @@
 """Training and evaluation: the typed run config, model and dataset builders, checkpoints, the loop.
 
-Layers: :mod:`.config` -> :mod:`.build` -> :mod:`.checkpoint` -> :mod:`.domains` ->
-:mod:`.evaluation` -> :mod:`.trainer`; each imports only those before it.
+Modules, each importing only those before it: :mod:`.config` -> :mod:`.build` ->
+:mod:`.checkpoint` -> :mod:`.lock`, :mod:`.precision` -> :mod:`.domains` -> :mod:`.export` ->
+:mod:`.evaluation` -> :mod:`.trainer`.
 """
 
 from .build import build_dataset, build_model, build_to_sphere, example_input, resolve_device

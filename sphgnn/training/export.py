@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import json
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -102,7 +103,7 @@ class OnnxModel:
 
 def load_for_inference(
     path: str | Path, device: torch.device | str = "cpu", overrides: list[str] = ()
-) -> tuple[torch.nn.Module, object, Config]:
+) -> tuple[torch.nn.Module, Callable[[Tensor], list[Tensor]], Config]:
     """``(model, forward, config)`` of a checkpoint (``.pt``: forward is the model) or of an
     exported ``.onnx`` file (forward is an :class:`OnnxModel` on CPU; the returned PyTorch model
     is untrained and only describes the layout)."""
