@@ -65,11 +65,9 @@ class DepthPredictor:
     ):
         self.precision = check_precision(precision)
         self.device = resolve_device(device)
-        self.model, self.forward, self.config = load_for_inference(checkpoint, self.device)
-        if self.forward is not self.model and precision != "fp32":
-            raise ValueError(
-                f"precision {precision!r} applies to PyTorch checkpoints, not {checkpoint}"
-            )
+        self.model, self.forward, self.config = load_for_inference(
+            checkpoint, self.device, precision=precision
+        )
         self.domain = build_domain(self.config, self.model, interpolation)
         self.height, self.width = self.config.data.height, self.config.data.width
 

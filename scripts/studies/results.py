@@ -26,7 +26,7 @@ from sphgnn.inference import DepthPredictor
 from sphgnn.metrics import HIGHER_IS_BETTER, METRICS
 from sphgnn.pointcloud import equirect_to_points
 from sphgnn.training import INTERPOLATIONS, Config, Trainer, evaluate_checkpoint, load_config
-from sphgnn.training.checkpoint import load_checkpoint
+from sphgnn.training.checkpoint import checkpoint_config, load_checkpoint
 from sphgnn.training.evaluation import CONSTANT
 from sphgnn.training.precision import PRECISIONS
 from sphgnn.visualize import depth_panel
@@ -115,7 +115,7 @@ def add_precisions(out_root: Path, result: dict) -> dict:
     if "precisions" in result:
         return result
     best = out_root / result["name"] / "best.pt"
-    cfg = Config.from_dict(load_checkpoint(best)["config"], legacy=True)
+    cfg = checkpoint_config(load_checkpoint(best), best)
     result["precisions"] = {}
     for precision in PRECISIONS:
         evaluation = evaluate_checkpoint(

@@ -153,11 +153,7 @@ def evaluate_checkpoint(
     checkpoint = Path(checkpoint)
     check_precision(precision)
     dev = resolve_device(device)
-    model, forward, config = load_for_inference(checkpoint, dev, overrides)
-    if forward is not model and precision != "fp32":
-        raise ValueError(
-            f"precision {precision!r} applies to PyTorch checkpoints, not {checkpoint}"
-        )
+    model, forward, config = load_for_inference(checkpoint, dev, overrides, precision)
     domain = build_domain(config, model, interpolation)
     dataset = build_dataset(config, split, build_to_sphere(config, model), augment=False)
     if len(dataset) == 0:

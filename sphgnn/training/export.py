@@ -102,14 +102,20 @@ class OnnxModel:
 
 
 def load_for_inference(
-    path: str | Path, device: torch.device | str = "cpu", overrides: list[str] = ()
+    path: str | Path,
+    device: torch.device | str = "cpu",
+    overrides: list[str] = (),
+    precision: str = "fp32",
 ) -> tuple[torch.nn.Module, Callable[[Tensor], list[Tensor]], Config]:
     """``(model, forward, config)`` of a checkpoint (``.pt``: forward is the model) or of an
     exported ``.onnx`` file (forward is an :class:`OnnxModel` on CPU; the returned PyTorch model
-    is untrained and only describes the layout)."""
+    is untrained and only describes the layout). ``precision`` other than ``"fp32"`` is refused
+    for an ONNX file, which runs as exported."""
     if Path(path).suffix.lower() != ".onnx":
         model, config = load_model(path, device, overrides)
         return model, model, config
+    if precision != "fp32":
+        raise ValueError(f"precision {precision!r} applies to PyTorch checkpoints, not {path}")
     forward = OnnxModel(path)
     config = forward.config
     if overrides:
