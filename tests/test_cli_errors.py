@@ -144,3 +144,52 @@ def test_predict_refuses_a_bad_checkpoint(tmp_path, capsys):
     err = error_of(predict_main, [tmp_path / "a.jpg", "--checkpoint", tmp_path / "none.pt"], capsys)
     assert "none.pt not found" in err
     assert not (tmp_path / "predictions").exists()
+
+
+MALLOC_PROBE = """
+import ctypes, json, sys
+
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in (
+        "arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks",
+        "fordblks", "keepcost")]
+
+libc = ctypes.CDLL(None)
+libc.mallinfo2.restype = MallInfo2
+import sphgnn.cli  # importing leaves the allocator alone
+applied = sphgnn.cli.keep_freed_memory() if sys.argv[1] == "call" else None
+before = libc.mallinfo2().hblks
+block = bytearray(64 << 20)  # far above glibc's default mmap threshold
+print(json.dumps({"applied": applied, "new_mmaps": libc.mallinfo2().hblks - before}))
+"""
+
+
+@pytest.mark.parametrize(
+    "call, env, applied, mmaps",
+    [
+        ("import", {}, None, True),  # the library's import changes nothing
+        ("call", {}, True, False),  # the CLIs' call serves large blocks from the heap
+        ("call", {"SPHGNN_ALLOCATOR": "system"}, False, True),
+        ("call", {"MALLOC_ARENA_MAX": "2"}, False, True),  # the user's own tuning wins
+    ],
+)
+def test_the_clis_keep_freed_memory_and_the_import_does_not(call, env, applied, mmaps):
+    import ctypes
+    import os
+    import subprocess
+    import sys
+
+    if not hasattr(ctypes.CDLL(None), "mallinfo2"):
+        pytest.skip("needs glibc 2.33 or newer (mallinfo2)")
+    clean = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_")}
+    clean.pop("SPHGNN_ALLOCATOR", None)
+    out = subprocess.run(
+        [sys.executable, "-c", MALLOC_PROBE, call],
+        env={**clean, **env},
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    result = json.loads(out)
+    assert result["applied"] is applied
+    assert (result["new_mmaps"] > 0) is mmaps

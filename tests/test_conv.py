@@ -217,6 +217,21 @@ def test_oriented_fast_and_generic_paths_agree(labelling):
     )
 
 
+@pytest.mark.parametrize("labelling", ["canonical", "north"])  # unequal and equal classes
+@pytest.mark.parametrize("cls", [MeshConv, OrientedMeshConv, SubdivNetConv])
+def test_leading_dims_on_the_fast_path_equal_one_sample_at_a_time(cls, labelling):
+    g = sphere_graph(2, labelling)
+    conv = cls(4, 3).double()
+    stencil = build_stencil(g.nbr, g.orientation)
+    x = torch.randn(2, 3, g.num_nodes, 4, dtype=torch.float64)
+    out = conv(x, stencil=stencil)
+    assert out.shape == (2, 3, g.num_nodes, 3)
+    for i in range(2):
+        for j in range(3):
+            one = conv(x[i, j], g.edge_index, g.edge_type, orientation=g.orientation)
+            torch.testing.assert_close(out[i, j], one, rtol=0, atol=1e-12)
+
+
 def test_oriented_conv_on_a_pyg_batch_equals_one_by_one():
     graphs = [sphere_graph(2, "north") for _ in range(3)]
     xs = [torch.randn(g.num_nodes, 4) for g in graphs]

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from sphgnn import mesh
+from sphgnn.graph import sphere_graph
 from sphgnn.models import SphereDepthUNet
 
 SMALL = 1 / 16  # 4 channels where the paper has 64
@@ -59,14 +60,73 @@ def test_batch_is_one_pass_and_matches_single_samples_in_eval():
 @pytest.mark.parametrize("kernel", ["mesh", "oriented"])
 def test_topology_buffers_are_not_saved(kernel):
     model = SphereDepthUNet(3, 0, width=SMALL, num_pools=2, labelling="native", kernel=kernel)
-    assert not any("stencil" in k for k in model.state_dict())
-    assert model.stencil_index_3.numel() == 4 * mesh.num_faces(3)
-    names = {f"stencil_index_{lv}" for lv in (1, 2, 3)}
-    if kernel == "oriented":  # grouped by orientation class, with the way back
-        names |= {f"stencil_restore_{lv}" for lv in (1, 2, 3)}
+    assert not any("layouts" in k for k in model.state_dict())
+    assert {n.split(".")[1] for n, _ in model.named_buffers() if "layouts" in n} == {"1", "2", "3"}
+    assert model.layout(3).stencil(2).index.numel() == 2 * 4 * mesh.num_faces(3)
+    if kernel == "oriented":  # grouped by orientation class
         upright = int((mesh.orientation(3, "native") > 0).sum())
-        assert model.stencil(3).sizes == (upright, mesh.num_faces(3) - upright)
-    assert {n for n, _ in model.named_buffers() if "stencil" in n} == names
+        assert model.layout(3).sizes == (upright, mesh.num_faces(3) - upright)
+    else:
+        assert model.layout(3).sizes == (mesh.num_faces(3),)
+    assert not model.layout(1).with_parent and model.layout(2).with_parent
+
+
+def node_order_forward(model, x):
+    """The model's own modules composed in node order with the public layer API (``nbr`` and
+    ``orientation``, reshape pooling): what the grouped layout must reproduce."""
+    graphs = {lv: sphere_graph(lv, model.labelling) for lv in range(model.mr + 1)}
+
+    def graph(level):
+        return {"nbr": graphs[level].nbr, "orientation": graphs[level].orientation}
+
+    skips, h = [], x
+    for stage, blocks in enumerate(model.encoder):
+        if stage:
+            h = model.pool(h)
+        for block in blocks:
+            h = block(h, **graph(model.mr - stage))
+        skips.append(h)
+    outputs = []
+    for stage in reversed(range(model.num_pools)):
+        h = model.unpool[str(stage)](h)
+        if stage < 4:
+            h = torch.cat([h, skips[stage]], dim=-1)
+        h = model.decoder[str(stage)](h, **graph(model.mr - stage))
+        if str(stage) in model.heads:
+            depth = model.heads[str(stage)](h, **graph(model.mr - stage))
+            outputs.append(torch.nn.functional.softplus(depth) + model.depth_floor)
+    return outputs[::-1]
+
+
+@pytest.mark.parametrize(
+    "kernel, labelling, unpool",
+    [
+        ("oriented", "north", "copy"),
+        ("oriented", "native", "smooth"),
+        ("mesh", "canonical", "copy"),
+        ("subdivnet", "north", "smooth"),
+    ],
+)
+def test_the_grouped_layout_computes_the_node_order_network(kernel, labelling, unpool):
+    torch.manual_seed(0)
+    model = SphereDepthUNet(
+        3, 1, width=SMALL, num_pools=3, kernel=kernel, labelling=labelling, unpool=unpool
+    ).double()
+    x = torch.randn(3, 1280, 12, dtype=torch.float64)
+    for train in (True, False):  # batch statistics over all rows, then the running ones
+        model.train(train)
+        ref, out = node_order_forward(model, x), model(x)
+        assert len(out) == len(ref) == 3
+        for a, b in zip(out, ref):
+            torch.testing.assert_close(a, b, rtol=0, atol=1e-10)
+    model.train()
+    w = [torch.randn_like(o) for o in ref]
+    g_out = torch.autograd.grad(sum((o * v).sum() for o, v in zip(model(x), w)), model.parameters())
+    g_ref = torch.autograd.grad(
+        sum((o * v).sum() for o, v in zip(node_order_forward(model, x), w)), model.parameters()
+    )
+    for a, b in zip(g_out, g_ref):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("kernel, labelling", [("mesh", "canonical"), ("oriented", "north")])
@@ -127,7 +187,7 @@ def test_the_oriented_model_gives_each_class_its_own_weights():
     assert sum(p.numel() for p in model.parameters()) > 1.8 * sum(
         p.numel() for p in shared.parameters()
     )
-    assert model.stencil(3).sizes == tuple(np.bincount(mesh.orientation(3, "north") < 0))
+    assert model.layout(3).sizes == tuple(np.bincount(mesh.orientation(3, "north") < 0))
 
 
 def test_clear_errors():

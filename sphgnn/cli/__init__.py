@@ -6,7 +6,9 @@ interrupted.
 """
 
 import argparse
+import ctypes
 import logging
+import os
 import sys
 
 from ..training import INTERPOLATIONS
@@ -21,6 +23,35 @@ def setup_logging() -> None:
         force=True,
         handlers=[logging.StreamHandler(sys.stdout)],
     )
+
+
+ALLOCATOR_ENV = "SPHGNN_ALLOCATOR"
+"""Set to ``system`` to leave glibc's allocator as it is (see :func:`keep_freed_memory`)."""
+
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4  # glibc's mallopt parameters (malloc.h)
+
+
+def keep_freed_memory() -> bool:
+    """Let glibc keep freed memory for reuse instead of handing it back to the system.
+
+    By default glibc serves every allocation above its mmap threshold with a fresh ``mmap`` and
+    unmaps it when freed, so each large tensor of each layer is page-faulted in again (the
+    neighbour gathers of a forward pass fault 100k-260k pages). Serving them from the heap and
+    not trimming it (``mallopt``: no mmap, trim threshold 2 GiB) makes the same forward 0.7-0.8x
+    the time with identical results; peak memory is unchanged (docs/benchmarks.md). The CLIs call
+    this first; importing sphgnn does not. It does nothing, and returns ``False``, without glibc,
+    when ``SPHGNN_ALLOCATOR=system``, or when a ``MALLOC_*`` variable already tunes the allocator.
+    """
+    if os.environ.get(ALLOCATOR_ENV, "keep") == "system":
+        return False
+    if any(name.startswith("MALLOC_") for name in os.environ):
+        return False
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
 
 
 def add_inference_options(parser: argparse.ArgumentParser, target: str) -> None:

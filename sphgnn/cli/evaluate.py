@@ -12,11 +12,12 @@ import sys
 
 from ..training import ConfigError
 from ..training.evaluation import evaluate_checkpoint, format_table
-from . import add_inference_options
+from . import add_inference_options, keep_freed_memory
 
 
 def main(argv: list[str] | None = None) -> int:
     """``sphgnn-evaluate``: evaluate a checkpoint; returns the exit code."""
+    keep_freed_memory()
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

@@ -15,10 +15,12 @@ import sys
 from pathlib import Path
 
 from ..training.export import export_onnx
+from . import keep_freed_memory
 
 
 def main(argv: list[str] | None = None) -> int:
     """``sphgnn-export``: write the ONNX file; returns the exit code."""
+    keep_freed_memory()
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from ..images import MAX_MEGAPIXELS
 from ..inference import DepthPredictor
-from . import add_inference_options
+from . import add_inference_options, keep_freed_memory
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 
@@ -73,6 +73,7 @@ def output_stems(files: list[Path]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     """``sphgnn-predict``: predict every input; returns the exit code (module docstring)."""
+    keep_freed_memory()
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

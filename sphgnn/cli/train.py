@@ -24,11 +24,12 @@ from ..training import (
 )
 from ..training.checkpoint import checkpoint_config
 from ..training.lock import RunLockedError
-from . import setup_logging
+from . import keep_freed_memory, setup_logging
 
 
 def main(argv: list[str] | None = None) -> int:
     """``sphgnn-train``: train or resume a run; returns the exit code."""
+    keep_freed_memory()
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )

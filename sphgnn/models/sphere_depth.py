@@ -12,7 +12,7 @@ from torch.utils.checkpoint import checkpoint as activation_checkpoint
 from .. import mesh
 from .._checks import check_level
 from ..graph import sphere_graph
-from ..nn import ConvBNReLU, MeshConvBlock, MeshPool, MeshUnpool, Stencil, build_stencil
+from ..nn import ConvBNReLU, GroupedLayout, MeshConvBlock, MeshPool, MeshUnpool, Stencil
 from ..nn.blocks import conv_class, recomputation
 
 ENCODER_CHANNELS: tuple[tuple[int, ...], ...] = (
@@ -150,28 +150,30 @@ class SphereDepthUNet(torch.nn.Module):
             if head:
                 self.heads[str(stage)] = conv_class(kernel)(c_out, 4**tr)
 
-        self._stencil_sizes: dict[int, tuple[int, ...]] = {}
-        for level in range(mr - num_pools, mr + 1):  # topology: built once, never saved or copied
-            graph = sphere_graph(level, labelling)
-            stencil = build_stencil(graph.nbr, graph.orientation if oriented else None)
-            self.register_buffer(f"stencil_index_{level}", stencil.index, persistent=False)
-            if stencil.restore is not None:
-                self.register_buffer(f"stencil_restore_{level}", stencil.restore, persistent=False)
-            self._stencil_sizes[level] = stencil.sizes
+        # topology, built once, never saved or copied: each level's features stay grouped by
+        # orientation class from layer to layer (one batched product per layer, no reordering)
+        levels = range(mr - num_pools, mr + 1)
+        graphs = {level: sphere_graph(level, labelling) for level in levels}
+        self.layouts = torch.nn.ModuleDict(
+            {
+                str(level): GroupedLayout(
+                    graphs[level].nbr,
+                    graphs[level].orientation if oriented else None,
+                    graphs[level - 1].orientation if oriented and level > levels[0] else None,
+                    with_parent=level > levels[0],
+                )
+                for level in levels
+            }
+        )
 
     @property
     def output_stages(self) -> list[int]:
         """Stages with a depth head, finest first (output ``s`` is at level ``mr - s``)."""
         return sorted(int(s) for s in self.heads)
 
-    def stencil(self, level: int) -> Stencil:
-        """The fast-path topology of ``level`` (held as non-persistent buffers, so it follows
-        ``.to``)."""
-        return Stencil(
-            getattr(self, f"stencil_index_{level}"),
-            self._stencil_sizes[level],
-            getattr(self, f"stencil_restore_{level}", None),
-        )
+    def layout(self, level: int) -> GroupedLayout:
+        """The :class:`~sphgnn.nn.GroupedLayout` of ``level`` (its buffers follow ``.to``)."""
+        return self.layouts[str(level)]
 
     def _run(self, block: torch.nn.Module, x: Tensor, stencil: Stencil) -> Tensor:
         if self.activation_checkpointing and self.training and torch.is_grad_enabled():
@@ -192,24 +194,31 @@ class SphereDepthUNet(torch.nn.Module):
                 f"x must have shape [B, 20*4^mr, in_channels*4^tr] = [B, {expect[0]}, {expect[1]}] "
                 f"(mr={self.mr}, tr={self.tr}, in_channels={self.in_channels}), got {list(x.shape)}"
             )
+        batch = x.size(0)
         skips = []
-        h = x
+        h = self.layout(self.mr).pack(x)  # rows [B N, C] of each level's layout from here on
         for stage, blocks in enumerate(self.encoder):
+            level = self.mr - stage
             if stage:
-                h = self.pool(h)
-            gi = self.stencil(self.mr - stage)
+                h = self.pool(self.layout(level + 1).gather_children(h, batch))
+            stencil = self.layout(level).stencil(batch)
             for block in blocks:
-                h = self._run(block, h, gi)
+                h = self._run(block, h, stencil)
             skips.append(h)
         outputs = []
         for stage in reversed(range(self.num_pools)):
-            h = self.unpool[str(stage)](h)
+            level, layout = self.mr - stage, self.layout(self.mr - stage)
+            unpool = self.unpool[str(stage)]
+            if unpool.mode == "copy":
+                h = layout.gather_parents(h, batch)
+            else:  # the smooth stencil is in node order
+                h = layout.pack(unpool(self.layout(level - 1).unpack(h, batch)))
             if stage < SKIP_STAGES:
                 h = torch.cat([h, skips[stage]], dim=-1)
-            gi = self.stencil(self.mr - stage)
-            h = self._run(self.decoder[str(stage)], h, gi)
+            stencil = layout.stencil(batch)
+            h = self._run(self.decoder[str(stage)], h, stencil)
             if str(stage) in self.heads:
-                depth = self.heads[str(stage)](h, stencil=gi)
+                depth = layout.unpack(self.heads[str(stage)](h, stencil=stencil), batch)
                 outputs.append(F.softplus(depth) + self.depth_floor)
         return outputs[::-1]
 

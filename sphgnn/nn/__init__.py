@@ -12,11 +12,13 @@ from .conv import (
     stencil_index,
     validate_slots,
 )
+from .layout import GroupedLayout
 from .pool import MeshPool, MeshUnpool
 
 __all__ = [
     "KERNELS",
     "ConvBNReLU",
+    "GroupedLayout",
     "MeshConv",
     "MeshConvBlock",
     "MeshDeconv",

@@ -12,7 +12,9 @@ Two ways to build the stencil give the same numbers:
 * fast: ``forward(x, nbr=nbr)`` for graphs where every node has all three slots, as on the
   icosphere (``nbr`` [N, 3] from :func:`sphgnn.graph.sphere_graph`): one gather, no scatter.
   ``x`` may then carry leading batch dimensions, ``[..., N, C]``, all sharing one ``nbr``. The
-  topology can be precomputed once as a :class:`Stencil` (:func:`build_stencil`).
+  topology can be precomputed once as a :class:`Stencil` (:func:`build_stencil`), or as a
+  :class:`sphgnn.nn.GroupedLayout` that keeps a whole network's features grouped by orientation
+  class (a *flat* stencil: no reordering between layers).
 
 Orientation-aware layers (``num_orientations = 2``, :class:`OrientedMeshConv`) keep one weight set
 per triangle orientation class and read each node's class from ``orientation`` (or the stencil).
@@ -20,6 +22,7 @@ per triangle orientation class and read each node's class from ``orientation`` (
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
@@ -64,16 +67,24 @@ class Stencil(NamedTuple):
     """The fast path's precomputed topology (:func:`build_stencil`): built once, reused every call.
 
     Attributes:
-        index: int64 ``[4N]``, the flat gather index of ``(i, n1(i), n2(i), n3(i))`` with the nodes
-            grouped by orientation class (class 0 first).
-        sizes: nodes per class, in that order (one entry when the nodes are not grouped).
+        index: int64 ``[4R]``, the flat gather index of ``(i, n1(i), n2(i), n3(i))`` for each of
+            the ``R`` output rows, the rows grouped by orientation class (class 0 first).
+        sizes: output rows per class, in that order (one entry when the rows are not grouped); for
+            a flat stencil the nodes per class of one sample (the rows of class ``c`` are one block
+            of ``B * sizes[c]``).
         restore: int64 ``[N]``, the row of node ``i`` among the grouped rows (``None`` if not
-            grouped).
+            grouped, or if the output stays grouped).
+        flat: ``False``: ``index`` addresses the node dim of ``x`` ``[..., N, C]`` (shared by the
+            leading dims, ``R = N``) and ``restore`` puts the rows back in node order. ``True``:
+            ``index`` addresses the rows of ``x`` flattened to ``[M, C]`` (the whole batch) and the
+            output is ``[R, C_out]`` in the index's row order, as a
+            :class:`sphgnn.nn.GroupedLayout` keeps it (``restore`` unused).
     """
 
     index: Tensor
     sizes: tuple[int, ...]
     restore: Tensor | None = None
+    flat: bool = False
 
 
 def build_stencil(
@@ -252,33 +263,75 @@ class OrderedNeighbourConv(MessagePassing):
         return self.lin.weight[rows], None if self.lin.bias is None else self.lin.bias[rows]
 
     def _fast(self, x: Tensor, stencil: Stencil) -> Tensor:
+        channels = x.size(-1)
+        if stencil.flat:
+            rows = x.reshape(-1, channels).index_select(0, stencil.index)
+            batch = stencil.index.numel() // (4 * sum(stencil.sizes))
+            blocks = tuple(batch * size for size in stencil.sizes)
+            return self._per_class(self.combine(rows.view(-1, 4, channels)), blocks, stencil.sizes)
         num_nodes = x.size(-2)
         if stencil.index.numel() != 4 * num_nodes:
             raise ValueError(
                 f"nbr must have one row per node: {num_nodes} nodes, "
                 f"got {stencil.index.numel() // 4} rows"
             )
-        h = self.combine(x.index_select(-2, stencil.index).unflatten(-2, (num_nodes, 4)))
-        if stencil.restore is None:
-            if self.num_orientations > 1:
-                raise ValueError(
-                    f"{type(self).__name__} has {self.num_orientations} orientation classes: its "
-                    "stencil must be built with orientation (build_stencil(nbr, orientation))"
-                )
-            return self.lin(h)
-        if self.num_orientations == 1:
-            out = self.lin(h)
-        else:
-            if len(stencil.sizes) != self.num_orientations:
-                raise ValueError(
-                    f"stencil has {len(stencil.sizes)} orientation classes, "
-                    f"{type(self).__name__} {self.num_orientations}"
-                )
-            parts = h.split(list(stencil.sizes), dim=-2)
-            out = torch.cat(
-                [F.linear(p, *self._class_weights(o)) for o, p in enumerate(parts)], dim=-2
+        grouped = stencil.restore is not None
+        if self.num_orientations > 1 and not grouped:
+            raise ValueError(
+                f"{type(self).__name__} has {self.num_orientations} orientation classes: its "
+                "stencil must be built with orientation (build_stencil(nbr, orientation))"
             )
-        return out.index_select(-2, stencil.restore)
+        lead = x.shape[:-2]
+        batch = math.prod(lead)
+        oriented = grouped and self.num_orientations > 1
+        if oriented and len(set(stencil.sizes)) > 1:  # unequal classes: one product per class
+            h = self.combine(x.index_select(-2, stencil.index).unflatten(-2, (num_nodes, 4)))
+            out = self._per_class(h, stencil.sizes, stencil.sizes)
+            return out.index_select(-2, stencil.restore)
+        # one flat gather of the whole batch, rows (class, batch, node), so that each class is one
+        # block (one class when the rows are not grouped by orientation or the weights shared)
+        classes = len(stencil.sizes) if oriented else 1
+        per_class = num_nodes // classes
+        index = stencil.index.view(classes, 1, -1) + (
+            torch.arange(batch, device=x.device) * num_nodes
+        ).view(1, -1, 1)
+        rows = x.reshape(-1, channels).index_select(0, index.reshape(-1))
+        out = self._per_class(
+            self.combine(rows.view(-1, 4, channels)), (batch * per_class,) * classes, (1,) * classes
+        )
+        if not grouped:
+            return out.view(*lead, num_nodes, self.out_channels)
+        # back to node order: node u of sample b is row (class(u), b, rank(u))
+        cls, rank = stencil.restore // per_class, stencil.restore % per_class
+        back = (cls * (batch * per_class) + rank).view(1, -1) + (
+            torch.arange(batch, device=x.device) * per_class
+        ).view(-1, 1)
+        return out.index_select(0, back.reshape(-1)).view(*lead, num_nodes, self.out_channels)
+
+    def _per_class(self, h: Tensor, sizes: tuple[int, ...], shares: tuple[int, ...]) -> Tensor:
+        """``h`` ``[..., R, 4 C_in]``, its rows in class blocks of ``sizes`` -> ``[..., R, C_out]``,
+        each block by its class's weights: one batched product when the blocks are equal, which
+        ``shares`` (plain ints, in proportion to ``sizes``) tells without comparing the sizes (they
+        may be symbolic under ``torch.export``)."""
+        if self.num_orientations == 1:
+            return self.lin(h)
+        if len(sizes) != self.num_orientations:
+            raise ValueError(
+                f"stencil has {len(sizes)} orientation classes, "
+                f"{type(self).__name__} {self.num_orientations}"
+            )
+        if len(set(shares)) == 1 and h.dim() == 2:
+            weight = self.lin.weight.view(len(sizes), self.out_channels, -1).transpose(1, 2)
+            h = h.view(len(sizes), -1, h.size(-1))
+            if self.lin.bias is None:
+                out = torch.bmm(h, weight)
+            else:
+                out = torch.baddbmm(self.lin.bias.view(len(sizes), 1, -1), h, weight)
+            return out.view(-1, self.out_channels)
+        parts = h.split(list(sizes), dim=-2)
+        return torch.cat(
+            [F.linear(p, *self._class_weights(o)) for o, p in enumerate(parts)], dim=-2
+        )
 
     def message(self, x_j: Tensor) -> Tensor:
         """Send the source's features ``x_j`` unchanged."""

@@ -1,0 +1,86 @@
+"""GroupedLayout: the row formula, and every gather against its node-order meaning."""
+
+import pytest
+import torch
+
+from sphgnn import mesh
+from sphgnn.graph import sphere_graph
+from sphgnn.nn import GroupedLayout, MeshConv, MeshPool, MeshUnpool, OrientedMeshConv
+
+# "north": equal classes (one batched product); "native": unequal ones, level 0 all one class
+LABELLINGS = ["north", "native"]
+
+
+def layout(level, labelling, grouped=True, parent=True):
+    g = sphere_graph(level, labelling)
+    coarse = sphere_graph(level - 1, labelling).orientation if parent and grouped else None
+    return GroupedLayout(g.nbr, g.orientation if grouped else None, coarse, with_parent=parent), g
+
+
+@pytest.mark.parametrize("labelling", LABELLINGS)
+def test_pack_follows_the_row_formula_and_unpack_inverts_it(labelling):
+    lay, g = layout(2, labelling, parent=False)
+    batch, n = 3, g.num_nodes
+    x = torch.randn(batch, n, 5)
+    rows = lay.pack(x)
+    sizes = torch.bincount(g.orientation, minlength=2)
+    assert lay.sizes == tuple(sizes.tolist())
+    for b in range(batch):
+        for u in range(n):
+            c = int(g.orientation[u])
+            rank = int((g.orientation[:u] == c).sum())  # rank among the nodes of its class
+            row = int(sizes[:c].sum()) * batch + b * int(sizes[c]) + rank
+            assert torch.equal(rows[row], x[b, u])
+    assert torch.equal(lay.unpack(rows, batch), x)
+    # one class: the plain (sample, node) rows of a dense batch
+    plain, _ = layout(2, labelling, grouped=False, parent=False)
+    assert torch.equal(plain.pack(x), x.reshape(-1, 5))
+    assert torch.equal(plain.unpack(plain.pack(x), batch), x)
+
+
+@pytest.mark.parametrize("labelling", LABELLINGS)
+@pytest.mark.parametrize("cls", [MeshConv, OrientedMeshConv])
+def test_a_conv_on_the_layout_equals_the_conv_in_node_order(cls, labelling):
+    for level in (0, 2):
+        g = sphere_graph(level, labelling)
+        grouped = cls is OrientedMeshConv
+        lay = GroupedLayout(g.nbr, g.orientation if grouped else None)
+        conv = cls(4, 3).double()
+        x = torch.randn(3, g.num_nodes, 4, dtype=torch.float64, requires_grad=True)
+        ref = conv(x, nbr=g.nbr, orientation=g.orientation)
+        out = lay.unpack(conv(lay.pack(x), stencil=lay.stencil(3)), 3)
+        torch.testing.assert_close(out, ref, rtol=0, atol=1e-12)  # float64: summation order
+        w = torch.randn_like(ref)
+        g_ref = torch.autograd.grad((ref * w).sum(), [x, conv.lin.weight])
+        g_out = torch.autograd.grad((out * w).sum(), [x, conv.lin.weight])
+        for a, b in zip(g_ref, g_out):
+            torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("labelling", LABELLINGS)
+@pytest.mark.parametrize("grouped", [True, False])
+def test_pooling_and_unpooling_on_the_layout_equal_them_in_node_order(labelling, grouped):
+    fine, _ = layout(2, labelling, grouped)
+    coarse, _ = layout(1, labelling, grouped)
+    batch = 2
+    x = torch.randn(batch, mesh.num_faces(2), 3)
+    pool = MeshPool("max")
+    pooled = pool(fine.gather_children(fine.pack(x), batch))
+    assert torch.equal(coarse.unpack(pooled, batch), pool(x))
+    y = torch.randn(batch, mesh.num_faces(1), 3)
+    unpooled = fine.gather_parents(coarse.pack(y), batch)
+    assert torch.equal(fine.unpack(unpooled, batch), MeshUnpool("copy")(y))
+
+
+def test_clear_errors():
+    lay, g = layout(1, "north", parent=False)
+    with pytest.raises(ValueError, match=r"x must have shape \[B, 80, C\]"):
+        lay.pack(torch.randn(2, 81, 3))
+    with pytest.raises(ValueError, match="without a parent level"):
+        lay.gather_parents(torch.randn(40, 3), 2)
+    with pytest.raises(ValueError, match="parent_orientation must be"):
+        GroupedLayout(g.nbr, g.orientation, with_parent=True)
+    with pytest.raises(ValueError, match=r"orientation must be an integer tensor of shape \[80\]"):
+        GroupedLayout(g.nbr, g.orientation[:10])
+    with pytest.raises(ValueError, match="nbr must be an integer tensor"):
+        GroupedLayout(g.nbr.float())
