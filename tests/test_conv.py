@@ -370,3 +370,21 @@ def test_unsupported_pyg_options_and_inputs_are_one_line_errors():
         conv(x, g.edge_index, g.edge_type.float())
     with pytest.raises(ValueError, match=r"nbr must hold node indices 0..79"):
         conv(x, nbr=g.nbr.clamp_max(78) - 1)
+
+
+def test_class_linear_is_each_block_times_its_weights_with_exact_gradients():
+    from sphgnn.nn.conv import class_linear
+
+    torch.manual_seed(0)
+    h = torch.randn(6, 5, dtype=torch.float64, requires_grad=True)
+    lin = torch.nn.Linear(5, 2 * 3).double()
+    out = class_linear(h, lin.weight, lin.bias, 2)
+    w, b = lin.weight.view(2, 3, 5), lin.bias.view(2, 3)
+    ref = torch.cat([h[:3] @ w[0].T + b[0], h[3:] @ w[1].T + b[1]])
+    torch.testing.assert_close(out, ref, rtol=0, atol=1e-12)
+    assert torch.autograd.gradcheck(
+        lambda t, weight, bias: class_linear(t, weight, bias, 2), (h, lin.weight, lin.bias)
+    )
+    assert torch.autograd.gradcheck(lambda t, weight: class_linear(t, weight, None, 3), (h, w[0]))
+    with pytest.raises(ValueError, match="divisible by 4"):
+        class_linear(h, lin.weight, None, 4)

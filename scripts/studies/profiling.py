@@ -51,7 +51,7 @@ def profile_model(config: Config, batch: int = 4, repeat: int = 3, precision: st
         shapes = [o.shape for o in model(x[:1])]
     targets = [torch.rand(batch, *s[1:]) + 0.5 for s in shapes]
     masks = [torch.ones_like(t, dtype=torch.bool) for t in targets]
-    optimizer = torch.optim.Adam(model.parameters(), lr=4e-4)
+    optimizer = torch.optim.Adam(model.parameters(), lr=4e-4, fused=True)  # as the Trainer
     baseline = _rss_kib("VmRSS")
 
     def forward():

@@ -121,6 +121,55 @@ def build_stencil(
     return Stencil(grouped, tuple(int(c) for c in counts), restore)
 
 
+class _ClassLinear(torch.autograd.Function):
+    """``G`` equal blocks of rows, each times its own weights: one ``bmm`` forward and two
+    backward, every operand in the layout it is stored in (autograd through a transposed view of
+    ``Linear.weight`` would copy each weight gradient through a slow transpose)."""
+
+    @staticmethod
+    def forward(ctx, h: Tensor, weight: Tensor, bias: Tensor | None, classes: int) -> Tensor:
+        w = weight.view(classes, -1, weight.size(-1))  # [G, C_out, K]
+        blocks = h.view(classes, -1, h.size(-1))  # [G, R / G, K]
+        ctx.save_for_backward(blocks, w)
+        ctx.has_bias = bias is not None
+        if bias is None:
+            out = torch.bmm(blocks, w.transpose(1, 2))
+        else:
+            out = torch.baddbmm(bias.view(classes, 1, -1), blocks, w.transpose(1, 2))
+        return out.view(-1, w.size(1))
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:
+        blocks, w = ctx.saved_tensors
+        g = grad.reshape(w.size(0), -1, w.size(1))  # [G, R / G, C_out]
+        grad_h = torch.bmm(g, w).view(-1, w.size(-1)) if ctx.needs_input_grad[0] else None
+        grad_w = torch.bmm(g.transpose(1, 2), blocks).view(-1, w.size(-1))
+        grad_b = g.sum(1).view(-1) if ctx.has_bias else None
+        return grad_h, grad_w if ctx.needs_input_grad[1] else None, grad_b, None
+
+
+def class_linear(h: Tensor, weight: Tensor, bias: Tensor | None, classes: int) -> Tensor:
+    r"""Rows in ``classes`` equal blocks, block :math:`o` times its own weights:
+    :math:`\mathbf{y}_i = \mathbf{W}^{o(i)} \mathbf{h}_i + \mathbf{b}^{o(i)}`.
+
+    Args:
+        h: ``[R, K]``, the rows of block ``o`` at ``o R / G .. (o + 1) R / G - 1``.
+        weight: ``[G C_out, K]`` (``Linear.weight``: the rows of block ``o``'s weights are
+            ``o C_out .. (o + 1) C_out - 1``).
+        bias: ``[G C_out]`` or ``None``.
+        classes: the number of blocks ``G``.
+
+    Returns:
+        ``[R, C_out]``.
+    """
+    if h.dim() != 2 or h.size(0) % classes or weight.size(0) % classes:
+        raise ValueError(
+            f"class_linear: h must be [R, K] with R and the weight rows divisible by "
+            f"{classes}, got h {list(h.shape)} and weight {list(weight.shape)}"
+        )
+    return _ClassLinear.apply(h, weight, bias, classes)
+
+
 class OrderedNeighbourConv(MessagePassing):
     """Base class: gathers the ordered stencil ``[..., N, 4, C]``; :meth:`combine` maps it to
     ``4 * in_channels`` features that one ``Linear`` per orientation class turns into the output.
@@ -321,13 +370,7 @@ class OrderedNeighbourConv(MessagePassing):
                 f"{type(self).__name__} {self.num_orientations}"
             )
         if len(set(shares)) == 1 and h.dim() == 2:
-            weight = self.lin.weight.view(len(sizes), self.out_channels, -1).transpose(1, 2)
-            h = h.view(len(sizes), -1, h.size(-1))
-            if self.lin.bias is None:
-                out = torch.bmm(h, weight)
-            else:
-                out = torch.baddbmm(self.lin.bias.view(len(sizes), 1, -1), h, weight)
-            return out.view(-1, self.out_channels)
+            return class_linear(h, self.lin.weight, self.lin.bias, len(sizes))
         parts = h.split(list(sizes), dim=-2)
         return torch.cat(
             [F.linear(p, *self._class_weights(o)) for o, p in enumerate(parts)], dim=-2
@@ -475,6 +518,7 @@ __all__ = [
     "Stencil",
     "SubdivNetConv",
     "build_stencil",
+    "class_linear",
     "stencil_index",
     "validate_slots",
 ]
