@@ -15,14 +15,13 @@ from torch import Tensor
 LOSSES = ("log", "abs", "berhu")
 
 
-def _masked(pred: Tensor, target: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+def _valid(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
     if pred.shape != target.shape or mask.shape != target.shape:
         raise ValueError(
             f"pred, target and mask must have one shape, got {list(pred.shape)}, "
             f"{list(target.shape)}, {list(mask.shape)}"
         )
-    mask = mask.bool() & (target > 0)
-    return pred[mask], target[mask]
+    return mask.bool() & (target > 0)
 
 
 def depth_loss(
@@ -33,20 +32,24 @@ def depth_loss(
     ``"log"``: ``|log gt - log pred|``; ``"abs"``: ``|gt - pred|``; ``"berhu"``: ``|e|`` below
     ``c``, ``(e^2 + c^2) / 2c`` above, with ``c = berhu_c * max |e|`` over the batch (BiFuse's
     choice).
-    A stage without a valid entry contributes 0 (with a gradient of 0).
+    A stage without a valid entry contributes 0 (with a gradient of 0). Computed on every entry
+    with the invalid ones weighted 0 (no boolean indexing), so that nothing waits for the device.
     """
     if kind not in LOSSES:
         raise ValueError(f"loss kind must be one of {LOSSES}, got {kind!r}")
-    p, t = _masked(pred, target, mask)
-    if p.numel() == 0:
-        return pred.sum() * 0.0
+    valid = _valid(pred, target, mask)
+    weight = valid.to(pred.dtype)
+    count = weight.sum().clamp_min(1.0)
+    # invalid entries read 1 (their logs are 0, never -inf) and get no gradient
+    p = torch.where(valid, pred, torch.ones_like(pred))
+    t = torch.where(valid, target, torch.ones_like(target))
     if kind == "log":
-        return (torch.log(t) - torch.log(p.clamp_min(1e-6))).abs().mean()
-    err = (t - p).abs()
+        return ((torch.log(t) - torch.log(p.clamp_min(1e-6))).abs() * weight).sum() / count
+    err = (t - p).abs() * weight
     if kind == "abs":
-        return err.mean()
+        return err.sum() / count
     c = (berhu_c * err.max()).detach().clamp_min(1e-6)
-    return torch.where(err < c, err, (err * err + c * c) / (2 * c)).mean()
+    return (torch.where(err < c, err, (err * err + c * c) / (2 * c)) * weight).sum() / count
 
 
 def multi_scale_loss(

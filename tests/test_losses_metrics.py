@@ -84,3 +84,30 @@ def test_area_weights_and_per_image_mean():
         depth_metrics(np.array([1.0]), np.array([0.0]), 10)
     )  # no valid pixel: skipped, not a zero
     assert avg.result()["MAE"] == pytest.approx(0.5) and avg.skipped == 1 and avg.count == 2
+
+
+@pytest.mark.parametrize("kind", ["log", "abs", "berhu"])
+def test_invalid_entries_change_nothing_and_nothing_waits_for_the_device(kind):
+    import torch._dynamo as dynamo
+
+    pred, gt = torch.tensor([1.0, 3.0, 0.5]), torch.tensor([2.0, 2.0, 2.5])
+    mask = torch.ones(3, dtype=torch.bool)
+    ref = depth_loss(pred, gt, mask, kind)
+    # an invalid entry with a huge error (a masked max must not see it) or a zero target
+    for extra_pred, extra_gt, valid in ((100.0, 0.01, False), (5.0, 0.0, True)):
+        p = torch.cat([pred, torch.tensor([extra_pred])]).requires_grad_()
+        loss = depth_loss(
+            p,
+            torch.cat([gt, torch.tensor([extra_gt])]),
+            torch.cat([mask, torch.tensor([valid])]),
+            kind,
+        )
+        torch.testing.assert_close(loss, ref)
+        loss.backward()
+        assert p.grad[3] == 0 and torch.isfinite(p.grad).all()
+    # no boolean indexing or branch on values: the loss traces as one graph (no host sync)
+    dynamo.reset()
+    explained = dynamo.explain(
+        lambda t: depth_loss(t, gt, torch.tensor([True, False, True]), kind)
+    )(pred)
+    assert explained.graph_break_count == 0

@@ -205,3 +205,16 @@ def test_clear_errors():
         SphereDepthUNet(3, 1, num_pools=2, kernel="gcn")
     with pytest.raises(ValueError, match="tr must be an integer in 0..2"):
         SphereDepthUNet(7, 3)
+
+
+def test_the_forward_pass_traces_as_one_graph_in_training_and_in_eval():
+    """No host sync (``.item()``, boolean indexing) and no data-dependent branch in the forward
+    pass, the activation-checkpointing recomputation flag included."""
+    import torch._dynamo as dynamo
+
+    model = SphereDepthUNet(3, 1, width=SMALL, num_pools=2, kernel="oriented", labelling="north")
+    x = torch.randn(2, 1280, 12)
+    for train in (True, False):
+        model.train(train)
+        dynamo.reset()
+        assert dynamo.explain(model)(x).graph_break_count == 0

@@ -1,5 +1,7 @@
 """Time and memory of a model's forward pass and training step (used by scripts/benchmark.py and
-scripts/results.py). Run :func:`profile_in_subprocess` so that the peak memory is the run's own.
+scripts/results.py), each in a fresh process (:func:`profile_in_subprocess`,
+:func:`memory_in_subprocess`), so that the peak memory is the run's own, with the allocator set as
+the CLIs set it unless asked otherwise.
 
     python scripts/studies/profiling.py '{"config": {...}, "batch": 4, "repeat": 3}'
 """
@@ -9,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -20,6 +23,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from sphgnn import __version__
+from sphgnn.cli import keep_freed_memory
 from sphgnn.losses import multi_scale_loss
 from sphgnn.training import Config, build_model, example_input
 from sphgnn.training.precision import precision_context
@@ -40,30 +44,36 @@ def median_time(fn, repeat: int) -> float:
     return statistics.median(times)
 
 
-def profile_model(config: Config, batch: int = 4, repeat: int = 3, precision: str = "fp32") -> dict:
-    """Forward (eval, no grad, at ``precision``) and training-step (forward, multi-scale log loss,
-    backward, Adam; float32) times in seconds, their matrix-product FLOPs, the parameter count and
-    the peak extra memory (MiB)."""
+def _training_setup(config: Config, batch: int):
+    """The model, an input batch, targets, masks and the optimizer of a training step."""
     torch.manual_seed(0)
     model = build_model(config)
     x = example_input(config, batch)
     with torch.no_grad():
-        shapes = [o.shape for o in model(x[:1])]
+        shapes = [o.shape for o in model.eval()(x[:1])]
     targets = [torch.rand(batch, *s[1:]) + 0.5 for s in shapes]
     masks = [torch.ones_like(t, dtype=torch.bool) for t in targets]
     optimizer = torch.optim.Adam(model.parameters(), lr=4e-4, fused=True)  # as the Trainer
-    baseline = _rss_kib("VmRSS")
-
-    def forward():
-        model.eval()
-        with torch.no_grad(), precision_context("cpu", precision):
-            return model(x)
 
     def train_step():
         model.train()
         optimizer.zero_grad(set_to_none=True)
         multi_scale_loss(model(x), targets, masks).backward()
         optimizer.step()
+
+    return model, x, train_step
+
+
+def profile_model(config: Config, batch: int = 4, repeat: int = 3, precision: str = "fp32") -> dict:
+    """Forward (eval, no grad, at ``precision``) and training-step (forward, multi-scale log loss,
+    backward, Adam; float32) times in seconds, their matrix-product FLOPs and the parameter
+    count."""
+    model, x, train_step = _training_setup(config, batch)
+
+    def forward():
+        model.eval()
+        with torch.no_grad(), precision_context("cpu", precision):
+            return model(x)
 
     flops = {}
     for name, fn in (("forward", forward), ("train", train_step)):
@@ -77,7 +87,20 @@ def profile_model(config: Config, batch: int = 4, repeat: int = 3, precision: st
         "train_flops": flops["train"],
         "parameters": sum(p.numel() for p in model.parameters()),
         "batch": batch,
-        "memory_mib": (_rss_kib("VmHWM") - baseline) / 1024,
+    }
+
+
+def training_memory(config: Config, batch: int) -> dict:
+    """One training step in this process (run it fresh): the peak resident memory of the whole
+    process (``VmHWM``, MiB) and its resident memory once the model, optimizer and input exist."""
+    _, _, train_step = _training_setup(config, batch)
+    setup = _rss_kib("VmRSS")
+    start = time.perf_counter()
+    train_step()
+    return {
+        "peak_mib": _rss_kib("VmHWM") / 1024,
+        "setup_mib": setup / 1024,
+        "seconds": time.perf_counter() - start,
     }
 
 
@@ -102,24 +125,75 @@ def machine_description() -> str:
     )
 
 
-def profile_in_subprocess(
-    config: Config, batch: int = 4, repeat: int = 3, precision: str = "fp32"
-) -> dict:
-    """:func:`profile_model` in a fresh Python process (this file run as a script)."""
-    arg = json.dumps(
-        {"config": config.to_dict(), "batch": batch, "repeat": repeat, "precision": precision}
-    )
+def _run_worker(request: dict, env: dict | None = None, limit_gib: float | None = None) -> dict:
+    """This file as a fresh process on ``request``; with ``limit_gib`` its address space is capped,
+    and running out of it returns ``{"out_of_memory": True}``."""
+
+    def cap():
+        resource.setrlimit(resource.RLIMIT_AS, (int(limit_gib * 2**30),) * 2)
+
     out = subprocess.run(
-        [sys.executable, __file__, arg], check=True, capture_output=True, text=True
-    ).stdout
-    return json.loads(out.splitlines()[-1])
+        [sys.executable, __file__, json.dumps(request)],
+        capture_output=True,
+        text=True,
+        env=None if env is None else {**os.environ, **env},
+        preexec_fn=cap if limit_gib else None,
+    )
+    if out.returncode and limit_gib and _OUT_OF_MEMORY in out.stdout:
+        return {"out_of_memory": True, "limit_gib": limit_gib}
+    if out.returncode:
+        raise RuntimeError(f"profiling worker failed ({out.returncode}):\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.splitlines()[-1])
 
 
-__all__ = ["machine_description", "median_time", "profile_in_subprocess", "profile_model"]
+def profile_in_subprocess(
+    config: Config,
+    batch: int = 4,
+    repeat: int = 3,
+    precision: str = "fp32",
+    allocator: str = "keep",
+) -> dict:
+    """:func:`profile_model` in a fresh Python process (this file run as a script). ``allocator``:
+    ``"keep"`` (what the CLIs set, :func:`sphgnn.cli.keep_freed_memory`) or ``"system"``."""
+    request = {"config": config.to_dict(), "batch": batch, "repeat": repeat, "precision": precision}
+    return _run_worker({**request, "allocator": allocator})
+
+
+def memory_in_subprocess(
+    config: Config, batch: int, limit_gib: float, allocator: str = "keep"
+) -> dict:
+    """:func:`training_memory` in a fresh process whose address space is capped at ``limit_gib``
+    (``{"out_of_memory": True}`` if the step needs more)."""
+    request = {"config": config.to_dict(), "batch": batch, "memory": True, "allocator": allocator}
+    return _run_worker(request, limit_gib=limit_gib)
+
+
+_OUT_OF_MEMORY = "OUT_OF_MEMORY"
+
+__all__ = [
+    "machine_description",
+    "median_time",
+    "memory_in_subprocess",
+    "profile_in_subprocess",
+    "profile_model",
+    "training_memory",
+]
 
 
 if __name__ == "__main__":
     request = json.loads(sys.argv[1])
+    if request.get("allocator", "keep") == "keep":
+        keep_freed_memory()
     config = Config.from_dict(request["config"])
-    args = request["batch"], request["repeat"], request.get("precision", "fp32")
-    print(json.dumps(profile_model(config, *args)))
+    try:
+        if request.get("memory"):
+            result = training_memory(config, request["batch"])
+        else:
+            args = request["batch"], request["repeat"], request.get("precision", "fp32")
+            result = profile_model(config, *args)
+    except (MemoryError, RuntimeError) as exc:
+        if isinstance(exc, RuntimeError) and "allocate" not in str(exc):
+            raise
+        print(_OUT_OF_MEMORY)
+        sys.exit(3)
+    print(json.dumps(result))

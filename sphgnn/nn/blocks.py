@@ -62,7 +62,9 @@ class NodeBatchNorm(torch.nn.BatchNorm1d):
     def forward(self, x: Tensor) -> Tensor:
         """Normalise ``x`` ``[..., N, C]`` per channel; returns the same shape."""
         flat = x.reshape(-1, x.size(-1))
-        if not (self.training and self.track_running_stats and _RECOMPUTING.get()):
+        # under torch.compile the recomputation is the compiler's, which updates nothing twice
+        recomputing = not torch.compiler.is_compiling() and _RECOMPUTING.get()
+        if not (self.training and self.track_running_stats and recomputing):
             return super().forward(flat).view_as(x)
         # the same kernel as the first pass (checkpointing compares what it saves),
         # then undo its update

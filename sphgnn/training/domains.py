@@ -51,6 +51,10 @@ class SphereDomain:
         """The packed sphere colours of a batch, on ``device``."""
         return batch["x"].to(device, non_blocking=True)
 
+    def has_valid_target(self, batch: dict) -> bool:
+        """Whether any output stage of ``batch`` (as loaded, on the host) has a valid target."""
+        return any(bool(m.any()) for m in batch["mask"])
+
     def targets(self, batch: dict, device: torch.device) -> tuple[list[Tensor], list[Tensor]]:
         """The sphere targets and validity masks of every output stage (made by the dataset's
         ToSphere)."""
@@ -102,6 +106,11 @@ class EquirectDomain:
     def inputs(self, batch: dict, device: torch.device) -> Tensor:
         """The RGB images of a batch as [B, 3, H, W] in [0, 1], on ``device``."""
         return batch["rgb"].to(device, non_blocking=True).permute(0, 3, 1, 2).float() / 255.0
+
+    def has_valid_target(self, batch: dict) -> bool:
+        """Whether ``batch`` (as loaded, on the host) has any valid ground truth."""
+        gt = batch["gt"]
+        return bool(((gt > self.min_depth) & (gt <= self.max_depth)).any())
 
     def targets(self, batch: dict, device: torch.device) -> tuple[list[Tensor], list[Tensor]]:
         """Block means of the valid ground truth (``min_depth < gt <= max_depth``) for every

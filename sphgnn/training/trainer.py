@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
+from torch import Tensor
 from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
@@ -312,7 +313,7 @@ class Trainer:
             "pending_validation": self.pending_validation,
             "best": self.best,
             "history": self.history,
-            "loss_since_validation": (self._loss_sum, self._loss_count),
+            "loss_since_validation": (float(self._loss_sum), self._loss_count),
             "config": self.config.to_dict(),
             "rng": {
                 "torch": torch.get_rng_state(),
@@ -365,17 +366,18 @@ class Trainer:
             pin_memory=self.device.type == "cuda",
         )
 
-    def train_step(self, batch: dict) -> float:
-        """One optimiser step on ``batch``; returns its loss."""
+    def train_step(self, batch: dict) -> Tensor:
+        """One optimiser step on ``batch``; returns its loss (a detached 0-dim tensor on the
+        device: reading it waits for the device, so the loop reads it only to log)."""
         self.net.train()
-        x = self.domain.inputs(batch, self.device)
-        targets, masks = self.domain.targets(batch, self.device)
-        if not any(bool(m.any()) for m in masks):
+        if not self.domain.has_valid_target(batch):  # on the host, before the transfer
             raise ValueError(
                 f"no valid depth target in ({self.config.data.min_depth:g}, "
                 f"{self.config.data.max_depth:g}] m in the batch of {', '.join(batch['name'])}: "
                 "check data.max_depth and these depth files"
             )
+        x = self.domain.inputs(batch, self.device)
+        targets, masks = self.domain.targets(batch, self.device)
         with torch.autocast(self.device.type, enabled=self.amp):
             preds = self.net(x)
         loss_cfg = self.config.loss
@@ -392,7 +394,7 @@ class Trainer:
         self.scaler.step(self.optimizer)
         self.scaler.update()
         self.scheduler.step()
-        return float(loss.detach())
+        return loss.detach()
 
     def fit(self) -> dict:
         """Train until ``train.epochs`` (or ``train.max_steps`` in this call); returns the last
@@ -432,12 +434,12 @@ class Trainer:
                     self.step += 1
                     self.batch_in_epoch += 1
                     steps_this_call += 1
-                    if self.main:
-                        bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
-                        if self.step % t.log_every == 0:
-                            self._log_scalars(
-                                {"train/loss": loss, "train/lr": self.scheduler.get_last_lr()[0]}
-                            )
+                    if self.main and self.step % t.log_every == 0:  # reads the loss: a sync
+                        value = float(loss)
+                        bar.set_postfix(loss=f"{value:.4f}", refresh=False)
+                        self._log_scalars(
+                            {"train/loss": value, "train/lr": self.scheduler.get_last_lr()[0]}
+                        )
                     if t.max_steps is not None and steps_this_call >= t.max_steps:
                         self.save()
                         return result
@@ -525,7 +527,7 @@ class Trainer:
         entry = {
             "epoch": self.epoch,
             "step": self.step,
-            "train_loss": self._loss_sum / max(self._loss_count, 1),
+            "train_loss": float(self._loss_sum) / max(self._loss_count, 1),
             **result,
         }
         self._loss_sum, self._loss_count = 0.0, 0
