@@ -3,6 +3,7 @@
 python scripts/benchmark.py                                # all sections, to stdout
 python scripts/benchmark.py --output docs/benchmarks.md    # what the docs show
 python scripts/benchmark.py --sections geometry --repeat 20
+python scripts/benchmark.py --device cuda --output docs/benchmarks-gpu.md   # on a GPU
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import argparse
 import datetime as dt
 import statistics
 import sys
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -20,10 +22,24 @@ from torch_geometric.data import Batch
 
 from sphgnn import graph, mesh, sampling
 from sphgnn._io import atomic_write_bytes
+from sphgnn.cli import keep_freed_memory
+from sphgnn.losses import multi_scale_loss
 from sphgnn.models import SphereDepthUNet
-from sphgnn.nn import MeshConv, MeshPool, OrientedMeshConv, build_stencil, stencil_index
-from sphgnn.training import load_config
-from studies.profiling import machine_description, median_time, profile_in_subprocess
+from sphgnn.nn import (
+    GroupedLayout,
+    MeshConv,
+    MeshPool,
+    OrientedMeshConv,
+    build_stencil,
+    stencil_index,
+)
+from sphgnn.training import Config, build_model, example_input, load_config
+from studies.profiling import (
+    machine_description,
+    median_time,
+    memory_in_subprocess,
+    profile_in_subprocess,
+)
 
 
 def once(fn: Callable[[], object]) -> float:
@@ -158,6 +174,9 @@ def section_layers(repeat: int) -> list[str]:
         gi = stencil_index(g.nbr)
         oriented = OrientedMeshConv(channels, channels)
         grouped = build_stencil(g.nbr, g.orientation)
+        layout = GroupedLayout(g.nbr, g.orientation)
+        layout_stencil = layout.stencil(batch)
+        rows = layout.pack(x.detach()).requires_grad_()
         big = Batch.from_data_list([g] * batch)
         x_flat = x.detach().reshape(-1, channels).requires_grad_()
         nbr = g.nbr
@@ -174,6 +193,10 @@ def section_layers(repeat: int) -> list[str]:
             ),
             "MeshConv fast (nbr)": (lambda: conv(x, stencil=gi), x),
             "OrientedMeshConv fast (grouped stencil)": (lambda: oriented(x, stencil=grouped), x),
+            "OrientedMeshConv on a GroupedLayout": (
+                lambda: oriented(rows, stencil=layout_stencil),
+                rows,
+            ),
             "MeshConv generic (edge_index)": (
                 lambda: conv(x_flat, big.edge_index, big.edge_type),
                 x_flat,
@@ -208,46 +231,313 @@ def section_layers(repeat: int) -> list[str]:
         t_scatter = median_time(lambda: pool(x, cluster, batch * num // 4).sum().backward(), repeat)
         lines.append(f"| {level} | {ms(t_reshape)} | {ms(t_scatter)} |")
 
+    lines.append("")
+    return lines
+
+
+def model_config(mr: int, tr: int = 2, width: float = 1.0, checkpointing: bool = False) -> Config:
+    """The default config at ``{mr, tr}``, ``width``, 5 pools, and the panorama size of Table 1."""
+    height = 2 ** (mr + tr + 1)  # Table 1: SR = MR + TR has a 2^(SR+1)-row panorama
+    return load_config(
+        None,
+        [
+            f"model.mr={mr}",
+            f"model.tr={tr}",
+            f"model.width={width}",
+            "model.num_pools=5",
+            f"model.activation_checkpointing={checkpointing}",
+            f"data.height={height}",
+            f"data.width={2 * height}",
+        ],
+    )
+
+
+MATMUL_OPS = ("aten::mm", "aten::bmm", "aten::addmm", "aten::baddbmm")
+GATHER_OPS = ("aten::index_select",)
+
+
+def time_shares(model: torch.nn.Module, x: torch.Tensor) -> dict[str, float]:
+    """Self CPU time (s) of one no-grad forward by kind: matrix products, gathers, the rest."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with torch.no_grad():
+        model(x)
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            model(x)
+    shares = {"matmul": 0.0, "gather": 0.0, "other": 0.0}
+    for event in prof.key_averages():
+        kind = (
+            "matmul"
+            if event.key in MATMUL_OPS
+            else "gather"
+            if event.key in GATHER_OPS
+            else "other"
+        )
+        shares[kind] += event.self_cpu_time_total / 1e6
+    return shares
+
+
+def section_model(repeat: int) -> list[str]:
+    """The whole SphereDepthUNet against the machine's sgemm: forward and training step in fresh
+    processes, with the allocator as the CLIs set it and as glibc leaves it, and where the time
+    of a forward pass goes."""
+    peak = matmul_gflops()
     params = sum(p.numel() for p in SphereDepthUNet(5, 2).parameters())
+    lines = [
+        "## SphereDepthUNet against the machine",
+        "",
+        f"Parameters at width 1.0 (the paper's channels), TR 2: **{params:,}**. Reference: this "
+        f"run's fp32 sgemm, a 2048^3 `torch.mm` on {torch.get_num_threads()} threads: "
+        f"**{peak:.0f} GFLOP/s**. Forward: eval mode, no grad, batch `B`. Training step: forward, "
+        "multi-scale log loss, backward, fused Adam. GFLOP/s: the matrix-product FLOPs "
+        "(`torch.utils.flop_counter`) over the measured time; % is of the sgemm rate. Each row "
+        "runs in a fresh process, median of "
+        f"{max(2, repeat // 3)} calls after one warm-up; *keep*: the allocator as the CLIs set it "
+        "(`sphgnn.cli.keep_freed_memory`: freed memory reused, not unmapped), *system*: glibc's "
+        "default (`SPHGNN_ALLOCATOR=system`).",
+        "",
+        "| MR,TR | width | B | forward (ms) | GFLOP/s | % sgemm | train step (ms) | GFLOP/s "
+        "| % sgemm | forward, system (ms) | train, system (ms) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for mr in (5, 6):
+        for width in (0.25, 1.0):
+            for batch in (1, 4):
+                config = model_config(mr, 2, width)
+                keep = profile_in_subprocess(config, batch=batch, repeat=max(2, repeat // 3))
+                system = profile_in_subprocess(
+                    config, batch=batch, repeat=max(2, repeat // 3), allocator="system"
+                )
+                fwd = keep["forward_flops"] / keep["forward"] / 1e9
+                train = keep["train_flops"] / keep["train"] / 1e9
+                lines.append(
+                    f"| {mr},2 | {width} | {batch} | {ms(keep['forward'])} | {fwd:.0f} "
+                    f"| {100 * fwd / peak:.0f}% | {ms(keep['train'])} | {train:.0f} "
+                    f"| {100 * train / peak:.0f}% | {ms(system['forward'])} "
+                    f"| {ms(system['train'])} |"
+                )
     lines += [
         "",
-        "### SphereDepthUNet",
+        "Where the time of one forward pass goes (width 1.0, `torch.profiler` self time, this "
+        "process): matrix products (`mm`/`bmm`), the neighbour and pooling gathers "
+        "(`index_select`), and everything else (BatchNorm, ReLU, concatenation, max pooling, "
+        "softplus); the products' own rate is their FLOPs over their time.",
         "",
-        f"Parameters at width 1.0 (the paper's channels), TR 2: **{params:,}**. "
-        "Forward: eval mode, no",
-        "grad. Training step: forward, multi-scale log loss, backward, Adam step. Each row runs",
-        "in a fresh process; memory is the process's peak resident set minus its size once the "
-        "model,",
-        "optimizer and input exist (activations, gradients, optimizer state). GFLOP/s from",
-        "`torch.utils.flop_counter` (matrix products only) over the measured time.",
-        "",
-        "| MR,TR | width | batch | checkpoint | forward (ms) | train step (ms) "
-        "| peak extra memory (MiB) | forward GFLOP/s | train GFLOP/s |",
-        "|---|---:|---:|---|---:|---:|---:|---:|---:|",
+        "| MR,TR | B | products | gathers | other | products' own GFLOP/s | % sgemm |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
-    configs = [(mr, 2, w, b, False) for mr in (5, 6) for w in (0.25, 1.0) for b in (1, 4)]
-    configs.append((6, 2, 1.0, 4, True))
-    for mr, tr, width, b, ckpt in configs:
-        h = 2 ** (mr + tr + 1)  # Table 1: the panorama size of SR = MR + TR
-        config = load_config(
-            None,
-            [
-                f"model.mr={mr}",
-                f"model.tr={tr}",
-                f"model.width={width}",
-                "model.num_pools=5",
-                f"model.activation_checkpointing={ckpt}",
-                f"data.height={h}",
-                f"data.width={2 * h}",
-            ],
+    for mr in (5, 6):
+        for batch in (1, 4):
+            config = model_config(mr, 2, 1.0)
+            model = build_model(config).eval()
+            x = example_input(config, batch)
+            shares = time_shares(model, x)
+            total = sum(shares.values())
+            with torch.no_grad():
+                flops = count_flops(lambda: model(x))
+            rate = flops / shares["matmul"] / 1e9
+            lines.append(
+                f"| {mr},2 | {batch} | {100 * shares['matmul'] / total:.0f}% "
+                f"| {100 * shares['gather'] / total:.0f}% | {100 * shares['other'] / total:.0f}% "
+                f"| {rate:.0f} | {100 * rate / peak:.0f}% |"
+            )
+    lines.append("")
+    return lines
+
+
+MEMORY_LIMIT_GIB = 22.0
+"""The address-space cap of each memory row: the 24 GB of the documented machine less headroom."""
+
+
+def section_memory(repeat: int) -> list[str]:
+    """Training memory: one step in a fresh process per row, peak resident memory in all."""
+    del repeat  # one step per row: the peak is the measurement
+    lines = [
+        "## Training memory",
+        "",
+        "One training step (batch `B`, width 1.0, fp32) in a fresh process per row: the peak "
+        "resident memory of the whole process (`VmHWM`: Python, torch, the model, Adam's state, "
+        "activations, gradients), and its resident memory once the model, optimizer and input "
+        "exist. The allocator is the CLIs' (*keep*) unless marked. Each process's address space "
+        f"is capped at {MEMORY_LIMIT_GIB:g} GiB; a row that needs more says so.",
+        "",
+        "| MR,TR | B | activation checkpointing | peak (MiB) | after setup (MiB) | step (s) |",
+        "|---|---:|---|---:|---:|---:|",
+    ]
+    fits = []
+    rows = [(mr, b, ckpt, "keep") for mr in (5, 6, 7) for b in (1, 4) for ckpt in (False, True)]
+    rows.append((6, 4, False, "system"))
+    for mr, batch, ckpt, allocator in rows:
+        r = memory_in_subprocess(
+            model_config(mr, 2, 1.0, ckpt), batch, MEMORY_LIMIT_GIB, allocator=allocator
         )
-        r = profile_in_subprocess(config, batch=b, repeat=max(2, repeat // 3))
+        label = ("yes" if ckpt else "no") + (" (system allocator)" if allocator != "keep" else "")
+        if r.get("out_of_memory"):
+            lines.append(f"| {mr},2 | {batch} | {label} | > {MEMORY_LIMIT_GIB * 1024:.0f} | | |")
+            continue
+        if allocator == "keep":
+            fits.append((mr, batch, ckpt, r["peak_mib"]))
         lines.append(
-            f"| {mr},{tr} | {width} | {b} | {'yes' if ckpt else 'no'} "
-            f"| {ms(r['forward'])} | {ms(r['train'])} "
-            f"| {r['memory_mib']:.0f} | {r['forward_flops'] / r['forward'] / 1e9:.1f} "
-            f"| {r['train_flops'] / r['train'] / 1e9:.1f} |"
+            f"| {mr},2 | {batch} | {label} | {r['peak_mib']:.0f} | {r['setup_mib']:.0f} "
+            f"| {r['seconds']:.1f} |"
         )
+    mr, batch, ckpt, peak = max(fits, key=lambda f: (f[0], f[1], -f[3]))
+    lines += [
+        "",
+        f"Largest setting measured that trains within {MEMORY_LIMIT_GIB:g} GiB: **{{{mr},2}} at "
+        f"batch {batch}**, {peak / 1024:.1f} GiB "
+        f"({'with' if ckpt else 'without'} activation checkpointing).",
+        "",
+    ]
+    return lines
+
+
+def section_peers(repeat: int) -> list[str]:
+    """SphereDepth beside the ResNet-50 encoder-decoder of HoHoNet / BiFuse, in one process."""
+    from studies.peers import ResNet50EncoderDecoder
+
+    peak = matmul_gflops()
+    torch.manual_seed(0)
+    peer = ResNet50EncoderDecoder().eval()
+    models = {
+        "ResNet-50 encoder-decoder, 512x1024" + (" (torchvision)" if peer.torchvision else ""): (
+            peer,
+            torch.randn(1, 3, 512, 1024),
+        ),
+    }
+    for mr in (6, 5):
+        config = model_config(mr, 2, 1.0)
+        models[f"SphereDepth {{{mr},2}}, width 1.0, {config.data.height}x{config.data.width}"] = (
+            build_model(config).eval(),
+            example_input(config, 1),
+        )
+    flops, times = {}, {name: [] for name in models}
+    with torch.no_grad():
+        for name, (model, x) in models.items():
+            flops[name] = count_flops(lambda model=model, x=x: model(x))
+            model(x)  # warm-up
+        for _ in range(max(3, repeat // 2)):  # interleaved, so drift hits every model alike
+            for name, (model, x) in models.items():
+                times[name].append(once(lambda model=model, x=x: model(x)))
+    reference = statistics.median(next(iter(times.values())))
+    lines = [
+        "## Beside the peers' backbone",
+        "",
+        "Forward pass, batch 1, fp32, eval, no grad, random weights, one process, the models "
+        f"interleaved ({max(3, repeat // 2)} rounds, median). The peer is the ResNet-50 "
+        "encoder (the backbone of HoHoNet and BiFuse; torchvision's when installed, else the same "
+        "network, `scripts/studies/peers.py`) with a plain UNet decoder to full resolution. FLOPs: "
+        "every convolution and matrix product (`torch.utils.flop_counter`). sgemm: "
+        f"{peak:.0f} GFLOP/s.",
+        "",
+        "| model | parameters | GFLOP | forward (ms) | GFLOP/s | time vs the ResNet-50 |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for name, (model, _) in models.items():
+        t = statistics.median(times[name])
+        params = sum(p.numel() for p in model.parameters())
+        lines.append(
+            f"| {name} | {params:,} | {flops[name] / 1e9:.1f} | {ms(t)} "
+            f"| {flops[name] / t / 1e9:.0f} | {t / reference:.2f}x |"
+        )
+    lines.append("")
+    return lines
+
+
+PAPER_TABLE_4 = {(5, 1): "~60 ms, ~3.8 GB", (5, 2): "~80 ms, ~4.2 GB", (6, 1): "~240 ms, ~14 GB"}
+"""The paper's Table 4 (360D, training): time and GPU memory per setting."""
+
+
+def section_device(
+    repeat: int, device: str = "cuda", configs: list[Config] | None = None, batch: int = 4
+) -> list[str]:
+    """Forward and training step on an accelerator (fp32 and AMP bf16 / fp16), with the peak
+    memory, beside the paper's Table 4; run it with ``--device cuda`` on a GPU. ``configs``:
+    default {5,1}, {5,2}, {6,1}, {6,2} at width 1.0."""
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("the device section needs a CUDA GPU (--device cuda); none is visible")
+    name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else machine_description()
+
+    def sync() -> None:
+        if dev.type == "cuda":
+            torch.cuda.synchronize(dev)
+
+    def timed(fn: Callable[[], object]) -> float:
+        fn()
+        sync()
+        times = []
+        for _ in range(max(3, repeat)):
+            start = time.perf_counter()
+            fn()
+            sync()  # only here, around the measured call: nothing inside it waits for the host
+            times.append(time.perf_counter() - start)
+        return statistics.median(times)
+
+    lines = [
+        f"## On {name}",
+        "",
+        f"Batch {batch} (the paper's 4), median of {max(3, repeat)} calls after a warm-up; "
+        "forward in eval mode without grad; training step: forward, multi-scale log loss, "
+        "backward, fused Adam, under `torch.autocast` for bf16 / fp16 (with a gradient scaler "
+        "for fp16). Peak memory: `torch.cuda.max_memory_allocated` over the training steps.",
+        "",
+        "| MR,TR | width | precision | forward (ms) | train step (ms) | peak memory (GiB) "
+        "| paper, Table 4 |",
+        "|---|---:|---|---:|---:|---:|---|",
+    ]
+    if configs is None:
+        configs = [model_config(mr, tr, 1.0) for mr, tr in ((5, 1), (5, 2), (6, 1), (6, 2))]
+    for config in configs:
+        mr, tr = config.model.mr, config.model.tr
+        for precision, dtype in (("fp32", None), ("bf16", torch.bfloat16), ("fp16", torch.float16)):
+            torch.manual_seed(0)
+            model = build_model(config).to(dev)
+            x = example_input(config, batch).to(dev)
+            with torch.no_grad():
+                shapes = [o.shape for o in model.eval()(x[:1])]
+            targets = [torch.rand(batch, *s[1:], device=dev) + 0.5 for s in shapes]
+            masks = [torch.ones_like(t, dtype=torch.bool) for t in targets]
+            optimizer = torch.optim.Adam(model.parameters(), lr=4e-4, fused=True)
+            scaler = torch.amp.GradScaler(dev.type, enabled=dtype is torch.float16)
+            autocast = {"device_type": dev.type, "dtype": dtype, "enabled": dtype is not None}
+
+            def forward(model=model, x=x, autocast=autocast):
+                model.eval()
+                with torch.no_grad(), torch.autocast(**autocast):
+                    return model(x)
+
+            def train_step(
+                model=model,
+                x=x,
+                autocast=autocast,
+                optimizer=optimizer,
+                scaler=scaler,
+                targets=targets,
+                masks=masks,
+            ):
+                model.train()
+                optimizer.zero_grad(set_to_none=True)
+                with torch.autocast(**autocast):
+                    preds = model(x)
+                loss = multi_scale_loss([p.float() for p in preds], targets, masks)
+                scaler.scale(loss).backward()
+                scaler.step(optimizer)
+                scaler.update()
+
+            t_fwd = timed(forward)
+            if dev.type == "cuda":
+                torch.cuda.reset_peak_memory_stats(dev)
+            t_train = timed(train_step)
+            peak = "n/a"  # CUDA's allocator statistics only
+            if dev.type == "cuda":
+                peak = f"{torch.cuda.max_memory_allocated(dev) / 2**30:.2f}"
+            lines.append(
+                f"| {mr},{tr} | {config.model.width} | {precision} | {ms(t_fwd)} "
+                f"| {ms(t_train)} | {peak} "
+                f"| {PAPER_TABLE_4.get((mr, tr), '') if precision == 'fp32' else ''} |"
+            )
+            del model, optimizer
     lines.append("")
     return lines
 
@@ -368,9 +658,14 @@ def section_predict(repeat: int) -> list[str]:
 SECTIONS: dict[str, Callable[[int], list[str]]] = {
     "geometry": section_geometry,
     "layers": section_layers,
+    "model": section_model,
+    "memory": section_memory,
+    "peers": section_peers,
     "data": section_data,
     "predict": section_predict,
 }
+"""The CPU sections, in the order of docs/benchmarks.md; ``device`` (an accelerator, with
+``--device``) runs only when asked for."""
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -378,14 +673,27 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--sections", nargs="+", choices=sorted(SECTIONS), default=list(SECTIONS))
+    parser.add_argument(
+        "--sections",
+        nargs="+",
+        choices=[*SECTIONS, "device"],
+        help=f"default: {' '.join(SECTIONS)} on the CPU; device with --device",
+    )
     parser.add_argument("--repeat", type=int, default=10, help="calls per cached timing (median)")
+    parser.add_argument(
+        "--device",
+        default="cpu",
+        help="the accelerator of the device section (e.g. cuda); the others measure the CPU",
+    )
     parser.add_argument(
         "--output", help="write the markdown here (atomically) as well as to stdout"
     )
     args = parser.parse_args(argv)
     if args.repeat < 1:
         parser.error("--repeat must be at least 1")
+    if args.sections is None:
+        args.sections = ["device"] if args.device != "cpu" else list(SECTIONS)
+    keep_freed_memory()  # as the CLIs: the figures are what users get
 
     command = "python scripts/benchmark.py " + " ".join(sys.argv[1:] if argv is None else argv)
     lines = [
@@ -397,7 +705,10 @@ def main(argv: list[str] | None = None) -> None:
         "",
     ]
     for name in args.sections:
-        lines += SECTIONS[name](args.repeat)
+        if name == "device":
+            lines += section_device(args.repeat, args.device)
+        else:
+            lines += SECTIONS[name](args.repeat)
     text = "\n".join(lines) + "\n"
     print(text, end="")
     if args.output:

@@ -388,3 +388,20 @@ def test_class_linear_is_each_block_times_its_weights_with_exact_gradients():
     assert torch.autograd.gradcheck(lambda t, weight: class_linear(t, weight, None, 3), (h, w[0]))
     with pytest.raises(ValueError, match="divisible by 4"):
         class_linear(h, lin.weight, None, 4)
+
+
+def test_class_linear_under_autocast_computes_in_bfloat16_and_returns_float32_gradients():
+    from sphgnn.nn.conv import class_linear
+
+    torch.manual_seed(0)
+    h = torch.randn(64, 32, requires_grad=True)
+    lin = torch.nn.Linear(32, 2 * 16)
+    ref = class_linear(h, lin.weight, lin.bias, 2)
+    g_ref = torch.autograd.grad(ref.square().sum(), [h, lin.weight, lin.bias])
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = class_linear(h, lin.weight, lin.bias, 2)
+    assert out.dtype == torch.bfloat16
+    grads = torch.autograd.grad(out.float().square().sum(), [h, lin.weight, lin.bias])
+    for g, r in zip(grads, g_ref):
+        assert g.dtype == torch.float32
+        torch.testing.assert_close(g, r, rtol=0.05, atol=0.05 * float(r.abs().max()))

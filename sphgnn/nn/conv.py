@@ -124,28 +124,38 @@ def build_stencil(
 class _ClassLinear(torch.autograd.Function):
     """``G`` equal blocks of rows, each times its own weights: one ``bmm`` forward and two
     backward, every operand in the layout it is stored in (autograd through a transposed view of
-    ``Linear.weight`` would copy each weight gradient through a slow transpose)."""
+    ``Linear.weight`` would copy each weight gradient through a slow transpose). Under autocast
+    the products run in its dtype and the gradients come back in the inputs' own dtypes."""
 
     @staticmethod
     def forward(ctx, h: Tensor, weight: Tensor, bias: Tensor | None, classes: int) -> Tensor:
-        w = weight.view(classes, -1, weight.size(-1))  # [G, C_out, K]
-        blocks = h.view(classes, -1, h.size(-1))  # [G, R / G, K]
+        device = h.device.type
+        dtype = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else None
+        ctx.dtypes = h.dtype, weight.dtype, None if bias is None else bias.dtype
+        w = weight.view(classes, -1, weight.size(-1)).to(dtype or weight.dtype)  # [G, C_out, K]
+        blocks = h.view(classes, -1, h.size(-1)).to(dtype or h.dtype)  # [G, R / G, K]
         ctx.save_for_backward(blocks, w)
-        ctx.has_bias = bias is not None
-        if bias is None:
-            out = torch.bmm(blocks, w.transpose(1, 2))
-        else:
-            out = torch.baddbmm(bias.view(classes, 1, -1), blocks, w.transpose(1, 2))
+        with torch.autocast(device, enabled=False):
+            if bias is None:
+                out = torch.bmm(blocks, w.transpose(1, 2))
+            else:
+                b = bias.view(classes, 1, -1).to(dtype or bias.dtype)
+                out = torch.baddbmm(b, blocks, w.transpose(1, 2))
         return out.view(-1, w.size(1))
 
     @staticmethod
     def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:
         blocks, w = ctx.saved_tensors
-        g = grad.reshape(w.size(0), -1, w.size(1))  # [G, R / G, C_out]
-        grad_h = torch.bmm(g, w).view(-1, w.size(-1)) if ctx.needs_input_grad[0] else None
-        grad_w = torch.bmm(g.transpose(1, 2), blocks).view(-1, w.size(-1))
-        grad_b = g.sum(1).view(-1) if ctx.has_bias else None
-        return grad_h, grad_w if ctx.needs_input_grad[1] else None, grad_b, None
+        h_dtype, w_dtype, b_dtype = ctx.dtypes
+        g = grad.reshape(w.size(0), -1, w.size(1)).to(blocks.dtype)  # [G, R / G, C_out]
+        grad_h = grad_w = grad_b = None
+        if ctx.needs_input_grad[0]:
+            grad_h = torch.bmm(g, w).view(-1, w.size(-1)).to(h_dtype)
+        if ctx.needs_input_grad[1]:
+            grad_w = torch.bmm(g.transpose(1, 2), blocks).view(-1, w.size(-1)).to(w_dtype)
+        if b_dtype is not None and ctx.needs_input_grad[2]:
+            grad_b = g.sum(1).view(-1).to(b_dtype)
+        return grad_h, grad_w, grad_b, None
 
 
 def class_linear(h: Tensor, weight: Tensor, bias: Tensor | None, classes: int) -> Tensor:

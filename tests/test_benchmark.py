@@ -1,0 +1,40 @@
+"""The benchmark's own pieces: the peer network, the accelerator section's code path."""
+
+import pytest
+import torch
+
+from sphgnn.training import load_config
+
+
+def test_the_peer_is_a_resnet50_encoder_with_a_full_resolution_decoder():
+    from studies.peers import RESNET50_PARAMETERS, ResNet50EncoderDecoder, encoder_parameters
+
+    torch.manual_seed(0)
+    model = ResNet50EncoderDecoder().eval()
+    assert encoder_parameters(model) == RESNET50_PARAMETERS  # torchvision's resnet50 minus fc
+    x = torch.randn(1, 3, 64, 128)
+    with torch.no_grad():
+        assert model(x).shape == (1, 1, 64, 128)
+        h = model.pool(model.stem(x))
+        strides = []
+        for stage in model.stages:
+            h = stage(h)
+            strides.append((64 // h.shape[-2], h.shape[1]))
+    assert strides == [(4, 256), (8, 512), (16, 1024), (32, 2048)]
+
+
+def test_the_device_section_runs_its_code_path_on_the_cpu():
+    import benchmark
+
+    config = load_config(
+        None,
+        ["model.mr=3", "model.tr=1", "model.width=0.0625", "model.num_pools=2"]
+        + ["data.height=32", "data.width=64"],
+    )
+    lines = benchmark.section_device(1, "cpu", [config], batch=2)
+    rows = [line for line in lines if line.startswith("| 3,1 |")]
+    assert [row.split(" | ")[2] for row in rows] == ["fp32", "bf16", "fp16"]
+    assert all(row.split(" | ")[5] == "n/a" for row in rows)  # peak memory: CUDA only
+    if not torch.cuda.is_available():
+        with pytest.raises(SystemExit, match="needs a CUDA GPU"):
+            benchmark.section_device(1, "cuda")
