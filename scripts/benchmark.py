@@ -24,7 +24,6 @@ from sphgnn import graph, mesh, sampling
 from sphgnn._io import atomic_write_bytes
 from sphgnn.cli import keep_freed_memory
 from sphgnn.losses import multi_scale_loss
-from sphgnn.models import SphereDepthUNet
 from sphgnn.nn import (
     GroupedLayout,
     MeshConv,
@@ -282,11 +281,13 @@ def section_model(repeat: int) -> list[str]:
     processes, with the allocator as the CLIs set it and as glibc leaves it, and where the time
     of a forward pass goes."""
     peak = matmul_gflops()
-    params = sum(p.numel() for p in SphereDepthUNet(5, 2).parameters())
+    default = model_config(5, 2, 1.0).model
+    params = sum(p.numel() for p in build_model(model_config(5, 2, 1.0)).parameters())
     lines = [
         "## SphereDepthUNet against the machine",
         "",
-        f"Parameters at width 1.0 (the paper's channels), TR 2: **{params:,}**. Reference: this "
+        f"The default model (`{default.kernel}` kernel, `{default.labelling}` labelling) at width "
+        f"1.0 (the paper's channels), TR 2: **{params:,}** parameters. Reference: this "
         f"run's fp32 sgemm, a 2048^3 `torch.mm` on {torch.get_num_threads()} threads: "
         f"**{peak:.0f} GFLOP/s**. Forward: eval mode, no grad, batch `B`. Training step: forward, "
         "multi-scale log loss, backward, fused Adam. GFLOP/s: the matrix-product FLOPs "
@@ -361,8 +362,8 @@ def section_memory(repeat: int) -> list[str]:
         "exist. The allocator is the CLIs' (*keep*) unless marked. Each process's address space "
         f"is capped at {MEMORY_LIMIT_GIB:g} GiB; a row that needs more says so.",
         "",
-        "| MR,TR | B | activation checkpointing | peak (MiB) | after setup (MiB) | step (s) |",
-        "|---|---:|---|---:|---:|---:|",
+        "| MR,TR | B | activation checkpointing | peak (MiB) | after setup (MiB) |",
+        "|---|---:|---|---:|---:|",
     ]
     fits = []
     rows = [(mr, b, ckpt, "keep") for mr in (5, 6, 7) for b in (1, 4) for ckpt in (False, True)]
@@ -373,14 +374,11 @@ def section_memory(repeat: int) -> list[str]:
         )
         label = ("yes" if ckpt else "no") + (" (system allocator)" if allocator != "keep" else "")
         if r.get("out_of_memory"):
-            lines.append(f"| {mr},2 | {batch} | {label} | > {MEMORY_LIMIT_GIB * 1024:.0f} | | |")
+            lines.append(f"| {mr},2 | {batch} | {label} | > {MEMORY_LIMIT_GIB * 1024:.0f} | |")
             continue
         if allocator == "keep":
             fits.append((mr, batch, ckpt, r["peak_mib"]))
-        lines.append(
-            f"| {mr},2 | {batch} | {label} | {r['peak_mib']:.0f} | {r['setup_mib']:.0f} "
-            f"| {r['seconds']:.1f} |"
-        )
+        lines.append(f"| {mr},2 | {batch} | {label} | {r['peak_mib']:.0f} | {r['setup_mib']:.0f} |")
     mr, batch, ckpt, peak = max(fits, key=lambda f: (f[0], f[1], -f[3]))
     lines += [
         "",
@@ -394,16 +392,16 @@ def section_memory(repeat: int) -> list[str]:
 
 def section_peers(repeat: int) -> list[str]:
     """SphereDepth beside the ResNet-50 encoder-decoder of HoHoNet / BiFuse, in one process."""
-    from studies.peers import ResNet50EncoderDecoder
+    from studies.peers import ResNet50EncoderDecoder, encoder_parameters
 
     peak = matmul_gflops()
     torch.manual_seed(0)
     peer = ResNet50EncoderDecoder().eval()
+    source = " (torchvision)" if peer.torchvision else ""
+    pano = torch.randn(1, 3, 512, 1024)
     models = {
-        "ResNet-50 encoder-decoder, 512x1024" + (" (torchvision)" if peer.torchvision else ""): (
-            peer,
-            torch.randn(1, 3, 512, 1024),
-        ),
+        f"ResNet-50 encoder-decoder{source}, 512x1024": (peer, pano),
+        f"its ResNet-50 encoder alone{source}, 512x1024": (peer.encode, pano),
     }
     for mr in (6, 5):
         config = model_config(mr, 2, 1.0)
@@ -430,12 +428,15 @@ def section_peers(repeat: int) -> list[str]:
         "every convolution and matrix product (`torch.utils.flop_counter`). sgemm: "
         f"{peak:.0f} GFLOP/s.",
         "",
-        "| model | parameters | GFLOP | forward (ms) | GFLOP/s | time vs the ResNet-50 |",
+        "| model | parameters | GFLOP | forward (ms) | GFLOP/s | time vs the encoder-decoder |",
         "|---|---:|---:|---:|---:|---:|",
     ]
     for name, (model, _) in models.items():
         t = statistics.median(times[name])
-        params = sum(p.numel() for p in model.parameters())
+        if model == peer.encode:
+            params = encoder_parameters(peer)
+        else:
+            params = sum(p.numel() for p in model.parameters())
         lines.append(
             f"| {name} | {params:,} | {flops[name] / 1e9:.1f} | {ms(t)} "
             f"| {flops[name] / t / 1e9:.0f} | {t / reference:.2f}x |"

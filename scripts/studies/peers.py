@@ -3,8 +3,8 @@
 HoHoNet and BiFuse encode the equirectangular panorama with a ResNet-50; this is that encoder
 (torchvision's ``resnet50`` when torchvision is installed, else the same network defined here: the
 bottleneck ResNet-50 v1.5, 23,508,032 parameters without the classifier) with a plain UNet decoder
-back to full resolution (bilinear upsampling, skip concatenation, 3x3 conv + BN + ReLU per stage,
-one depth channel). Used by ``scripts/benchmark.py`` only.
+back to full resolution (bilinear upsampling, skip concatenation, one 3x3 conv + BN + ReLU per
+stage with 256, 128, 64, 32, 16 channels, one depth channel). Used by ``scripts/benchmark.py`` only.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from torch import Tensor, nn
 
 RESNET50_BLOCKS = (3, 4, 6, 3)
 RESNET50_PARAMETERS = 23_508_032  # torchvision's resnet50 without its fc layer
-DECODER_CHANNELS = (512, 256, 128, 64, 32)
+DECODER_CHANNELS = (256, 128, 64, 32, 16)
 
 
 def conv_bn(c_in: int, c_out: int, kernel: int, stride: int = 1, relu: bool = True) -> nn.Module:
@@ -82,15 +82,21 @@ class ResNet50EncoderDecoder(nn.Module):
         self.decoder = nn.ModuleList(decoder)
         self.head = nn.Conv2d(c_in, 1, 3, padding=1)
 
-    def forward(self, x: Tensor) -> Tensor:
-        """Encode to 1/32, then decode with the skips of 1/16 .. 1/2, and to 1/1."""
+    def encode(self, x: Tensor) -> list[Tensor]:
+        """The stem's (1/2) and the four stages' (1/4 .. 1/32) features."""
         h = self.stem(x)
-        skips = [h]
+        features = [h]
         h = self.pool(h)
         for stage in self.stages:
             h = stage(h)
-            skips.append(h)
-        skips = skips[-2::-1]  # layer3 (1/16), layer2, layer1, the stem (1/2)
+            features.append(h)
+        return features
+
+    def forward(self, x: Tensor) -> Tensor:
+        """Encode to 1/32, then decode with the skips of 1/16 .. 1/2, and to 1/1."""
+        features = self.encode(x)
+        h = features[-1]
+        skips = features[-2::-1]  # layer3 (1/16), layer2, layer1, the stem (1/2)
         for i, layer in enumerate(self.decoder):
             size = skips[i].shape[-2:] if i < len(skips) else x.shape[-2:]
             h = F.interpolate(h, size=size, mode="bilinear", align_corners=False)

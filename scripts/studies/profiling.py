@@ -95,13 +95,8 @@ def training_memory(config: Config, batch: int) -> dict:
     process (``VmHWM``, MiB) and its resident memory once the model, optimizer and input exist."""
     _, _, train_step = _training_setup(config, batch)
     setup = _rss_kib("VmRSS")
-    start = time.perf_counter()
     train_step()
-    return {
-        "peak_mib": _rss_kib("VmHWM") / 1024,
-        "setup_mib": setup / 1024,
-        "seconds": time.perf_counter() - start,
-    }
+    return {"peak_mib": _rss_kib("VmHWM") / 1024, "setup_mib": setup / 1024}
 
 
 def machine_description() -> str:
