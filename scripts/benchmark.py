@@ -9,6 +9,7 @@ python scripts/benchmark.py --device cuda --output docs/benchmarks-gpu.md   # on
 from __future__ import annotations
 
 import argparse
+import ctypes
 import datetime as dt
 import statistics
 import sys
@@ -34,6 +35,9 @@ from sphgnn.nn import (
 )
 from sphgnn.training import Config, build_model, example_input, load_config
 from studies.profiling import (
+    INFERENCE_VARIANTS,
+    inference_in_subprocess,
+    inference_model,
     machine_description,
     median_time,
     memory_in_subprocess,
@@ -346,8 +350,18 @@ def section_model(repeat: int) -> list[str]:
     return lines
 
 
-MEMORY_LIMIT_GIB = 22.0
-"""The address-space cap of each memory row: the 24 GB of the documented machine less headroom."""
+MEMORY_LIMIT_GIB = 20.0
+"""The address-space cap of each memory row: what the 24 GB of the documented machine leave to one
+process next to this one and the system, with headroom."""
+
+
+def release_free_memory() -> None:
+    """Hand this process's free heap back to the system (``malloc_trim``), so that the memory rows'
+    processes have the machine (this process keeps freed memory otherwise, as the CLIs do)."""
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass
 
 
 def section_memory(repeat: int) -> list[str]:
@@ -369,6 +383,7 @@ def section_memory(repeat: int) -> list[str]:
     rows = [(mr, b, ckpt, "keep") for mr in (5, 6, 7) for b in (1, 4) for ckpt in (False, True)]
     rows.append((6, 4, False, "system"))
     for mr, batch, ckpt, allocator in rows:
+        release_free_memory()
         r = memory_in_subprocess(
             model_config(mr, 2, 1.0, ckpt), batch, MEMORY_LIMIT_GIB, allocator=allocator
         )
@@ -441,6 +456,63 @@ def section_peers(repeat: int) -> list[str]:
             f"| {name} | {params:,} | {flops[name] / 1e9:.1f} | {ms(t)} "
             f"| {flops[name] / t / 1e9:.0f} | {t / reference:.2f}x |"
         )
+    lines.append("")
+    return lines
+
+
+def section_inference(repeat: int) -> list[str]:
+    """The inference levers at batch 1 against fp32, each in a fresh process."""
+    import tempfile
+    from pathlib import Path
+
+    from sphgnn.training import save_checkpoint
+    from sphgnn.training.export import export_onnx
+
+    calls = max(3, repeat // 2)
+    lines = [
+        "## Inference levers",
+        "",
+        "Batch 1, width 1.0, random weights (seed 0), eval, no grad; each variant in a fresh "
+        f"process, median of {calls} calls after a warm-up. *fp32*: the default, which gathers "
+        "and multiplies 1024 rows at a time when there is no autograd; *no chunks*: each layer's "
+        "stencils gathered whole before one product (`sphgnn.nn.conv.CHUNK_ROWS = 0`, the path "
+        "of training); *bf16 autocast*: `--precision bf16` of predict and evaluate; *bf16 "
+        "weights*: the model and input cast to bfloat16; *ONNX Runtime*: `sphgnn-export`'s file "
+        "(fp32) run by onnxruntime, as `--checkpoint model.onnx` does. Difference: the largest "
+        "absolute difference from fp32 over every output, relative to the largest fp32 output.",
+        "",
+        "| MR,TR | variant | forward (ms) | vs fp32 | difference |",
+        "|---|---|---:|---:|---:|",
+    ]
+    for mr in (5, 6):
+        config = model_config(mr, 2, 1.0)
+        x = example_input(config, 1)
+        with tempfile.TemporaryDirectory() as tmp:
+            onnx_path = Path(tmp) / "model.onnx"
+            variants = list(INFERENCE_VARIANTS)
+            try:
+                checkpoint = save_checkpoint(
+                    Path(tmp) / "model.pt",
+                    {
+                        "model": inference_model(config, "fp32").state_dict(),
+                        "config": config.to_dict(),
+                    },
+                )
+                export_onnx(checkpoint, onnx_path, check=False)
+            except ImportError:  # onnx / onnxruntime not installed: pip install sphgnn[onnx]
+                variants.remove("ONNX Runtime")
+            with torch.no_grad():
+                expect = inference_model(config, "fp32")(x)
+                scale = max(float(e.abs().max()) for e in expect)
+                results = {}
+                for variant in variants:
+                    got = inference_model(config, variant, str(onnx_path))(x)
+                    error = max(float((g.float() - e).abs().max()) for g, e in zip(got, expect))
+                    timing = inference_in_subprocess(config, 1, calls, variant, str(onnx_path))
+                    results[variant] = (timing["forward"], error / scale)
+        reference = results["fp32"][0]
+        for variant, (t, error) in results.items():
+            lines.append(f"| {mr},2 | {variant} | {ms(t)} | {t / reference:.2f}x | {error:.1e} |")
     lines.append("")
     return lines
 
@@ -662,6 +734,7 @@ SECTIONS: dict[str, Callable[[int], list[str]]] = {
     "model": section_model,
     "memory": section_memory,
     "peers": section_peers,
+    "inference": section_inference,
     "data": section_data,
     "predict": section_predict,
 }

@@ -5,7 +5,14 @@ import torch
 
 from sphgnn import mesh
 from sphgnn.graph import sphere_graph
-from sphgnn.nn import GroupedLayout, MeshConv, MeshPool, MeshUnpool, OrientedMeshConv
+from sphgnn.nn import (
+    GroupedLayout,
+    MeshConv,
+    MeshPool,
+    MeshUnpool,
+    OrientedMeshConv,
+    SubdivNetConv,
+)
 
 # "north": equal classes (one batched product); "native": unequal ones, level 0 all one class
 LABELLINGS = ["north", "native"]
@@ -84,3 +91,42 @@ def test_clear_errors():
         GroupedLayout(g.nbr, g.orientation[:10])
     with pytest.raises(ValueError, match="nbr must be an integer tensor"):
         GroupedLayout(g.nbr.float())
+    with pytest.raises(ValueError, match="nbr must hold node indices 0..79"):
+        GroupedLayout(torch.where(g.nbr == 5, -1, g.nbr))
+
+
+def test_a_flat_stencil_refuses_node_order_features():
+    lay, g = layout(1, "north", parent=False)
+    conv = OrientedMeshConv(3, 2)
+    with pytest.raises(ValueError, match=r"takes the layout's rows \[160, C\].*GroupedLayout.pack"):
+        conv(torch.randn(2, 80, 3), stencil=lay.stencil(2))
+
+
+@pytest.mark.parametrize("labelling", LABELLINGS)
+@pytest.mark.parametrize("cls", [MeshConv, OrientedMeshConv, SubdivNetConv])
+def test_chunked_inference_equals_the_one_gather_path(cls, labelling, monkeypatch):
+    from sphgnn.nn import conv as conv_module
+
+    g = sphere_graph(2, labelling)
+    grouped = cls is OrientedMeshConv
+    lay = GroupedLayout(g.nbr, g.orientation if grouped else None)
+    x = lay.pack(torch.randn(3, g.num_nodes, 4, dtype=torch.float64))
+    chunked, calls = conv_module.OrderedNeighbourConv._chunked, []
+    monkeypatch.setattr(
+        conv_module.OrderedNeighbourConv,
+        "_chunked",
+        lambda self, *args: calls.append(1) or chunked(self, *args),
+    )
+    for bias in (True, False):
+        conv = cls(4, 5, bias=bias).double()
+        stencil = lay.stencil(3)
+        with torch.no_grad():
+            monkeypatch.setattr(conv_module, "CHUNK_ROWS", 0)
+            whole = conv(x, stencil=stencil)
+            monkeypatch.setattr(conv_module, "CHUNK_ROWS", 7)  # a partial chunk in every class
+            torch.testing.assert_close(conv(x, stencil=stencil), whole, rtol=0, atol=1e-12)
+        assert calls  # the chunks ran
+        calls.clear()
+        out = conv(x.requires_grad_(), stencil=stencil)  # with autograd: the one-gather path
+        assert not calls and out.requires_grad
+        x = x.detach()

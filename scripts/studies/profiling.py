@@ -25,6 +25,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from sphgnn import __version__
 from sphgnn.cli import keep_freed_memory
 from sphgnn.losses import multi_scale_loss
+from sphgnn.nn import conv as conv_module
 from sphgnn.training import Config, build_model, example_input
 from sphgnn.training.precision import precision_context
 
@@ -88,6 +89,57 @@ def profile_model(config: Config, batch: int = 4, repeat: int = 3, precision: st
         "parameters": sum(p.numel() for p in model.parameters()),
         "batch": batch,
     }
+
+
+INFERENCE_VARIANTS = ("fp32", "fp32, no chunks", "bf16 autocast", "bf16 weights", "ONNX Runtime")
+"""Ways to run a forward pass: the default, each layer's stencils gathered whole before one
+product (``sphgnn.nn.conv.CHUNK_ROWS = 0``), ``--precision bf16``, the model and input cast to
+bfloat16, and the exported file through onnxruntime."""
+
+
+def inference_model(config: Config, variant: str, onnx_path: str | None = None):
+    """``variant``'s forward pass ``x -> outputs`` of the model built by seed 0 from ``config``
+    (the same random weights in every process; ``onnx_path``: its export, for ONNX Runtime)."""
+    torch.manual_seed(0)
+    model = build_model(config).eval()
+    if variant == "fp32":
+        return model
+    if variant == "fp32, no chunks":
+
+        def unchunked(x):
+            saved, conv_module.CHUNK_ROWS = conv_module.CHUNK_ROWS, 0
+            try:
+                return model(x)
+            finally:
+                conv_module.CHUNK_ROWS = saved
+
+        return unchunked
+    if variant == "bf16 autocast":
+
+        def autocast(x):
+            with precision_context("cpu", "bf16"):
+                return model(x)
+
+        return autocast
+    if variant == "bf16 weights":
+        model = model.to(torch.bfloat16)
+        return lambda x: model(x.to(torch.bfloat16))
+    if variant == "ONNX Runtime":
+        from sphgnn.training.export import OnnxModel
+
+        return OnnxModel(onnx_path)
+    raise ValueError(f"variant must be one of {INFERENCE_VARIANTS}, got {variant!r}")
+
+
+def inference_time(
+    config: Config, batch: int, repeat: int, variant: str, onnx_path: str | None = None
+) -> dict:
+    """Median time (s) of ``repeat`` no-grad forward passes of ``variant`` after a warm-up."""
+    forward = inference_model(config, variant, onnx_path)
+    x = example_input(config, batch)
+    with torch.no_grad():
+        forward(x)
+        return {"forward": median_time(lambda: forward(x), repeat)}
 
 
 def training_memory(config: Config, batch: int) -> dict:
@@ -154,6 +206,14 @@ def profile_in_subprocess(
     return _run_worker({**request, "allocator": allocator})
 
 
+def inference_in_subprocess(
+    config: Config, batch: int, repeat: int, variant: str, onnx_path: str | None = None
+) -> dict:
+    """:func:`inference_time` in a fresh process (the allocator as the CLIs set it)."""
+    request = {"config": config.to_dict(), "batch": batch, "repeat": repeat}
+    return _run_worker({**request, "inference": variant, "onnx_path": onnx_path})
+
+
 def memory_in_subprocess(
     config: Config, batch: int, limit_gib: float, allocator: str = "keep"
 ) -> dict:
@@ -168,6 +228,10 @@ _OUT_OF_MEMORY = "OUT_OF_MEMORY"
 __all__ = [
     "machine_description",
     "median_time",
+    "INFERENCE_VARIANTS",
+    "inference_in_subprocess",
+    "inference_model",
+    "inference_time",
     "memory_in_subprocess",
     "profile_in_subprocess",
     "profile_model",
@@ -183,6 +247,9 @@ if __name__ == "__main__":
     try:
         if request.get("memory"):
             result = training_memory(config, request["batch"])
+        elif request.get("inference"):
+            args = request["batch"], request["repeat"], request["inference"], request["onnx_path"]
+            result = inference_time(config, *args)
         else:
             args = request["batch"], request["repeat"], request.get("precision", "fp32")
             result = profile_model(config, *args)

@@ -37,10 +37,11 @@ def keep_freed_memory() -> bool:
     By default glibc serves every allocation above its mmap threshold with a fresh ``mmap`` and
     unmaps it when freed, so each large tensor of each layer is page-faulted in again (the
     neighbour gathers of a forward pass fault 100k-260k pages). Serving them from the heap and
-    not trimming it (``mallopt``: no mmap, trim threshold 2 GiB) makes the same forward 0.7-0.8x
-    the time with identical results; peak memory is unchanged (docs/benchmarks.md). The CLIs call
-    this first; importing sphgnn does not. It does nothing, and returns ``False``, without glibc,
-    when ``SPHGNN_ALLOCATOR=system``, or when a ``MALLOC_*`` variable already tunes the allocator.
+    not trimming it (``mallopt``: no mmap, trim threshold 2 GiB) gives identical results in about
+    0.6-0.9x the time, for a peak resident memory up to about 15% higher, and the process keeps
+    its peak until it ends (docs/benchmarks.md measures both). The CLIs call this first; importing
+    sphgnn does not. It does nothing, and returns ``False``, without glibc, when
+    ``SPHGNN_ALLOCATOR=system``, or when a ``MALLOC_*`` variable already tunes the allocator.
     """
     if os.environ.get(ALLOCATOR_ENV, "keep") == "system":
         return False

@@ -180,6 +180,27 @@ def class_linear(h: Tensor, weight: Tensor, bias: Tensor | None, classes: int) -
     return _ClassLinear.apply(h, weight, bias, classes)
 
 
+CHUNK_ROWS = 1024
+"""Output rows per chunk of the flat path's inference mode (see ``OrderedNeighbourConv._chunked``):
+at 64 to 512 channels a chunk's stencils are 1 to 8 MiB, about what the caches of a core hold;
+0 turns the chunks off."""
+
+
+def _chunked_inference(x: Tensor, num_rows: int) -> bool:
+    """Whether the flat path may gather and multiply in chunks: no autograd, no autocast, not
+    traced (``torch.compile`` / ``torch.export`` see the one-gather form), a CPU tensor, and at
+    least two chunks of rows."""
+    if torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
+        return False  # first: the row count may be symbolic there, and comparing it would guard
+    return (
+        CHUNK_ROWS > 0
+        and x.device.type == "cpu"
+        and not torch.is_grad_enabled()
+        and not torch.is_autocast_enabled("cpu")
+        and num_rows >= 2 * CHUNK_ROWS
+    )
+
+
 class OrderedNeighbourConv(MessagePassing):
     """Base class: gathers the ordered stencil ``[..., N, 4, C]``; :meth:`combine` maps it to
     ``4 * in_channels`` features that one ``Linear`` per orientation class turns into the output.
@@ -324,9 +345,17 @@ class OrderedNeighbourConv(MessagePassing):
     def _fast(self, x: Tensor, stencil: Stencil) -> Tensor:
         channels = x.size(-1)
         if stencil.flat:
-            rows = x.reshape(-1, channels).index_select(0, stencil.index)
+            if x.dim() != 2 or stencil.index.numel() != 4 * x.size(0):
+                raise ValueError(
+                    f"{type(self).__name__}: a flat stencil (GroupedLayout.stencil) takes the "
+                    f"layout's rows [{stencil.index.numel() // 4}, C] (GroupedLayout.pack), got x "
+                    f"of shape {list(x.shape)}"
+                )
             batch = stencil.index.numel() // (4 * sum(stencil.sizes))
             blocks = tuple(batch * size for size in stencil.sizes)
+            if _chunked_inference(x, stencil.index.numel() // 4):
+                return self._chunked(x, stencil.index, blocks)
+            rows = x.index_select(0, stencil.index)
             return self._per_class(self.combine(rows.view(-1, 4, channels)), blocks, stencil.sizes)
         num_nodes = x.size(-2)
         if stencil.index.numel() != 4 * num_nodes:
@@ -366,6 +395,38 @@ class OrderedNeighbourConv(MessagePassing):
             torch.arange(batch, device=x.device) * per_class
         ).view(-1, 1)
         return out.index_select(0, back.reshape(-1)).view(*lead, num_nodes, self.out_channels)
+
+    def _chunked(self, x: Tensor, index: Tensor, blocks: tuple[int, ...]) -> Tensor:
+        """The flat path without autograd, :data:`CHUNK_ROWS` output rows at a time: gather their
+        stencils into one reused buffer, then one product straight into the output's rows, so
+        that each gathered chunk is still in cache when it is multiplied (and no ``[R, 4 C]``
+        stencil tensor is ever made)."""
+        channels, num_rows = x.size(1), index.numel() // 4
+        out = x.new_empty(num_rows, self.out_channels)
+        buffer = x.new_empty(4 * CHUNK_ROWS, channels)
+        if self.num_orientations == 1:  # shared weights: the classes are one block
+            blocks = (num_rows,)
+        first = 0
+        for o, size in enumerate(blocks):
+            weight, bias = (
+                self._class_weights(o)
+                if self.num_orientations > 1
+                else (
+                    self.lin.weight,
+                    self.lin.bias,
+                )
+            )
+            for start in range(first, first + size, CHUNK_ROWS):
+                stop = min(start + CHUNK_ROWS, first + size)
+                part = buffer[: 4 * (stop - start)]
+                torch.index_select(x, 0, index[4 * start : 4 * stop], out=part)
+                h = self.combine(part.view(stop - start, 4, channels))
+                if bias is None:
+                    torch.mm(h, weight.t(), out=out[start:stop])
+                else:
+                    torch.addmm(bias, h, weight.t(), out=out[start:stop])
+            first += size
+        return out
 
     def _per_class(self, h: Tensor, sizes: tuple[int, ...], shares: tuple[int, ...]) -> Tensor:
         """``h`` ``[..., R, 4 C_in]``, its rows in class blocks of ``sizes`` -> ``[..., R, C_out]``,

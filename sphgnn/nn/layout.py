@@ -90,6 +90,11 @@ class GroupedLayout(torch.nn.Module):
         if nbr.dim() != 2 or nbr.size(1) != NUM_SLOTS or nbr.dtype.is_floating_point:
             raise ValueError(f"nbr must be an integer tensor [N, 3], got {list(nbr.shape)}")
         num_nodes = nbr.size(0)
+        if nbr.numel() and (int(nbr.min()) < 0 or int(nbr.max()) >= num_nodes):
+            raise ValueError(
+                f"nbr must hold node indices 0..{num_nodes - 1} in every slot (a full neighbour "
+                f"table), got {int(nbr.min())}..{int(nbr.max())}"
+            )
         self.num_nodes, self.grouped = num_nodes, orientation is not None
         level = _rows_of(orientation, num_nodes, "orientation")
         self.sizes = tuple(int(c) for c in level[3])
