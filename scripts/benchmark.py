@@ -351,8 +351,8 @@ def section_model(repeat: int) -> list[str]:
 
 
 MEMORY_LIMIT_GIB = 20.0
-"""The address-space cap of each memory row: what the 24 GB of the documented machine leave to one
-process next to this one and the system, with headroom."""
+"""The resident-memory budget of each memory row: what the 24 GB of the documented machine leave
+to one process next to this one and the system, with headroom."""
 
 
 def release_free_memory() -> None:
@@ -373,8 +373,9 @@ def section_memory(repeat: int) -> list[str]:
         "One training step (batch `B`, width 1.0, fp32) in a fresh process per row: the peak "
         "resident memory of the whole process (`VmHWM`: Python, torch, the model, Adam's state, "
         "activations, gradients), and its resident memory once the model, optimizer and input "
-        "exist. The allocator is the CLIs' (*keep*) unless marked. Each process's address space "
-        f"is capped at {MEMORY_LIMIT_GIB:g} GiB; a row that needs more says so.",
+        "exist. The allocator is the CLIs' (*keep*) unless marked. A watchdog stops a process "
+        f"whose resident memory passes {MEMORY_LIMIT_GIB:g} GiB (what the machine's 24 leave "
+        "beside this process and the system); such a row says so.",
         "",
         "| MR,TR | B | activation checkpointing | peak (MiB) | after setup (MiB) |",
         "|---|---:|---|---:|---:|",

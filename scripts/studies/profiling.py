@@ -15,6 +15,7 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
 import cv2
@@ -172,25 +173,47 @@ def machine_description() -> str:
     )
 
 
-def _run_worker(request: dict, env: dict | None = None, limit_gib: float | None = None) -> dict:
-    """This file as a fresh process on ``request``; with ``limit_gib`` its address space is capped,
-    and running out of it returns ``{"out_of_memory": True}``."""
+def _resident_kib(pid: int) -> int:
+    """The resident memory of process ``pid`` (0 once it is gone)."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            return next(int(line.split()[1]) for line in fh if line.startswith("VmRSS:"))
+    except (OSError, StopIteration):
+        return 0
+
+
+def _run_worker(request: dict, limit_gib: float | None = None) -> dict:
+    """This file as a fresh process on ``request``. With ``limit_gib`` a watchdog stops it once its
+    resident memory passes ``limit_gib`` (its address space is also capped 3 GiB above, as a
+    backstop), and that returns ``{"out_of_memory": True}``."""
 
     def cap():
-        resource.setrlimit(resource.RLIMIT_AS, (int(limit_gib * 2**30),) * 2)
+        resource.setrlimit(resource.RLIMIT_AS, (int((limit_gib + 3) * 2**30),) * 2)
 
-    out = subprocess.run(
-        [sys.executable, __file__, json.dumps(request)],
-        capture_output=True,
-        text=True,
-        env=None if env is None else {**os.environ, **env},
-        preexec_fn=cap if limit_gib else None,
-    )
-    if out.returncode and limit_gib and _OUT_OF_MEMORY in out.stdout:
+    over = False
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(
+            [sys.executable, __file__, json.dumps(request)],
+            stdout=out,
+            stderr=err,
+            text=True,
+            preexec_fn=cap if limit_gib else None,
+        )
+        while proc.poll() is None:
+            if limit_gib and _resident_kib(proc.pid) > limit_gib * 2**20:
+                proc.kill()
+                proc.wait()
+                over = True
+                break
+            time.sleep(0.05)
+        out.seek(0)
+        err.seek(0)
+        stdout, stderr = out.read(), err.read()
+    if limit_gib and (over or (proc.returncode and _OUT_OF_MEMORY in stdout)):
         return {"out_of_memory": True, "limit_gib": limit_gib}
-    if out.returncode:
-        raise RuntimeError(f"profiling worker failed ({out.returncode}):\n{out.stderr[-3000:]}")
-    return json.loads(out.stdout.splitlines()[-1])
+    if proc.returncode:
+        raise RuntimeError(f"profiling worker failed ({proc.returncode}):\n{stderr[-3000:]}")
+    return json.loads(stdout.splitlines()[-1])
 
 
 def profile_in_subprocess(
@@ -217,8 +240,8 @@ def inference_in_subprocess(
 def memory_in_subprocess(
     config: Config, batch: int, limit_gib: float, allocator: str = "keep"
 ) -> dict:
-    """:func:`training_memory` in a fresh process whose address space is capped at ``limit_gib``
-    (``{"out_of_memory": True}`` if the step needs more)."""
+    """:func:`training_memory` in a fresh process stopped once its resident memory passes
+    ``limit_gib`` (then ``{"out_of_memory": True}``)."""
     request = {"config": config.to_dict(), "batch": batch, "memory": True, "allocator": allocator}
     return _run_worker(request, limit_gib=limit_gib)
 
