@@ -42,6 +42,7 @@ from studies.profiling import (
     median_time,
     memory_in_subprocess,
     profile_in_subprocess,
+    sgemm_gflops,
 )
 
 
@@ -135,13 +136,6 @@ def section_geometry(repeat: int) -> list[str]:
     return lines
 
 
-def matmul_gflops(n: int = 2048, repeat: int = 5) -> float:
-    """The machine's fp32 matrix-multiply throughput (torch.mm of two n x n matrices)."""
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    torch.mm(a, b)
-    return 2 * n**3 / median_time(lambda: torch.mm(a, b), repeat) / 1e9
-
-
 def count_flops(fn: Callable[[], object]) -> int:
     """Floating-point operations of one call of ``fn``, as ``FlopCounterMode`` counts them."""
     with FlopCounterMode(display=False) as counter:
@@ -153,7 +147,7 @@ def section_layers(repeat: int) -> list[str]:
     """Markdown lines of the layers section: convolutions, pooling and the whole SphereDepthUNet."""
     torch.manual_seed(0)
     batch, channels = 4, 64
-    peak = matmul_gflops()
+    peak = sgemm_gflops()
     lines = [
         "## Layers",
         "",
@@ -284,26 +278,28 @@ def section_model(repeat: int) -> list[str]:
     """The whole SphereDepthUNet against the machine's sgemm: forward and training step in fresh
     processes, with the allocator as the CLIs set it and as glibc leaves it, and where the time
     of a forward pass goes."""
-    peak = matmul_gflops()
+    peak = sgemm_gflops()
     default = model_config(5, 2, 1.0).model
     params = sum(p.numel() for p in build_model(model_config(5, 2, 1.0)).parameters())
     lines = [
         "## SphereDepthUNet against the machine",
         "",
         f"The default model (`{default.kernel}` kernel, `{default.labelling}` labelling) at width "
-        f"1.0 (the paper's channels), TR 2: **{params:,}** parameters. Reference: this "
-        f"run's fp32 sgemm, a 2048^3 `torch.mm` on {torch.get_num_threads()} threads: "
-        f"**{peak:.0f} GFLOP/s**. Forward: eval mode, no grad, batch `B`. Training step: forward, "
-        "multi-scale log loss, backward, fused Adam. GFLOP/s: the matrix-product FLOPs "
-        "(`torch.utils.flop_counter`) over the measured time; % is of the sgemm rate. Each row "
+        f"1.0 (the paper's channels), TR 2: **{params:,}** parameters. Reference: fp32 sgemm, "
+        f"the best of 10 2048^3 `torch.mm` on {torch.get_num_threads()} threads, measured in each "
+        f"row's own process just before it (here, at the start: **{peak:.0f} GFLOP/s**; it "
+        "varies by run on this shared machine, so each row is put against its own). Forward: eval "
+        "mode, no grad, batch `B`. Training step: forward, multi-scale log loss, backward, fused "
+        "Adam. GFLOP/s: the matrix-product FLOPs (`torch.utils.flop_counter`) over the measured "
+        "time; % is of the row's sgemm rate. Each row "
         "runs in a fresh process, median of "
         f"{max(2, repeat // 3)} calls after one warm-up; *keep*: the allocator as the CLIs set it "
         "(`sphgnn.cli.keep_freed_memory`: freed memory reused, not unmapped), *system*: glibc's "
         "default (`SPHGNN_ALLOCATOR=system`).",
         "",
         "| MR,TR | width | B | forward (ms) | GFLOP/s | % sgemm | train step (ms) | GFLOP/s "
-        "| % sgemm | forward, system (ms) | train, system (ms) |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| % sgemm | sgemm GFLOP/s | forward, system (ms) | train, system (ms) |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for mr in (5, 6):
         for width in (0.25, 1.0):
@@ -315,10 +311,11 @@ def section_model(repeat: int) -> list[str]:
                 )
                 fwd = keep["forward_flops"] / keep["forward"] / 1e9
                 train = keep["train_flops"] / keep["train"] / 1e9
+                reference = keep["sgemm_gflops"]  # the row's own process, just before
                 lines.append(
                     f"| {mr},2 | {width} | {batch} | {ms(keep['forward'])} | {fwd:.0f} "
-                    f"| {100 * fwd / peak:.0f}% | {ms(keep['train'])} | {train:.0f} "
-                    f"| {100 * train / peak:.0f}% | {ms(system['forward'])} "
+                    f"| {100 * fwd / reference:.0f}% | {ms(keep['train'])} | {train:.0f} "
+                    f"| {100 * train / reference:.0f}% | {reference:.0f} | {ms(system['forward'])} "
                     f"| {ms(system['train'])} |"
                 )
     lines += [
@@ -326,7 +323,8 @@ def section_model(repeat: int) -> list[str]:
         "Where the time of one forward pass goes (width 1.0, `torch.profiler` self time, this "
         "process): matrix products (`mm`/`bmm`), the neighbour and pooling gathers "
         "(`index_select`), and everything else (BatchNorm, ReLU, concatenation, max pooling, "
-        "softplus); the products' own rate is their FLOPs over their time.",
+        "softplus); the products' own rate is their FLOPs over their time, against this "
+        "process's sgemm.",
         "",
         "| MR,TR | B | products | gathers | other | products' own GFLOP/s | % sgemm |",
         "|---|---:|---:|---:|---:|---:|---:|",
@@ -336,6 +334,7 @@ def section_model(repeat: int) -> list[str]:
             config = model_config(mr, 2, 1.0)
             model = build_model(config).eval()
             x = example_input(config, batch)
+            reference = sgemm_gflops()
             shares = time_shares(model, x)
             total = sum(shares.values())
             with torch.no_grad():
@@ -344,7 +343,7 @@ def section_model(repeat: int) -> list[str]:
             lines.append(
                 f"| {mr},2 | {batch} | {100 * shares['matmul'] / total:.0f}% "
                 f"| {100 * shares['gather'] / total:.0f}% | {100 * shares['other'] / total:.0f}% "
-                f"| {rate:.0f} | {100 * rate / peak:.0f}% |"
+                f"| {rate:.0f} | {100 * rate / reference:.0f}% |"
             )
     lines.append("")
     return lines
@@ -410,7 +409,7 @@ def section_peers(repeat: int) -> list[str]:
     """SphereDepth beside the ResNet-50 encoder-decoder of HoHoNet / BiFuse, in one process."""
     from studies.peers import ResNet50EncoderDecoder, encoder_parameters
 
-    peak = matmul_gflops()
+    peak = sgemm_gflops()
     torch.manual_seed(0)
     peer = ResNet50EncoderDecoder().eval()
     source = " (torchvision)" if peer.torchvision else ""

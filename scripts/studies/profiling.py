@@ -66,10 +66,24 @@ def _training_setup(config: Config, batch: int):
     return model, x, train_step
 
 
+def sgemm_gflops(n: int = 2048, repeat: int = 10) -> float:
+    """This process's fp32 matrix-multiply rate: the best of ``repeat`` ``torch.mm`` of two n x n
+    matrices (the best, not the median: the reference is what the machine can do)."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    torch.mm(a, b)
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        torch.mm(a, b)
+        times.append(time.perf_counter() - start)
+    return 2 * n**3 / min(times) / 1e9
+
+
 def profile_model(config: Config, batch: int = 4, repeat: int = 3, precision: str = "fp32") -> dict:
     """Forward (eval, no grad, at ``precision``) and training-step (forward, multi-scale log loss,
-    backward, Adam; float32) times in seconds, their matrix-product FLOPs and the parameter
-    count."""
+    backward, Adam; float32) times in seconds, their matrix-product FLOPs, the parameter count and
+    this process's sgemm rate measured just before (GFLOP/s)."""
+    sgemm = sgemm_gflops()
     model, x, train_step = _training_setup(config, batch)
 
     def forward():
@@ -89,6 +103,7 @@ def profile_model(config: Config, batch: int = 4, repeat: int = 3, precision: st
         "train_flops": flops["train"],
         "parameters": sum(p.numel() for p in model.parameters()),
         "batch": batch,
+        "sgemm_gflops": sgemm,
     }
 
 
@@ -258,6 +273,7 @@ __all__ = [
     "memory_in_subprocess",
     "profile_in_subprocess",
     "profile_model",
+    "sgemm_gflops",
     "training_memory",
 ]
 
