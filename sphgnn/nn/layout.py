@@ -101,7 +101,8 @@ class GroupedLayout(torch.nn.Module):
         order = torch.argsort(level[0], stable=True)  # the node at each grouped position
         own = torch.arange(num_nodes).unsqueeze(1)
         self._table("stencil", level, torch.cat([own, nbr.detach().cpu().long()], 1)[order])
-        self._table("pack", _dense(num_nodes), order.unsqueeze(1))
+        plain = _rows_of(None, num_nodes, "")  # node order: row b N + u
+        self._table("pack", plain, order.unsqueeze(1))
         self._table("unpack", level, own)
         self.with_parent = with_parent or parent_orientation is not None
         if self.with_parent:
@@ -180,16 +181,6 @@ class GroupedLayout(torch.nn.Module):
     def extra_repr(self) -> str:
         """Describe the nodes and class sizes in the module's repr."""
         return f"num_nodes={self.num_nodes}, sizes={self.sizes}"
-
-
-def _dense(num_nodes: int) -> tuple[Tensor, ...]:
-    """The ``(cls, rank, starts, counts)`` of plain node order (row ``b N + u``)."""
-    return (
-        torch.zeros(num_nodes, dtype=torch.long),
-        torch.arange(num_nodes),
-        torch.tensor([0]),
-        torch.tensor([num_nodes]),
-    )
 
 
 __all__ = ["GroupedLayout"]
