@@ -31,9 +31,14 @@ from sphgnn.training import Config, build_model, example_input
 from sphgnn.training.precision import precision_context
 
 
-def _rss_kib(field: str) -> int:
-    with open("/proc/self/status") as fh:
-        return next(int(line.split()[1]) for line in fh if line.startswith(field + ":"))
+def _rss_kib(field: str, pid: int | str = "self") -> int:
+    """A ``/proc/<pid>/status`` memory field (``VmRSS``, ``VmHWM``) in KiB; 0 once the process
+    is gone."""
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            return next(int(line.split()[1]) for line in fh if line.startswith(field + ":"))
+    except (OSError, StopIteration):
+        return 0
 
 
 def median_time(fn, repeat: int) -> float:
@@ -188,15 +193,6 @@ def machine_description() -> str:
     )
 
 
-def _resident_kib(pid: int) -> int:
-    """The resident memory of process ``pid`` (0 once it is gone)."""
-    try:
-        with open(f"/proc/{pid}/status") as fh:
-            return next(int(line.split()[1]) for line in fh if line.startswith("VmRSS:"))
-    except (OSError, StopIteration):
-        return 0
-
-
 def _run_worker(request: dict, limit_gib: float | None = None) -> dict:
     """This file as a fresh process on ``request``. With ``limit_gib`` a watchdog stops it once its
     resident memory passes ``limit_gib`` (its address space is also capped 3 GiB above, as a
@@ -215,7 +211,7 @@ def _run_worker(request: dict, limit_gib: float | None = None) -> dict:
             preexec_fn=cap if limit_gib else None,
         )
         while proc.poll() is None:
-            if limit_gib and _resident_kib(proc.pid) > limit_gib * 2**20:
+            if limit_gib and _rss_kib("VmRSS", proc.pid) > limit_gib * 2**20:
                 proc.kill()
                 proc.wait()
                 over = True

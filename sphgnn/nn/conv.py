@@ -408,14 +408,7 @@ class OrderedNeighbourConv(MessagePassing):
             blocks = (num_rows,)
         first = 0
         for o, size in enumerate(blocks):
-            weight, bias = (
-                self._class_weights(o)
-                if self.num_orientations > 1
-                else (
-                    self.lin.weight,
-                    self.lin.bias,
-                )
-            )
+            weight, bias = self._class_weights(o)  # the whole Linear with shared weights
             for start in range(first, first + size, CHUNK_ROWS):
                 stop = min(start + CHUNK_ROWS, first + size)
                 part = buffer[: 4 * (stop - start)]
