@@ -1,41 +1,48 @@
-# What scripts/results.py trains and evaluates for docs/results.md (synthetic scenes, CPU, about an
-# hour on 2 cores). Every run: the config named, the budget overrides, its own overrides, the seed.
-# main: every seed; `role: ours` is compared with every `role: baseline` (2-D models at equal or
-# higher FLOPs). ablations: the first seed; the first row of each group is its reference.
+# What scripts/results.py trains and evaluates for docs/results.md (synthetic scenes, CPU; about 4
+# minutes a run on 2 cores; resumable across sessions: every finished run's results are kept in
+# docs/results/runs/). Every run: the config named, the budget overrides, its own overrides, the
+# seed; rows that share a seed share its scene set and are compared pairwise (studies/paired.py).
+# main: every seed, trained seed by seed; each `role: ours` row is compared with every
+# `role: baseline` (2-D models at equal or higher FLOPs). tilts: the test split evaluated again
+# with the camera turned by each angle about a random horizontal axis. ablations: groups trained
+# on their own seeds, each row compared pairwise with the group's first.
 budget: [train.epochs=12]
 title: "Results: does learning on the sphere pay off?"
-seeds: [0, 1, 2]
+seeds: [0, 1, 2, 3, 4]
+tilts: [10, 20]
 main:
   "SphereDepth, oriented kernel, north frames (MR 4, TR 1, width 0.3)":
     {config: synthetic.yaml, role: ours}
-  "Equirect UNet, zero padding (width 1/6)":
-    {config: synthetic_equirect.yaml, role: baseline}
+  "Fusion: equirect UNet + SphereDepth encoder, exchange both ways, grid head (widths 0.12 / 0.2)":
+    {config: synthetic_fusion.yaml, role: ours}
   "Equirect UNet, circular padding (width 1/6)":
     {config: synthetic_equirect.yaml, set: [model.padding=circular], role: baseline}
+  "Equirect UNet, zero padding (width 1/6)":
+    {config: synthetic_equirect.yaml, role: baseline}
   "Packed 2-D control, 2x2 pixel_unshuffle, circular (width 0.32)":
     {config: synthetic_equirect.yaml, set: [model.pack=2, model.width=0.32, model.padding=circular], role: baseline}
-  "SphereDepth as ours, smooth unpooling (a candidate)":
-    {config: synthetic.yaml, set: [model.unpool=smooth], role: reference}
 ablations:
-  "Kernel x slot labelling (MR 3, TR 2, width 0.25)":
-    "paper: shared weights, canonical":
-      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=mesh, model.labelling=canonical]}
-    "shared weights, native":
-      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=mesh, model.labelling=native]}
-    "shared weights, north":
-      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=mesh, model.labelling=north]}
-    "oriented, native":
-      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=oriented, model.labelling=native]}
-    "oriented, canonical":
-      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=oriented, model.labelling=canonical]}
-    "oriented, north":
-      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=oriented, model.labelling=north]}
-    "SubdivNet (rotation-invariant), north":
-      {config: synthetic.yaml, set: [model.mr=3, model.tr=2, model.width=0.25, model.kernel=subdivnet, model.labelling=north]}
-  "The default against the paper's kernel (MR 4, TR 1, width 0.3)":
-    "oriented, north (the default)": {config: synthetic.yaml}
-    "paper: shared weights, canonical": {config: synthetic.yaml, set: [model.kernel=mesh, model.labelling=canonical]}
-  "Tried to close the gap to the best 2-D baseline (MR 4, TR 1, width 0.3)":
-    "the default": {config: synthetic.yaml}
-    "4 pools (the level-0 stage added; 1.02x the equirect UNet's FLOPs)": {config: synthetic.yaml, set: [model.num_pools=4]}
-    "smooth unpooling (MeshUnpool smooth)": {config: synthetic.yaml, set: [model.unpool=smooth]}
+  "Fusion: each branch alone, which way the features cross, which branch predicts":
+    seeds: [0, 1, 2]
+    rows:
+      "exchange both ways, grid head (the fusion row)": {config: synthetic_fusion.yaml}
+      "sphere -> grid only, grid head": {config: synthetic_fusion.yaml, set: [model.exchange=to_grid]}
+      "exchange both ways, sphere head (widths 0.08 / 0.25)":
+        {config: synthetic_fusion.yaml, set: [model.head=sphere, model.width=0.25, model.grid_width=0.08]}
+      "grid -> sphere only, sphere head (widths 0.08 / 0.25)":
+        {config: synthetic_fusion.yaml, set: [model.head=sphere, model.exchange=to_sphere, model.width=0.25, model.grid_width=0.08]}
+      "the grid branch alone (equirect UNet, circular, width 0.12)":
+        {config: synthetic_equirect.yaml, set: [model.padding=circular, model.width=0.12]}
+      "the mesh branch alone (SphereDepth, width 0.2)": {config: synthetic.yaml, set: [model.width=0.2]}
+  "Trained with random 3-D rotations up to 20 degrees (data.rotation_degrees=20)":
+    seeds: [0, 1, 2]
+    rows:
+      "SphereDepth, level training": {config: synthetic.yaml}
+      "SphereDepth, rotation-augmented": {config: synthetic.yaml, set: [data.rotation_degrees=20]}
+      "Equirect circular, rotation-augmented": {config: synthetic_equirect.yaml, set: [model.padding=circular, data.rotation_degrees=20]}
+      "Fusion, rotation-augmented": {config: synthetic_fusion.yaml, set: [data.rotation_degrees=20]}
+  "Slot frames under tilt (MR 4, TR 1, width 0.3)":
+    seeds: [0, 1, 2]
+    rows:
+      "oriented, north (the default)": {config: synthetic.yaml}
+      "oriented, canonical": {config: synthetic.yaml, set: [model.labelling=canonical]}

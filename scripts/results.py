@@ -1,12 +1,14 @@
 """Train and evaluate the study of configs/results.yaml on synthetic scenes and write
 docs/results.md.
 
-    python scripts/results.py      # the full study (about an hour on 2 CPU cores)
+    python scripts/results.py      # the full study (several hours on 2 CPU cores; resumable)
+    python scripts/results.py --report-only   # the report from the stored runs, nothing trained
     python scripts/results.py --seeds 0 --budget train.epochs=2 --out /tmp/study \
-        --report /tmp/results.md
+        --store /tmp/store --report /tmp/results.md
 
-Finished runs are kept in --out and not trained again, and a run killed midway continues from
-its last.pt: an interrupted study resumes.
+Finished runs are kept in the store (docs/results/runs/, committed) and never trained again; a
+run killed midway continues from its last.pt in --out: an interrupted study resumes, also in a
+later session.
 """
 
 from __future__ import annotations
@@ -29,6 +31,17 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--out", default="runs/results", help="where the runs live")
     parser.add_argument("--report", default=str(ROOT / "docs" / "results.md"))
+    parser.add_argument(
+        "--store",
+        default=str(ROOT / "docs" / "results" / "runs"),
+        help="where each finished run's results are kept",
+    )
+    parser.add_argument(
+        "--report-only", action="store_true", help="train nothing: report the stored runs"
+    )
+    parser.add_argument(
+        "--reprofile", action="store_true", help="time every row again (on a quiet machine)"
+    )
     parser.add_argument("--seeds", nargs="+", type=int, help="override the study's seeds")
     parser.add_argument(
         "--budget", nargs="+", metavar="KEY=VALUE", help="override the study's budget"
@@ -44,6 +57,9 @@ def main(argv: list[str] | None = None) -> int:
         machine_description(),
         args.seeds,
         args.budget,
+        Path(args.store),
+        train=not args.report_only,
+        reprofile=args.reprofile,
     )
     print(f"written {args.report}")
     return 0

@@ -489,19 +489,123 @@ def sphere_to_equirect(
     return out[..., 0] if flat else out
 
 
+# --------------------------------------------------------------------------- linear maps as taps
+#
+# The maps between an equirectangular grid and the faces of a level, written as fixed-width tap
+# tables: output row ``n`` is ``sum_k weight[n, k] * input[index[n, k]]``. Every row's weights are
+# non-negative and sum to 1, so a constant stays constant. The fusion layers
+# (:mod:`sphgnn.nn.exchange`) register them as buffers.
+
+
+def bilinear_taps(directions: np.ndarray, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear sampling of an ``height x width`` grid at ``directions`` [..., 3] as 4 taps: flat
+    pixel index int64 [..., 4] and weight float64 [..., 4].
+
+    The rules of :func:`equirect_to_sphere`'s bilinear mode: the seam wraps, and a tap beyond a
+    pole takes the pixel of the first (last) row across the pole (longitude + pi); weights are
+    exact (not quantised as OpenCV's).
+    """
+    height, width = check_size(height, width)
+    d = check_directions(directions)
+    u, v = direction_to_pixel(d.reshape(-1, 3), height, width)
+    x, y = u - 0.5, v - 0.5
+    j0, i0 = np.floor(x), np.floor(y)
+    fx, fy = x - j0, y - i0
+    j0, i0 = j0.astype(np.int64), i0.astype(np.int64)
+    index, weight = [], []
+    for di, wy in ((0, 1.0 - fy), (1, fy)):
+        for dj, wx in ((0, 1.0 - fx), (1, fx)):
+            row, col = i0 + di, j0 + dj
+            over = (row < 0) | (row >= height)  # across a pole: same latitude, longitude + pi
+            col = np.where(over, col + width // 2, col) % width
+            row = np.where(row < 0, 0, np.where(row >= height, height - 1, row))
+            index.append(row * width + col)
+            weight.append(wx * wy)
+    shape = (*d.shape[:-1], 4)
+    return np.stack(index, -1).reshape(shape), np.stack(weight, -1).reshape(shape)
+
+
+def matching_depth(level: int, height: int, width: int) -> int:
+    """Levels below ``level`` to the first one with at least as many faces as the grid has
+    pixels (0 when ``level`` already has)."""
+    depth = 0
+    while mesh.num_faces(level + depth) < height * width and level + depth < mesh.MAX_LEVEL:
+        depth += 1
+    return depth
+
+
+def grid_to_sphere_taps(
+    level: int, height: int, width: int, depth: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Grid -> faces of ``level``: each face is the mean of bilinear samples at the centres of its
+    ``4**depth`` descendants ``depth`` levels down (default :func:`matching_depth`, so that a fine
+    grid is averaged rather than aliased). Index int64 [F, 4 * 4**depth], weight float64 (cached,
+    read-only)."""
+    level, (height, width) = check_level(level), check_size(height, width)
+    depth = matching_depth(level, height, width) if depth is None else depth
+    check_level(level + depth, "level + depth")
+    return _grid_to_sphere_taps(level, height, width, depth)
+
+
+@lru_cache(maxsize=32)
+def _grid_to_sphere_taps(
+    level: int, height: int, width: int, depth: int
+) -> tuple[np.ndarray, np.ndarray]:
+    index, weight = bilinear_taps(mesh.face_centers(level + depth), height, width)
+    k = 4 ** (depth + 1)  # descendants of face f are the block [f 4^d, (f + 1) 4^d)
+    index = np.ascontiguousarray(index.reshape(-1, k))
+    weight = np.ascontiguousarray(weight.reshape(-1, k) / 4**depth)
+    _freeze(index, weight)
+    return index, weight
+
+
+def sphere_to_grid_taps(
+    level: int, height: int, width: int, samples: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Faces of ``level`` -> grid: each pixel is the mean of the faces that contain a ``samples x
+    samples`` lattice of points inside it (``samples = 1``: the face of the pixel centre, as
+    :func:`sphere_to_equirect`'s nearest mode; default: enough points to meet every face of a
+    mesh finer than the grid, ``ceil(2 sqrt(F / (H W)))``). Index int64 [H * W, samples**2],
+    weight float64 (cached, read-only)."""
+    level, (height, width) = check_level(level), check_size(height, width)
+    if samples is None:  # pixels near the equator are the largest: twice the mean spacing
+        samples = max(1, int(np.ceil(2 * np.sqrt(mesh.num_faces(level) / (height * width)))))
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise ValueError(f"samples must be a positive integer, got {samples!r}")
+    return _sphere_to_grid_taps(level, height, width, samples)
+
+
+@lru_cache(maxsize=32)
+def _sphere_to_grid_taps(
+    level: int, height: int, width: int, samples: int
+) -> tuple[np.ndarray, np.ndarray]:
+    offsets = (np.arange(samples) + 0.5) / samples  # the lattice inside the unit pixel
+    v = np.arange(height)[:, None, None, None] + offsets[None, None, :, None]
+    u = np.arange(width)[None, :, None, None] + offsets[None, None, None, :]
+    d = pixel_to_direction(u, v, height, width).reshape(-1, 3)
+    index = np.ascontiguousarray(locate(d, level).reshape(height * width, samples**2))
+    weight = np.full(index.shape, 1.0 / samples**2)
+    _freeze(index, weight)
+    return index, weight
+
+
 __all__ = [
     "RESOLUTION_TABLE",
+    "bilinear_taps",
     "contains",
     "direction_to_pixel",
     "equirect_to_sphere",
+    "grid_to_sphere_taps",
     "image_resolution",
     "locate",
+    "matching_depth",
     "pack_subfaces",
     "sample_directions",
     "pixel_directions",
     "pixel_faces",
     "pixel_to_direction",
     "sphere_to_equirect",
+    "sphere_to_grid_taps",
     "spherical_resolution",
     "unpack_subfaces",
 ]

@@ -1,5 +1,8 @@
 """The results study end to end on a tiny budget (a smoke test of scripts/results.py)."""
 
+import json
+import shutil
+
 import pytest
 
 from studies.results import compare, run_name, run_study
@@ -24,38 +27,56 @@ def test_run_names_follow_the_whole_resolved_config(root, tmp_path):
 
 def _runs(values, metric="MRE"):
     return [
-        {"evaluation": {"methods": {"m": {"equirect": {metric: v}, "seam": {"ratio": v}}}}}
-        for v in values
+        {
+            "seed": s,
+            "evaluation": {"methods": {"m": {"equirect": {metric: v}, "seam": {"ratio": v}}}},
+        }
+        for s, v in enumerate(values)
     ]
 
 
-def test_compare_needs_a_margin_beyond_the_seed_spread():
-    wins, text = compare(_runs([0.10, 0.11, 0.12]), _runs([0.20, 0.21, 0.22]), "equirect", "MRE")
-    assert wins and "wins" in text
-    wins, text = compare(_runs([0.10, 0.15, 0.20]), _runs([0.16, 0.17, 0.18]), "equirect", "MRE")
-    assert not wins and "within the spread" in text  # ahead on the mean, inside the spread
-    wins, _ = compare(
+def test_compare_pairs_runs_by_seed():
+    verdict, text = compare(_runs([0.10, 0.11, 0.12]), _runs([0.20, 0.21, 0.22]), "equirect", "MRE")
+    assert verdict == "wins" and "**wins**" in text
+    # a seed that is hard for both rows: unpaired the spread hides it, paired ours wins every seed
+    verdict, _ = compare(_runs([0.10, 0.30, 0.20]), _runs([0.11, 0.31, 0.21]), "equirect", "MRE")
+    assert verdict == "wins"
+    verdict, _ = compare(_runs([0.10, 0.15, 0.20]), _runs([0.16, 0.10, 0.18]), "equirect", "MRE")
+    assert verdict == "tie"
+    verdict, _ = compare(
         _runs([0.9, 0.91, 0.92], "delta1"), _runs([0.8, 0.81, 0.82], "delta1"), "equirect", "delta1"
     )
-    assert wins  # higher is better for delta1
-    wins, text = compare(_runs([2.0, 2.1, 2.2]), _runs([1.0, 1.1, 1.2]), "seam", "ratio")
-    assert not wins and "loses" in text  # a lower jump ratio is better
+    assert verdict == "wins"  # higher is better for delta1
+    verdict, _ = compare(_runs([2.0, 2.1, 2.2]), _runs([1.0, 1.1, 1.2]), "seam", "ratio")
+    assert verdict == "loses"  # a lower jump ratio is better
+
+
+TINY_STUDY = """
+budget: [train.epochs=1, "data.synthetic_sizes=[4,2,2]"]
+seeds: [0, 1]
+tilts: [10]
+main:
+  "sphere": {config: synthetic.yaml, role: ours}
+  "grid": {config: synthetic_equirect.yaml, set: [model.padding=circular], role: baseline}
+ablations:
+  "A group":
+    seeds: [0, 1]
+    rows:
+      "sphere again": {config: synthetic.yaml}
+      "canonical": {config: synthetic.yaml, set: [model.labelling=canonical]}
+"""
 
 
 @pytest.mark.slow
 def test_tiny_study_writes_the_report_and_its_figures(tmp_path, root):
-    budget = ["train.epochs=1", "data.synthetic_sizes=[4,2,2]"]
-    report = tmp_path / "docs" / "results.md"
+    configs = tmp_path / "configs"
+    shutil.copytree(root / "configs", configs)
+    (configs / "results.yaml").write_text(TINY_STUDY)
+    report, store = tmp_path / "docs" / "results.md", tmp_path / "store"
 
-    def study():
+    def study(**kw):
         return run_study(
-            root / "configs",
-            tmp_path / "runs",
-            report,
-            "test",
-            "this machine",
-            seeds=[0, 1],
-            budget=budget,
+            configs, tmp_path / "runs", report, "test", "this machine", store=store, **kw
         )
 
     text = study()
@@ -64,17 +85,32 @@ def test_tiny_study_writes_the_report_and_its_figures(tmp_path, root):
         "## The sphere against the 2-D baselines",
         "### Polar caps",
         "### Seam",
+        "### A tilted camera",
         "### Output interpolation",
-        "### Kernel x slot labelling",
+        "### A group",
         "## What holds here",
     ):
         assert section in text
-    assert text.count("- Against ") == 3  # one verdict per 2-D baseline
-    for figure in ("training_curves.png", "panels.png", "point_clouds.png"):
+    assert "Incomplete" not in text
+    assert text.count("- Against ") == 1  # each ours row against each baseline
+    assert "paired improvement" in text and "better on" in text
+    assert "MRE 10°" in text
+    for figure in ("training_curves.png", "frontier.png", "panels.png", "point_clouds.png"):
         assert (report.parent / "figures" / figure).stat().st_size > 1000
         assert f"figures/{figure}" in text
-    runs = sorted(p.name for p in (tmp_path / "runs").iterdir())
-    # main rows x seeds, then the ablations that no other row already trains
-    assert len(runs) == 5 * 2 + 7 + 1 + 1
+    # 2 main rows x 2 seeds, the canonical row x 2 seeds ("sphere again" is the sphere row)
+    stored = sorted(store.glob("*.json"))
+    assert len(stored) == 6
+    result = json.loads(stored[0].read_text())
+    assert set(result["tilts"]) == {"10"} and result["evaluation"]["tilt"]["degrees"] == 0
     again = study()
-    assert again == text  # finished runs are read back, not retrained
+    assert again == text  # finished runs are read back, not trained again
+    # from the store alone, with a run missing: nothing is trained and the report says so
+    shutil.rmtree(tmp_path / "runs")
+    canonical = next(
+        p for p in stored if json.loads(p.read_text())["overrides"][-1].endswith("canonical")
+    )
+    canonical.unlink()
+    partial = study(train=False)
+    assert "**Incomplete:**" in partial and "canonical (seeds " in partial
+    assert not (tmp_path / "runs").exists()

@@ -1,12 +1,20 @@
 """docs/results.md: train and evaluate the runs of ``configs/results.yaml`` and report what holds.
 
-The study file names every row: ``main`` rows are trained with every seed (``role: ours`` is the
-model under test, ``role: baseline`` the 2-D baselines it must beat at equal or lower FLOPs, any
-other role a reference), ``ablations`` are groups of one-seed rows whose first row is the reference.
+The study file names every row: ``main`` rows are trained with every seed (each ``role: ours``
+row is a model under test, ``role: baseline`` the 2-D baselines it must beat at equal or lower
+FLOPs, any other role a reference), ``ablations`` are groups of rows trained on the group's seeds
+whose first row is the reference. Rows that share a seed share its scene set, so every verdict is
+paired by seed (:mod:`studies.paired`).
+
 Each run is trained by :class:`sphgnn.training.Trainer`, evaluated on the test split by
-:func:`sphgnn.training.evaluate_checkpoint` (sphere models with both output
-interpolations) and profiled in a fresh process; its ``results.json`` makes the whole study
-resumable (a finished run is never trained again).
+:func:`sphgnn.training.evaluate_checkpoint` (sphere-head models with both output interpolations;
+every model again with the camera tilted by each of the study's ``tilts``). Each *row* is
+profiled once, in a fresh process, when the report is written (``store/profiles/``): a row's
+FLOPs and step time do not depend on its seed, and timing apart from training keeps the
+measurement quiet. A run's results land in the *store* (``docs/results/runs/<run>.json``,
+committed), which makes the study resumable across sessions: a stored run is never trained
+again, and ``--report-only`` writes the report from what is stored, naming the runs still
+missing.
 """
 
 from __future__ import annotations
@@ -31,6 +39,7 @@ from sphgnn.training.evaluation import CONSTANT
 from sphgnn.training.precision import PRECISIONS
 from sphgnn.visualize import depth_panel
 
+from .paired import RULE, paired
 from .profiling import profile_in_subprocess
 
 
@@ -66,11 +75,19 @@ def run_config(
     )
 
 
-def run(config_dir: Path, out_root: Path, config: str, overrides: list[str], seed: int) -> dict:
-    """Train, evaluate (with the constant baseline) and profile one run, or read its saved
-    results."""
+def run(
+    config_dir: Path,
+    out_root: Path,
+    config: str,
+    overrides: list[str],
+    seed: int,
+    store: Path,
+    tilts: list[float] = (),
+) -> dict:
+    """Train and evaluate one run (with the constant baseline, and tilted by each of ``tilts``),
+    or read its stored results (``store/<run>.json``)."""
     name = run_name(config_dir, config, overrides, seed)
-    done = out_root / name / "results.json"
+    done = store / f"{name}.json"
     if done.is_file():
         return json.loads(done.read_text())
     cfg = run_config(config_dir, out_root, config, overrides, seed)
@@ -83,7 +100,7 @@ def run(config_dir: Path, out_root: Path, config: str, overrides: list[str], see
     evaluation = evaluate_checkpoint(best, "test", out_dir=out_root / name / "eval", baseline=True)
     interpolations = {}
     # the run's own interpolation was just evaluated; add the other
-    if cfg.model.name == "spheredepth":
+    if _sphere_head(cfg):
         for mode in INTERPOLATIONS:
             interpolations[mode] = (
                 _method(evaluation)
@@ -94,6 +111,14 @@ def run(config_dir: Path, out_root: Path, config: str, overrides: list[str], see
                     )
                 )
             )
+    tilted = {
+        f"{deg:g}": _method(
+            evaluate_checkpoint(
+                best, "test", out_dir=out_root / name / f"eval_tilt{deg:g}", tilt=deg
+            )
+        )
+        for deg in tilts
+    }
     result = {
         "name": name,
         "config": config,
@@ -102,16 +127,35 @@ def run(config_dir: Path, out_root: Path, config: str, overrides: list[str], see
         "train_seconds": train_seconds,
         "evaluation": evaluation,
         "interpolations": interpolations,
+        "tilts": tilted,
         "history": trainer.history,
-        "profile": profile_in_subprocess(cfg),
     }
     atomic_write_bytes(done, json.dumps(result, indent=1).encode())
     return result
 
 
-def add_precisions(out_root: Path, result: dict) -> dict:
+def row_profile(
+    config_dir: Path, config: str, overrides: list[str], store: Path, fresh: bool = False
+) -> dict:
+    """Parameters, forward FLOPs and step times of a row's model (seed 0's config), measured in a
+    fresh process once and kept in ``store/profiles/`` (``fresh``: measure again)."""
+    path = store / "profiles" / f"{run_name(config_dir, config, overrides, 0)}.json"
+    if path.is_file() and not fresh:
+        return json.loads(path.read_text())
+    profile = profile_in_subprocess(run_config(config_dir, store, config, overrides, 0))
+    atomic_write_bytes(path, json.dumps(profile, indent=1).encode())
+    return profile
+
+
+def _sphere_head(config: Config) -> bool:
+    """Whether the model predicts on the sphere (and so has an output interpolation)."""
+    m = config.model
+    return m.name == "spheredepth" or (m.name == "fusion" and m.head == "sphere")
+
+
+def add_precisions(out_root: Path, result: dict, store: Path) -> dict:
     """The run's test metrics and batch-1 forward time in fp32 and bf16 (autocast), added to its
-    ``results.json`` once (sphere models)."""
+    stored results once (sphere models)."""
     if "precisions" in result:
         return result
     best = out_root / result["name"] / "best.pt"
@@ -126,9 +170,7 @@ def add_precisions(out_root: Path, result: dict) -> dict:
         )
         timing = profile_in_subprocess(cfg, batch=1, repeat=5, precision=precision)
         result["precisions"][precision] = {**_method(evaluation), "forward": timing["forward"]}
-    atomic_write_bytes(
-        out_root / result["name"] / "results.json", json.dumps(result, indent=1).encode()
-    )
+    atomic_write_bytes(store / f"{result['name']}.json", json.dumps(result, indent=1).encode())
     return result
 
 
@@ -137,10 +179,15 @@ def _method(evaluation: dict) -> dict:
     return next(v for k, v in evaluation["methods"].items() if k != CONSTANT)
 
 
+def _value(result: dict, grid: str, metric: str, tilt: str | None = None) -> float:
+    """One run's measure: ``grid`` is ``equirect``, ``polar`` or ``seam`` (the jump ratio);
+    ``tilt`` picks a tilted evaluation."""
+    method = result["tilts"][tilt] if tilt else _method(result["evaluation"])
+    return method["seam"]["ratio"] if grid == "seam" else method[grid][metric]
+
+
 def _values(results: list[dict], grid: str, metric: str) -> list[float]:
-    if grid == "seam":
-        return [_method(r["evaluation"])["seam"]["ratio"] for r in results]
-    return [_method(r["evaluation"])[grid][metric] for r in results]
+    return [_value(r, grid, metric) for r in results]
 
 
 def _mean_std(values: list[float]) -> str:
@@ -177,29 +224,38 @@ def _unique(groups: list[list[dict]]) -> list[dict]:
     return list({r["name"]: r for rs in groups for r in rs}.values())
 
 
-def compare(ours: list[dict], theirs: list[dict], grid: str, metric: str) -> tuple[bool, str]:
-    """Whether ``ours`` beats ``theirs`` by more than the spread over seeds, and the sentence saying
-    so.
+MEASURES = (
+    ("equirect", "MRE"),
+    ("equirect", "delta1"),
+    ("polar", "MRE"),
+    ("polar", "delta1"),
+    ("seam", "ratio"),
+)
+"""The measures of every main verdict: MRE and delta1 overall and in the polar caps, the seam."""
 
-    The margin must exceed the sum of both standard deviations (a difference inside the seed spread
-    is not a finding). ``grid`` is ``equirect``, ``polar`` or ``seam`` (the jump ratio, lower is
-    better).
+
+def _measure_name(grid: str, metric: str) -> str:
+    if grid == "seam":
+        return "seam jump ratio"
+    return f"{metric} ({'overall' if grid == 'equirect' else 'polar caps'})"
+
+
+def compare(
+    ours: list[dict], theirs: list[dict], grid: str, metric: str, tilt: str | None = None
+) -> tuple[str, str]:
+    """The paired verdict of ``ours`` against ``theirs`` on one measure (runs paired by seed) and
+    the sentence saying so: ``("wins" | "loses" | "tie" | "one seed", sentence)``.
+
+    ``grid`` is ``equirect``, ``polar`` or ``seam`` (the jump ratio, lower is better); ``tilt``
+    compares a tilted evaluation. The rule: :data:`studies.paired.RULE`.
     """
-    a, b = _values(ours, grid, metric), _values(theirs, grid, metric)
-    spread = (np.std(a, ddof=1) + np.std(b, ddof=1)) if len(a) > 1 and len(b) > 1 else 0.0
     higher = metric in HIGHER_IS_BETTER and grid != "seam"
-    margin = (np.mean(a) - np.mean(b)) if higher else (np.mean(b) - np.mean(a))
-    wins = margin > spread
-    what = (
-        "seam jump ratio"
-        if grid == "seam"
-        else f"{metric} ({'overall' if grid == 'equirect' else 'polar caps'})"
+    result = paired(
+        {r["seed"]: _value(r, grid, metric, tilt) for r in ours},
+        {r["seed"]: _value(r, grid, metric, tilt) for r in theirs},
+        higher,
     )
-    verdict = "wins" if wins else ("ahead within the spread" if margin > 0 else "loses")
-    return wins, (
-        f"{what}: {np.mean(a):.4f} vs {np.mean(b):.4f}, margin {margin:+.4f} against a spread of "
-        f"{spread:.4f}: {verdict}"
-    )
+    return result.verdict, result.sentence(_measure_name(grid, metric))
 
 
 def _main_section(
@@ -245,48 +301,92 @@ def _main_section(
             f"{_mean_std([s['gt_jump'] for s in seam])} | {_mean_std([s['ratio'] for s in seam])} |"
         )
 
-    verdicts, beaten = [], []
-    ours_label = next(label for label, role in roles.items() if role == "ours")
-    ours = main[ours_label]
-    flops = _flops(ours[0])
-    for label, rs in main.items():
-        if roles[label] != "baseline":
-            continue
-        matched = _flops(rs[0]) >= flops
-        checks = [
-            compare(ours, rs, grid, metric)
-            for grid, metric in (
-                ("equirect", "MRE"),
-                ("equirect", "delta1"),
-                ("polar", "MRE"),
-                ("polar", "delta1"),
-                ("seam", "ratio"),
-            )
-        ]
-        won = all(w for w, _ in checks)
-        if won and matched:
-            beaten.append(label)
-        cost = f"{ours_label} costs {flops / _flops(rs[0]):.2f}x its FLOPs" + (
-            "" if matched else ": not a compute-matched comparison (the baseline is cheaper)"
-        )
-        verdicts.append(
-            f"- Against {label} ({cost}): "
-            + ("**beaten on every measure**" if won else "**not beaten on every measure**")
-            + "."
-        )
-        verdicts += [f"  - {sentence}" for _, sentence in checks]
+    verdicts = []
     baselines = [label for label, role in roles.items() if role == "baseline"]
     best = min(baselines, key=lambda label: np.mean(_values(main[label], "equirect", "MRE")))
+    for ours_label in (label for label, role in roles.items() if role == "ours"):
+        ours, beaten = main[ours_label], []
+        flops = _flops(ours[0])
+        lines_for = []
+        for label in baselines:
+            rs = main[label]
+            matched = _flops(rs[0]) >= flops
+            checks = [compare(ours, rs, grid, metric) for grid, metric in MEASURES]
+            won = all(v == "wins" for v, _ in checks[:2]) and not any(
+                v == "loses" for v, _ in checks[2:]
+            )
+            if won and matched:
+                beaten.append(label)
+            cost = f"{flops / _flops(rs[0]):.2f}x its FLOPs" + (
+                "" if matched else ": not a compute-matched comparison (the baseline is cheaper)"
+            )
+            lines_for.append(
+                f"- Against {label} ({cost}): "
+                + ("**beaten**" if won else "**not beaten**")
+                + " (MRE and delta1 overall won, the caps and the seam not lost)."
+            )
+            lines_for += [f"  - {sentence}" for _, sentence in checks]
+        verdicts += [
+            f"**{ours_label}** beats {len(beaten)} of the {len(baselines)} 2-D baselines at equal "
+            "or higher FLOPs (wins MRE and delta1 overall, loses neither the polar caps nor the "
+            "seam)" + (f": {', '.join(beaten)}." if beaten else "."),
+            "",
+            *lines_for,
+            "",
+        ]
     headline = (
-        f"**Verdict.** {ours_label} beats {len(beaten)} of the {len(baselines)} 2-D baselines "
-        f"at equal or higher FLOPs on every measure (MRE and delta1 overall and in the polar caps, "
-        f"and the seam)"
-        + (f": {', '.join(beaten)}." if beaten else ".")
-        + f" The best 2-D baseline by MRE is {best} "
-        f"({np.mean(_values(main[best], 'equirect', 'MRE')):.4f} "
-        f"against {np.mean(_values(ours, 'equirect', 'MRE')):.4f})."
+        f"The best 2-D baseline by mean MRE is {best} "
+        f"({np.mean(_values(main[best], 'equirect', 'MRE')):.4f})."
     )
     return lines, [headline, "", *verdicts]
+
+
+def _tilt_section(
+    main: dict[str, list[dict]], roles: dict[str, str], tilts: list[float]
+) -> list[str]:
+    """MRE and delta1 of every main row with the camera level and tilted, and the paired verdicts
+    of each ``ours`` row against the best 2-D baseline at each tilt."""
+    keys = [f"{t:g}" for t in tilts]
+    if not keys or not all(
+        k in r.get("tilts", {}) for rs in main.values() for r in rs for k in keys
+    ):
+        return []
+    heads = ["0°", *(f"{k}°" for k in keys)]
+    lines = [
+        "### A tilted camera",
+        "",
+        "The same checkpoints on the same test scenes with the camera turned by each angle about "
+        "a horizontal axis of random azimuth (`evaluate --tilt DEG`; the axes are drawn from the "
+        "run's seed and the image index, so every row of a seed sees the same tilts). Trained "
+        "on level panoramas (random yaw and flip only):",
+        "",
+        "| method | runs | "
+        + " | ".join(f"MRE {h}" for h in heads)
+        + " | "
+        + " | ".join(f"delta1 {h}" for h in heads)
+        + " |",
+        "|---|---:|" + "---:|" * (2 * len(heads)),
+    ]
+    for label, rs in main.items():
+        cells = [
+            _mean_std([_value(r, "equirect", metric, k or None) for r in rs])
+            for metric in ("MRE", "delta1")
+            for k in ("", *keys)
+        ]
+        lines.append(f"| {label} | {len(rs)} | " + " | ".join(cells) + " |")
+    baselines = [label for label, role in roles.items() if role == "baseline"]
+    lines.append("")
+    for k in keys:
+        best = min(
+            baselines, key=lambda b: np.mean([_value(r, "equirect", "MRE", k) for r in main[b]])
+        )
+        for ours_label in (label for label, role in roles.items() if role == "ours"):
+            for metric in ("MRE", "delta1"):
+                _, sentence = compare(main[ours_label], main[best], "equirect", metric, k)
+                lines.append(
+                    f"- {k}°, {ours_label} against {best} (the best 2-D row at {k}°): {sentence}"
+                )
+    return lines + [""]
 
 
 def _interpolation_section(main: dict[str, list[dict]]) -> list[str]:
@@ -398,80 +498,99 @@ def _geometry_section(settings: tuple[tuple[int, int], ...] = ((3, 2), (4, 1))) 
     ]
 
 
-def _ablation_section(ablations: dict[str, dict[str, dict]]) -> tuple[list[str], list[str]]:
-    lines, verdicts = ["## Ablations (one run each)", ""], []
+def _ablation_section(
+    ablations: dict[str, dict[str, list[dict]]], tilts: list[float]
+) -> tuple[list[str], list[str]]:
+    """Each group's table (mean ± std over its seeds; MRE under each tilt) and the paired verdicts
+    of every row against the group's first."""
+    lines, verdicts = ["## Ablations", ""], []
+    keys = [f"{t:g}" for t in tilts]
     for group, rows in ablations.items():
-        lines += [
-            f"### {group}",
-            "",
-            *_table_head("row", ("parameters", "GFLOP / forward", "train step (ms)")),
+        tilted = [
+            k for k in keys if all(k in r.get("tilts", {}) for rs in rows.values() for r in rs)
         ]
-        for label, r in rows.items():
+        extra = ("parameters", "GFLOP / forward", "train step (ms)", *(f"MRE {k}°" for k in tilted))
+        lines += [f"### {group}", "", *_table_head("row", extra)]
+        for label, rs in rows.items():
+            tilt_cells = "".join(
+                " | " + _mean_std([_value(r, "equirect", "MRE", k) for r in rs]) for k in tilted
+            )
             lines.append(
-                f"| {label} | 1 | {_metric_cells([r], 'equirect')} | {_compute_cells(r)} |"
+                f"| {label} | {len(rs)} | {_metric_cells(rs, 'equirect')} | "
+                f"{_compute_cells(rs[0])}{tilt_cells} |"
             )
         lines.append("")
         (ref_label, ref), *others = rows.items()
-        a = _method(ref["evaluation"])["equirect"]["MRE"]
-        for label, r in others:
-            b = _method(r["evaluation"])["equirect"]["MRE"]
-            verdicts.append(
-                f"- {group}: {ref_label} MRE {a:.4f} vs {label} {b:.4f} "
-                f"({ref_label if _better(a, b, 'MRE') else label} is better; one run)."
-            )
+        for label, rs in others:
+            for k in ("", *tilted):
+                for metric in ("MRE", "delta1"):
+                    _, sentence = compare(rs, ref, "equirect", metric, k or None)
+                    where = f" at {k}° tilt" if k else ""
+                    verdicts.append(f"- {group}: {label} against {ref_label}{where}: {sentence}")
     return lines, verdicts
 
 
 def write_report(
     study: dict,
     main: dict[str, list[dict]],
-    ablations: dict[str, dict[str, dict]],
+    ablations: dict[str, dict[str, list[dict]]],
     out: Path,
     command: str,
     machine: str,
     figures: list[tuple[str, str]],
+    pending: list[str] = (),
 ) -> str:
-    """docs/results.md from the finished runs (also returned as text)."""
-    roles = {label: spec.get("role", "reference") for label, spec in study["main"].items()}
+    """docs/results.md from the stored runs (also returned as text); ``pending`` names the rows
+    with runs still missing."""
+    roles = {label: study["main"][label].get("role", "reference") for label in main}
     first = next(iter(main.values()))[0]
     data = load_config(Path(study["config_dir"]) / first["config"], first["overrides"]).data
     sizes = " / ".join(
         f"{n} {split}" for n, split in zip(data.synthetic_sizes, ("train", "val", "test"))
     )
     seeds = study["seeds"]
-    every = _unique([*main.values(), *[list(g.values()) for g in ablations.values()]])
+    tilts = study.get("tilts", [])
+    every = _unique([*main.values(), *[rs for g in ablations.values() for rs in g.values()]])
     main_lines, verdicts = _main_section(main, roles)
-    ablation_lines, ablation_verdicts = _ablation_section(ablations)
+    ablation_lines, ablation_verdicts = _ablation_section(ablations, tilts)
     lines = [
         f"# {study.get('title', 'Results')}",
         "",
         f"Produced by `{command}` on {time.strftime('%Y-%m-%d')} ({machine}). "
         f"Synthetic indoor scenes (`sphgnn.data.SyntheticPanoramas`, {sizes} panoramas at "
-        f"{data.height}x{data.width}, a new scene set per seed), the budget "
-        f"`{' '.join(study['budget'])}` for every run, best validation checkpoint, test split. "
-        f"Main rows: {len(seeds)} runs each (seeds {', '.join(map(str, seeds))}), "
-        f"mean ± standard deviation; ablations: one run (seed {seeds[0]}). Metrics as the paper's "
+        f"{data.height}x{data.width}, a new scene set per seed, shared by every row of that seed), "
+        f"the budget `{' '.join(study['budget'])}` for every run, best validation checkpoint, "
+        f"test split. Main rows: seeds {', '.join(map(str, seeds))}; ablations: the seeds of "
+        f"their group; tables give mean ± standard deviation over seeds. Metrics as the paper's "
         f"Table 5 (equirectangular grid at the ground truth's resolution, "
         f"{data.min_depth:g} < gt <= {data.max_depth:g} m).",
         "",
         f"CPU budget: {sum(r['train_seconds'] for r in every) / 60:.0f} minutes of training in all "
-        f"({len(every)} runs; a run shared between tables is trained once).",
+        f"({len(every)} runs; a run shared between tables is trained once). The raw results of "
+        "every run are in `docs/results/runs/` (the study's store: a stored run is not trained "
+        "again).",
         "",
+    ]
+    if pending:
+        lines += [
+            "**Incomplete:** these rows still miss runs (the next `make results` trains them; the "
+            "runs column counts what is stored): " + "; ".join(pending) + ".",
+            "",
+        ]
+    lines += [
         *main_lines,
         "",
+        *_tilt_section(main, roles, tilts),
         *_interpolation_section(main),
         *_precision_section(main),
         *ablation_lines,
         *_geometry_section(),
         "## What holds here",
         "",
-        "A claim needs a margin beyond the sum of both rows' standard deviations over seeds.",
+        f"Every verdict is paired by seed: {RULE}.",
         "",
         *verdicts,
         *ablation_verdicts,
-        "",
-        "One run of an ablation is weak evidence: a difference smaller than the main rows' spread "
-        "is not a finding.",
         "",
         "## Figures",
         "",
@@ -483,10 +602,26 @@ def write_report(
     return text
 
 
+def _family(result: dict) -> str:
+    """``sphere``, ``fusion`` or ``grid``: the kind of model a run trained."""
+    for item in result["overrides"]:
+        if item.startswith("model.name="):
+            return {"spheredepth": "sphere", "equirect_unet": "grid"}.get(item[11:], item[11:])
+    return {"synthetic.yaml": "sphere", "synthetic_fusion.yaml": "fusion"}.get(
+        result["config"], "grid"
+    )
+
+
 def make_figures(
-    main: dict[str, list[dict]], out_root: Path, fig_dir: Path, config_dir: Path
+    main: dict[str, list[dict]],
+    ablations: dict[str, dict[str, list[dict]]],
+    out_root: Path,
+    fig_dir: Path,
+    config_dir: Path,
 ) -> list[tuple[str, str]]:
-    """Training curves, RGB | GT | each main row panels and top-down point-cloud views (PNG)."""
+    """Training curves, the accuracy against the compute of every row, and (where the first
+    seed's checkpoints are at hand) RGB | GT | each main row panels and top-down point-cloud views
+    (PNG)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -515,7 +650,43 @@ def make_figures(
         )
     )
 
+    every = {label: rs for g in [main, *ablations.values()] for label, rs in g.items()}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    colours = {"sphere": "C0", "fusion": "C2", "grid": "C3"}
+    for rs in {tuple(r["name"] for r in rs): rs for rs in every.values()}.values():
+        if any("rotation_degrees" in o for o in rs[0]["overrides"]):
+            continue  # trained on other data: not on the level frontier
+        mre = [_value(r, "equirect", "MRE") for r in rs]
+        x = (_flops(rs[0]) / 1e9, rs[0]["profile"]["train"] * 1e3)
+        for ax, xv in zip(axes, x):
+            ax.errorbar(
+                xv,
+                np.mean(mre),
+                yerr=np.std(mre, ddof=1) if len(mre) > 1 else 0,
+                fmt="o",
+                color=colours[_family(rs[0])],
+                capsize=3,
+            )
+    for ax, xlabel in zip(axes, ("GFLOP / forward (batch 1)", "training step (ms, batch 4)")):
+        ax.set(xlabel=xlabel, ylabel="test MRE (mean ± std over seeds)")
+        for family, colour in colours.items():
+            ax.plot([], [], "o", color=colour, label=family)
+        ax.legend(fontsize=8)
+    fig.suptitle("Accuracy against compute: every level-trained row of the study")
+    fig.tight_layout()
+    fig.savefig(fig_dir / "frontier.png", dpi=110)
+    plt.close(fig)
+    figures.append(
+        (
+            "Test MRE against matrix-product GFLOP and against the measured training step, one "
+            "point per row (sphere, fusion, grid)",
+            "figures/frontier.png",
+        )
+    )
+
     firsts = {label: rs[0] for label, rs in main.items()}
+    if not all((out_root / r["name"] / "best.pt").is_file() for r in firsts.values()):
+        return figures  # the panels need the checkpoints, which only the training machine has
     predictors = {
         label: DepthPredictor(out_root / r["name"] / "best.pt") for label, r in firsts.items()
     }
@@ -585,9 +756,14 @@ def run_study(
     machine: str,
     seeds: list[int] | None = None,
     budget: list[str] | None = None,
+    store: Path | None = None,
+    train: bool = True,
+    reprofile: bool = False,
 ) -> str:
-    """Train (or read back) every run of ``config_dir/results.yaml``, write ``report`` and its
-    figures."""
+    """Train (or read back from ``store``) every run of ``config_dir/results.yaml``, seed by seed,
+    profile every row, and write ``report`` and its figures. With ``train=False`` nothing is
+    trained: the report covers the stored runs and names the missing ones; ``reprofile`` measures
+    every row again."""
     study = yaml.safe_load((config_dir / "results.yaml").read_text())
     study["config_dir"] = str(config_dir)
     if seeds is not None:
@@ -595,24 +771,59 @@ def run_study(
     if budget is not None:
         study["budget"] = budget
     roles = [spec.get("role") for spec in study["main"].values()]
-    if roles.count("ours") != 1:
-        raise ValueError("configs/results.yaml: exactly one main row must have role: ours")
-    budget = list(study["budget"])
+    if "ours" not in roles or "baseline" not in roles:
+        raise ValueError("configs/results.yaml: main needs a role: ours row and a baseline row")
+    store = store if store is not None else report.parent / "results" / "runs"
+    budget, tilts = list(study["budget"]), list(study.get("tilts", []))
 
-    def one(spec: dict, seed: int) -> dict:
-        return run(config_dir, out_root, spec["config"], budget + list(spec.get("set", [])), seed)
+    def one(spec: dict, seed: int) -> dict | None:
+        overrides = budget + list(spec.get("set", []))
+        name = run_name(config_dir, spec["config"], overrides, seed)
+        if not train and not (store / f"{name}.json").is_file():
+            return None
+        return run(config_dir, out_root, spec["config"], overrides, seed, store, tilts)
 
-    main = {label: [one(spec, s) for s in study["seeds"]] for label, spec in study["main"].items()}
-    main = {  # sphere models: also evaluated and timed in bf16
-        label: [add_precisions(out_root, r) if r["interpolations"] else r for r in rs]
-        for label, rs in main.items()
-    }
+    def with_profiles(specs: dict, found: dict[str, list[dict]]) -> dict[str, list[dict]]:
+        for label, rs in found.items():
+            spec = specs[label]
+            profile = row_profile(
+                config_dir, spec["config"], budget + list(spec.get("set", [])), store, reprofile
+            )
+            for r in rs:
+                r["profile"] = profile
+        return found
+
+    def rows(specs: dict, group_seeds: list[int]) -> dict[str, list[dict]]:
+        found = {label: {} for label in specs}
+        for seed in group_seeds:  # seed by seed: a partial study already pairs
+            for label, spec in specs.items():
+                found[label][seed] = one(spec, seed)
+        for label, by_seed in found.items():
+            missing = [s for s, r in by_seed.items() if r is None]
+            if missing:
+                pending.append(f"{label} (seeds {', '.join(map(str, missing))})")
+        return {
+            label: [r for r in by_seed.values() if r is not None]
+            for label, by_seed in found.items()
+            if any(r is not None for r in by_seed.values())
+        }
+
+    pending: list[str] = []
+    main = with_profiles(study["main"], rows(study["main"], study["seeds"]))
+    if study.get("bf16", False):  # sphere models: also evaluated and timed in bf16
+        main = {
+            label: [add_precisions(out_root, r, store) if r["interpolations"] else r for r in rs]
+            for label, rs in main.items()
+        }
     ablations = {
-        group: {label: one(spec, study["seeds"][0]) for label, spec in rows.items()}
-        for group, rows in study["ablations"].items()
+        group: with_profiles(spec["rows"], found)
+        for group, spec in study.get("ablations", {}).items()
+        if (found := rows(spec["rows"], spec.get("seeds", study["seeds"][:1])))
     }
-    figures = make_figures(main, out_root, report.parent / "figures", config_dir)
-    return write_report(study, main, ablations, report, command, machine, figures)
+    if not main:
+        raise ValueError(f"no run of the study is stored in {store}: run it without --report-only")
+    figures = make_figures(main, ablations, out_root, report.parent / "figures", config_dir)
+    return write_report(study, main, ablations, report, command, machine, figures, pending)
 
 
-__all__ = ["compare", "run", "run_config", "run_name", "run_study", "write_report"]
+__all__ = ["compare", "row_profile", "run", "run_config", "run_name", "run_study", "write_report"]

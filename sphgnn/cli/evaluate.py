@@ -3,6 +3,8 @@
 python scripts/evaluate.py --checkpoint runs/synthetic/best.pt
 python scripts/evaluate.py --checkpoint best.pt --split test --baseline --panels 4 --point-clouds 2
 python scripts/evaluate.py --checkpoint m3d.pt --set data.root=/data/m3d data.test_split=test.txt
+python scripts/evaluate.py --checkpoint best.pt --tilt 10     # each panorama tilted by 10 degrees
+python scripts/evaluate.py --checkpoint best.pt --pitch 5 --roll -3
 """
 
 from __future__ import annotations
@@ -41,6 +43,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--baseline", action="store_true", help="also evaluate a constant (median training depth)"
     )
+    parser.add_argument(
+        "--tilt",
+        type=float,
+        default=0.0,
+        metavar="DEG",
+        help="tilt every panorama by DEG degrees about a random horizontal axis (seeded by the "
+        "run's seed and the image's index)",
+    )
+    parser.add_argument(
+        "--pitch", type=float, default=0.0, metavar="DEG", help="pitch the camera (degrees)"
+    )
+    parser.add_argument(
+        "--roll", type=float, default=0.0, metavar="DEG", help="roll the camera (degrees)"
+    )
     add_inference_options(parser, "equirect map")
     args = parser.parse_args(argv)
     try:
@@ -48,14 +64,17 @@ def main(argv: list[str] | None = None) -> int:
             args.checkpoint,
             args.split,
             args.set,
-            args.out,
-            args.panels,
-            args.point_clouds,
-            args.median_scaling,
-            args.baseline,
-            args.device,
-            args.interpolation,
-            args.precision,
+            out_dir=args.out,
+            panels=args.panels,
+            point_clouds=args.point_clouds,
+            median_scaling=args.median_scaling,
+            baseline=args.baseline,
+            device=args.device,
+            interpolation=args.interpolation,
+            precision=args.precision,
+            tilt=args.tilt,
+            pitch=args.pitch,
+            roll=args.roll,
         )
     except (ConfigError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -164,6 +164,48 @@ class RandomRotation:
         return f"RandomRotation(max_degrees={self.max_degrees})"
 
 
+def camera_tilt(pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
+    """The rotation of a camera pitched by ``pitch`` and rolled by ``roll`` (degrees), for
+    :func:`rotate`: pitch turns about the horizontal axis ``+y`` (a quarter turn right of the
+    centre column), roll about ``+x`` (the centre column's direction); the roll is applied
+    first."""
+    return rotation_matrix([0.0, 1.0, 0.0], np.radians(pitch)) @ rotation_matrix(
+        [1.0, 0.0, 0.0], np.radians(roll)
+    )
+
+
+class Tilt:
+    """A tilted camera, for evaluation: the fixed :func:`camera_tilt` of ``pitch`` and ``roll``,
+    followed (when ``degrees`` is set) by a turn of exactly ``degrees`` about a horizontal axis of
+    uniformly random azimuth drawn from ``rng`` (so a dataset's seed fixes every image's axis).
+
+    Up moves by ``degrees`` (alone) on the sphere; colour bilinear, depth nearest
+    (:func:`rotate`)."""
+
+    def __init__(self, degrees: float = 0.0, pitch: float = 0.0, roll: float = 0.0):
+        for name, value in (("degrees", degrees), ("pitch", pitch), ("roll", roll)):
+            if not np.isfinite(value) or abs(value) > 180:
+                raise ValueError(f"tilt {name} must be a finite angle in [-180, 180], got {value}")
+        self.degrees, self.pitch, self.roll = float(degrees), float(pitch), float(roll)
+
+    def rotation(self, rng: np.random.Generator | None) -> np.ndarray:
+        """The rotation of one image (``rng`` draws the random axis; unused without
+        ``degrees``)."""
+        fixed = camera_tilt(self.pitch, self.roll)
+        if not self.degrees:
+            return fixed
+        azimuth = rng.uniform(0.0, 2.0 * np.pi)
+        axis = [np.cos(azimuth), np.sin(azimuth), 0.0]
+        return rotation_matrix(axis, np.radians(self.degrees)) @ fixed
+
+    def __call__(self, rgb, depth, rng) -> Pair:
+        """The pair seen by the tilted camera."""
+        return rotate(rgb, depth, self.rotation(rng))
+
+    def __repr__(self) -> str:
+        return f"Tilt(degrees={self.degrees}, pitch={self.pitch}, roll={self.roll})"
+
+
 def training_transforms(jitter: bool = True, rotation_degrees: float = 0.0) -> Compose:
     """The paper's augmentation (random yaw, left-right flip, colour jitter) plus an optional
     rotation."""
@@ -182,6 +224,8 @@ __all__ = [
     "RandomRotation",
     "RandomYaw",
     "Resize",
+    "Tilt",
+    "camera_tilt",
     "resize",
     "resize_color",
     "rotate",

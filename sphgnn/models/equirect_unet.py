@@ -100,6 +100,8 @@ class EquirectUNet(torch.nn.Module):
         pack: ``pixel_unshuffle`` factor ``p``: the network runs on ``p x p`` blocks of pixels
             carried as channels and each head predicts ``p * p`` depths per position (the 2-D twin
             of SphereDepth's triangle resolution: ``p = 2**TR``).
+        encoder_only: build the encoder alone (no decoder, no heads): a branch of another model,
+            driven by :meth:`encode_stage` (:class:`~sphgnn.models.FusionUNet`).
 
     Shapes:
         - **input:** ``x`` :math:`(B, C, H, W)` with ``H`` and ``W`` divisible by
@@ -117,6 +119,7 @@ class EquirectUNet(torch.nn.Module):
         depth_floor: float = 1e-3,
         padding: str = "zeros",
         pack: int = 1,
+        encoder_only: bool = False,
     ):
         super().__init__()
         if isinstance(pack, bool) or not isinstance(pack, int) or pack < 1:
@@ -129,6 +132,8 @@ class EquirectUNet(torch.nn.Module):
             depth_floor,
         )
         self.padding, self.pack = padding, pack
+        self.stage_channels = [blocks[-1][1] for blocks in encoder]
+        """Output channels of each encoder stage, stage 0 first."""
         self.encoder = torch.nn.ModuleList(
             torch.nn.ModuleList(
                 Conv2dBlock(c_in, c_out, kernel_size, padding) for c_in, c_out in blocks
@@ -137,7 +142,7 @@ class EquirectUNet(torch.nn.Module):
         )
         self.decoder = torch.nn.ModuleDict()
         self.heads = torch.nn.ModuleDict()
-        for stage, c_in, c_out, head in decoder:
+        for stage, c_in, c_out, head in [] if encoder_only else decoder:
             self.decoder[str(stage)] = Conv2dBNReLU(c_in, c_out, kernel_size, padding=padding)
             if head:
                 self.heads[str(stage)] = PanoramaConv2d(
@@ -158,14 +163,27 @@ class EquirectUNet(torch.nn.Module):
                 f"x must have shape [B, {self.in_channels}, H, W] with H and W divisible by "
                 f"{step}, got {list(x.shape)}"
             )
-        skips, h = [], F.pixel_unshuffle(x, self.pack) if self.pack > 1 else x
-        for stage, blocks in enumerate(self.encoder):
-            if stage:
-                h = F.max_pool2d(h, 2)
-            for block in blocks:
-                h = block(h)
+        h = F.pixel_unshuffle(x, self.pack) if self.pack > 1 else x
+        skips = []
+        for stage in range(len(self.encoder)):
+            h = self.encode_stage(h, stage)
             skips.append(h)
-        outputs = []
+        return self.decode(skips)
+
+    def encode_stage(self, h: Tensor, stage: int) -> Tensor:
+        """Encoder stage ``stage``: 2x2 max pooling (unless the first), then its blocks."""
+        if stage:
+            h = F.max_pool2d(h, 2)
+        for block in self.encoder[stage]:
+            h = block(h)
+        return h
+
+    def decode(self, skips: list[Tensor]) -> list[Tensor]:
+        """The decoder from the encoder stages' outputs (stage 0 first): the depth maps of
+        :attr:`output_stages`, finest first."""
+        if not self.decoder:
+            raise RuntimeError("this EquirectUNet was built with encoder_only=True")
+        h, outputs = skips[-1], []
         for stage in reversed(range(self.num_pools)):
             h = F.interpolate(h, scale_factor=2, mode="nearest")
             if stage < SKIP_STAGES:
@@ -181,7 +199,7 @@ class EquirectUNet(torch.nn.Module):
         """Describe the width, depth, padding and packing in the module's repr."""
         return (
             f"width={self.width}, num_pools={self.num_pools}, padding={self.padding!r}, "
-            f"pack={self.pack}"
+            f"pack={self.pack}" + (", encoder_only=True" if not self.decoder else "")
         )
 
 

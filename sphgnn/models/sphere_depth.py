@@ -94,6 +94,8 @@ class SphereDepthUNet(torch.nn.Module):
             results, gradients and BatchNorm running statistics are those without it.
         depth_floor: added to the softplus of the heads (metres), so outputs stay positive.
         unpool: ``"copy"`` (the paper) or ``"smooth"`` (:class:`sphgnn.nn.MeshUnpool`).
+        encoder_only: build the encoder alone (no decoder, no heads): a branch of another model,
+            driven by :meth:`encode_stage` (:class:`~sphgnn.models.FusionUNet`).
 
     Shapes:
         - **input:** ``x`` :math:`(B, 20 \cdot 4^{MR}, C \cdot 4^{TR})`.
@@ -113,6 +115,7 @@ class SphereDepthUNet(torch.nn.Module):
         activation_checkpointing: bool = False,
         depth_floor: float = 1e-3,
         unpool: str = "copy",
+        encoder_only: bool = False,
     ):
         super().__init__()
         self.mr = check_level(mr, "mr")
@@ -130,7 +133,9 @@ class SphereDepthUNet(torch.nn.Module):
         self.in_channels, self.width, self.num_pools = in_channels, width, num_pools
         self.kernel, self.labelling = kernel, labelling
         self.activation_checkpointing = activation_checkpointing
-        self.depth_floor = depth_floor
+        self.depth_floor, self.unpool_mode = depth_floor, unpool
+        self.stage_channels = [blocks[-1][1] for blocks in encoder]
+        """Output channels of each encoder stage, stage 0 first."""
 
         self.encoder = torch.nn.ModuleList(
             torch.nn.ModuleList(MeshConvBlock(c_in, c_out, kernel) for c_in, c_out in blocks)
@@ -140,12 +145,12 @@ class SphereDepthUNet(torch.nn.Module):
         self.unpool = torch.nn.ModuleDict(
             {
                 str(s): MeshUnpool(unpool, mr - s - 1 if unpool == "smooth" else None)
-                for s in range(num_pools)
+                for s in range(0 if encoder_only else num_pools)
             }
         )
         self.decoder = torch.nn.ModuleDict()
         self.heads = torch.nn.ModuleDict()
-        for stage, c_in, c_out, head in decoder:
+        for stage, c_in, c_out, head in [] if encoder_only else decoder:
             self.decoder[str(stage)] = ConvBNReLU(c_in, c_out, kernel)
             if head:
                 self.heads[str(stage)] = conv_class(kernel)(c_out, 4**tr)
@@ -195,17 +200,30 @@ class SphereDepthUNet(torch.nn.Module):
                 f"(mr={self.mr}, tr={self.tr}, in_channels={self.in_channels}), got {list(x.shape)}"
             )
         batch = x.size(0)
-        skips = []
         h = self.layout(self.mr).pack(x)  # rows [B N, C] of each level's layout from here on
-        for stage, blocks in enumerate(self.encoder):
-            level = self.mr - stage
-            if stage:
-                h = self.pool(self.layout(level + 1).gather_children(h, batch))
-            stencil = self.layout(level).stencil(batch)
-            for block in blocks:
-                h = self._run(block, h, stencil)
+        skips = []
+        for stage in range(len(self.encoder)):
+            h = self.encode_stage(h, stage, batch)
             skips.append(h)
-        outputs = []
+        return self.decode(skips, batch)
+
+    def encode_stage(self, h: Tensor, stage: int, batch: int) -> Tensor:
+        """Encoder stage ``stage`` (pool, unless the first, then its blocks) on the layout rows
+        ``[B N, C]`` of level ``mr - stage + 1`` (``mr`` for stage 0)."""
+        level = self.mr - stage
+        if stage:
+            h = self.pool(self.layout(level + 1).gather_children(h, batch))
+        stencil = self.layout(level).stencil(batch)
+        for block in self.encoder[stage]:
+            h = self._run(block, h, stencil)
+        return h
+
+    def decode(self, skips: list[Tensor], batch: int) -> list[Tensor]:
+        """The decoder from the encoder stages' outputs (layout rows, stage 0 first): the depths
+        of :attr:`output_stages`, finest first."""
+        if not self.decoder:
+            raise RuntimeError("this SphereDepthUNet was built with encoder_only=True")
+        h, outputs = skips[-1], []
         for stage in reversed(range(self.num_pools)):
             level, layout = self.mr - stage, self.layout(self.mr - stage)
             unpool = self.unpool[str(stage)]
@@ -227,7 +245,7 @@ class SphereDepthUNet(torch.nn.Module):
         return (
             f"mr={self.mr}, tr={self.tr}, in_channels={self.in_channels}, width={self.width}, "
             f"num_pools={self.num_pools}, kernel={self.kernel!r}, labelling={self.labelling!r}, "
-            f"unpool={self.unpool['0'].mode!r}"
+            f"unpool={self.unpool_mode!r}" + (", encoder_only=True" if not self.decoder else "")
         )
 
 

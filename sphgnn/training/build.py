@@ -9,7 +9,7 @@ import torch
 from ..data import Matterport3D, Stanford2D3D, SyntheticPanoramas, ThreeD60, ToSphere
 from ..data.datasets import PanoramaDataset
 from ..data.transforms import training_transforms
-from ..models import EquirectUNet, SphereDepthUNet
+from ..models import EquirectUNet, FusionUNet, SphereDepthUNet
 from .config import Config, ConfigError
 
 DATASETS = ("synthetic", "stanford2d3d", "matterport3d", "3d60")
@@ -20,8 +20,25 @@ def build_model(config: Config) -> torch.nn.Module:
     m = config.model
     if m.name == "equirect_unet":
         return EquirectUNet(width=m.width, num_pools=m.num_pools, padding=m.padding, pack=m.pack)
+    if m.name == "fusion":
+        return FusionUNet(
+            m.mr,
+            m.tr,
+            config.data.height,
+            sphere_width=m.width,
+            grid_width=m.grid_width,
+            num_pools=m.num_pools,
+            kernel=m.kernel,
+            labelling=m.labelling,
+            padding=m.padding,
+            pack=m.pack,
+            exchange=m.exchange,
+            head=m.head,
+        )
     if m.name != "spheredepth":
-        raise ConfigError(f"model.name must be 'spheredepth' or 'equirect_unet', got {m.name!r}")
+        raise ConfigError(
+            f"model.name must be 'spheredepth', 'equirect_unet' or 'fusion', got {m.name!r}"
+        )
     return SphereDepthUNet(
         m.mr,
         m.tr,
@@ -49,12 +66,18 @@ def build_to_sphere(config: Config, model: torch.nn.Module) -> ToSphere:
 
 
 def build_dataset(
-    config: Config, split: str, to_sphere: ToSphere | None, augment: bool | None = None
+    config: Config,
+    split: str,
+    to_sphere: ToSphere | None,
+    augment: bool | None = None,
+    transform=None,
 ) -> PanoramaDataset:
-    """``split`` is train, val or test; augmentation defaults to on for train only."""
+    """``split`` is train, val or test; augmentation defaults to on for train only; an explicit
+    ``transform`` (e.g. :class:`~sphgnn.data.transforms.Tilt`) replaces it."""
     d = config.data
     augment = split == "train" if augment is None else augment
-    transform = training_transforms(d.jitter, d.rotation_degrees) if augment else None
+    if transform is None and augment:
+        transform = training_transforms(d.jitter, d.rotation_degrees)
     common = {
         "height": d.height,
         "width": d.width,
@@ -82,10 +105,10 @@ def build_dataset(
 
 def example_input(config: Config, batch: int = 1, seed: int = 0) -> torch.Tensor:
     """A random input batch of ``config``'s model: ``[B, 20 * 4^MR, 3 * 4^TR]`` packed sphere
-    colours, or ``[B, 3, H, W]`` for the equirectangular baseline (values in [0, 1))."""
+    colours, or ``[B, 3, H, W]`` for the models that read the image (values in [0, 1))."""
     g = torch.Generator().manual_seed(seed)
     m = config.model
-    if m.name == "equirect_unet":
+    if m.name != "spheredepth":
         return torch.rand(batch, 3, config.data.height, config.data.width, generator=g)
     return torch.rand(batch, 20 * 4**m.mr, 3 * 4**m.tr, generator=g)
 

@@ -63,9 +63,10 @@ class DataConfig:
 
 @dataclass
 class ModelConfig:
-    """The network: SphereDepth's UNet on the icosphere or the equirectangular 2-D baseline."""
+    """The network: SphereDepth's UNet on the icosphere, the equirectangular 2-D baseline, or the
+    fusion of the two (a grid branch and a mesh branch, :class:`~sphgnn.models.FusionUNet`)."""
 
-    name: Literal["spheredepth", "equirect_unet"] = "spheredepth"
+    name: Literal["spheredepth", "equirect_unet", "fusion"] = "spheredepth"
     mr: int = (
         4  # mesh resolution; mr + tr <= SR of the panoramas (also the baseline's sphere metrics)
     )
@@ -78,8 +79,11 @@ class ModelConfig:
     labelling: Literal["north", "canonical", "native"] = "north"
     unpool: Literal["copy", "smooth"] = "copy"
     interpolation: Literal["smooth", "nearest"] = "smooth"  # sphere output -> map (nearest: facets)
-    padding: Literal["zeros", "circular"] = "zeros"  # equirect_unet only (circular wraps longitude)
-    pack: int = 1  # equirect_unet only: pixel_unshuffle factor (4 = the 2-D twin of TR 2)
+    padding: Literal["zeros", "circular"] = "zeros"  # grid models only (circular wraps longitude)
+    pack: int = 1  # grid models only: pixel_unshuffle factor (4 = the 2-D twin of TR 2)
+    grid_width: float = 0.12  # fusion only: the grid branch's width (model.width: the mesh's)
+    exchange: Literal["both", "to_sphere", "to_grid"] = "both"  # fusion only
+    head: Literal["equirect", "sphere"] = "equirect"  # fusion only: the branch that predicts
     activation_checkpointing: bool = False  # recompute blocks in the backward pass (saves memory)
 
 
@@ -174,6 +178,7 @@ class Config:
             "data.min_depth": d.min_depth,
             "model.width": m.width,
             "model.pack": m.pack,
+            "model.grid_width": m.grid_width,
             "train.epochs": t.epochs,
             "train.batch_size": t.batch_size,
             "train.lr": t.lr,
@@ -217,10 +222,24 @@ class Config:
                 f"data.height={d.height} (SR {sr}, Table 1: H = 2^(SR + 1)): raise data.height to "
                 f"{2 ** (m.mr + m.tr + 1)} or lower mr / tr"
             )
-        if m.num_pools < 1 or (m.name == "spheredepth" and m.num_pools > m.mr):
+        if m.num_pools < 1 or (m.name != "equirect_unet" and m.num_pools > m.mr):
             raise ConfigError(
                 f"model.num_pools must be in 1..model.mr = {m.mr} (each pool halves the level), "
                 f"got {m.num_pools}"
+            )
+        if m.name == "fusion" and m.exchange not in (
+            "both",
+            "to_grid" if m.head == "equirect" else "to_sphere",
+        ):
+            raise ConfigError(
+                f"model.exchange={m.exchange!r} sends nothing into the predicting branch of "
+                f"model.head={m.head!r} (the other branch would be dead weight)"
+            )
+        step = m.pack * 2**m.num_pools
+        if m.name != "spheredepth" and d.height % step:
+            raise ConfigError(
+                f"data.height={d.height} must be a multiple of model.pack * 2**model.num_pools = "
+                f"{step} for model.name={m.name!r} (every pool halves the grid)"
             )
         if len(d.synthetic_sizes) != 3 or min(d.synthetic_sizes) < 0 or d.synthetic_sizes[0] < 1:
             raise ConfigError(

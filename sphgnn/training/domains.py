@@ -40,6 +40,14 @@ def to_equirect(
     return sampling.sphere_to_equirect(values, height, width, mode=interpolation)
 
 
+def _image_inputs(batch: dict, device: torch.device) -> Tensor:
+    return batch["rgb"].to(device, non_blocking=True).permute(0, 3, 1, 2).float() / 255.0
+
+
+def _image_batch(rgb: np.ndarray) -> dict:
+    return {"rgb": torch.from_numpy(np.ascontiguousarray(rgb))[None]}
+
+
 class SphereDomain:
     """Input ``x`` [B, 20*4^MR, 3*4^TR]; stage ``s`` predicts [B, 20*4^(MR-s), 4^TR]."""
 
@@ -87,6 +95,25 @@ class SphereDomain:
         return finest.detach().float().cpu().numpy()
 
 
+class ImageToSphereDomain(SphereDomain):
+    """A model that reads the RGB image [B, 3, H, W] and predicts on the sphere (a fusion model
+    with the mesh head): the inputs of :class:`EquirectDomain`, the outputs of
+    :class:`SphereDomain`."""
+
+    def inputs(self, batch: dict, device: torch.device) -> Tensor:
+        """The RGB images of a batch as [B, 3, H, W] in [0, 1], on ``device``."""
+        return _image_inputs(batch, device)
+
+    def prepare(self, rgb: np.ndarray) -> dict:
+        """A batch of one from an RGB uint8 panorama at the training size."""
+        return _image_batch(rgb)
+
+    def constant(self, x: Tensor, value: float) -> list[Tensor]:
+        """What a model predicting ``value`` everywhere would output (the trivial baseline)."""
+        faces = 20 * 4**self.model.mr
+        return [torch.full((x.shape[0], faces, 4**self.tr), float(value), device=x.device)]
+
+
 class EquirectDomain:
     """Input the RGB image [B, 3, H, W]; stage ``s`` predicts [B, 1, H / 2^s, W / 2^s] and is
     compared with the masked mean of the valid ground truth over each 2^s x 2^s block."""
@@ -105,7 +132,7 @@ class EquirectDomain:
 
     def inputs(self, batch: dict, device: torch.device) -> Tensor:
         """The RGB images of a batch as [B, 3, H, W] in [0, 1], on ``device``."""
-        return batch["rgb"].to(device, non_blocking=True).permute(0, 3, 1, 2).float() / 255.0
+        return _image_inputs(batch, device)
 
     def has_valid_target(self, batch: dict) -> bool:
         """Whether ``batch`` (as loaded, on the host) has any valid ground truth."""
@@ -130,7 +157,7 @@ class EquirectDomain:
 
     def prepare(self, rgb: np.ndarray) -> dict:
         """A batch of one from an RGB uint8 panorama at the training size."""
-        return {"rgb": torch.from_numpy(np.ascontiguousarray(rgb))[None]}
+        return _image_batch(rgb)
 
     def constant(self, x: Tensor, value: float) -> list[Tensor]:
         """What a model predicting ``value`` everywhere would output (the trivial baseline)."""
@@ -158,11 +185,20 @@ def build_domain(
 ) -> SphereDomain | EquirectDomain:
     """The domain of ``config``'s model; ``interpolation`` overrides ``model.interpolation``."""
     m = config.model
-    if m.name == "equirect_unet":
+    if m.name == "fusion" and m.head == "sphere":
+        return ImageToSphereDomain(model, interpolation or m.interpolation)
+    if m.name != "spheredepth":
         return EquirectDomain(
             model, m.mr, m.tr, m.labelling, config.data.min_depth, config.data.max_depth
         )
     return SphereDomain(model, interpolation or m.interpolation)
 
 
-__all__ = ["INTERPOLATIONS", "EquirectDomain", "SphereDomain", "build_domain", "to_equirect"]
+__all__ = [
+    "INTERPOLATIONS",
+    "EquirectDomain",
+    "ImageToSphereDomain",
+    "SphereDomain",
+    "build_domain",
+    "to_equirect",
+]

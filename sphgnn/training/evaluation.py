@@ -15,6 +15,7 @@ from torch import Tensor
 from .. import mesh, sampling
 from .._checks import level_of_faces
 from .._io import atomic_write_bytes
+from ..data.transforms import Tilt
 from ..images import write_rgb_png
 from ..metrics import METRICS, MetricAverager, depth_metrics, latitude_band, seam_jumps
 from ..pointcloud import equirect_to_points, write_ply
@@ -140,6 +141,9 @@ def evaluate_checkpoint(
     device: str = "auto",
     interpolation: str | None = None,
     precision: str = "fp32",
+    tilt: float = 0.0,
+    pitch: float = 0.0,
+    roll: float = 0.0,
 ) -> dict:
     """Evaluate a checkpoint (or an exported ``.onnx`` model) on a split of its own config (with
     ``overrides``) and write the results.
@@ -149,13 +153,20 @@ def evaluate_checkpoint(
     point clouds. ``baseline`` adds a constant prediction: the median training depth.
     ``interpolation`` overrides the config's ``model.interpolation`` (sphere models);
     ``precision`` is ``"fp32"`` or ``"bf16"`` (:mod:`sphgnn.training.precision`).
+    ``tilt``, ``pitch`` and ``roll`` (degrees) evaluate a tilted camera
+    (:class:`~sphgnn.data.transforms.Tilt`): each panorama and its depth turned by the fixed pitch
+    and roll, then by ``tilt`` about a random horizontal axis drawn from the config's seed and the
+    image's index (rows of one seed see the same tilts).
     """
     checkpoint = Path(checkpoint)
     check_precision(precision)
     dev = resolve_device(device)
     model, forward, config = load_for_inference(checkpoint, dev, overrides, precision)
     domain = build_domain(config, model, interpolation)
-    dataset = build_dataset(config, split, build_to_sphere(config, model), augment=False)
+    camera = Tilt(tilt, pitch, roll) if tilt or pitch or roll else None
+    dataset = build_dataset(
+        config, split, build_to_sphere(config, model), augment=False, transform=camera
+    )
     if len(dataset) == 0:
         raise ValueError(f"the {split} split is empty")
     out = Path(out_dir) if out_dir is not None else checkpoint.parent / f"eval_{split}"
@@ -173,6 +184,7 @@ def evaluate_checkpoint(
         "median_scaling": median_scaling,
         "interpolation": getattr(domain, "interpolation", None),
         "precision": precision,
+        "tilt": {"degrees": tilt, "pitch": pitch, "roll": roll},
         "methods": {},
     }
     common = {
