@@ -46,3 +46,44 @@ ablations:
     rows:
       "oriented, north (the default)": {config: synthetic.yaml}
       "oriented, canonical": {config: synthetic.yaml, set: [model.labelling=canonical]}
+  # The frontier at the resolutions users run (data.height 128 and 256; 300 training panoramas,
+  # 10 epochs): every family at two budgets, widths matched within 10% of the budget's FLOPs
+  # (the report prints each row's). The first row of each group, the 2x2-packed equirect UNet,
+  # is what the others are paired against.
+  "Frontier at 128x256, about 0.33 GFLOP":
+    seeds: [0, 1, 2]
+    set: [data.height=128, data.width=256, "data.synthetic_sizes=[300,40,40]", train.epochs=10]
+    rows:
+      "Equirect circular, 2x2 packed (width 0.16)":
+        {config: synthetic_equirect.yaml, set: [model.padding=circular, model.pack=2, model.width=0.16]}
+      "Equirect circular, full resolution (width 0.08)":
+        {config: synthetic_equirect.yaml, set: [model.padding=circular, model.width=0.08]}
+      "Equirect circular, 4x4 packed (width 0.31)":
+        {config: synthetic_equirect.yaml, set: [model.padding=circular, model.pack=4, model.width=0.31]}
+      "SphereDepth {4,2} (width 0.29)": {config: synthetic.yaml, set: [model.mr=4, model.tr=2, model.width=0.29]}
+      "SphereDepth {5,1} (width 0.15)": {config: synthetic.yaml, set: [model.mr=5, model.tr=1, model.width=0.15]}
+      "Fusion {4,2} + grid 2x2 packed (widths 0.114 / 0.19)":
+        {config: synthetic_fusion.yaml, set: [model.mr=4, model.tr=2, model.pack=2, model.width=0.19, model.grid_width=0.114]}
+  "Frontier at 128x256, about 1.25 GFLOP":
+    seeds: [0, 1, 2]
+    set: [data.height=128, data.width=256, "data.synthetic_sizes=[300,40,40]", train.epochs=10]
+    rows:
+      "Equirect circular, 2x2 packed (width 0.31)":
+        {config: synthetic_equirect.yaml, set: [model.padding=circular, model.pack=2, model.width=0.31]}
+      "Equirect circular, full resolution (width 0.16)":
+        {config: synthetic_equirect.yaml, set: [model.padding=circular, model.width=0.16]}
+      "Equirect circular, 4x4 packed (width 0.62)":
+        {config: synthetic_equirect.yaml, set: [model.padding=circular, model.pack=4, model.width=0.62]}
+      "SphereDepth {4,2} (width 0.59)": {config: synthetic.yaml, set: [model.mr=4, model.tr=2, model.width=0.59]}
+      "SphereDepth {5,1} (width 0.3)": {config: synthetic.yaml, set: [model.mr=5, model.tr=1, model.width=0.3]}
+      "Fusion {4,2} + grid 2x2 packed (widths 0.24 / 0.4)":
+        {config: synthetic_fusion.yaml, set: [model.mr=4, model.tr=2, model.pack=2, model.width=0.4, model.grid_width=0.24]}
+  "At 256x512 ({5,2}, the paper's 3D60 setting), about 1.25 GFLOP":
+    seeds: [0, 1, 2]
+    set: [data.height=256, data.width=512, "data.synthetic_sizes=[300,40,40]", train.epochs=10]
+    rows:
+      "Equirect circular, 4x4 packed (width 0.3)":
+        {config: synthetic_equirect.yaml, set: [model.padding=circular, model.pack=4, model.width=0.3]}
+      "SphereDepth {5,2} (width 0.28)": {config: synthetic.yaml, set: [model.mr=5, model.tr=2, model.width=0.28]}
+      "Fusion {5,2} + grid 4x4 packed (widths 0.15 / 0.25)":
+        {config: synthetic_fusion.yaml, set: [model.mr=5, model.tr=2, model.pack=4, model.width=0.25, model.grid_width=0.15]}

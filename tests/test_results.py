@@ -61,9 +61,10 @@ main:
 ablations:
   "A group":
     seeds: [0, 1]
+    set: [model.labelling=canonical]
     rows:
-      "sphere again": {config: synthetic.yaml}
-      "canonical": {config: synthetic.yaml, set: [model.labelling=canonical]}
+      "canonical": {config: synthetic.yaml}
+      "canonical again": {config: synthetic.yaml, set: [model.labelling=canonical]}
 """
 
 
@@ -98,7 +99,8 @@ def test_tiny_study_writes_the_report_and_its_figures(tmp_path, root):
     for figure in ("training_curves.png", "frontier.png", "panels.png", "point_clouds.png"):
         assert (report.parent / "figures" / figure).stat().st_size > 1000
         assert f"figures/{figure}" in text
-    # 2 main rows x 2 seeds, the canonical row x 2 seeds ("sphere again" is the sphere row)
+    # 2 main rows x 2 seeds, the canonical row x 2 seeds (the group's set; "canonical again" is
+    # the same run)
     stored = sorted(store.glob("*.json"))
     assert len(stored) == 6
     result = json.loads(stored[0].read_text())

@@ -9,7 +9,7 @@ import sys
 import pytest
 import torch
 
-from sphgnn.training import ConfigError, Trainer, load_checkpoint
+from sphgnn.training import ConfigError, Trainer, TrainingInterrupted, load_checkpoint
 from sphgnn.training.lock import LOCK_NAME, RunLockedError
 
 
@@ -61,30 +61,43 @@ def test_resume_may_only_change_how_long_and_where(tmp_path, tiny_config):
     assert "epochs: 3" in (run / "config.yaml").read_text()  # config.yaml is last.pt's config
 
 
-def _interrupt_at(trainer, method, call):
-    """Send this process a SIGINT at the start of the ``call``-th call of ``trainer.<method>``."""
+def _interrupt_at(trainer, method, call, signum=signal.SIGINT):
+    """Send this process ``signum`` at the start of the ``call``-th call of
+    ``trainer.<method>``."""
     real, count = getattr(trainer, method), [0]
 
     def wrapped(*args, **kwargs):
         count[0] += 1
         if count[0] == call:
-            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signum)
         return real(*args, **kwargs)
 
     setattr(trainer, method, wrapped)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("method, call", [("train_step", 3), ("validate", 1)])
-def test_ctrl_c_inside_a_step_or_a_validation_resumes_bit_identically(
-    tmp_path, tiny_config, method, call
+@pytest.mark.parametrize(
+    "method, call, signum",
+    [
+        ("train_step", 3, signal.SIGINT),
+        ("validate", 1, signal.SIGINT),
+        ("train_step", 3, signal.SIGTERM),
+        ("validate", 1, signal.SIGUSR1),
+    ],
+)
+def test_a_stop_signal_inside_a_step_or_a_validation_resumes_bit_identically(
+    tmp_path, tiny_config, method, call, signum
 ):
     full = Trainer(tiny_config(tmp_path / "a"), progress=False)
     full.fit()
     cut = Trainer(tiny_config(tmp_path / "b"), progress=False)
-    _interrupt_at(cut, method, call)
-    with pytest.raises(KeyboardInterrupt, match="interrupted: saved"):
+    before = signal.getsignal(signum)
+    _interrupt_at(cut, method, call, signum)
+    with pytest.raises(TrainingInterrupted, match=f"interrupted by {signum.name}: saved") as info:
         cut.fit()
+    assert info.value.signal == signum
+    assert signal.getsignal(signum) == before  # the handler is given back
+    assert not (tmp_path / "b" / "run" / ".lock").exists()
     state = load_checkpoint(tmp_path / "b" / "run" / "last.pt")
     if method == "train_step":  # the step in flight finished; nothing of a later one is saved
         assert (state["step"], state["pending_validation"]) == (3, False)
@@ -125,6 +138,31 @@ def test_kill_9_at_a_random_point_then_resume_gives_the_same_run(tmp_path, tiny_
         resumed = Trainer(config, resume=run, progress=False)  # the dead process's lock is stale
     else:  # killed before the first checkpoint: nothing to resume, a fresh start is allowed
         resumed = Trainer(config, progress=False, overwrite=True)
+    resumed.fit()
+    assert resumed.step == full.step and resumed.history == full.history
+    assert weights_equal(resumed.model, full.model)
+
+
+def test_save_every_steps_bounds_what_a_crash_loses(tmp_path, tiny_config):
+    """A crash that saves nothing (as kill -9) mid-epoch: last.pt is from the last multiple of
+    train.save_every_steps, and the resumed run is the run never stopped."""
+    full = Trainer(tiny_config(tmp_path / "a"), progress=False)
+    full.fit()
+    cut = Trainer(tiny_config(tmp_path / "b", "train.save_every_steps=2"), progress=False)
+    real, calls = cut.train_step, [0]
+
+    def crash(batch):
+        calls[0] += 1
+        if calls[0] == 4:  # inside the first epoch (4 batches of 2)
+            raise RuntimeError("power cut")
+        return real(batch)
+
+    cut.train_step = crash
+    with pytest.raises(RuntimeError, match="power cut"):
+        cut.fit()
+    state = load_checkpoint(tmp_path / "b" / "run" / "last.pt")
+    assert (state["epoch"], state["step"]) == (0, 2)  # saved at step 2, step 3 lost
+    resumed = Trainer(tiny_config(tmp_path / "b"), resume=tmp_path / "b" / "run", progress=False)
     resumed.fit()
     assert resumed.step == full.step and resumed.history == full.history
     assert weights_equal(resumed.model, full.model)

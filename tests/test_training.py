@@ -209,7 +209,10 @@ def test_every_shipped_config_loads(root):
 
 
 @pytest.mark.slow
-def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_cleanly(tmp_path, root):
+@pytest.mark.parametrize("signame, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_ctrl_c_or_sigterm_saves_a_resumable_checkpoint_and_exits_cleanly(
+    tmp_path, root, signame, code
+):
     import re
     import signal
     import threading
@@ -247,13 +250,15 @@ def test_ctrl_c_saves_a_resumable_checkpoint_and_exits_cleanly(tmp_path, root):
     reader = threading.Thread(target=read_stderr, daemon=True)
     reader.start()
     assert stepped.wait(timeout=120), "".join(err_text)[-2000:]
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(getattr(signal, signame))
     out = proc.stdout.read()
     proc.wait(timeout=60)
     reader.join(timeout=10)
     err = "".join(err_text)
-    assert proc.returncode == 130, err[-2000:]
-    assert "interrupted: saved" in err and "--resume" in err and "Traceback" not in err
+    assert proc.returncode == code, err[-2000:]
+    assert (
+        f"interrupted by {signame}: saved" in err and "--resume" in err and "Traceback" not in err
+    )
     state = load_checkpoint(tmp_path / "run" / "last.pt")
     assert state["epoch"] == 0 and 2 <= state["batch_in_epoch"] == state["step"] < 200
     assert "checkpoints:" not in out  # the run did not claim to finish

@@ -134,6 +134,11 @@ def run(
     return result
 
 
+def _overrides(budget: list[str], spec: dict) -> list[str]:
+    """A row's overrides: the study's budget, its group's ``set``, its own ``set``."""
+    return [*budget, *spec.get("group_set", []), *spec.get("set", [])]
+
+
 def row_profile(
     config_dir: Path, config: str, overrides: list[str], store: Path, fresh: bool = False
 ) -> dict:
@@ -612,6 +617,11 @@ def _family(result: dict) -> str:
     )
 
 
+def _height(config_dir: Path, result: dict) -> int:
+    """The panorama height a run trained at."""
+    return load_config(config_dir / result["config"], result["overrides"]).data.height
+
+
 def make_figures(
     main: dict[str, list[dict]],
     ablations: dict[str, dict[str, list[dict]]],
@@ -650,36 +660,40 @@ def make_figures(
         )
     )
 
-    every = {label: rs for g in [main, *ablations.values()] for label, rs in g.items()}
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    every = {
+        tuple(r["name"] for r in rs): rs for g in [main, *ablations.values()] for rs in g.values()
+    }
+    level = [
+        rs for rs in every.values() if not any("rotation_degrees" in o for o in rs[0]["overrides"])
+    ]
+    heights = sorted({_height(config_dir, rs[0]) for rs in level})
+    fig, axes = plt.subplots(len(heights), 2, figsize=(11, 3.6 * len(heights)), squeeze=False)
     colours = {"sphere": "C0", "fusion": "C2", "grid": "C3"}
-    for rs in {tuple(r["name"] for r in rs): rs for rs in every.values()}.values():
-        if any("rotation_degrees" in o for o in rs[0]["overrides"]):
-            continue  # trained on other data: not on the level frontier
-        mre = [_value(r, "equirect", "MRE") for r in rs]
-        x = (_flops(rs[0]) / 1e9, rs[0]["profile"]["train"] * 1e3)
-        for ax, xv in zip(axes, x):
-            ax.errorbar(
-                xv,
-                np.mean(mre),
-                yerr=np.std(mre, ddof=1) if len(mre) > 1 else 0,
-                fmt="o",
-                color=colours[_family(rs[0])],
-                capsize=3,
-            )
-    for ax, xlabel in zip(axes, ("GFLOP / forward (batch 1)", "training step (ms, batch 4)")):
-        ax.set(xlabel=xlabel, ylabel="test MRE (mean ± std over seeds)")
-        for family, colour in colours.items():
-            ax.plot([], [], "o", color=colour, label=family)
-        ax.legend(fontsize=8)
-    fig.suptitle("Accuracy against compute: every level-trained row of the study")
+    for row, height in zip(axes, heights):
+        for rs in (rs for rs in level if _height(config_dir, rs[0]) == height):
+            mre = [_value(r, "equirect", "MRE") for r in rs]
+            x = (_flops(rs[0]) / 1e9, rs[0]["profile"]["train"] * 1e3)
+            for ax, xv in zip(row, x):
+                ax.errorbar(
+                    xv,
+                    np.mean(mre),
+                    yerr=np.std(mre, ddof=1) if len(mre) > 1 else 0,
+                    fmt="o",
+                    color=colours[_family(rs[0])],
+                    capsize=3,
+                )
+        for ax, xlabel in zip(row, ("GFLOP / forward (batch 1)", "training step (ms, batch 4)")):
+            ax.set(xlabel=xlabel, ylabel="test MRE (mean ± std)", title=f"{height}x{2 * height}")
+            for family, colour in colours.items():
+                ax.plot([], [], "o", color=colour, label=family)
+            ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(fig_dir / "frontier.png", dpi=110)
     plt.close(fig)
     figures.append(
         (
             "Test MRE against matrix-product GFLOP and against the measured training step, one "
-            "point per row (sphere, fusion, grid)",
+            "point per level-trained row (sphere, fusion, grid), one pair of plots per resolution",
             "figures/frontier.png",
         )
     )
@@ -777,7 +791,7 @@ def run_study(
     budget, tilts = list(study["budget"]), list(study.get("tilts", []))
 
     def one(spec: dict, seed: int) -> dict | None:
-        overrides = budget + list(spec.get("set", []))
+        overrides = _overrides(budget, spec)
         name = run_name(config_dir, spec["config"], overrides, seed)
         if not train and not (store / f"{name}.json").is_file():
             return None
@@ -787,7 +801,7 @@ def run_study(
         for label, rs in found.items():
             spec = specs[label]
             profile = row_profile(
-                config_dir, spec["config"], budget + list(spec.get("set", [])), store, reprofile
+                config_dir, spec["config"], _overrides(budget, spec), store, reprofile
             )
             for r in rs:
                 r["profile"] = profile
@@ -815,10 +829,16 @@ def run_study(
             label: [add_precisions(out_root, r, store) if r["interpolations"] else r for r in rs]
             for label, rs in main.items()
         }
-    ablations = {
-        group: with_profiles(spec["rows"], found)
+    groups = {  # a group's own overrides come after the budget, before each row's
+        group: {
+            label: {**row, "group_set": spec.get("set", [])} for label, row in spec["rows"].items()
+        }
         for group, spec in study.get("ablations", {}).items()
-        if (found := rows(spec["rows"], spec.get("seeds", study["seeds"][:1])))
+    }
+    ablations = {
+        group: with_profiles(groups[group], found)
+        for group, spec in study.get("ablations", {}).items()
+        if (found := rows(groups[group], spec.get("seeds", study["seeds"][:1])))
     }
     if not main:
         raise ValueError(f"no run of the study is stored in {store}: run it without --report-only")

@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         trainer.fit()
     except TrainingInterrupted as exc:
         print(f"\n{exc}", file=sys.stderr)
-        return 130
+        return 128 + exc.signal  # the shell's code for the signal: 130 Ctrl-C, 143 SIGTERM
     if trainer.main:
         saved = [str(trainer.run_dir / n) for n in ("last.pt", "best.pt")]
         print(f"checkpoints: {', '.join(p for p in saved if Path(p).is_file())}", flush=True)

@@ -20,6 +20,9 @@ other way would leave a branch that no output depends on."""
 HEADS = ("equirect", "sphere")
 """Where a :class:`FusionUNet` predicts: the grid branch's decoder or the mesh branch's."""
 
+EXCHANGES_OF_HEAD = {"equirect": ("both", "to_grid"), "sphere": ("both", "to_sphere")}
+"""The exchanges that reach each head: the others would leave a branch no output depends on."""
+
 
 class FusionUNet(torch.nn.Module):
     r"""Two encoders in lock-step, one on the equirectangular grid and one on the icosphere, with
@@ -86,11 +89,11 @@ class FusionUNet(torch.nn.Module):
             raise ValueError(f"exchange must be one of {EXCHANGES}, got {exchange!r}")
         if head not in HEADS:
             raise ValueError(f"head must be one of {HEADS}, got {head!r}")
-        into = "to_grid" if head == "equirect" else "to_sphere"
-        if exchange not in ("both", into):
+        if exchange not in EXCHANGES_OF_HEAD[head]:
             raise ValueError(
                 f"exchange={exchange!r} with head={head!r} sends nothing into the predicting "
-                f"branch, so the other branch would be dead weight: use 'both' or {into!r}"
+                f"branch, so the other branch would be dead weight: use one of "
+                f"{EXCHANGES_OF_HEAD[head]}"
             )
         self.mr, self.tr = check_level(mr, "mr"), check_level(tr, "tr")
         step = pack * 2**num_pools
@@ -172,4 +175,4 @@ class FusionUNet(torch.nn.Module):
         )
 
 
-__all__ = ["EXCHANGES", "HEADS", "FusionUNet"]
+__all__ = ["EXCHANGES", "EXCHANGES_OF_HEAD", "HEADS", "FusionUNet"]

@@ -28,6 +28,7 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 import yaml
 
 from ..metrics import METRICS
+from ..models.fusion import EXCHANGES_OF_HEAD
 from ..models.sphere_depth import HEAD_STAGES
 from ..sampling import spherical_resolution
 
@@ -115,6 +116,7 @@ class TrainConfig:
     max_steps: int | None = (
         None  # stop (and save) after this many optimizer steps in one invocation
     )
+    save_every_steps: int | None = None  # also save last.pt every N steps (bounds a kill -9's loss)
     panels: int = 4  # validation image panels written to TensorBoard
 
 
@@ -200,7 +202,11 @@ class Config:
         for key, value in non_negative.items():
             if not value >= 0 or not math.isfinite(value):
                 raise ConfigError(f"config key {key!r} must be >= 0, got {value!r}")
-        for key, value in {"train.val_limit": t.val_limit, "train.max_steps": t.max_steps}.items():
+        for key, value in {
+            "train.val_limit": t.val_limit,
+            "train.max_steps": t.max_steps,
+            "train.save_every_steps": t.save_every_steps,
+        }.items():
             if value is not None and value < 1:
                 raise ConfigError(
                     f"config key {key!r} must be null (no limit) or >= 1, got {value!r}"
@@ -227,10 +233,7 @@ class Config:
                 f"model.num_pools must be in 1..model.mr = {m.mr} (each pool halves the level), "
                 f"got {m.num_pools}"
             )
-        if m.name == "fusion" and m.exchange not in (
-            "both",
-            "to_grid" if m.head == "equirect" else "to_sphere",
-        ):
+        if m.name == "fusion" and m.exchange not in EXCHANGES_OF_HEAD[m.head]:
             raise ConfigError(
                 f"model.exchange={m.exchange!r} sends nothing into the predicting branch of "
                 f"model.head={m.head!r} (the other branch would be dead weight)"
@@ -408,6 +411,7 @@ RESUMABLE: frozenset[str] = frozenset(
     {
         "train.epochs",  # train longer (a cosine schedule is stretched to the new end)
         "train.max_steps",
+        "train.save_every_steps",
         "train.log_every",
         "train.val_every",
         "train.val_limit",

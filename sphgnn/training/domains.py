@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .. import sampling
+from .. import mesh, sampling
 from .config import Config
 
 INTERPOLATIONS = ("smooth", "nearest")
@@ -110,7 +110,7 @@ class ImageToSphereDomain(SphereDomain):
 
     def constant(self, x: Tensor, value: float) -> list[Tensor]:
         """What a model predicting ``value`` everywhere would output (the trivial baseline)."""
-        faces = 20 * 4**self.model.mr
+        faces = mesh.num_faces(self.model.mr)
         return [torch.full((x.shape[0], faces, 4**self.tr), float(value), device=x.device)]
 
 

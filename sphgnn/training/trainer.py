@@ -54,12 +54,24 @@ log = logging.getLogger(__name__)
 """Run folder and validation lines at INFO (the scripts show them; a library user opts in)."""
 
 
-class TrainingInterrupted(KeyboardInterrupt):
-    """Ctrl-C during :meth:`Trainer.fit`: the state was saved to ``checkpoint`` first; resume from
-    ``run_dir``."""
+STOP_SIGNALS: tuple[signal.Signals, ...] = tuple(
+    getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGUSR1") if hasattr(signal, name)
+)
+"""Signals that stop training cleanly: Ctrl-C, and what ``timeout``, ``docker stop``, systemd,
+Slurm and cluster preemption send before they kill (SIGTERM; SIGUSR1 where a scheduler warns with
+it)."""
 
-    def __init__(self, checkpoint: Path | None, run_dir: Path):
-        super().__init__(f"interrupted: saved {checkpoint}; continue with --resume {run_dir}")
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """A stop signal (:data:`STOP_SIGNALS`) during :meth:`Trainer.fit`: the state was saved to
+    ``checkpoint`` first; resume from ``run_dir``. ``signal`` is the one received."""
+
+    def __init__(self, checkpoint: Path | None, run_dir: Path, signum: int = signal.SIGINT):
+        self.signal = signal.Signals(signum)
+        super().__init__(
+            f"interrupted by {self.signal.name}: saved {checkpoint}; continue with --resume "
+            f"{run_dir}"
+        )
         self.checkpoint, self.run_dir = checkpoint, run_dir
 
 
@@ -175,7 +187,7 @@ class Trainer:
         self.history: list[dict] = []  # one entry per validation, also in history.json
         self._loss_sum, self._loss_count = 0.0, 0
         self.writer = None
-        self._stop = False
+        self._stop, self._stop_signal = False, signal.SIGINT
         if config.train.init_from and state is None:
             load_weights(
                 self.model,
@@ -443,6 +455,8 @@ class Trainer:
                     if t.max_steps is not None and steps_this_call >= t.max_steps:
                         self.save()
                         return result
+                    if t.save_every_steps and self.step % t.save_every_steps == 0:
+                        self.save()  # what a kill -9 can cost is bounded by this many steps
                     self._check_interrupt()
                 bar.close()
                 self.epoch += 1
@@ -452,7 +466,7 @@ class Trainer:
                 if self.pending_validation:
                     result = self._validate_due()
         except _Interrupt:
-            raise TrainingInterrupted(self.save(), self.run_dir) from None
+            raise TrainingInterrupted(self.save(), self.run_dir, self._stop_signal) from None
         finally:
             restore()
             self.close()
@@ -465,18 +479,20 @@ class Trainer:
         return result
 
     def _catch_interrupts(self):
-        """Make Ctrl-C a request checked between steps; returns the function that undoes it."""
+        """Make each of :data:`STOP_SIGNALS` a request checked between steps; returns the function
+        that undoes it."""
         if threading.current_thread() is not threading.main_thread():
             return lambda: None
-        previous = signal.getsignal(signal.SIGINT)
+        previous = {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}
 
         def request(signum, frame):
-            if self._stop:  # a second Ctrl-C: stop now
+            if self._stop:  # a second signal: stop now
                 raise KeyboardInterrupt
-            self._stop = True
+            self._stop, self._stop_signal = True, signum
 
-        signal.signal(signal.SIGINT, request)
-        return lambda: signal.signal(signal.SIGINT, previous)
+        for signum in STOP_SIGNALS:
+            signal.signal(signum, request)
+        return lambda: [signal.signal(signum, h) for signum, h in previous.items()]
 
     def _check_interrupt(self) -> None:
         stop = self._stop
@@ -566,4 +582,4 @@ class _Interrupt(Exception):
     """Ctrl-C seen at a safe point of :meth:`Trainer.fit`."""
 
 
-__all__ = ["EpochSampler", "Trainer", "TrainingInterrupted"]
+__all__ = ["STOP_SIGNALS", "EpochSampler", "Trainer", "TrainingInterrupted"]
