@@ -2,6 +2,7 @@
 code, and nothing written where nothing could be done."""
 
 import json
+import shutil
 
 import pytest
 import torch
@@ -9,6 +10,7 @@ import torch
 from sphgnn.cli.evaluate import main as evaluate_main
 from sphgnn.cli.predict import main as predict_main
 from sphgnn.cli.train import main as train_main
+from sphgnn.training import load_checkpoint
 
 TINY = [
     "data.height=32",
@@ -92,6 +94,24 @@ def test_train_refuses_to_replace_or_redirect_a_run(tmp_path, capsys):
     err = error_of(train_main, ["--resume", tmp_path / "r", "--set", "model.width=0.5"], capsys)
     assert "--resume cannot change model.width (0.125 -> 0.5)" in err
     assert train_main([*args, "--overwrite"]) == 0
+
+
+def test_resume_trains_into_the_folder_it_names(tmp_path, capsys):
+    args = ["--set", *TINY, f"output.dir={tmp_path}", "output.name=r", "train.max_steps=1"]
+    assert train_main(args) == 0
+    original = (tmp_path / "r" / "last.pt").read_bytes()
+    shutil.copytree(tmp_path / "r", tmp_path / "copy")
+    assert train_main(["--resume", str(tmp_path / "copy"), "--set", "train.max_steps=1"]) == 0
+    # the copy went on; the run it was copied from (the folder its checkpoint records) did not
+    assert (tmp_path / "r" / "last.pt").read_bytes() == original
+    assert load_checkpoint(tmp_path / "copy" / "last.pt")["step"] == 2
+    assert load_checkpoint(tmp_path / "copy" / "last.pt")["config"]["output"]["name"] == "copy"
+    capsys.readouterr()
+    err = error_of(train_main, ["--resume", tmp_path / "copy", "--overwrite"], capsys)
+    assert "--resume" in err and "--overwrite" in err
+    (tmp_path / "empty").mkdir()
+    assert "not a run folder" in error_of(train_main, ["--resume", tmp_path / "empty"], capsys)
+    assert load_checkpoint(tmp_path / "copy" / "last.pt")["step"] == 2  # nothing was touched
 
 
 @pytest.fixture(scope="module")

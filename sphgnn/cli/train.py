@@ -50,22 +50,36 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--model",
-        choices=("spheredepth", "equirect_unet"),
-        help="shortcut for --set model.name=... (equirect_unet: the 2-D baseline)",
+        choices=("spheredepth", "equirect_unet", "fusion"),
+        help="shortcut for --set model.name=... (equirect_unet: the 2-D baseline; fusion: both)",
     )
     args = parser.parse_args(argv)
     if args.model:
         args.set = [*args.set, f"model.name={args.model}"]
     try:
-        resume = args.resume
+        resume, overrides = args.resume, list(args.set)
         # read once: the run's config (unless --config) and the state to restore
         if resume is not None:
+            if args.overwrite:
+                raise ValueError(
+                    "--resume continues a run and --overwrite starts it again: pass one of them"
+                )
             path = Path(resume)
-            resume = load_checkpoint(path / "last.pt" if path.is_dir() else path)
+            run_dir = path if path.is_dir() else path.parent
+            checkpoint = path / "last.pt" if path.is_dir() else path
+            if path.is_dir() and not checkpoint.is_file():
+                raise FileNotFoundError(
+                    f"--resume {path}: not a run folder (it has no last.pt); start a run there "
+                    "without --resume"
+                )
+            resume = load_checkpoint(checkpoint)
+            # the folder named is the run's folder, whatever the checkpoint recorded (a copied or
+            # renamed run must never write into the original)
+            overrides += [f"output.dir={run_dir.parent}", f"output.name={run_dir.name}"]
         if resume is not None and args.config is None:
-            config: Config = apply_overrides(checkpoint_config(resume, args.resume), args.set)
+            config: Config = apply_overrides(checkpoint_config(resume, args.resume), overrides)
         else:
-            config = load_config(args.config, args.set)
+            config = load_config(args.config, overrides)
         setup_logging()
         trainer = Trainer(config, resume=resume, overwrite=args.overwrite)
     except (ConfigError, FileNotFoundError, ValueError, RunLockedError) as exc:
