@@ -1,11 +1,13 @@
 """The typed run config: dataclasses are the schema, checks in one place, YAML and --set kept."""
 
 import dataclasses
+import re
+import typing
 
 import pytest
 
 from sphgnn.training import Config, ConfigError, apply_overrides, load_config
-from sphgnn.training.config import RENAMED, dump_config
+from sphgnn.training.config import RENAMED, _coerce, dump_config
 
 
 def test_the_defaults_are_the_synthetic_default_file(root):
@@ -115,11 +117,18 @@ def test_the_yaml_file_errors_name_the_file(tmp_path):
         load_config(bad)
 
 
-def test_every_field_is_typed_and_documented_in_its_section():
+def test_every_field_is_typed_and_its_type_is_enforced():
+    """Every leaf field has a resolvable annotation that its own default satisfies, and a value of
+    no fitting type (a mapping) is refused naming the key."""
     for section in dataclasses.fields(Config):
         if section.name == "seed":
             continue
         cls = type(getattr(Config(), section.name))
         assert cls.__doc__ and dataclasses.is_dataclass(cls)
+        hints = typing.get_type_hints(cls)
         for f in dataclasses.fields(cls):
-            assert f.type is not None
+            key = f"{section.name}.{f.name}"
+            default = getattr(getattr(Config(), section.name), f.name)
+            assert _coerce(key, hints[f.name], default) == default, key
+            with pytest.raises(ConfigError, match=re.escape(repr(key))):
+                _coerce(key, hints[f.name], {"not": "a value"})

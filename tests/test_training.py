@@ -15,15 +15,20 @@ from sphgnn import mesh, sampling
 from sphgnn.data import render_panorama
 from sphgnn.images import DEPTH_PNG_SCALE
 from sphgnn.inference import DepthPredictor
+from sphgnn.metrics import HIGHER_IS_BETTER, depth_metrics
 from sphgnn.training import (
     INTERPOLATIONS,
     ConfigError,
     Trainer,
+    build_dataset,
+    build_model,
     evaluate_checkpoint,
     load_checkpoint,
     load_config,
     to_equirect,
 )
+from sphgnn.training.checkpoint import checkpoint_config, load_weights
+from sphgnn.training.evaluation import CONSTANT, strict_json
 
 
 def test_a_few_steps_reduce_the_loss_by_a_clear_factor(tmp_path, tiny_config):
@@ -371,3 +376,52 @@ def test_checkpoints_are_plain_data_and_code_is_never_run(checkpoint, tmp_path, 
     torch.save({"format": 1, "model": {}}, old)
     with pytest.raises(ValueError, match="has format 1, this sphgnn reads format 2"):
         load_checkpoint(old)
+
+
+def test_strict_json_turns_every_non_finite_float_into_null():
+    value = {"a": float("nan"), "b": [1.5, float("inf"), (float("-inf"), 2)], "c": {"d": 3}}
+    assert strict_json(value) == {"a": None, "b": [1.5, None, [None, 2]], "c": {"d": 3}}
+    # what metrics.json and history.json hold parses as strict JSON
+    json.loads(json.dumps(strict_json(value), allow_nan=False))
+
+
+def test_the_constant_baseline_predicts_the_median_training_depth(checkpoint, tmp_path):
+    results = evaluate_checkpoint(checkpoint, "test", out_dir=tmp_path, baseline=True)
+    config = checkpoint_config(load_checkpoint(checkpoint), checkpoint)
+    d = config.data
+    train = build_dataset(config, "train", None, augment=False)
+    depths = np.concatenate([train[i]["gt"].numpy().ravel() for i in range(len(train))])
+    median = float(np.median(depths[depths > d.min_depth]))
+    assert results["baseline_depth"] == pytest.approx(median, rel=1e-6)
+    test = build_dataset(config, "test", None, augment=False)
+    mre = [
+        depth_metrics(np.full_like(gt, median), gt, d.max_depth, d.min_depth)["MRE"]
+        for gt in (test[i]["gt"].numpy() for i in range(len(test)))
+    ]
+    assert results["methods"][CONSTANT]["equirect"]["MRE"] == pytest.approx(np.mean(mre))
+
+
+@pytest.mark.parametrize("metric", ["MRE", "delta3"])
+def test_best_pt_holds_the_best_validation_of_the_run(tmp_path, tiny_config, metric):
+    config = tiny_config(tmp_path, "train.epochs=3", f"train.best_metric={metric}")
+    trainer = Trainer(config, progress=False)
+    trainer.fit()
+    values = [h["equirect"][metric] for h in trainer.history]
+    pick = max if metric in HIGHER_IS_BETTER else min
+    best = load_checkpoint(tmp_path / "run" / "best.pt")
+    assert best["best"] == pick(values) and len(set(values)) > 1
+    # best.pt is the state right after the best validation
+    assert best["epoch"] == trainer.history[values.index(pick(values))]["epoch"]
+
+
+def test_weights_that_do_not_fit_exactly_are_refused(checkpoint):
+    config = checkpoint_config(load_checkpoint(checkpoint), checkpoint)
+    weights = load_checkpoint(checkpoint)["model"]
+    model = build_model(config)
+    load_weights(model, weights, checkpoint, config)  # the run's own weights fit
+    missing = dict(list(weights.items())[1:])
+    with pytest.raises(ValueError, match="do not fit"):
+        load_weights(build_model(config), missing, checkpoint, config)
+    extra = {**weights, "stray.weight": torch.zeros(1)}
+    with pytest.raises(ValueError, match="do not fit"):
+        load_weights(build_model(config), extra, checkpoint, config)
