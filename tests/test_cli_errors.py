@@ -43,10 +43,6 @@ def error_of(main, args, capsys, code=2):
         ("model.num_pools=9", "model.num_pools must be in 1..model.mr"),
         ("train.device=tpu", "train.device must be auto, cpu, cuda or cuda:N"),
         ("data.dataset=3d60", "data.root (the dataset folder) is required"),
-        (
-            "model.checkpoint=true",
-            "'model.checkpoint' was renamed 'model.activation_checkpointing'",
-        ),
     ],
 )
 def test_train_refuses_bad_config_values_before_making_a_run_folder(

@@ -7,7 +7,7 @@ import typing
 import pytest
 
 from sphgnn.training import Config, ConfigError, apply_overrides, load_config
-from sphgnn.training.config import RENAMED, _coerce, dump_config
+from sphgnn.training.config import _coerce, dump_config
 
 
 def test_the_defaults_are_the_synthetic_default_file(root):
@@ -86,16 +86,6 @@ def test_real_datasets_need_their_split_lists(root):
     # Stanford2D3D has official folds: no lists needed
     config = load_config(root / "configs" / "stanford2d3d.yaml", ["data.root=/data"])
     assert config.data.dataset == "stanford2d3d" and config.model.mr == 6
-
-
-def test_renamed_keys_name_the_new_key_and_old_checkpoints_still_read():
-    old, new = next(iter(RENAMED.items()))
-    with pytest.raises(ConfigError, match=f"'{old}' was renamed '{new}'"):
-        load_config(None, [f"{old}=true"])
-    tree = load_config().to_dict()
-    del tree["model"]["activation_checkpointing"]
-    tree["model"]["checkpoint"] = True  # as a config stored by sphgnn 0.1 reads
-    assert Config.from_dict(tree, legacy=True).model.activation_checkpointing is True
 
 
 def test_overrides_are_validated_again():

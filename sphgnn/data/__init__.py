@@ -2,13 +2,12 @@
 sample."""
 
 from .datasets import Matterport3D, PanoramaDataset, Stanford2D3D, ThreeD60, read_split_file
-from .sample import SphereSampler, ToSphere, masked_mean_pool
+from .sample import ToSphere, masked_mean_pool
 from .synthetic import SyntheticPanoramas, render_panorama
 
 __all__ = [
     "Matterport3D",
     "PanoramaDataset",
-    "SphereSampler",
     "ToSphere",
     "Stanford2D3D",
     "SyntheticPanoramas",

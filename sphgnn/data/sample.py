@@ -113,7 +113,4 @@ class ToSphere:
         )
 
 
-SphereSampler = ToSphere
-"""The former name of :class:`ToSphere` (it is a transform, not a ``torch.utils.data.Sampler``)."""
-
-__all__ = ["SphereSampler", "ToSphere", "masked_mean_pool"]
+__all__ = ["ToSphere", "masked_mean_pool"]

@@ -1,7 +1,7 @@
 """Layers for graphs on the icosphere: ordered-neighbour convolutions, hierarchy pooling, UNet
 blocks."""
 
-from .blocks import KERNELS, ConvBNReLU, MeshConvBlock, MeshDeconv, NodeBatchNorm
+from .blocks import KERNELS, ConvBNReLU, MeshConvBlock, NodeBatchNorm
 from .conv import (
     MeshConv,
     OrderedNeighbourConv,
@@ -21,7 +21,6 @@ __all__ = [
     "GroupedLayout",
     "MeshConv",
     "MeshConvBlock",
-    "MeshDeconv",
     "MeshPool",
     "MeshUnpool",
     "NodeBatchNorm",

@@ -122,11 +122,6 @@ class ConvBNReLU(torch.nn.Module):
         return torch.relu(x) if self.relu else x
 
 
-MeshDeconv = ConvBNReLU
-"""The former name of :class:`ConvBNReLU` (the paper's ``dconv``: a mesh convolution, BatchNorm and
-ReLU after unpooling, not a transposed convolution)."""
-
-
 class MeshConvBlock(torch.nn.Module):
     r"""The encoder's ``convb``: three conv layers with a residual from the first to the last.
 
@@ -173,7 +168,6 @@ __all__ = [
     "KERNELS",
     "ConvBNReLU",
     "MeshConvBlock",
-    "MeshDeconv",
     "NodeBatchNorm",
     "conv_class",
     "recomputation",

@@ -66,7 +66,7 @@ def checkpoint_config(state: dict, path: str | Path = "checkpoint") -> Config:
     if not isinstance(state.get("config"), dict):
         raise ValueError(f"checkpoint {path} holds no run config (key 'config')")
     try:
-        return Config.from_dict(state["config"], legacy=True)
+        return Config.from_dict(state["config"])
     except ConfigError as exc:
         raise ValueError(f"checkpoint {path}: its config is not valid: {exc}") from None
 

@@ -128,10 +128,6 @@ class OutputConfig:
     name: str | None = None  # default: the config file's name ("synthetic" for the defaults)
 
 
-RENAMED: dict[str, str] = {"model.checkpoint": "model.activation_checkpointing"}
-"""Old key -> new key. Configs stored in checkpoints are read with the old names; files and
-overrides that use them get an error naming the new key."""
-
 DEVICE = re.compile(r"^(auto|cpu|cuda(:\d+)?)$")
 
 
@@ -155,19 +151,17 @@ class Config:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, tree: dict[str, Any], legacy: bool = False) -> Config:
-        """Defaults updated by ``tree`` (checked like a YAML file); ``legacy`` accepts
-        :data:`RENAMED`
-        keys (for configs stored by older versions)."""
+    def from_dict(cls, tree: dict[str, Any]) -> Config:
+        """Defaults updated by ``tree`` (checked like a YAML file)."""
         config = cls()
-        config.update(tree, legacy=legacy)
+        config.update(tree)
         config.validate()
         return config
 
-    def update(self, tree: dict[str, Any], legacy: bool = False) -> Config:
+    def update(self, tree: dict[str, Any]) -> Config:
         """Set the keys of the nested mapping ``tree``, checking names and types (not
         :meth:`validate`)."""
-        _merge(self, tree, "", legacy)
+        _merge(self, tree, "")
         return self
 
     def validate(self) -> Config:
@@ -284,7 +278,7 @@ def _flat_keys(node: Any, prefix: str = ""):
             yield f"{prefix}{f.name}"
 
 
-def _merge(node: Any, update: dict, prefix: str, legacy: bool) -> None:
+def _merge(node: Any, update: dict, prefix: str) -> None:
     if not isinstance(update, dict):
         raise ConfigError(
             f"config section {prefix.rstrip('.') or 'root'!r} must be a mapping, got {update!r}"
@@ -292,11 +286,6 @@ def _merge(node: Any, update: dict, prefix: str, legacy: bool) -> None:
     hints = get_type_hints(type(node))
     for key, value in update.items():
         name = f"{prefix}{key}"
-        if name in RENAMED:
-            if not legacy:
-                raise ConfigError(f"config key {name!r} was renamed {RENAMED[name]!r}")
-            name = RENAMED[name]
-            key = name.rsplit(".", 1)[-1]
         if key not in hints:
             close = difflib.get_close_matches(name, list(_flat_keys(Config())), n=3)
             hint = f"; did you mean {', '.join(close)}?" if close else ""
@@ -305,7 +294,7 @@ def _merge(node: Any, update: dict, prefix: str, legacy: bool) -> None:
         if dataclasses.is_dataclass(current):
             if not isinstance(value, dict):
                 raise ConfigError(f"config key {name!r} is a section, got {value!r}")
-            _merge(current, value, name + ".", legacy)
+            _merge(current, value, name + ".")
         else:
             setattr(node, key, _coerce(name, hints[key], value))
 
@@ -472,7 +461,6 @@ __all__ = [
     "LossConfig",
     "ModelConfig",
     "OutputConfig",
-    "RENAMED",
     "RESUMABLE",
     "TrainConfig",
     "apply_overrides",

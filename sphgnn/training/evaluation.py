@@ -21,7 +21,7 @@ from ..metrics import METRICS, MetricAverager, depth_metrics, latitude_band, sea
 from ..pointcloud import equirect_to_points, write_ply
 from ..visualize import depth_panel
 from .build import build_dataset, build_to_sphere, resolve_device
-from .domains import INTERPOLATIONS, build_domain, to_equirect
+from .domains import build_domain
 from .export import load_for_inference
 from .precision import check_precision, precision_context
 
@@ -272,10 +272,8 @@ def format_table(results: dict) -> str:
 
 
 __all__ = [
-    "INTERPOLATIONS",
     "evaluate",
     "evaluate_checkpoint",
     "format_table",
-    "to_equirect",
     "train_median_depth",
 ]

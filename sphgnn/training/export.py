@@ -92,7 +92,7 @@ class OnnxModel:
         meta = self.session.get_modelmeta().custom_metadata_map
         if CONFIG_KEY not in meta:
             raise ValueError(f"{path} holds no sphgnn config: export it with export_onnx")
-        self.config = Config.from_dict(json.loads(meta[CONFIG_KEY]), legacy=True)
+        self.config = Config.from_dict(json.loads(meta[CONFIG_KEY]))
         self.path = path
 
     def __call__(self, x: Tensor) -> list[Tensor]:
