@@ -156,6 +156,16 @@ def test_evaluate_exits_1_with_strict_json_when_nothing_had_valid_depth(trained,
     assert ",,," in (out / "metrics.csv").read_text()  # empty cells, not "nan"
 
 
+@pytest.mark.parametrize("value", ["nan", "0", "-3", "inf"])
+def test_predict_refuses_a_megapixel_limit_that_is_no_limit(tmp_path, capsys, value):
+    err = error_of(
+        predict_main,
+        [tmp_path / "a.jpg", "--checkpoint", tmp_path / "none.pt", "--max-megapixels", value],
+        capsys,
+    )
+    assert "--max-megapixels must be a positive number" in err and not any(tmp_path.iterdir())
+
+
 def test_predict_refuses_a_bad_checkpoint(tmp_path, capsys):
     err = error_of(predict_main, [tmp_path / "a.jpg", "--checkpoint", tmp_path / "none.pt"], capsys)
     assert "none.pt not found" in err

@@ -16,6 +16,7 @@ outputs exist; 2 bad arguments or checkpoint (nothing ran).
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections import Counter
@@ -89,6 +90,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_inference_options(parser, "depth map")
     args = parser.parse_args(argv)
+    if not (math.isfinite(args.max_megapixels) and args.max_megapixels > 0):
+        print(
+            f"error: --max-megapixels must be a positive number, got {args.max_megapixels:g}",
+            file=sys.stderr,
+        )
+        return 2
     out_dir = Path(args.out)
     if out_dir.exists() and not out_dir.is_dir():
         print(f"error: --out {out_dir} exists and is not a folder", file=sys.stderr)
