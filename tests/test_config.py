@@ -88,6 +88,13 @@ def test_real_datasets_need_their_split_lists(root):
     assert config.data.dataset == "stanford2d3d" and config.model.mr == 6
 
 
+@pytest.mark.parametrize("name", ["../elsewhere", "a/b", "..", "."])
+def test_the_run_folder_stays_inside_output_dir(name):
+    with pytest.raises(ConfigError, match="output.name must be one folder name"):
+        load_config(None, [f"output.name={name}"])
+    assert load_config(None, ["output.name=run-2_b"]).output.name == "run-2_b"
+
+
 def test_overrides_are_validated_again():
     config = load_config()
     with pytest.raises(ConfigError, match="train.epochs"):

@@ -254,6 +254,12 @@ class Config:
             raise ConfigError(
                 f"train.best_metric must be one of {list(METRICS)}, got {t.best_metric!r}"
             )
+        name = self.output.name
+        if name is not None and (name in ("", ".", "..") or "/" in name or "\\" in name):
+            raise ConfigError(
+                f"output.name must be one folder name inside output.dir (no '/', '..' or empty), "
+                f"got {name!r}"
+            )
         if not DEVICE.match(t.device):
             raise ConfigError(f"train.device must be auto, cpu, cuda or cuda:N, got {t.device!r}")
         if d.dataset != "synthetic" and d.root is None:
