@@ -219,3 +219,20 @@ def test_the_clis_keep_freed_memory_and_the_import_does_not(call, env, applied, 
     result = json.loads(out)
     assert result["applied"] is applied
     assert (result["new_mmaps"] > 0) is mmaps
+
+
+def test_a_diverging_loss_stops_training_naming_the_step(tmp_path, capsys):
+    args = ["--set", *TINY, f"output.dir={tmp_path}", "output.name=r", "train.epochs=2"]
+    # an absurd rate under the unbounded L1 loss: the depths (and the loss) run away
+    wild = [*args, "train.lr=1e6", "train.log_every=1", "loss.kind=abs"]
+    assert train_main([str(a) for a in wild]) == 1
+    err = capsys.readouterr().err.split("\r")[-1]  # after the progress bar
+    assert err.startswith("error: training diverged at step 2") and "train.lr" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "r" / ".lock").exists()  # the folder is free again
+    for name in ("history.json", "val_metrics.json"):  # what was written is strict JSON
+        path = tmp_path / "r" / name
+        if path.exists():
+            json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"{name}: {c}"))
+    # the same run at a sane rate trains
+    assert train_main([*args, "output.name=ok", "loss.kind=abs"]) == 0

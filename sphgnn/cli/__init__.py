@@ -1,7 +1,8 @@
 """Command-line entry points: ``sphgnn-train``, ``sphgnn-evaluate``, ``sphgnn-predict``.
 
 The same programs run as ``python scripts/train.py`` and so on. Each ``main(argv)`` returns its
-exit code: 0 done, 1 some inputs failed (predict), 2 bad arguments, config or files, 128 + the
+exit code: 0 done, 1 some inputs failed (predict) or the loss diverged (train), 2 bad arguments,
+config or files, 128 + the
 signal when training was stopped and saved (130 Ctrl-C, 143 SIGTERM, 138 SIGUSR1).
 """
 

@@ -17,6 +17,7 @@ from ..training import (
     Config,
     ConfigError,
     Trainer,
+    TrainingDiverged,
     TrainingInterrupted,
     apply_overrides,
     load_checkpoint,
@@ -87,6 +88,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         trainer.fit()
+    except TrainingDiverged as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     except TrainingInterrupted as exc:
         print(f"\n{exc}", file=sys.stderr)
         return 128 + exc.signal  # the shell's code for the signal: 130 Ctrl-C, 143 SIGTERM

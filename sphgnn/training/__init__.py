@@ -10,7 +10,7 @@ from .checkpoint import load_checkpoint, load_model, save_checkpoint
 from .config import Config, ConfigError, apply_overrides, load_config
 from .domains import INTERPOLATIONS, build_domain, to_equirect
 from .evaluation import evaluate, evaluate_checkpoint
-from .trainer import EpochSampler, Trainer, TrainingInterrupted
+from .trainer import EpochSampler, Trainer, TrainingDiverged, TrainingInterrupted
 
 __all__ = [
     "INTERPOLATIONS",
@@ -18,6 +18,7 @@ __all__ = [
     "ConfigError",
     "EpochSampler",
     "Trainer",
+    "TrainingDiverged",
     "TrainingInterrupted",
     "apply_overrides",
     "build_dataset",

@@ -47,7 +47,7 @@ from .build import build_dataset, build_model, build_to_sphere, resolve_device
 from .checkpoint import checkpoint_config, load_checkpoint, load_weights, save_checkpoint
 from .config import Config, ConfigError, check_resumable, dump_config
 from .domains import build_domain
-from .evaluation import evaluate
+from .evaluation import evaluate, strict_json
 from .lock import RunLock
 
 log = logging.getLogger(__name__)
@@ -60,6 +60,15 @@ STOP_SIGNALS: tuple[signal.Signals, ...] = tuple(
 """Signals that stop training cleanly: Ctrl-C, and what ``timeout``, ``docker stop``, systemd,
 Slurm and cluster preemption send before they kill (SIGTERM; SIGUSR1 where a scheduler warns with
 it)."""
+
+
+DIVERGED_FACTOR = 100.0
+"""A logged loss this many times the run's first logged loss (or not finite) stops training."""
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became non-finite or grew :data:`DIVERGED_FACTOR` times its start; nothing of the
+    diverged state was saved (``last.pt`` is the last checkpoint before it)."""
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -188,6 +197,7 @@ class Trainer:
         self._loss_sum, self._loss_count = 0.0, 0
         self.writer = None
         self._stop, self._stop_signal = False, signal.SIGINT
+        self._first_loss: float | None = None  # of this process: the divergence check's scale
         if config.train.init_from and state is None:
             load_weights(
                 self.model,
@@ -439,26 +449,29 @@ class Trainer:
                     dynamic_ncols=True,
                     leave=False,
                 )
-                for batch in bar:
-                    loss = self.train_step(batch)
-                    self._loss_sum += loss
-                    self._loss_count += 1
-                    self.step += 1
-                    self.batch_in_epoch += 1
-                    steps_this_call += 1
-                    if self.main and self.step % t.log_every == 0:  # reads the loss: a sync
-                        value = float(loss)
-                        bar.set_postfix(loss=f"{value:.4f}", refresh=False)
-                        self._log_scalars(
-                            {"train/loss": value, "train/lr": self.scheduler.get_last_lr()[0]}
-                        )
-                    if t.max_steps is not None and steps_this_call >= t.max_steps:
-                        self.save()
-                        return result
-                    if t.save_every_steps and self.step % t.save_every_steps == 0:
-                        self.save()  # what a kill -9 can cost is bounded by this many steps
-                    self._check_interrupt()
-                bar.close()
+                try:
+                    for batch in bar:
+                        loss = self.train_step(batch)
+                        self._loss_sum += loss
+                        self._loss_count += 1
+                        self.step += 1
+                        self.batch_in_epoch += 1
+                        steps_this_call += 1
+                        if self.main and self.step % t.log_every == 0:  # reads the loss: a sync
+                            value = float(loss)
+                            self._check_divergence(value)
+                            bar.set_postfix(loss=f"{value:.4f}", refresh=False)
+                            self._log_scalars(
+                                {"train/loss": value, "train/lr": self.scheduler.get_last_lr()[0]}
+                            )
+                        if t.max_steps is not None and steps_this_call >= t.max_steps:
+                            self.save()
+                            return result
+                        if t.save_every_steps and self.step % t.save_every_steps == 0:
+                            self.save()  # what a kill -9 can cost is bounded by this many steps
+                        self._check_interrupt()
+                finally:  # a stop or an error leaves no half-drawn bar
+                    bar.close()
                 self.epoch += 1
                 self.batch_in_epoch = 0
                 self.pending_validation = self.epoch % t.val_every == 0 or self.epoch == t.epochs
@@ -471,6 +484,16 @@ class Trainer:
             restore()
             self.close()
         return result
+
+    def _check_divergence(self, value: float) -> None:
+        if self._first_loss is None:
+            self._first_loss = value
+        if not math.isfinite(value) or value > DIVERGED_FACTOR * max(self._first_loss, 1e-12):
+            raise TrainingDiverged(
+                f"training diverged at step {self.step}: loss {value:g} (the run's first logged "
+                f"loss was {self._first_loss:g}); lower train.lr (now {self.config.train.lr:g}) "
+                f"and resume from the last checkpoint, or start again"
+            )
 
     def _validate_due(self) -> dict:
         result = self.validate()
@@ -548,10 +571,9 @@ class Trainer:
         }
         self._loss_sum, self._loss_count = 0.0, 0
         self.history.append(entry)
-        atomic_write_bytes(self.run_dir / "val_metrics.json", json.dumps(entry, indent=2).encode())
-        atomic_write_bytes(
-            self.run_dir / "history.json", json.dumps(self.history, indent=1).encode()
-        )
+        for name, value, indent in (("val_metrics", entry, 2), ("history", self.history, 1)):
+            text = json.dumps(strict_json(value), indent=indent, allow_nan=False)
+            atomic_write_bytes(self.run_dir / f"{name}.json", text.encode())
         log.info(
             "epoch %d: val %s", self.epoch, "  ".join(f"{k} {v:.4f}" for k, v in metrics.items())
         )
@@ -582,4 +604,11 @@ class _Interrupt(Exception):
     """Ctrl-C seen at a safe point of :meth:`Trainer.fit`."""
 
 
-__all__ = ["STOP_SIGNALS", "EpochSampler", "Trainer", "TrainingInterrupted"]
+__all__ = [
+    "DIVERGED_FACTOR",
+    "STOP_SIGNALS",
+    "EpochSampler",
+    "Trainer",
+    "TrainingDiverged",
+    "TrainingInterrupted",
+]
