@@ -55,7 +55,9 @@ demo: $(VENV)/.sphgnn
 		--out $(DEMO_RUN)/predictions
 	@echo "demo run folder: $(DEMO_RUN) (best.pt, eval_test/metrics.json and panels, predictions/)"
 
-# The study of configs/results.yaml: docs/results.md and docs/figures/ (about an hour on 2 cores; resumable).
+# The study of configs/results.yaml: docs/results.md and docs/figures/ (many CPU hours on 2 cores; every
+# finished run is kept in docs/results/runs/, so it resumes across sessions; `python scripts/results.py
+# --report-only` writes the report from what is stored).
 results: $(VENV)/.sphgnn-results
 	$(PY) scripts/results.py
 
