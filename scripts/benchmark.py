@@ -33,7 +33,7 @@ from sphgnn.nn import (
     build_stencil,
     stencil_index,
 )
-from sphgnn.training import Config, build_model, example_input, load_config
+from sphgnn.runtime import Config, build_model, example_input, load_config
 from studies.profiling import (
     INFERENCE_VARIANTS,
     inference_in_subprocess,
@@ -465,8 +465,8 @@ def section_inference(repeat: int) -> list[str]:
     import tempfile
     from pathlib import Path
 
-    from sphgnn.training import save_checkpoint
-    from sphgnn.training.export import export_onnx
+    from sphgnn.runtime import save_checkpoint
+    from sphgnn.runtime.onnx import export_onnx
 
     calls = max(3, repeat // 2)
     lines = [
@@ -688,7 +688,7 @@ def section_predict(repeat: int) -> list[str]:
     import cv2
 
     from sphgnn.data import render_panorama
-    from sphgnn.training import build_model, save_checkpoint
+    from sphgnn.runtime import build_model, save_checkpoint
 
     lines = [
         "## Prediction against the input size",

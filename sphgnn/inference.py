@@ -13,9 +13,9 @@ from .data.datasets import ASPECT_TOLERANCE
 from .data.transforms import resize, resize_color
 from .images import DEPTH_PNG_SCALE, MAX_MEGAPIXELS, encode_depth_png, encode_rgb_png, read_rgb
 from .pointcloud import equirect_to_points, ply_bytes
-from .training import build_domain, resolve_device
-from .training.export import load_for_inference
-from .training.precision import check_precision, precision_context
+from .runtime import build_domain, resolve_device
+from .runtime.onnx import load_for_inference
+from .runtime.precision import check_precision, precision_context
 from .visualize import colorize_depth
 
 MAP_HEIGHT = 1024
@@ -48,12 +48,12 @@ class DepthPredictor:
 
     Args:
         checkpoint: a ``best.pt`` / ``last.pt`` written by training, or a ``.onnx`` file written
-            by :func:`~sphgnn.training.export.export_onnx` (run by onnxruntime on the CPU).
+            by :func:`~sphgnn.runtime.onnx.export_onnx` (run by onnxruntime on the CPU).
         device: ``"auto"``, ``"cpu"``, ``"cuda"`` or ``"cuda:N"``.
         interpolation: overrides the run's ``model.interpolation`` (how a sphere output becomes a
             map at the input's resolution: ``"smooth"`` or ``"nearest"``,
-            :data:`~sphgnn.training.INTERPOLATIONS`).
-        precision: ``"fp32"`` or ``"bf16"`` (autocast; :mod:`sphgnn.training.precision`).
+            :data:`~sphgnn.runtime.INTERPOLATIONS`).
+        precision: ``"fp32"`` or ``"bf16"`` (autocast; :mod:`sphgnn.runtime.precision`).
     """
 
     def __init__(

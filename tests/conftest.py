@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from sphgnn.training import Config, load_config
+from sphgnn.runtime import Config, load_config
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -6,9 +6,10 @@ import torch
 
 from sphgnn.metrics import latitude_band, seam_jumps
 from sphgnn.models import EquirectUNet, SphereDepthUNet
-from sphgnn.training import Trainer, load_config
-from sphgnn.training.domains import EquirectDomain
-from sphgnn.training.evaluation import evaluate_checkpoint
+from sphgnn.runtime import load_config
+from sphgnn.runtime.domains import EquirectDomain
+from sphgnn.runtime.evaluation import evaluate_checkpoint
+from sphgnn.training import Trainer
 
 
 def params(model):

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from sphgnn.training import load_config
+from sphgnn.runtime import load_config
 
 
 def test_the_peer_is_a_resnet50_encoder_with_a_full_resolution_decoder():

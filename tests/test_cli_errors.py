@@ -10,7 +10,7 @@ import torch
 from sphgnn.cli.evaluate import main as evaluate_main
 from sphgnn.cli.predict import main as predict_main
 from sphgnn.cli.train import main as train_main
-from sphgnn.training import load_checkpoint
+from sphgnn.runtime import load_checkpoint
 
 TINY = [
     "data.height=32",

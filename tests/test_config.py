@@ -6,8 +6,8 @@ import typing
 
 import pytest
 
-from sphgnn.training import Config, ConfigError, apply_overrides, load_config
-from sphgnn.training.config import _coerce, dump_config
+from sphgnn.runtime import Config, ConfigError, apply_overrides, load_config
+from sphgnn.runtime.config import _coerce, dump_config
 
 
 def test_the_defaults_are_the_synthetic_default_file(root):

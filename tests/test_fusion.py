@@ -11,9 +11,10 @@ import torch
 from sphgnn.data import ToSphere
 from sphgnn.inference import DepthPredictor
 from sphgnn.models import EquirectUNet, FusionUNet, SphereDepthUNet
-from sphgnn.training import ConfigError, Trainer, build_model, evaluate_checkpoint
-from sphgnn.training.domains import EquirectDomain, ImageToSphereDomain, build_domain
-from sphgnn.training.export import export_onnx
+from sphgnn.runtime import ConfigError, build_model, evaluate_checkpoint
+from sphgnn.runtime.domains import EquirectDomain, ImageToSphereDomain, build_domain
+from sphgnn.runtime.onnx import export_onnx
+from sphgnn.training import Trainer
 
 
 def _model(head="equirect", exchange="both", **kw):

@@ -2,6 +2,8 @@
 and no import hidden inside a function; the library neither prints nor exits."""
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import sphgnn
@@ -22,12 +24,13 @@ LAYERS = [
         "sphgnn.visualize",
         "sphgnn.images",
     },
-    {"sphgnn.training"},
-    {"sphgnn.inference"},
+    {"sphgnn.runtime"},
+    {"sphgnn.training", "sphgnn.inference"},
     {"sphgnn.cli"},
 ]
-"""Bottom up: geometry, graphs and sampling, layers, models, data / losses / metrics, training,
-inference, command lines. A subpackage is one unit."""
+"""Bottom up: geometry, graphs and sampling, layers, models, data / losses / metrics, the runtime
+that every use of a trained run shares, training and inference beside each other, command lines.
+A subpackage is one unit."""
 
 
 def unit(module: str) -> str:
@@ -83,13 +86,26 @@ def test_every_module_belongs_to_a_layer():
         assert layer(module) >= 0, module
 
 
-def test_imports_point_down_or_sideways_never_up():
+def test_imports_point_down_never_up_or_across():
     for module, targets in graph().items():
         for target in targets:
             if unit(target) != unit(module):
                 assert layer(target) <= layer(module), (
                     f"{module} imports {target} from a layer above"
                 )
+                # training and inference are siblings: neither stands on the other
+                assert {unit(module), unit(target)} != {"sphgnn.training", "sphgnn.inference"}, (
+                    f"{module} imports {target}"
+                )
+
+
+def test_inference_loads_neither_the_trainer_nor_its_tools():
+    code = (
+        "import sys, sphgnn.inference, sphgnn.cli.predict, sphgnn.cli.evaluate; "
+        "print(sorted(m for m in sys.modules if m.startswith('sphgnn.training')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
 
 
 def test_no_import_inside_a_function():

@@ -9,7 +9,8 @@ import sys
 import pytest
 import torch
 
-from sphgnn.training import ConfigError, Trainer, TrainingInterrupted, load_checkpoint
+from sphgnn.runtime import ConfigError, load_checkpoint
+from sphgnn.training import Trainer, TrainingInterrupted
 from sphgnn.training.lock import LOCK_NAME, RunLockedError
 
 

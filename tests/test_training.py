@@ -16,10 +16,9 @@ from sphgnn.data import render_panorama
 from sphgnn.images import DEPTH_PNG_SCALE
 from sphgnn.inference import DepthPredictor
 from sphgnn.metrics import HIGHER_IS_BETTER, depth_metrics
-from sphgnn.training import (
+from sphgnn.runtime import (
     INTERPOLATIONS,
     ConfigError,
-    Trainer,
     build_dataset,
     build_model,
     evaluate_checkpoint,
@@ -27,8 +26,9 @@ from sphgnn.training import (
     load_config,
     to_equirect,
 )
-from sphgnn.training.checkpoint import checkpoint_config, load_weights
-from sphgnn.training.evaluation import CONSTANT, strict_json
+from sphgnn.runtime.checkpoint import checkpoint_config, load_weights
+from sphgnn.runtime.evaluation import CONSTANT, strict_json
+from sphgnn.training import Trainer
 
 
 def test_a_few_steps_reduce_the_loss_by_a_clear_factor(tmp_path, tiny_config):
@@ -63,7 +63,8 @@ def test_resume_after_an_interruption_gives_the_same_weights(tmp_path, tiny_conf
 
 DDP_WORKER = """
 import json, os, sys, torch
-from sphgnn.training import Config, Trainer
+from sphgnn.runtime import Config
+from sphgnn.training import Trainer
 config = Config.from_dict(json.loads(open(sys.argv[1]).read()))
 trainer = Trainer(config, progress=False)
 trainer.fit()

@@ -27,8 +27,8 @@ from sphgnn import __version__
 from sphgnn.cli import keep_freed_memory
 from sphgnn.losses import multi_scale_loss
 from sphgnn.nn import conv as conv_module
-from sphgnn.training import Config, build_model, example_input
-from sphgnn.training.precision import precision_context
+from sphgnn.runtime import Config, build_model, example_input
+from sphgnn.runtime.precision import precision_context
 
 
 def _rss_kib(field: str, pid: int | str = "self") -> int:
@@ -146,7 +146,7 @@ def inference_model(config: Config, variant: str, onnx_path: str | None = None):
         model = model.to(torch.bfloat16)
         return lambda x: model(x.to(torch.bfloat16))
     if variant == "ONNX Runtime":
-        from sphgnn.training.export import OnnxModel
+        from sphgnn.runtime.onnx import OnnxModel
 
         return OnnxModel(onnx_path)
     raise ValueError(f"variant must be one of {INFERENCE_VARIANTS}, got {variant!r}")

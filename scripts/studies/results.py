@@ -7,7 +7,7 @@ whose first row is the reference. Rows that share a seed share its scene set, so
 paired by seed (:mod:`studies.paired`).
 
 Each run is trained by :class:`sphgnn.training.Trainer`, evaluated on the test split by
-:func:`sphgnn.training.evaluate_checkpoint` (sphere-head models with both output interpolations;
+:func:`sphgnn.runtime.evaluate_checkpoint` (sphere-head models with both output interpolations;
 every model again with the camera tilted by each of the study's ``tilts``). Each *row* is
 profiled once, in a fresh process, when the report is written (``store/profiles/``): a row's
 FLOPs and step time do not depend on its seed, and timing apart from training keeps the
@@ -33,10 +33,11 @@ from sphgnn.data import SyntheticPanoramas
 from sphgnn.inference import DepthPredictor
 from sphgnn.metrics import HIGHER_IS_BETTER, METRICS
 from sphgnn.pointcloud import equirect_to_points
-from sphgnn.training import INTERPOLATIONS, Config, Trainer, evaluate_checkpoint, load_config
-from sphgnn.training.checkpoint import checkpoint_config, load_checkpoint
-from sphgnn.training.evaluation import CONSTANT
-from sphgnn.training.precision import PRECISIONS
+from sphgnn.runtime import INTERPOLATIONS, Config, evaluate_checkpoint, load_config
+from sphgnn.runtime.checkpoint import checkpoint_config, load_checkpoint
+from sphgnn.runtime.evaluation import CONSTANT
+from sphgnn.runtime.precision import PRECISIONS
+from sphgnn.training import Trainer
 from sphgnn.visualize import depth_panel
 
 from .paired import RULE, paired

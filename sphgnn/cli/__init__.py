@@ -12,8 +12,8 @@ import logging
 import os
 import sys
 
-from ..training import INTERPOLATIONS
-from ..training.precision import PRECISIONS
+from ..runtime import INTERPOLATIONS
+from ..runtime.precision import PRECISIONS
 
 
 def setup_logging() -> None:

@@ -12,8 +12,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ..training import ConfigError
-from ..training.evaluation import evaluate_checkpoint, format_table
+from ..runtime import ConfigError
+from ..runtime.evaluation import evaluate_checkpoint, format_table
 from . import add_inference_options, keep_freed_memory
 
 

@@ -14,7 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..training.export import export_onnx
+from ..runtime.onnx import export_onnx
 from . import keep_freed_memory
 
 

@@ -13,17 +13,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from ..training import (
-    Config,
-    ConfigError,
-    Trainer,
-    TrainingDiverged,
-    TrainingInterrupted,
-    apply_overrides,
-    load_checkpoint,
-    load_config,
-)
-from ..training.checkpoint import checkpoint_config
+from ..runtime import Config, ConfigError, apply_overrides, load_checkpoint, load_config
+from ..runtime.checkpoint import checkpoint_config
+from ..training import Trainer, TrainingDiverged, TrainingInterrupted
 from ..training.lock import RunLockedError
 from . import keep_freed_memory, setup_logging
 

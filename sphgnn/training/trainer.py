@@ -42,12 +42,12 @@ from tqdm import tqdm
 from .._io import atomic_write_bytes
 from ..losses import multi_scale_loss
 from ..metrics import HIGHER_IS_BETTER
+from ..runtime.build import build_dataset, build_model, build_to_sphere, resolve_device
+from ..runtime.checkpoint import checkpoint_config, load_checkpoint, load_weights, save_checkpoint
+from ..runtime.config import Config, ConfigError, check_resumable, dump_config
+from ..runtime.domains import build_domain
+from ..runtime.evaluation import evaluate, strict_json
 from ..visualize import depth_panel
-from .build import build_dataset, build_model, build_to_sphere, resolve_device
-from .checkpoint import checkpoint_config, load_checkpoint, load_weights, save_checkpoint
-from .config import Config, ConfigError, check_resumable, dump_config
-from .domains import build_domain
-from .evaluation import evaluate, strict_json
 from .lock import RunLock
 
 log = logging.getLogger(__name__)
@@ -133,7 +133,7 @@ class Trainer:
         config: the run (:func:`~sphgnn.training.load_config`).
         resume: a checkpoint file, a run folder (its ``last.pt``) or a checkpoint already loaded
             with :func:`~sphgnn.training.load_checkpoint`. ``config`` may differ from the run's
-            own only in :data:`~sphgnn.training.config.RESUMABLE` keys (recorded in
+            own only in :data:`~sphgnn.runtime.config.RESUMABLE` keys (recorded in
             ``resumes.json``).
         progress: show a progress bar per epoch (tqdm, on stderr).
         overwrite: start again in a run folder that already holds a run (its checkpoints, metrics

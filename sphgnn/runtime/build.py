@@ -1,4 +1,4 @@
-"""Datasets and models from a run configuration (:mod:`sphgnn.training.config`)."""
+"""Datasets and models from a run configuration (:mod:`sphgnn.runtime.config`)."""
 
 from __future__ import annotations
 

@@ -22,7 +22,7 @@ from ..pointcloud import equirect_to_points, write_ply
 from ..visualize import depth_panel
 from .build import build_dataset, build_to_sphere, resolve_device
 from .domains import build_domain
-from .export import load_for_inference
+from .onnx import load_for_inference
 from .precision import check_precision, precision_context
 
 CONSTANT = "constant median"
@@ -152,7 +152,7 @@ def evaluate_checkpoint(
     (default ``<run>/eval_<split>``), and optionally RGB | GT | prediction panels and coloured PLY
     point clouds. ``baseline`` adds a constant prediction: the median training depth.
     ``interpolation`` overrides the config's ``model.interpolation`` (sphere models);
-    ``precision`` is ``"fp32"`` or ``"bf16"`` (:mod:`sphgnn.training.precision`).
+    ``precision`` is ``"fp32"`` or ``"bf16"`` (:mod:`sphgnn.runtime.precision`).
     ``tilt``, ``pitch`` and ``roll`` (degrees) evaluate a tilted camera
     (:class:`~sphgnn.data.transforms.Tilt`): each panorama and its depth turned by the fixed pitch
     and roll, then by ``tilt`` about a random horizontal axis drawn from the config's seed and the
