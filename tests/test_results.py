@@ -5,7 +5,7 @@ import shutil
 
 import pytest
 
-from studies.results import compare, run_name, run_study
+from studies.results import compare, run_name, run_study, summary
 
 
 def test_run_names_follow_the_whole_resolved_config(root, tmp_path):
@@ -49,6 +49,46 @@ def test_compare_pairs_runs_by_seed():
     assert verdict == "wins"  # higher is better for delta1
     verdict, _ = compare(_runs([2.0, 2.1, 2.2]), _runs([1.0, 1.1, 1.2]), "seam", "ratio")
     assert verdict == "loses"  # a lower jump ratio is better
+
+
+def _full_runs(mre, delta1, seam, tilted):
+    def method(m, d, r):
+        return {
+            "equirect": {"MRE": m, "delta1": d},
+            "polar": {"MRE": m, "delta1": d},
+            "seam": {"ratio": r},
+        }
+
+    return [
+        {
+            "seed": s,
+            "evaluation": {"methods": {"m": method(m, d, r)}},
+            "tilts": {"10": method(t, d, r)},
+            "profile": {"forward_flops": 3e8, "batch": 1},
+        }
+        for s, (m, d, r, t) in enumerate(zip(mre, delta1, seam, tilted))
+    ]
+
+
+def test_the_summary_says_where_ours_wins_ties_and_loses_against_the_best_baseline():
+    main = {
+        "ours": _full_runs(
+            [0.09, 0.10, 0.11], [0.95, 0.90, 0.93], [1.0, 1.0, 1.0], [0.2, 0.3, 0.1]
+        ),
+        "weak 2-D": _full_runs(
+            [0.20, 0.21, 0.22], [0.5, 0.5, 0.5], [9.0, 9.0, 9.0], [0.4, 0.4, 0.4]
+        ),
+        "best 2-D": _full_runs(
+            [0.10, 0.11, 0.12], [0.95, 0.91, 0.92], [0.5, 0.6, 0.7], [0.2, 0.3, 0.1]
+        ),
+    }
+    roles = {"ours": "ours", "weak 2-D": "baseline", "best 2-D": "baseline"}
+    text = summary(main, roles, [10])
+    assert "Against the best 2-D baseline, best 2-D" in text
+    assert "wins MRE (overall), MRE (polar caps)" in text  # better by 0.01 on every seed
+    assert "ties delta1 (overall), delta1 (polar caps), MRE at 10° tilt" in text
+    assert "loses seam jump ratio" in text
+    assert "paired improvement +0.0100 ± 0.0000" in text and "1.00x the FLOPs" in text
 
 
 TINY_STUDY = """

@@ -347,6 +347,44 @@ def _main_section(
     return lines, [headline, "", *verdicts]
 
 
+def summary(main: dict[str, list[dict]], roles: dict[str, str], tilts: list[float]) -> str:
+    """One paragraph: where each ``ours`` row beats the best 2-D baseline (by mean MRE), by how
+    much, and where it does not, on every measure, level and tilted (the paired rule)."""
+    baselines = [label for label, role in roles.items() if role == "baseline"]
+    best = min(baselines, key=lambda b: np.mean(_values(main[b], "equirect", "MRE")))
+    parts = []
+    for ours_label in (label for label, role in roles.items() if role == "ours"):
+        ours, theirs = main[ours_label], main[best]
+        checks = [(_measure_name(g, m), *compare(ours, theirs, g, m)) for g, m in MEASURES]
+        keys = [
+            f"{t:g}" for t in tilts if all(f"{t:g}" in r.get("tilts", {}) for r in ours + theirs)
+        ]
+        checks += [
+            (f"MRE at {k}° tilt", *compare(ours, theirs, "equirect", "MRE", k)) for k in keys
+        ]
+        by = {v: [] for v in ("wins", "tie", "loses", "one seed")}
+        for what, verdict, _ in checks:
+            by[verdict].append(what)
+        n = len({r["seed"] for r in ours} & {r["seed"] for r in theirs})
+        mre = paired(
+            {r["seed"]: _value(r, "equirect", "MRE") for r in ours},
+            {r["seed"]: _value(r, "equirect", "MRE") for r in theirs},
+            higher_is_better=False,
+        )
+        flops = _flops(ours[0]) / _flops(theirs[0])
+        said = "; ".join(
+            f"{word} {', '.join(items)}"
+            for word, items in (("wins", by["wins"]), ("ties", by["tie"]), ("loses", by["loses"]))
+            if items
+        )
+        parts.append(
+            f"{ours_label} ({flops:.2f}x the FLOPs), paired over {n} seeds: {said or 'no verdict'}"
+            f" (overall MRE {np.mean(mre.ours):.4f} against {np.mean(mre.theirs):.4f}, paired "
+            f"improvement {mre.mean:+.4f} ± {mre.std:.4f})."
+        )
+    return f"**In one paragraph.** Against the best 2-D baseline, {best}: " + " ".join(parts)
+
+
 def _tilt_section(
     main: dict[str, list[dict]], roles: dict[str, str], tilts: list[float]
 ) -> list[str]:
@@ -594,6 +632,8 @@ def write_report(
         "## What holds here",
         "",
         f"Every verdict is paired by seed: {RULE}.",
+        "",
+        summary(main, roles, tilts),
         "",
         *verdicts,
         *ablation_verdicts,
@@ -847,4 +887,13 @@ def run_study(
     return write_report(study, main, ablations, report, command, machine, figures, pending)
 
 
-__all__ = ["compare", "row_profile", "run", "run_config", "run_name", "run_study", "write_report"]
+__all__ = [
+    "compare",
+    "row_profile",
+    "run",
+    "run_config",
+    "run_name",
+    "run_study",
+    "summary",
+    "write_report",
+]
