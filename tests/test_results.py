@@ -16,6 +16,10 @@ def test_run_names_follow_the_whole_resolved_config(root, tmp_path):
     assert run_name(configs, "synthetic.yaml", [], 0) != run_name(
         configs, "synthetic.yaml", ["model.width=0.5"], 0
     )
+    # where a run goes is not what it is
+    assert run_name(configs, "synthetic.yaml", ["output.name=x"], 0) == run_name(
+        configs, "synthetic.yaml", [], 0
+    )
     # the same run spelt two ways is one run; an edited config file is a new one
     assert run_name(configs, "synthetic.yaml", ["model.width=0.3"], 0) == run_name(
         configs, "synthetic.yaml", [], 0

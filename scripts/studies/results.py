@@ -45,12 +45,27 @@ from .profiling import profile_in_subprocess
 
 
 def run_name(config_dir: Path, config: str, overrides: list[str], seed: int) -> str:
-    """The folder of one run: the config's stem, a digest of the whole resolved config (so that
-    editing a config file, not only the overrides, makes a new run), the seed."""
-    resolved = _resolve(config_dir, config, overrides, seed).to_dict()
-    del resolved["output"]
-    digest = hashlib.sha1(json.dumps(resolved, sort_keys=True).encode()).hexdigest()[:8]
+    """The folder of one run: the config's stem, a digest of every resolved value that differs
+    from :class:`~sphgnn.runtime.Config`'s defaults (so that editing a config file, not only the
+    overrides, makes a new run, while a new config key whose default keeps the old behaviour
+    keeps every stored run's name), the seed."""
+    resolved = _flat(_resolve(config_dir, config, overrides, seed).to_dict())
+    defaults = _flat(Config().to_dict())
+    changed = {
+        k: v for k, v in resolved.items() if not k.startswith("output.") and defaults.get(k) != v
+    }
+    digest = hashlib.sha1(json.dumps(changed, sort_keys=True).encode()).hexdigest()[:8]
     return f"{Path(config).stem}_{digest}_seed{seed}"
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
 
 
 def _resolve(config_dir: Path, config: str, overrides: list[str], seed: int) -> Config:
