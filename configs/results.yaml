@@ -15,6 +15,8 @@ main:
     {config: synthetic.yaml, role: ours}
   "Fusion: equirect UNet + SphereDepth encoder, exchange both ways, grid head (widths 0.12 / 0.2)":
     {config: synthetic_fusion.yaml, role: ours}
+  "Fusion: SphereDepth UNet + equirect encoder, exchange both ways, sphere head (widths 0.08 / 0.25)":
+    {config: synthetic_fusion.yaml, set: [model.head=sphere, model.width=0.25, model.grid_width=0.08], role: ours}
   "Equirect UNet, circular padding (width 1/6)":
     {config: synthetic_equirect.yaml, set: [model.padding=circular], role: baseline}
   "Equirect UNet, zero padding (width 1/6)":

@@ -24,12 +24,6 @@ def _model(head="equirect", exchange="both", **kw):
     ).eval()
 
 
-def _random_exchange(model):
-    with torch.no_grad():
-        for p in [*model.to_mesh.parameters(), *model.to_grid.parameters()]:
-            p.normal_(0.0, 0.3)
-
-
 @pytest.mark.parametrize("head", ["equirect", "sphere"])
 def test_shapes_follow_the_predicting_branch(head):
     model = _model(head)
@@ -47,24 +41,18 @@ def test_shapes_follow_the_predicting_branch(head):
     assert f"head='{head}'" in repr(model) and "encoder_only=True" in repr(idle)
 
 
-def test_untrained_it_is_its_predicting_branch_alone_and_the_exchange_changes_that():
+def test_with_zero_projections_it_is_its_predicting_branch_alone():
     x = torch.rand(2, 3, 32, 64)
     for head in ("equirect", "sphere"):
         model = _model(head)
+        fused = model(x)
+        with torch.no_grad():
+            for p in [*model.to_mesh.parameters(), *model.to_grid.parameters()]:
+                p.zero_()
         alone = model.grid(x) if head == "equirect" else model.sphere(model.to_sphere(x))
-        for a, b in zip(model(x), alone):  # the projections start at zero
+        for a, b in zip(model(x), alone):
             torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
-        _random_exchange(model)
-        assert not torch.allclose(model(x)[0], alone[0])  # the exchange does change the output
-        model.reset_exchange()
-        torch.testing.assert_close(model(x)[0], alone[0], rtol=1e-5, atol=1e-6)
-
-
-def test_the_zero_projections_learn_at_the_first_step():
-    model = _model("equirect").train()
-    model(torch.rand(2, 3, 32, 64))[0].sum().backward()
-    grads = [p.grad for p in model.to_grid.parameters()]
-    assert grads and all(g is not None for g in grads) and sum(g.abs().sum() for g in grads) > 0
+        assert not torch.allclose(fused[0], alone[0])  # the exchange does change the output
 
 
 @pytest.mark.parametrize(
@@ -77,7 +65,6 @@ def test_the_zero_projections_learn_at_the_first_step():
 )
 def test_the_other_branch_reaches_the_output(head, exchange, other):
     model = _model(head, exchange)
-    _random_exchange(model)
     x = torch.rand(1, 3, 32, 64)
     before = model(x)[0]
     with torch.no_grad():  # perturb the first block of the branch that does not predict

@@ -40,9 +40,8 @@ class FusionUNet(torch.nn.Module):
     samples of the grid over each face, :math:`\mathcal{G}_s`
     (:class:`~sphgnn.nn.exchange.SphereToGrid`) gives each pixel the mean of the faces inside it,
     and :math:`W_s, V_s` are learned linear maps (additive fusion: concatenation followed by a
-    linear layer whose own-branch block is the identity), zero at initialisation
-    (:meth:`reset_exchange`), so an untrained model is its predicting branch alone. ``exchange``
-    keeps one direction, the one into the predicting branch. Both branches see the same image:
+    linear layer whose own-branch block is the identity; PyTorch's default initialisation).
+    ``exchange`` keeps one direction, the one into the predicting branch. Both branches see the same image:
     the mesh branch's input is the image sampled at the centres of level :math:`MR + TR` and
     packed, as :class:`~sphgnn.data.ToSphere` does. The skips of the predicting branch carry the
     fused features into its decoder.
@@ -137,16 +136,6 @@ class FusionUNet(torch.nn.Module):
                 self.to_grid[str(stage)] = torch.nn.ModuleDict(
                     {"map": SphereToGrid(level, rows), "proj": torch.nn.Conv2d(cs, cg, 1)}
                 )
-        self.reset_exchange()
-
-    def reset_exchange(self) -> None:
-        """Zero the exchange projections :math:`W_s, V_s`: the model is then exactly its
-        predicting branch alone, and learns from there how much of the other branch to take
-        (the gradients of the projections are not zero, so they leave zero at the first step)."""
-        projections = [m[1] for m in self.to_mesh.values()]
-        for layer in projections + [g["proj"] for g in self.to_grid.values()]:
-            torch.nn.init.zeros_(layer.weight)
-            torch.nn.init.zeros_(layer.bias)
 
     @property
     def output_stages(self) -> list[int]:
