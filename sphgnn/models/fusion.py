@@ -41,10 +41,10 @@ class FusionUNet(torch.nn.Module):
     (:class:`~sphgnn.nn.exchange.SphereToGrid`) gives each pixel the mean of the faces inside it,
     and :math:`W_s, V_s` are learned linear maps (additive fusion: concatenation followed by a
     linear layer whose own-branch block is the identity; PyTorch's default initialisation).
-    ``exchange`` keeps one direction, the one into the predicting branch. Both branches see the same image:
-    the mesh branch's input is the image sampled at the centres of level :math:`MR + TR` and
-    packed, as :class:`~sphgnn.data.ToSphere` does. The skips of the predicting branch carry the
-    fused features into its decoder.
+    ``exchange`` keeps one direction, the one into the predicting branch. Both branches see the
+    same image: the mesh branch's input is the image sampled at the centres of level
+    :math:`MR + TR` and packed, as :class:`~sphgnn.data.ToSphere` does. The skips of the
+    predicting branch carry the fused features into its decoder.
 
     Args:
         mr (int): mesh resolution of the mesh branch (its stage-0 level).
