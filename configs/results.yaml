@@ -13,12 +13,12 @@ tilts: [10, 20]
 main:
   "SphereDepth, oriented kernel, north frames (MR 4, TR 1, width 0.3)":
     {config: synthetic.yaml, role: ours}
+  "Equirect UNet, circular padding (width 1/6)":
+    {config: synthetic_equirect.yaml, set: [model.padding=circular], role: baseline}
   "Fusion: equirect UNet + SphereDepth encoder, exchange both ways, grid head (widths 0.12 / 0.2)":
     {config: synthetic_fusion.yaml, role: ours}
   "Fusion: SphereDepth UNet + equirect encoder, exchange both ways, sphere head (widths 0.08 / 0.25)":
     {config: synthetic_fusion.yaml, set: [model.head=sphere, model.width=0.25, model.grid_width=0.08], role: ours}
-  "Equirect UNet, circular padding (width 1/6)":
-    {config: synthetic_equirect.yaml, set: [model.padding=circular], role: baseline}
   "Equirect UNet, zero padding (width 1/6)":
     {config: synthetic_equirect.yaml, role: baseline}
   "Packed 2-D control, 2x2 pixel_unshuffle, circular (width 0.32)":
