@@ -35,6 +35,7 @@ from sphgnn.metrics import HIGHER_IS_BETTER, METRICS
 from sphgnn.pointcloud import equirect_to_points
 from sphgnn.runtime import INTERPOLATIONS, Config, evaluate_checkpoint, load_config
 from sphgnn.runtime.checkpoint import checkpoint_config, load_checkpoint
+from sphgnn.runtime.config import config_changes
 from sphgnn.runtime.evaluation import CONSTANT
 from sphgnn.runtime.precision import PRECISIONS
 from sphgnn.training import Trainer
@@ -49,23 +50,10 @@ def run_name(config_dir: Path, config: str, overrides: list[str], seed: int) -> 
     from :class:`~sphgnn.runtime.Config`'s defaults (so that editing a config file, not only the
     overrides, makes a new run, while a new config key whose default keeps the old behaviour
     keeps every stored run's name), the seed."""
-    resolved = _flat(_resolve(config_dir, config, overrides, seed).to_dict())
-    defaults = _flat(Config().to_dict())
-    changed = {
-        k: v for k, v in resolved.items() if not k.startswith("output.") and defaults.get(k) != v
-    }
+    changes = config_changes(Config(), _resolve(config_dir, config, overrides, seed))
+    changed = {k: new for k, (_, new) in changes.items() if not k.startswith("output.")}
     digest = hashlib.sha1(json.dumps(changed, sort_keys=True).encode()).hexdigest()[:8]
     return f"{Path(config).stem}_{digest}_seed{seed}"
-
-
-def _flat(tree: dict, prefix: str = "") -> dict:
-    out = {}
-    for key, value in tree.items():
-        if isinstance(value, dict):
-            out.update(_flat(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
 
 
 def _resolve(config_dir: Path, config: str, overrides: list[str], seed: int) -> Config:
