@@ -89,3 +89,14 @@ ablations:
       "SphereDepth {5,2} (width 0.28)": {config: synthetic.yaml, set: [model.mr=5, model.tr=2, model.width=0.28]}
       "Fusion {5,2} + grid 4x4 packed (widths 0.15 / 0.25)":
         {config: synthetic_fusion.yaml, set: [model.mr=5, model.tr=2, model.pack=4, model.width=0.25, model.grid_width=0.15]}
+  "Kernel x slot labelling (MR 3, TR 2, width 0.25)":
+    seeds: [0, 1, 2]
+    set: [model.mr=3, model.tr=2, model.width=0.25]
+    rows:
+      "paper: shared weights, canonical": {config: synthetic.yaml, set: [model.kernel=mesh, model.labelling=canonical]}
+      "shared weights, native": {config: synthetic.yaml, set: [model.kernel=mesh, model.labelling=native]}
+      "shared weights, north": {config: synthetic.yaml, set: [model.kernel=mesh, model.labelling=north]}
+      "oriented, native": {config: synthetic.yaml, set: [model.kernel=oriented, model.labelling=native]}
+      "oriented, canonical": {config: synthetic.yaml, set: [model.kernel=oriented, model.labelling=canonical]}
+      "oriented, north (the default's kernel and frames)": {config: synthetic.yaml, set: [model.kernel=oriented, model.labelling=north]}
+      "SubdivNet (rotation-invariant), north": {config: synthetic.yaml, set: [model.kernel=subdivnet, model.labelling=north]}

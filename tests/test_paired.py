@@ -36,8 +36,9 @@ def test_ties_losses_and_the_majority_condition():
     # the mirror: higher is better and ours is consistently lower
     p = paired({0: 0.80, 1: 0.81, 2: 0.79}, {0: 0.90, 1: 0.92, 2: 0.90}, higher_is_better=True)
     assert p.verdict == "loses" and p.seeds_lost == 3
-    # one seed: no verdict
-    assert paired({0: 0.1}, {0: 0.2}, higher_is_better=False).verdict == "one seed"
+    # fewer than three seeds: no verdict, however clear the two look
+    assert paired({0: 0.1}, {0: 0.2}, higher_is_better=False).verdict == "too few seeds"
+    assert paired({0: 0.1, 1: 0.1}, {0: 0.2, 1: 0.2}, False).verdict == "too few seeds"
 
 
 def test_only_common_seeds_are_paired():

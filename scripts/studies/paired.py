@@ -8,7 +8,8 @@ per-seed differences instead.
 the other row on a measure (positive = ours is better), ours *wins* when the mean of ``d`` exceeds
 :data:`STANDARD_ERRORS` standard errors of that mean *and* ours is better on more than half of the
 seeds; it *loses* under the mirror condition; anything else is a *tie* (within the paired
-spread). One seed gives no verdict.
+spread). Fewer than :data:`MIN_SEEDS` seeds give no verdict: two differences make a standard
+error, not evidence.
 """
 
 from __future__ import annotations
@@ -19,10 +20,14 @@ from dataclasses import dataclass
 STANDARD_ERRORS = 2.0
 """How many standard errors of the mean paired difference a verdict needs."""
 
+MIN_SEEDS = 3
+"""Seeds a verdict needs."""
+
 RULE = (
     f"ours wins a measure when its mean per-seed improvement exceeds {STANDARD_ERRORS:g} standard "
     "errors of that mean and it is better on more than half of the seeds; it loses under the "
-    "mirror condition; anything else is a tie (within the paired spread)"
+    "mirror condition; anything else is a tie (within the paired spread); fewer than "
+    f"{MIN_SEEDS} seeds give no verdict"
 )
 """The rule in words, as the report states it."""
 
@@ -76,9 +81,9 @@ class Paired:
 
     @property
     def verdict(self) -> str:
-        """``"wins"``, ``"loses"``, ``"tie"`` or ``"one seed"`` by the module's rule."""
-        if self.n < 2:
-            return "one seed"
+        """``"wins"``, ``"loses"``, ``"tie"`` or ``"too few seeds"`` by the module's rule."""
+        if self.n < MIN_SEEDS:
+            return "too few seeds"
         bound = STANDARD_ERRORS * self.standard_error
         if self.mean > bound and self.seeds_won > self.n / 2:
             return "wins"
@@ -104,4 +109,4 @@ def paired(ours: dict[int, float], theirs: dict[int, float], higher_is_better: b
     return Paired(tuple(ours[s] for s in seeds), tuple(theirs[s] for s in seeds), higher_is_better)
 
 
-__all__ = ["RULE", "STANDARD_ERRORS", "Paired", "paired"]
+__all__ = ["MIN_SEEDS", "RULE", "STANDARD_ERRORS", "Paired", "paired"]

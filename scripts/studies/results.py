@@ -41,7 +41,7 @@ from sphgnn.runtime.precision import PRECISIONS
 from sphgnn.training import Trainer
 from sphgnn.visualize import depth_panel
 
-from .paired import RULE, paired
+from .paired import MIN_SEEDS, RULE, paired
 from .profiling import profile_in_subprocess
 
 
@@ -253,7 +253,7 @@ def compare(
     ours: list[dict], theirs: list[dict], grid: str, metric: str, tilt: str | None = None
 ) -> tuple[str, str]:
     """The paired verdict of ``ours`` against ``theirs`` on one measure (runs paired by seed) and
-    the sentence saying so: ``("wins" | "loses" | "tie" | "one seed", sentence)``.
+    the sentence saying so: ``("wins" | "loses" | "tie" | "too few seeds", sentence)``.
 
     ``grid`` is ``equirect``, ``polar`` or ``seam`` (the jump ratio, lower is better); ``tilt``
     compares a tilted evaluation. The rule: :data:`studies.paired.RULE`.
@@ -365,7 +365,7 @@ def summary(main: dict[str, list[dict]], roles: dict[str, str], tilts: list[floa
         checks += [
             (f"MRE at {k}° tilt", *compare(ours, theirs, "equirect", "MRE", k)) for k in keys
         ]
-        by = {v: [] for v in ("wins", "tie", "loses", "one seed")}
+        by = {v: [] for v in ("wins", "tie", "loses", "too few seeds")}
         for what, verdict, _ in checks:
             by[verdict].append(what)
         n = len({r["seed"] for r in ours} & {r["seed"] for r in theirs})
@@ -381,7 +381,8 @@ def summary(main: dict[str, list[dict]], roles: dict[str, str], tilts: list[floa
             if items
         )
         parts.append(
-            f"{ours_label} ({flops:.2f}x the FLOPs), paired over {n} seeds: {said or 'no verdict'}"
+            f"{ours_label} ({flops:.2f}x the FLOPs), paired over {n} seeds: "
+            f"{said or f'no verdict yet ({MIN_SEEDS} seeds needed)'}"
             f" (overall MRE {np.mean(mre.ours):.4f} against {np.mean(mre.theirs):.4f}, paired "
             f"improvement {mre.mean:+.4f} ± {mre.std:.4f})."
         )
@@ -841,14 +842,18 @@ def run_study(
             return None
         return run(config_dir, out_root, spec["config"], overrides, seed, store, tilts)
 
+    profiled: dict[str, dict] = {}  # a row shared by two tables is measured once
+
     def with_profiles(specs: dict, found: dict[str, list[dict]]) -> dict[str, list[dict]]:
         for label, rs in found.items():
             spec = specs[label]
-            profile = row_profile(
-                config_dir, spec["config"], _overrides(budget, spec), store, reprofile
-            )
+            key = run_name(config_dir, spec["config"], _overrides(budget, spec), 0)
+            if key not in profiled:
+                profiled[key] = row_profile(
+                    config_dir, spec["config"], _overrides(budget, spec), store, reprofile
+                )
             for r in rs:
-                r["profile"] = profile
+                r["profile"] = profiled[key]
         return found
 
     def rows(specs: dict, group_seeds: list[int]) -> dict[str, list[dict]]:
