@@ -652,14 +652,10 @@ def write_report(
     return text
 
 
-def _family(result: dict) -> str:
+def _family(config_dir: Path, result: dict) -> str:
     """``sphere``, ``fusion`` or ``grid``: the kind of model a run trained."""
-    for item in result["overrides"]:
-        if item.startswith("model.name="):
-            return {"spheredepth": "sphere", "equirect_unet": "grid"}.get(item[11:], item[11:])
-    return {"synthetic.yaml": "sphere", "synthetic_fusion.yaml": "fusion"}.get(
-        result["config"], "grid"
-    )
+    name = load_config(config_dir / result["config"], result["overrides"]).model.name
+    return {"spheredepth": "sphere", "equirect_unet": "grid"}.get(name, name)
 
 
 def _height(config_dir: Path, result: dict) -> int:
@@ -724,7 +720,7 @@ def make_figures(
                     np.mean(mre),
                     yerr=np.std(mre, ddof=1) if len(mre) > 1 else 0,
                     fmt="o",
-                    color=colours[_family(rs[0])],
+                    color=colours[_family(config_dir, rs[0])],
                     capsize=3,
                 )
         for ax, xlabel in zip(row, ("GFLOP / forward (batch 1)", "training step (ms, batch 4)")):
