@@ -8,7 +8,6 @@ python scripts/benchmark.py --device cuda --output docs/benchmarks-gpu.md   # on
 
 from __future__ import annotations
 
-import argparse
 import ctypes
 import datetime as dt
 import statistics
@@ -23,7 +22,7 @@ from torch_geometric.data import Batch
 
 from sphgnn import graph, mesh, sampling
 from sphgnn._io import atomic_write_bytes
-from sphgnn.cli import keep_freed_memory
+from sphgnn.cli import command_parser, error_boundary, keep_freed_memory
 from sphgnn.losses import multi_scale_loss
 from sphgnn.nn import (
     GroupedLayout,
@@ -742,11 +741,10 @@ SECTIONS: dict[str, Callable[[int], list[str]]] = {
 ``--device``) runs only when asked for."""
 
 
-def main(argv: list[str] | None = None) -> None:
+@error_boundary
+def main(argv: list[str] | None = None) -> int:
     """Run the chosen sections and print the markdown (also written to ``--output`` if given)."""
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = command_parser(__doc__)
     parser.add_argument(
         "--sections",
         nargs="+",
@@ -787,7 +785,8 @@ def main(argv: list[str] | None = None) -> None:
     print(text, end="")
     if args.output:
         atomic_write_bytes(args.output, text.encode())
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -15,7 +15,6 @@ MeshPool per level, a global mean pool and a linear classifier.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -27,6 +26,7 @@ from torch_geometric.loader import DataLoader
 from torch_geometric.nn import global_mean_pool
 
 from sphgnn import mesh
+from sphgnn.cli import command_parser, error_boundary
 from sphgnn.graph import SphereHierarchy
 from sphgnn.nn import MeshPool, NodeBatchNorm, OrientedMeshConv
 
@@ -163,11 +163,10 @@ def run(epochs: int = 12, train: int = 240, test: int = 80, level: int = 3, seed
     }
 
 
+@error_boundary
 def main(argv: list[str] | None = None) -> int:
     """Parse the arguments, train and test once, and print the result."""
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = command_parser(__doc__)
     parser.add_argument("--epochs", type=int, default=12)
     parser.add_argument("--train", type=int, default=240, help="training shapes")
     parser.add_argument("--test", type=int, default=80, help="test shapes")

@@ -6,20 +6,19 @@ python scripts/render_synthetic.py --out samples/ --seed 0 --index 900 --count 2
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
+from sphgnn.cli import command_parser, error_boundary
 from sphgnn.data import render_panorama
 from sphgnn.images import write_depth_png, write_rgb_png
 from sphgnn.visualize import colorize_depth
 
 
+@error_boundary
 def main(argv: list[str] | None = None) -> int:
     """Render the panoramas named on the command line; returns the exit code."""
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = command_parser(__doc__)
     parser.add_argument("--out", required=True)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--index", type=int, default=0, help="first panorama index")

@@ -13,22 +13,21 @@ later session.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-from sphgnn.cli import setup_logging
+from sphgnn.cli import command_parser, error_boundary, keep_freed_memory, setup_logging
 from studies.profiling import machine_description
 from studies.results import run_study
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@error_boundary
 def main(argv: list[str] | None = None) -> int:
     """Run the study; returns the exit code."""
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    keep_freed_memory()
+    parser = command_parser(__doc__)
     parser.add_argument("--out", default="runs/results", help="where the runs live")
     parser.add_argument("--report", default=str(ROOT / "docs" / "results.md"))
     parser.add_argument(
@@ -49,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     setup_logging()  # each run's folder and validation lines
     command = "python scripts/results.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    run_study(
+    run_study(  # a stop signal keeps the run's last.pt: the same command goes on from it
         ROOT / "configs",
         Path(args.out),
         Path(args.report),

@@ -1,4 +1,5 @@
-"""File helpers: atomic writes (a file complete or not at all; a set of files all or none)."""
+"""File helpers: atomic writes (a file complete or not at all; a set of files all or none), and
+the check that an output can be written before the work that produces it."""
 
 from __future__ import annotations
 
@@ -56,3 +57,30 @@ def atomic_write_files(files: dict[str | os.PathLike, bytes]) -> list[Path]:
     for tmp, path in staged:
         os.replace(tmp, path)
     return [path for _, path in staged]
+
+
+def check_writable(path: str | os.PathLike, folder: bool = False, name: str = "output") -> Path:
+    """Raise ``ValueError`` naming ``name`` and ``path`` unless a file can be written at ``path``
+    (with ``folder``: inside the folder ``path``), before the work that would produce it.
+
+    Catches an existing folder where the file goes (or a file where the folder goes), a parent
+    that is a file, and a read-only or full place, by creating and removing a probe file in the
+    nearest existing folder; creates nothing that stays.
+    """
+    path = Path(path)
+    if not folder and path.is_dir():
+        raise ValueError(f"{name} {path} is a folder; expected the path of a file")
+    if folder and path.exists() and not path.is_dir():
+        raise ValueError(f"{name} {path} exists and is not a folder")
+    existing = path if folder else path.parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"{name} {path}: {existing} is a file, not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(dir=existing, prefix=".write-check.")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"{name} {path} cannot be written: {exc.strerror or exc}") from None
+    return path

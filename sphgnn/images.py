@@ -10,7 +10,9 @@ down).
 from __future__ import annotations
 
 import os
+import re
 import struct
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -61,68 +63,216 @@ def read_depth_png(path: str | os.PathLike) -> np.ndarray:
     return image.astype(np.float32) / DEPTH_PNG_SCALE
 
 
-def image_size(data: bytes) -> tuple[int, int] | None:
-    """(height, width) from a PNG or JPEG header, without decoding; ``None`` for other formats."""
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR":
-        width, height = struct.unpack(">II", data[16:24])
-        return height, width
-    if data[:2] == b"\xff\xd8":
-        i = 2
-        while i + 9 < len(data):
-            if data[i] != 0xFF:
-                i += 1
-                continue
-            marker = data[i + 1]
-            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7 or marker == 0xFF:
-                i += 1 if marker == 0xFF else 2
-                continue
-            length = struct.unpack(">H", data[i + 2 : i + 4])[0]
-            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):  # a start of frame
-                height, width = struct.unpack(">HH", data[i + 5 : i + 9])
-                return height, width
-            i += 2 + length
+IMAGE_FORMATS = ("PNG", "JPEG", "BMP", "TIFF", "WebP")
+"""The formats :func:`read_rgb` accepts: those whose size it reads from the header."""
+
+ASPECT_TOLERANCE = 0.04
+"""How far width / height may be from 2 for an image to count as an equirectangular panorama."""
+
+MIN_PANORAMA_HEIGHT = 16
+"""Fewest rows of a panorama that is predicted or trained on (11.25 degrees a pixel)."""
+
+
+@dataclass(frozen=True)
+class ImageHeader:
+    """What a file's header says: its format, size and whether the data runs to its end marker
+    (``complete``: a JPEG's end of image, a PNG's IEND chunk; always true for the other formats,
+    whose decoders refuse short data)."""
+
+    format: str
+    height: int
+    width: int
+    complete: bool = True
+
+
+def image_header(data: bytes) -> ImageHeader | None:
+    """The :class:`ImageHeader` of PNG, JPEG, BMP, TIFF or WebP bytes, without decoding them;
+    ``None`` for any other format or a header too short or inconsistent to read."""
+    try:
+        if data[:8] == b"\x89PNG\r\n\x1a\n":
+            return _png_header(data)
+        if data[:2] == b"\xff\xd8":
+            return _jpeg_header(data)
+        if data[:2] == b"BM":
+            return _bmp_header(data)
+        if data[:4] in (b"II*\x00", b"MM\x00*"):
+            return _tiff_header(data)
+        if data[:4] == b"RIFF" and data[8:12] == b"WEBP":
+            return _webp_header(data)
+    except (struct.error, IndexError):
+        return None
     return None
 
 
-def _truncated(data: bytes) -> bool:
-    """Whether a JPEG lacks its end-of-image marker or a PNG its IEND chunk (near the end: a few
-    writers append bytes after them). The marker cannot occur inside JPEG entropy-coded data."""
-    if data[:2] == b"\xff\xd8":
-        return b"\xff\xd9" not in data[-1024:]
-    if data[:8] == b"\x89PNG\r\n\x1a\n":
-        return b"IEND" not in data[-64:]
-    return False
+def image_size(data: bytes) -> tuple[int, int] | None:
+    """(height, width) from the header of an accepted format (:data:`IMAGE_FORMATS`), without
+    decoding; ``None`` for other formats."""
+    header = image_header(data)
+    return None if header is None else (header.height, header.width)
+
+
+def _png_header(data: bytes) -> ImageHeader | None:
+    if data[12:16] != b"IHDR":
+        return None
+    width, height = struct.unpack(">II", data[16:24])
+    i, complete = 8, False
+    while i + 8 <= len(data):  # chunk: length, type, data, CRC; a writer may append bytes after
+        length, kind = struct.unpack(">I4s", data[i : i + 8])
+        if kind == b"IEND":
+            complete = True
+            break
+        i += 12 + length
+    return ImageHeader("PNG", height, width, complete)
+
+
+_ENTROPY_END = re.compile(rb"\xff[^\x00\xd0-\xd7\xff]")
+"""The marker that ends a JPEG scan's entropy-coded data (0xFF 0x00 is a stuffed byte, 0xFF
+0xD0-0xD7 a restart marker, 0xFF 0xFF a fill byte)."""
+
+
+def _jpeg_header(data: bytes) -> ImageHeader | None:
+    """Walks the marker segments, skipping each scan's entropy-coded data, to the end of image:
+    an embedded thumbnail (inside its APP segment) cannot end the image early, and bytes after
+    the end (XMP, motion-photo video) do not hide it."""
+    i, size, n = 2, None, len(data)
+    while i + 1 < n:
+        if data[i] != 0xFF:  # stray bytes where a marker belongs: decoders skip them too
+            i = data.find(b"\xff", i)
+            if i < 0:
+                break
+        marker = data[i + 1]
+        if marker == 0xFF:
+            i += 1
+            continue
+        if marker == 0xD9:
+            return None if size is None else ImageHeader("JPEG", *size, complete=True)
+        if marker == 0x01 or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        if i + 4 > n:
+            break
+        length = struct.unpack(">H", data[i + 2 : i + 4])[0]
+        if size is None and 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            if i + 9 > n:
+                break
+            size = struct.unpack(">HH", data[i + 5 : i + 9])  # a start of frame
+        i += 2 + length
+        if marker == 0xDA:  # start of scan: its entropy-coded data runs to the next marker
+            found = _ENTROPY_END.search(data, i)
+            if found is None:
+                break
+            i = found.start()
+    return None if size is None else ImageHeader("JPEG", *size, complete=False)
+
+
+def _bmp_header(data: bytes) -> ImageHeader | None:
+    if struct.unpack("<I", data[14:18])[0] == 12:  # OS/2 BITMAPCOREHEADER: 16-bit sizes
+        width, height = struct.unpack("<HH", data[18:22])
+    else:
+        width, height = struct.unpack("<ii", data[18:26])  # negative height: rows top-down
+    return ImageHeader("BMP", abs(height), abs(width))
+
+
+def _tiff_header(data: bytes) -> ImageHeader | None:
+    endian = "<" if data[:2] == b"II" else ">"
+    offset = struct.unpack(endian + "I", data[4:8])[0]
+    (count,) = struct.unpack(endian + "H", data[offset : offset + 2])
+    found = {}
+    for k in range(count):  # the first image's directory: ImageWidth 256, ImageLength 257
+        tag, kind, _, value = struct.unpack(
+            endian + "HHI4s", data[offset + 2 + 12 * k : offset + 14 + 12 * k]
+        )
+        if tag in (256, 257):
+            fmt = endian + ("H" if kind == 3 else "I")
+            found[tag] = struct.unpack(fmt, value[: struct.calcsize(fmt)])[0]
+    if 256 not in found or 257 not in found:
+        return None
+    return ImageHeader("TIFF", found[257], found[256])
+
+
+def _webp_header(data: bytes) -> ImageHeader | None:
+    chunk = data[12:16]
+    if chunk == b"VP8 " and data[23:26] == b"\x9d\x01\x2a":  # lossy: a key frame's header
+        width, height = struct.unpack("<HH", data[26:30])
+        return ImageHeader("WebP", height & 0x3FFF, width & 0x3FFF)
+    if chunk == b"VP8L" and data[20] == 0x2F:  # lossless: 14-bit width - 1 and height - 1
+        bits = struct.unpack("<I", data[21:25])[0]
+        return ImageHeader("WebP", ((bits >> 14) & 0x3FFF) + 1, (bits & 0x3FFF) + 1)
+    if chunk == b"VP8X":  # extended: 24-bit canvas width - 1 and height - 1
+        width = int.from_bytes(data[24:27], "little") + 1
+        height = int.from_bytes(data[27:30], "little") + 1
+        return ImageHeader("WebP", height, width)
+    return None
+
+
+def check_panorama(height: int, width: int, name: str = "image") -> None:
+    """Raise ``ValueError`` naming ``name`` unless ``height x width`` is an equirectangular
+    panorama: width / height within :data:`ASPECT_TOLERANCE` of 2, at least
+    :data:`MIN_PANORAMA_HEIGHT` rows."""
+    if abs(width / height - 2.0) > ASPECT_TOLERANCE:
+        raise ValueError(
+            f"{name}: {height}x{width} is not an equirectangular panorama "
+            f"(width / height = {width / height:.3f}, expected 2)"
+        )
+    if height < MIN_PANORAMA_HEIGHT:
+        raise ValueError(
+            f"{name}: {height}x{width} is too small for a panorama (at least "
+            f"{MIN_PANORAMA_HEIGHT}x{2 * MIN_PANORAMA_HEIGHT})"
+        )
 
 
 def read_rgb(path: str | os.PathLike, max_megapixels: float = MAX_MEGAPIXELS) -> np.ndarray:
-    """An RGB uint8 image [H, W, 3] from a file, as stored (EXIF orientation ignored).
+    """An RGB uint8 image [H, W, 3] from a file, as stored (EXIF orientation ignored; grey and
+    alpha converted).
 
     Raises ``FileNotFoundError`` if there is no such file and ``ValueError`` naming the file if it
-    is a folder, unreadable, truncated, or larger than ``max_megapixels``.
+    is a folder or not a regular file, empty, not one of :data:`IMAGE_FORMATS`, truncated, or
+    larger than ``max_megapixels`` (read from the header, before decoding).
     """
     path = Path(path)
-    if path.is_dir():
-        raise ValueError(f"{path} is a folder, not an image")
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} not found")
-    data = path.read_bytes()
-    size = image_size(data)
-    if size is not None and size[0] * size[1] > max_megapixels * 1e6:
+    data = _read_regular_file(path, "an image")
+    header = image_header(data)
+    if header is None:
         raise ValueError(
-            f"{path} is {size[0]}x{size[1]} ({size[0] * size[1] / 1e6:.0f} megapixels), above the "
-            f"limit of {max_megapixels:g} megapixels (--max-megapixels)"
+            f"{path} is not a readable image (accepted: {', '.join(IMAGE_FORMATS)}, whose size is "
+            "read before decoding)"
         )
-    if _truncated(data):
+    pixels = header.height * header.width
+    if pixels > max_megapixels * 1e6:
+        raise ValueError(
+            f"{path} is {header.height}x{header.width} ({pixels / 1e6:.0f} megapixels), above "
+            f"the limit of {max_megapixels:g} megapixels (--max-megapixels)"
+        )
+    if not header.complete:
         raise ValueError(f"{path} is truncated (the file ends before the image does)")
     flags = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    try:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    except cv2.error as exc:
+        raise ValueError(f"{path} is not a readable {header.format} image: {exc.err}") from None
     if image is None:
-        raise ValueError(f"{path} is not a readable image")
-    if size is None and image.shape[0] * image.shape[1] > max_megapixels * 1e6:
+        raise ValueError(f"{path} is not a readable {header.format} image")
+    if image.shape[0] * image.shape[1] > max_megapixels * 1e6:  # a header that lied
         raise ValueError(
             f"{path} is {image.shape[0]}x{image.shape[1]}, above {max_megapixels:g} megapixels"
         )
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def _read_regular_file(path: Path, what: str) -> bytes:
+    """The bytes of ``path``, or an error that says what is there instead of a file."""
+    if path.is_dir():
+        raise ValueError(f"{path} is a folder, not {what}")
+    if not path.exists():
+        if os.path.lexists(path):
+            raise FileNotFoundError(f"{path} is a broken symbolic link (or a loop of them)")
+        raise FileNotFoundError(f"{path} not found")
+    if not path.is_file():
+        raise ValueError(f"{path} is not a regular file (a device, pipe or socket), not {what}")
+    data = path.read_bytes()
+    if not data:
+        raise ValueError(f"{path} is empty (0 bytes), not {what}")
+    return data
 
 
 def _encode(image: np.ndarray) -> bytes:
@@ -133,10 +283,16 @@ def _encode(image: np.ndarray) -> bytes:
 
 
 __all__ = [
+    "ASPECT_TOLERANCE",
     "DEPTH_PNG_SCALE",
+    "IMAGE_FORMATS",
     "MAX_MEGAPIXELS",
+    "MIN_PANORAMA_HEIGHT",
+    "ImageHeader",
+    "check_panorama",
     "encode_depth_png",
     "encode_rgb_png",
+    "image_header",
     "image_size",
     "read_depth_png",
     "read_rgb",

@@ -9,9 +9,15 @@ import numpy as np
 import torch
 
 from ._io import atomic_write_files
-from .data.datasets import ASPECT_TOLERANCE
 from .data.transforms import resize, resize_color
-from .images import DEPTH_PNG_SCALE, MAX_MEGAPIXELS, encode_depth_png, encode_rgb_png, read_rgb
+from .images import (
+    DEPTH_PNG_SCALE,
+    MAX_MEGAPIXELS,
+    check_panorama,
+    encode_depth_png,
+    encode_rgb_png,
+    read_rgb,
+)
 from .pointcloud import equirect_to_points, ply_bytes
 from .runtime import build_domain, resolve_device
 from .runtime.onnx import load_for_inference
@@ -79,11 +85,7 @@ class DepthPredictor:
                 f"expected an RGB uint8 image [H, W, 3], got {rgb.dtype} {list(rgb.shape)}"
             )
         h, w = rgb.shape[:2]
-        if abs(w / h - 2.0) > ASPECT_TOLERANCE:
-            raise ValueError(
-                f"{h}x{w} is not an equirectangular panorama (width / height = {w / h:.3f}, "
-                "expected 2)"
-            )
+        check_panorama(h, w, "rgb")
         batch = self.domain.prepare(resize_color(rgb, self.height, self.width))
         with precision_context(self.device, self.precision):
             finest = self.forward(self.domain.inputs(batch, self.device))[0][0].float()
@@ -117,10 +119,8 @@ class DepthPredictor:
         if existing and not overwrite:
             raise FileExistsError(f"{', '.join(existing)} exist in {Path(out_dir)} (--overwrite)")
         rgb = read_rgb(path, max_megapixels)
-        try:
-            depth = self.predict(rgb)
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from None
+        check_panorama(*rgb.shape[:2], str(path))
+        depth = self.predict(rgb)
         h = rgb.shape[0]
         rows = min(h, PREVIEW_HEIGHT)
         preview_size = (rows, max(1, round(rgb.shape[1] * rows / h)))

@@ -236,3 +236,99 @@ def test_a_diverging_loss_stops_training_naming_the_step(tmp_path, capsys):
             json.loads(path.read_text(), parse_constant=lambda c: pytest.fail(f"{name}: {c}"))
     # the same run at a sane rate trains
     assert train_main([*args, "output.name=ok", "loss.kind=abs"]) == 0
+
+
+def test_the_error_boundary_turns_each_kind_of_error_into_one_line_and_its_code(capsys):
+    import errno
+    import signal
+
+    from sphgnn.cli import EXIT_INTERNAL, describe_error, error_boundary
+
+    full = OSError(errno.ENOSPC, "No space left on device", "runs/r/last.pt")
+    assert describe_error(full) == ("runs/r/last.pt: No space left on device", 2)
+    moved = OSError(errno.EACCES, "Permission denied", "a.tmp", None, "a.onnx")
+    assert describe_error(moved) == ("a.tmp -> a.onnx: Permission denied", 2)
+    missing = ModuleNotFoundError("No module named 'onnxruntime'", name="onnxruntime")
+    assert describe_error(missing) == (
+        "onnxruntime is not installed: pip install 'sphgnn[onnx]'",
+        2,
+    )
+    assert describe_error(MemoryError())[1] == 1
+    assert describe_error(ValueError("--x: bad\nmore detail")) == ("--x: bad", 2)
+    carried = RuntimeError("run failed")
+    carried.exit_code = 1
+    assert describe_error(carried) == ("run failed", 1)
+    text, code = describe_error(RuntimeError("boom"))
+    assert code == EXIT_INTERNAL and "internal error RuntimeError: boom" in text
+    assert "--debug" in text
+
+    def raising(exc):
+        @error_boundary
+        def main(argv=None):
+            raise exc
+
+        return main
+
+    assert raising(full)([]) == 2
+    err = capsys.readouterr().err
+    assert err == "error: runs/r/last.pt: No space left on device\n"
+    with pytest.raises(OSError):
+        raising(full)(["--debug"])  # the traceback when asked for
+    stop = KeyboardInterrupt("interrupted by SIGTERM: saved last.pt")
+    stop.signal = signal.SIGTERM
+    assert raising(stop)([]) == 143 and "interrupted by SIGTERM" in capsys.readouterr().err
+    assert raising(KeyboardInterrupt())([]) == 130
+
+
+def test_the_environment_variable_shows_the_traceback(monkeypatch):
+    from sphgnn.cli import DEBUG_ENV, error_boundary
+
+    @error_boundary
+    def main(argv=None):
+        raise ValueError("bad")
+
+    monkeypatch.setenv(DEBUG_ENV, "1")
+    with pytest.raises(ValueError, match="bad"):
+        main([])
+    monkeypatch.setenv(DEBUG_ENV, "0")
+    assert main([]) == 2
+
+
+def test_outputs_that_cannot_be_written_are_refused_before_the_work(trained, tmp_path, capsys):
+    from sphgnn.cli.export import main as export_main
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    # export: checked before the checkpoint is even read (minutes of export work come after)
+    err = error_of(export_main, [tmp_path / "none.pt", blocker / "model.onnx"], capsys)
+    assert f"{blocker} is a file, not a folder" in err
+    err = error_of(export_main, [tmp_path / "none.pt", tmp_path], capsys)
+    assert "is a folder; expected the path of a file" in err
+    # evaluate --out: a file, or under one
+    for out in (blocker, blocker / "eval"):
+        err = error_of(evaluate_main, ["--checkpoint", trained, "--out", out], capsys)
+        assert "the evaluation folder (--out)" in err and str(blocker) in err
+    err = error_of(
+        predict_main, [tmp_path / "a.jpg", "--checkpoint", trained, "--out", blocker], capsys
+    )
+    assert f"--out {blocker} exists and is not a folder" in err
+    assert blocker.read_text() == ""  # nothing was written over it
+
+
+@pytest.mark.parametrize("script", ["train", "evaluate", "predict", "export"])
+def test_every_command_line_shows_a_traceback_only_with_debug(tmp_path, script):
+    import subprocess
+    import sys
+
+    args = {
+        "train": ["--config", tmp_path / "none.yaml"],
+        "evaluate": ["--checkpoint", tmp_path / "none.pt"],
+        "predict": [tmp_path / "a.jpg", "--checkpoint", tmp_path / "none.pt"],
+        "export": [tmp_path / "none.pt", tmp_path / "m.onnx"],
+    }[script]
+    command = [sys.executable, "-m", f"sphgnn.cli.{script}", *map(str, args)]
+    plain = subprocess.run(command, capture_output=True, text=True)
+    assert plain.returncode == 2 and "Traceback" not in plain.stderr
+    assert len(plain.stderr.strip().splitlines()) == 1 and "none." in plain.stderr
+    debug = subprocess.run([*command, "--debug"], capture_output=True, text=True)
+    assert debug.returncode != 0 and "Traceback (most recent call last)" in debug.stderr

@@ -165,11 +165,17 @@ def test_missing_file_names_the_path_and_the_split_line(tmp_path):
         ds[1]
 
 
-def test_truncated_image_names_the_file(tmp_path):
+def test_truncated_images_are_refused_naming_the_file(tmp_path):
     split = matterport_tree(tmp_path)
-    depth = tmp_path / split.read_text().splitlines()[0].split()[1]
-    depth.write_bytes(depth.read_bytes()[:40])
+    rgb, depth = (tmp_path / f for f in split.read_text().splitlines()[0].split())
+    depth.write_bytes(depth.read_bytes()[:-30])  # decodable: OpenCV would fill the rows
+    with pytest.raises(ValueError, match=f"depth image .*{depth.name} .*listed at .* is truncated"):
+        Matterport3D(tmp_path, split, height=H, width=W)[0]
+    depth.write_bytes(b"")
     with pytest.raises(ValueError, match=f"cannot read depth image .*{depth.name}"):
+        Matterport3D(tmp_path, split, height=H, width=W)[0]
+    rgb.write_bytes(rgb.read_bytes()[:-30])  # the colour image gets predict's checks
+    with pytest.raises(ValueError, match=f"colour image .*{rgb.name} is truncated .*listed at"):
         Matterport3D(tmp_path, split, height=H, width=W)[0]
 
 

@@ -1,5 +1,6 @@
 """predict.py never loses or hides an output: names, overwrite, all-or-none, strict reading."""
 
+import os
 import struct
 import subprocess
 import sys
@@ -51,7 +52,7 @@ def test_colliding_names_keep_their_suffix_then_their_path(tmp_path):
     assert output_stems(files) == ["pano_jpg", "pano_png", "a__room_jpg", "b__room_jpg", "solo"]
     for f in files:
         f.write_bytes(b"")
-    named, _ = expand([str(files[-1]), str(files[-1]), str(files[0])])
+    named, _, _ = expand([str(files[-1]), str(files[-1]), str(files[0])])
     assert named == [files[-1], files[0]]  # a file named twice is predicted once
 
 
@@ -220,3 +221,27 @@ def test_bf16_inference_multiplies_in_bfloat16_and_stays_close(checkpoint):
     assert 0 < np.median(rel) < 0.02 and rel.max() < 0.1  # 8 mantissa bits: about 0.4% per product
     with pytest.raises(ValueError, match="precision must be one of"):
         DepthPredictor(checkpoint, precision="fp16")
+
+
+def test_files_that_break_a_reader_are_reported_and_the_folder_goes_on(checkpoint, tmp_path):
+    folder = tmp_path / "in"
+    folder.mkdir()
+    (folder / "a_empty.jpg").write_bytes(b"")  # OpenCV raises on an empty buffer
+    os.symlink(folder / "b_loop.jpg", folder / "b_loop.jpg")  # a link to itself
+    panorama(folder / "c_good.jpg")
+    proc = run(checkpoint, folder, "--out", tmp_path / "o")
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert "a_empty.jpg is empty (0 bytes)" in proc.stderr
+    assert "b_loop.jpg is a broken symbolic link" in proc.stderr
+    assert "1 written, 0 skipped, 2 failed" in proc.stdout
+    assert (tmp_path / "o" / "c_good_depth.png").is_file()
+
+
+def test_a_folder_predicted_into_itself_leaves_out_its_own_outputs(checkpoint, tmp_path):
+    panorama(tmp_path / "pano.jpg")
+    first = run(checkpoint, tmp_path, "--out", tmp_path)
+    assert first.returncode == 0 and "1 written" in first.stdout
+    again = run(checkpoint, tmp_path, "--out", tmp_path, "--overwrite")
+    assert again.returncode == 0 and "1 written, 0 skipped, 0 failed" in again.stdout
+    assert f"left out 2 files of {tmp_path}" in again.stderr
+    assert not (tmp_path / "pano_depth_depth.png").exists()

@@ -1,16 +1,24 @@
-"""Command-line entry points: ``sphgnn-train``, ``sphgnn-evaluate``, ``sphgnn-predict``.
+"""Command-line entry points: ``sphgnn-train``, ``sphgnn-evaluate``, ``sphgnn-predict``,
+``sphgnn-export``.
 
 The same programs run as ``python scripts/train.py`` and so on. Each ``main(argv)`` returns its
 exit code: 0 done, 1 some inputs failed (predict) or the loss diverged (train), 2 bad arguments,
-config or files, 128 + the
-signal when training was stopped and saved (130 Ctrl-C, 143 SIGTERM, 138 SIGUSR1).
+config or files, 70 an internal error, 128 + the signal when stopped (training saved first: 130
+Ctrl-C, 143 SIGTERM, 138 SIGUSR1).
+
+Every ``main`` runs inside :func:`error_boundary`: an error of the input or the environment (a
+file that cannot be read or written, a full disk, a missing optional package, a bad value) is one
+line on stderr, never a traceback; ``--debug`` (or ``SPHGNN_DEBUG=1``) shows the traceback.
 """
 
 import argparse
 import ctypes
+import functools
 import logging
 import os
+import signal
 import sys
+from collections.abc import Callable
 
 from ..runtime import INTERPOLATIONS
 from ..runtime.precision import PRECISIONS
@@ -24,6 +32,83 @@ def setup_logging() -> None:
         force=True,
         handlers=[logging.StreamHandler(sys.stdout)],
     )
+
+
+EXIT_FAILED, EXIT_USAGE, EXIT_INTERNAL = 1, 2, 70
+"""Exit codes: work that failed, bad arguments / config / files, a bug (``EX_SOFTWARE``)."""
+
+DEBUG_ENV = "SPHGNN_DEBUG"
+"""Set to ``1`` to see the traceback of any error (as ``--debug`` does)."""
+
+OPTIONAL_PACKAGES = {"onnx": "onnx", "onnxruntime": "onnx", "onnxscript": "onnx"}
+"""Packages of optional features -> the extra that installs them (``pip install sphgnn[X]``)."""
+
+
+def command_parser(doc: str | None) -> argparse.ArgumentParser:
+    """An ``ArgumentParser`` described by a CLI module's docstring, with ``--debug``."""
+    parser = argparse.ArgumentParser(
+        description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--debug", action="store_true", help="show the traceback of an error (SPHGNN_DEBUG=1)"
+    )
+    return parser
+
+
+def describe_error(exc: BaseException) -> tuple[str, int]:
+    """The one line and the exit code for an error that reached a command line.
+
+    An OS error names the file and the reason (``x.onnx: No space left on device``); a missing
+    optional package names the extra that installs it; library and value errors are their
+    message (they name the argument or file); an error may carry its own ``exit_code``; anything
+    else is an internal error (:data:`EXIT_INTERNAL`) that asks for ``--debug``.
+    """
+    code = getattr(exc, "exit_code", None)
+    text = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+    if isinstance(exc, OSError) and exc.strerror and exc.filename:
+        text = f"{exc.filename}: {exc.strerror}"
+        if exc.filename2:
+            text = f"{exc.filename} -> {exc.filename2}: {exc.strerror}"
+    elif isinstance(exc, ImportError) and exc.name and "pip install" not in text:
+        extra = OPTIONAL_PACKAGES.get(exc.name.split(".")[0])
+        if extra is not None:
+            text = f"{exc.name} is not installed: pip install 'sphgnn[{extra}]'"
+    elif isinstance(exc, MemoryError) or type(exc).__name__ == "OutOfMemoryError":
+        return f"out of memory: {text} (a smaller batch or input needs less)", code or EXIT_FAILED
+    elif code is None and not isinstance(exc, (ValueError, TypeError, OSError, ImportError)):
+        return (
+            f"internal error {type(exc).__name__}: {text} (run again with --debug for the "
+            "traceback, and report it)",
+            EXIT_INTERNAL,
+        )
+    return text, code or EXIT_USAGE
+
+
+def error_boundary(main: Callable[[list[str] | None], int]) -> Callable[[list[str] | None], int]:
+    """Wrap a CLI's ``main(argv) -> exit code`` so that no error reaches the user as a traceback:
+    each is printed as ``error: <one line>`` (:func:`describe_error`) and turned into its exit
+    code; Ctrl-C (or a stop signal raised as a ``KeyboardInterrupt`` carrying ``signal``, as
+    training's is) exits 128 + the signal. ``--debug`` / ``SPHGNN_DEBUG=1`` re-raise instead."""
+
+    @functools.wraps(main)
+    def bounded(argv: list[str] | None = None) -> int:
+        args = sys.argv[1:] if argv is None else list(argv)
+        debug = "--debug" in args or os.environ.get(DEBUG_ENV, "") not in ("", "0")
+        try:
+            return main(argv)
+        except KeyboardInterrupt as exc:
+            if debug:
+                raise
+            print(f"\n{exc}" if str(exc) else "\ninterrupted", file=sys.stderr)
+            return 128 + int(getattr(exc, "signal", signal.SIGINT))
+        except Exception as exc:  # noqa: BLE001 - the boundary: every error becomes one line
+            if debug:
+                raise
+            text, code = describe_error(exc)
+            print(f"error: {text}", file=sys.stderr)
+            return code
+
+    return bounded
 
 
 ALLOCATOR_ENV = "SPHGNN_ALLOCATOR"

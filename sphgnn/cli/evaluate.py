@@ -9,20 +9,17 @@ python scripts/evaluate.py --checkpoint best.pt --pitch 5 --roll -3
 
 from __future__ import annotations
 
-import argparse
 import sys
 
-from ..runtime import ConfigError
 from ..runtime.evaluation import evaluate_checkpoint, format_table
-from . import add_inference_options, keep_freed_memory
+from . import EXIT_FAILED, add_inference_options, command_parser, error_boundary, keep_freed_memory
 
 
+@error_boundary
 def main(argv: list[str] | None = None) -> int:
-    """``sphgnn-evaluate``: evaluate a checkpoint; returns the exit code."""
+    """``sphgnn-evaluate``: evaluate a checkpoint; returns the exit code (:mod:`sphgnn.cli`)."""
     keep_freed_memory()
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = command_parser(__doc__)
     parser.add_argument("--checkpoint", required=True)
     parser.add_argument("--split", default="test", choices=("train", "val", "test"))
     parser.add_argument(
@@ -59,26 +56,22 @@ def main(argv: list[str] | None = None) -> int:
     )
     add_inference_options(parser, "equirect map")
     args = parser.parse_args(argv)
-    try:
-        results = evaluate_checkpoint(
-            args.checkpoint,
-            args.split,
-            args.set,
-            out_dir=args.out,
-            panels=args.panels,
-            point_clouds=args.point_clouds,
-            median_scaling=args.median_scaling,
-            baseline=args.baseline,
-            device=args.device,
-            interpolation=args.interpolation,
-            precision=args.precision,
-            tilt=args.tilt,
-            pitch=args.pitch,
-            roll=args.roll,
-        )
-    except (ConfigError, FileNotFoundError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    results = evaluate_checkpoint(
+        args.checkpoint,
+        args.split,
+        args.set,
+        out_dir=args.out,
+        panels=args.panels,
+        point_clouds=args.point_clouds,
+        median_scaling=args.median_scaling,
+        baseline=args.baseline,
+        device=args.device,
+        interpolation=args.interpolation,
+        precision=args.precision,
+        tilt=args.tilt,
+        pitch=args.pitch,
+        roll=args.roll,
+    )
     print(format_table(results))
     print(f"\nwritten to {results['out_dir']} (metrics.json, metrics.csv)")
     method = next(iter(results["methods"].values()))
@@ -88,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
             "skipped): nothing was evaluated",
             file=sys.stderr,
         )
-        return 1
+        return EXIT_FAILED
     return 0
 
 

@@ -10,33 +10,27 @@ Needs `pip install sphgnn[onnx]`. Exit codes: 0 written, 2 bad arguments or chec
 
 from __future__ import annotations
 
-import argparse
 import sys
-from pathlib import Path
 
+from .._io import check_writable
 from ..runtime.onnx import export_onnx
-from . import keep_freed_memory
+from . import EXIT_USAGE, command_parser, error_boundary, keep_freed_memory
 
 
+@error_boundary
 def main(argv: list[str] | None = None) -> int:
-    """``sphgnn-export``: write the ONNX file; returns the exit code."""
+    """``sphgnn-export``: write the ONNX file; returns the exit code (:mod:`sphgnn.cli`)."""
     keep_freed_memory()
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = command_parser(__doc__)
     parser.add_argument("checkpoint", help="a best.pt / last.pt written by training")
     parser.add_argument("output", help="the .onnx file to write")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing output")
     args = parser.parse_args(argv)
-    out = Path(args.output)
+    out = check_writable(args.output)  # before the minutes of export work
     if out.exists() and not args.overwrite:
         print(f"error: {out} exists (--overwrite to replace it)", file=sys.stderr)
-        return 2
-    try:
-        result = export_onnx(args.checkpoint, out)
-    except (FileNotFoundError, ValueError, ImportError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
+    result = export_onnx(args.checkpoint, out)
     print(
         f"written {out} (outputs {', '.join(result['outputs'])}); largest difference from "
         f"PyTorch on a random batch: {result['max_abs_diff']:.2e}"

@@ -15,40 +15,66 @@ outputs exist; 2 bad arguments or checkpoint (nothing ran).
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import sys
 from collections import Counter
 from pathlib import Path
 
+from .._io import check_writable
 from ..images import MAX_MEGAPIXELS
-from ..inference import DepthPredictor
-from . import add_inference_options, keep_freed_memory
+from ..inference import DepthPredictor, output_paths
+from . import (
+    EXIT_USAGE,
+    add_inference_options,
+    command_parser,
+    describe_error,
+    error_boundary,
+    keep_freed_memory,
+)
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 
 
-def expand(paths: list[str]) -> tuple[list[Path], list[tuple[Path, str]]]:
+def expand(
+    paths: list[str], out_dir: Path | None = None
+) -> tuple[list[Path], list[tuple[Path, str]], int]:
     """The image files named or inside the named folders (sorted per folder; a file named twice
-    once), and the entries that cannot be predicted with the reason (a missing path, a folder
-    named like an image)."""
-    files, problems = [], []
+    once), the entries that cannot be predicted with the reason (a missing path, a folder named
+    like an image), and how many files of a folder were left out as this command's own outputs
+    (``*_depth.png``, ``*_depth_color.png`` inside ``out_dir``)."""
+    files, problems, own = [], [], 0
+    outputs = _identity(out_dir) if out_dir is not None else None
     for p in map(Path, paths):
         if p.is_dir():
+            inside_out = outputs is not None and _identity(p) == outputs
             for f in sorted(p.iterdir()):
                 if f.suffix.lower() not in IMAGE_SUFFIXES:
                     continue
-                if f.is_dir():
+                if inside_out and f.name.endswith(OUTPUT_SUFFIXES):
+                    own += 1
+                elif f.is_dir():
                     problems.append((f, "is a folder, not an image"))
                 else:
                     files.append(f)
-        elif p.exists():
-            files.append(p)
+        elif p.exists() or os.path.lexists(p):
+            files.append(p)  # a broken link is reported by the read, with its reason
         else:
             problems.append((p, "not found"))
-    unique = {f.resolve(): f for f in reversed(files)}  # the first mention of each file
-    return [f for f in files if unique[f.resolve()] is f], problems
+    unique = {_identity(f): f for f in reversed(files)}  # the first mention of each file
+    return [f for f in files if unique[_identity(f)] is f], problems, own
+
+
+OUTPUT_SUFFIXES = tuple(p.name for p in output_paths("", "").values() if p.suffix == ".png")
+"""How :meth:`~sphgnn.inference.DepthPredictor.predict_file` ends its images' names."""
+
+
+def _identity(path: Path) -> str:
+    """The real path of ``path``; its absolute path where links loop or break."""
+    try:
+        return str(path.resolve(strict=True))
+    except (OSError, RuntimeError):
+        return os.path.abspath(path)
 
 
 def output_stems(files: list[Path]) -> list[str]:
@@ -59,7 +85,7 @@ def output_stems(files: list[Path]) -> list[str]:
         counts = Counter(stems)
         if all(counts[s] == 1 for s in stems):
             break
-        resolved = [f.resolve() for f in files]
+        resolved = [Path(_identity(f)) for f in files]
         base = Path(os.path.commonpath([r.parent for r in resolved])) if resolved else Path()
         for i, f in enumerate(files):
             if counts[stems[i]] > 1:
@@ -72,12 +98,11 @@ def output_stems(files: list[Path]) -> list[str]:
     return stems
 
 
+@error_boundary
 def main(argv: list[str] | None = None) -> int:
     """``sphgnn-predict``: predict every input; returns the exit code (module docstring)."""
     keep_freed_memory()
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = command_parser(__doc__)
     parser.add_argument("inputs", nargs="+", help="images or folders of images")
     parser.add_argument("--checkpoint", required=True)
     parser.add_argument("--out", default="predictions")
@@ -95,17 +120,12 @@ def main(argv: list[str] | None = None) -> int:
             f"error: --max-megapixels must be a positive number, got {args.max_megapixels:g}",
             file=sys.stderr,
         )
-        return 2
-    out_dir = Path(args.out)
-    if out_dir.exists() and not out_dir.is_dir():
-        print(f"error: --out {out_dir} exists and is not a folder", file=sys.stderr)
-        return 2
-    try:
-        predictor = DepthPredictor(args.checkpoint, args.device, args.interpolation, args.precision)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    files, problems = expand(args.inputs)
+        return EXIT_USAGE
+    out_dir = check_writable(args.out, folder=True, name="--out")
+    predictor = DepthPredictor(args.checkpoint, args.device, args.interpolation, args.precision)
+    files, problems, own = expand(args.inputs, out_dir)
+    if own:
+        print(f"left out {own} files of {out_dir} that are this command's outputs", file=sys.stderr)
     for path, reason in problems:
         print(f"failed {path}: {reason}", file=sys.stderr)
     written = skipped = 0
@@ -118,9 +138,9 @@ def main(argv: list[str] | None = None) -> int:
         except FileExistsError as exc:
             skipped += 1
             print(f"skipped {path}: {exc}", file=sys.stderr)
-        except (FileNotFoundError, ValueError, OSError) as exc:
+        except (ValueError, OSError, MemoryError) as exc:  # reported; the other inputs go on
             failed += 1
-            print(f"failed {path}: {exc}", file=sys.stderr)
+            print(f"failed {path}: {describe_error(exc)[0]}", file=sys.stderr)
         else:
             written += 1
             print(f"{path} -> {out['depth']}, {out['preview']}, {out['ply']}")

@@ -9,23 +9,20 @@ torchrun --nproc_per_node 4 scripts/train.py --config configs/matterport3d.yaml 
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-from ..runtime import Config, ConfigError, apply_overrides, load_checkpoint, load_config
+from ..runtime import Config, apply_overrides, load_checkpoint, load_config
 from ..runtime.checkpoint import checkpoint_config
-from ..training import Trainer, TrainingDiverged, TrainingInterrupted
-from ..training.lock import RunLockedError
-from . import keep_freed_memory, setup_logging
+from ..training import Trainer
+from . import command_parser, error_boundary, keep_freed_memory, setup_logging
 
 
+@error_boundary
 def main(argv: list[str] | None = None) -> int:
-    """``sphgnn-train``: train or resume a run; returns the exit code."""
+    """``sphgnn-train``: train or resume a run; returns the exit code (:mod:`sphgnn.cli`)."""
     keep_freed_memory()
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = command_parser(__doc__)
     parser.add_argument(
         "--config",
         default=None,
@@ -49,43 +46,32 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.model:
         args.set = [*args.set, f"model.name={args.model}"]
-    try:
-        resume, overrides = args.resume, list(args.set)
-        # read once: the run's config (unless --config) and the state to restore
-        if resume is not None:
-            if args.overwrite:
-                raise ValueError(
-                    "--resume continues a run and --overwrite starts it again: pass one of them"
-                )
-            path = Path(resume)
-            run_dir = path if path.is_dir() else path.parent
-            checkpoint = path / "last.pt" if path.is_dir() else path
-            if path.is_dir() and not checkpoint.is_file():
-                raise FileNotFoundError(
-                    f"--resume {path}: not a run folder (it has no last.pt); start a run there "
-                    "without --resume"
-                )
-            resume = load_checkpoint(checkpoint)
-            # the folder named is the run's folder, whatever the checkpoint recorded (a copied or
-            # renamed run must never write into the original)
-            overrides += [f"output.dir={run_dir.parent}", f"output.name={run_dir.name}"]
-        if resume is not None and args.config is None:
-            config: Config = apply_overrides(checkpoint_config(resume, args.resume), overrides)
-        else:
-            config = load_config(args.config, overrides)
-        setup_logging()
-        trainer = Trainer(config, resume=resume, overwrite=args.overwrite)
-    except (ConfigError, FileNotFoundError, ValueError, RunLockedError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        trainer.fit()
-    except TrainingDiverged as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    except TrainingInterrupted as exc:
-        print(f"\n{exc}", file=sys.stderr)
-        return 128 + exc.signal  # the shell's code for the signal: 130 Ctrl-C, 143 SIGTERM
+    resume, overrides = args.resume, list(args.set)
+    # read once: the run's config (unless --config) and the state to restore
+    if resume is not None:
+        if args.overwrite:
+            raise ValueError(
+                "--resume continues a run and --overwrite starts it again: pass one of them"
+            )
+        path = Path(resume)
+        run_dir = path if path.is_dir() else path.parent
+        checkpoint = path / "last.pt" if path.is_dir() else path
+        if path.is_dir() and not checkpoint.is_file():
+            raise FileNotFoundError(
+                f"--resume {path}: not a run folder (it has no last.pt); start a run there "
+                "without --resume"
+            )
+        resume = load_checkpoint(checkpoint)
+        # the folder named is the run's folder, whatever the checkpoint recorded (a copied or
+        # renamed run must never write into the original)
+        overrides += [f"output.dir={run_dir.parent}", f"output.name={run_dir.name}"]
+    if resume is not None and args.config is None:
+        config: Config = apply_overrides(checkpoint_config(resume, args.resume), overrides)
+    else:
+        config = load_config(args.config, overrides)
+    setup_logging()
+    trainer = Trainer(config, resume=resume, overwrite=args.overwrite)
+    trainer.fit()  # a stop signal or a diverged loss: the boundary's exit code (module docstring)
     if trainer.main:
         saved = [str(trainer.run_dir / n) for n in ("last.pt", "best.pt")]
         print(f"checkpoints: {', '.join(p for p in saved if Path(p).is_file())}", flush=True)

@@ -30,9 +30,9 @@ import numpy as np
 import torch
 
 from .._checks import check_size
+from ..images import check_panorama, image_header, read_rgb
 from .transforms import resize
 
-ASPECT_TOLERANCE = 0.04
 """A panorama's width / height may differ from 2 by this much (real 360 cameras give 1183x591)."""
 
 
@@ -87,14 +87,14 @@ def _check_exists(path: Path, where: str) -> None:
 
 
 def read_color(path: Path, where: str) -> np.ndarray:
-    """RGB uint8 [H, W, 3] (grey and alpha are converted), or a clear error naming the file."""
+    """RGB uint8 [H, W, 3] (grey and alpha are converted) with predict's checks
+    (:func:`sphgnn.images.read_rgb`: truncation, size from the header), or a clear error naming
+    the file and where it is listed."""
     _check_exists(path, where)
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise ValueError(
-            f"cannot read colour image {path} (listed at {where}): unreadable or truncated file"
-        )
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    try:
+        return read_rgb(path)
+    except ValueError as exc:
+        raise ValueError(f"colour image {exc} (listed at {where})") from None
 
 
 def read_depth(
@@ -103,7 +103,17 @@ def read_depth(
     """Depth float32 [H, W] in metres: ``stored / scale``, with ``invalid`` (stored value)
     set to 0."""
     _check_exists(path, where)
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    data = path.read_bytes()
+    header = image_header(data)
+    if header is not None and not header.complete:
+        raise ValueError(
+            f"depth image {path} (listed at {where}) is truncated (the file ends before the image "
+            "does)"
+        )
+    try:
+        raw = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    except cv2.error:
+        raw = None
     if raw is None:
         raise ValueError(
             f"cannot read depth image {path} (listed at {where}): unreadable or truncated file"
@@ -182,11 +192,7 @@ class PanoramaDataset(torch.utils.data.Dataset):
             raise ValueError(
                 f"{where}: depth is {depth.shape[0]}x{depth.shape[1]} but colour is {h}x{w}"
             )
-        if abs(w / h - 2.0) > ASPECT_TOLERANCE:
-            raise ValueError(
-                f"{where}: {h}x{w} is not an equirectangular panorama "
-                f"(width / height = {w / h:.3f}, expected 2)"
-            )
+        check_panorama(h, w, where)
         bad = ~np.isfinite(depth)
         if bad.any():
             if not self.nonfinite_is_invalid:

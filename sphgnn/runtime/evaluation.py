@@ -14,7 +14,7 @@ from torch import Tensor
 
 from .. import mesh, sampling
 from .._checks import level_of_faces
-from .._io import atomic_write_bytes
+from .._io import atomic_write_bytes, check_writable
 from ..data.transforms import Tilt
 from ..images import write_rgb_png
 from ..metrics import METRICS, MetricAverager, depth_metrics, latitude_band, seam_jumps
@@ -170,6 +170,7 @@ def evaluate_checkpoint(
     if len(dataset) == 0:
         raise ValueError(f"the {split} split is empty")
     out = Path(out_dir) if out_dir is not None else checkpoint.parent / f"eval_{split}"
+    check_writable(out, folder=True, name="the evaluation folder (--out)")  # before the work
     out.mkdir(parents=True, exist_ok=True)
     d = config.data
     loader = torch.utils.data.DataLoader(

@@ -21,6 +21,8 @@ LOCK_NAME = ".lock"
 class RunLockedError(RuntimeError):
     """Another live process trains into the same run folder."""
 
+    exit_code = 2  # the command line's: this folder cannot be used now
+
 
 def _alive(pid: int) -> bool:
     try:

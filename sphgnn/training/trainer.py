@@ -70,6 +70,8 @@ class TrainingDiverged(RuntimeError):
     """The loss became non-finite or grew :data:`DIVERGED_FACTOR` times its start; nothing of the
     diverged state was saved (``last.pt`` is the last checkpoint before it)."""
 
+    exit_code = 1  # the command line's: the run failed (not its arguments)
+
 
 class TrainingInterrupted(KeyboardInterrupt):
     """A stop signal (:data:`STOP_SIGNALS`) during :meth:`Trainer.fit`: the state was saved to
