@@ -167,3 +167,35 @@ def test_save_every_steps_bounds_what_a_crash_loses(tmp_path, tiny_config):
     resumed.fit()
     assert resumed.step == full.step and resumed.history == full.history
     assert weights_equal(resumed.model, full.model)
+
+
+def test_a_lock_tells_a_reused_pid_or_a_reboot_from_its_owner(tmp_path):
+    from sphgnn.training.lock import RunLock, boot_id, owner_alive, process_start
+
+    host = os.uname().nodename
+    me = {"host": host, "pid": os.getpid(), "boot_id": boot_id()}
+    start = process_start(os.getpid())
+    if start is None or boot_id() is None:
+        pytest.skip("needs Linux /proc")
+    assert owner_alive({**me, "process_start": start}, host)
+    # the same pid, started at another time: the pid was reused, the owner is gone
+    assert not owner_alive({**me, "process_start": start + 1}, host)
+    assert not owner_alive({**me, "process_start": start, "boot_id": "another boot"}, host)
+    assert owner_alive({**me, "host": "elsewhere", "pid": 1}, host)  # cannot be checked: kept
+    lock = RunLock(tmp_path)
+    lock.path.write_text(json.dumps({**me, "process_start": start + 1}))
+    lock.acquire()  # taken over from the reused pid
+    content = json.loads(lock.path.read_text())
+    assert content["pid"] == os.getpid() and content["process_start"] == start
+    with pytest.raises(RunLockedError, match="in use by process"):
+        RunLock(tmp_path).acquire()  # the same process, same start: alive
+    lock.release()
+    assert not lock.path.exists() and not list(tmp_path.glob(".lock*"))  # no temporaries
+
+
+def test_a_lock_that_is_a_folder_is_refused_naming_it(tmp_path):
+    from sphgnn.training.lock import RunLock
+
+    (tmp_path / LOCK_NAME).mkdir()
+    with pytest.raises(RunLockedError, match=r"\.lock is a folder, not a lock file"):
+        RunLock(tmp_path).acquire()

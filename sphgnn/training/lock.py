@@ -1,7 +1,11 @@
-"""One training process per run folder: a lock file holding the owner's host and pid.
+"""One training process per run folder: a lock file naming its owner process.
 
-A lock whose process is gone (same host, pid not running) is stale: it is taken over with a log
-line. A live one is refused with a message that names the owner.
+The lock holds the owner's host, pid, boot id and the process's start time (from ``/proc``), and
+is created complete in one step (written aside, then hard-linked into place: never seen empty or
+half written). A lock is stale when its process is gone: same host, and the machine rebooted
+(another boot id), the pid does not run, or the pid now belongs to another process (another
+start time: pids are reused). A stale lock is taken over with a log line; a live one is refused
+with a message that names the owner.
 """
 
 from __future__ import annotations
@@ -10,6 +14,7 @@ import json
 import logging
 import os
 import socket
+import tempfile
 import time
 from pathlib import Path
 
@@ -34,6 +39,46 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def _read(path: str) -> str | None:
+    try:
+        with open(path) as fh:
+            return fh.read().strip()
+    except OSError:
+        return None
+
+
+def boot_id() -> str | None:
+    """This boot of the machine (Linux ``/proc/sys/kernel/random/boot_id``); ``None`` elsewhere."""
+    return _read("/proc/sys/kernel/random/boot_id")
+
+
+def process_start(pid: int) -> int | None:
+    """When process ``pid`` started, in clock ticks since boot (``/proc/<pid>/stat`` field 22):
+    with the boot id, it tells a reused pid from its first owner. ``None`` where unknown."""
+    stat = _read(f"/proc/{pid}/stat")
+    if stat is None:
+        return None
+    try:  # the command name (field 2) is in parentheses and may hold spaces
+        return int(stat.rsplit(")", 1)[1].split()[19])
+    except (IndexError, ValueError):
+        return None
+
+
+def owner_alive(owner: dict, host: str) -> bool:
+    """Whether the process a lock names still runs (on this host; another host's is assumed
+    alive: it cannot be checked from here)."""
+    if owner.get("host") != host:
+        return True
+    pid = owner.get("pid")
+    if not isinstance(pid, int) or isinstance(pid, bool) or not _alive(pid):
+        return False
+    recorded_boot, recorded_start = owner.get("boot_id"), owner.get("process_start")
+    if recorded_boot is not None and boot_id() is not None and recorded_boot != boot_id():
+        return False  # the machine rebooted since: every process of then is gone
+    start = process_start(pid)
+    return recorded_start is None or start is None or start == recorded_start
+
+
 class RunLock:
     """``<run_dir>/.lock``: created exclusively by :meth:`acquire`, removed by :meth:`release`."""
 
@@ -53,32 +98,58 @@ class RunLock:
     def acquire(self) -> None:
         """Take the lock, or raise :class:`RunLockedError` naming the process that holds it."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        me = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time()}
+        if self.path.is_dir():
+            raise RunLockedError(f"{self.path} is a folder, not a lock file: remove it")
+        me = {
+            "host": socket.gethostname(),
+            "pid": os.getpid(),
+            "started": time.time(),
+            "boot_id": boot_id(),
+            "process_start": process_start(os.getpid()),
+        }
         for _ in range(2):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                owner = self.owner() or {}
-                same_host = owner.get("host") == me["host"]
-                if same_host and isinstance(owner.get("pid"), int) and _alive(owner["pid"]):
-                    raise RunLockedError(
-                        f"run folder {self.path.parent} is in use by process {owner['pid']} on "
-                        f"{owner['host']} (since {time.ctime(owner.get('started', 0))}): wait for "
-                        "it, or train into another output.name"
-                    ) from None
-                if owner and not same_host:
+            if self._create(json.dumps(me)):
+                self.held = True
+                return
+            seen = _read(str(self.path))
+            owner = self.owner()
+            if owner is None:
+                continue  # released meanwhile: try again
+            if owner and owner_alive(owner, me["host"]):
+                if owner.get("host") != me["host"]:
                     raise RunLockedError(
                         f"run folder {self.path.parent} is locked by process {owner.get('pid')} on "
                         f"host {owner.get('host')}; if that run is gone, delete {self.path}"
-                    ) from None
-                log.warning("removing the stale lock %s (%s)", self.path, owner or "unreadable")
+                    )
+                raise RunLockedError(
+                    f"run folder {self.path.parent} is in use by process {owner['pid']} on "
+                    f"{owner['host']} (since {time.ctime(owner.get('started', 0))}): wait for it, "
+                    "or train into another output.name"
+                )
+            log.warning("removing the stale lock %s (%s)", self.path, owner or "unreadable")
+            if _read(str(self.path)) == seen:  # still the lock judged stale, not a new owner's
                 self.path.unlink(missing_ok=True)
-                continue
-            with os.fdopen(fd, "w") as fh:
-                json.dump(me, fh)
-            self.held = True
-            return
         raise RunLockedError(f"could not take the lock {self.path}")
+
+    def _create(self, content: str) -> bool:
+        """Put a complete lock file in place if there is none (write aside, hard-link: atomic)."""
+        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f"{LOCK_NAME}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as fh:
+                fh.write(content)
+            os.link(tmp, self.path)
+        except FileExistsError:
+            return False
+        except OSError:  # a file system without hard links: exclusive creation, then the content
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                return False
+            with os.fdopen(fd, "w") as fh:
+                fh.write(content)
+        finally:
+            os.unlink(tmp)
+        return True
 
     def release(self) -> None:
         """Remove the lock if this object holds it."""
@@ -87,4 +158,4 @@ class RunLock:
             self.held = False
 
 
-__all__ = ["LOCK_NAME", "RunLock", "RunLockedError"]
+__all__ = ["LOCK_NAME", "RunLock", "RunLockedError", "boot_id", "owner_alive", "process_start"]
