@@ -332,3 +332,27 @@ def test_every_command_line_shows_a_traceback_only_with_debug(tmp_path, script):
     assert len(plain.stderr.strip().splitlines()) == 1 and "none." in plain.stderr
     debug = subprocess.run([*command, "--debug"], capture_output=True, text=True)
     assert debug.returncode != 0 and "Traceback (most recent call last)" in debug.stderr
+
+
+def test_wrong_kinds_of_file_and_value_are_named_for_what_they_are(trained, tmp_path, capsys):
+    err = error_of(evaluate_main, ["--checkpoint", trained.parent], capsys)
+    assert "is a folder, not a checkpoint file (a run folder: pass its best.pt" in err
+    picture = tmp_path / "photo.pt"
+    picture.write_bytes(b"\xff\xd8\xff\xe0" + b"\0" * 64)  # a JPEG named like a checkpoint
+    err = error_of(evaluate_main, ["--checkpoint", picture], capsys)
+    assert "photo.pt is not a PyTorch checkpoint file" in err and "weights_only" not in err
+    err = error_of(train_main, ["--set", "train.epochs=[1"], capsys)
+    assert "override 'train.epochs=[1': the value is not valid YAML" in err
+    err = error_of(predict_main, [picture, "--checkpoint", trained, "--device", "gpu"], capsys)
+    assert "device must be auto, cpu, cuda or cuda:N, got 'gpu'" in err
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(bytes(range(128, 256)))
+    assert "binary.yaml is not text" in error_of(train_main, ["--config", binary], capsys)
+    for base in ("3", "[a.yaml, b.yaml]"):
+        config = tmp_path / "based.yaml"
+        config.write_text(f"base: {base}\n")
+        err = error_of(train_main, ["--config", config], capsys)
+        assert "based.yaml: 'base' must be the path of another config" in err
+    bom = tmp_path / "bom.yaml"
+    bom.write_bytes("\ufefftrain:\n  epochs: 1\n".encode())  # Windows editors' byte order mark
+    assert train_main(["--config", str(bom), "--set", *TINY, f"output.dir={tmp_path}"]) == 0

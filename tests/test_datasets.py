@@ -289,3 +289,52 @@ def test_check_refuses_depth_without_a_valid_pixel_and_8_bit_depth(tmp_path):
     _write(depth, np.full((H, W), 200, np.uint8))  # a picture of depth, not depth
     with pytest.raises(ValueError, match="is 8-bit"):
         ds.check()
+
+
+def test_a_scene_folder_may_be_a_link_and_a_bom_is_not_part_of_a_path(tmp_path):
+    elsewhere = tmp_path / "other_disk"
+    split = matterport_tree(elsewhere)
+    root = tmp_path / "root"
+    root.mkdir()
+    os.symlink(elsewhere / "17DRP5sb8fy", root / "17DRP5sb8fy")  # a scene kept on another disk
+    listed = root / "list.txt"
+    listed.write_bytes(b"\xef\xbb\xbf" + split.read_bytes())  # saved by a Windows editor
+    ds = Matterport3D(root, listed, height=H, width=W)
+    assert len(ds) == 2 and np.all(ds[1]["gt"].numpy()[:-2] == 2.0)
+
+
+def test_depth_in_another_unit_is_warned_naming_the_unit(tmp_path, caplog):
+    split = matterport_tree(tmp_path, 2)  # medians 1 and 2 m: indoor
+    with caplog.at_level("WARNING", logger="sphgnn.data.datasets"):
+        Matterport3D(tmp_path, split, height=H, width=W).check(max_depth=16)
+    assert not caplog.records
+    for line in split.read_text().splitlines():  # millimetres where quarter millimetres belong
+        depth = tmp_path / line.split()[1]
+        raw = cv2.imread(str(depth), cv2.IMREAD_UNCHANGED)
+        _write(depth, (raw // 4).astype(np.uint16))
+    with caplog.at_level("WARNING", logger="sphgnn.data.datasets"):
+        Matterport3D(tmp_path, split, height=H, width=W).check(max_depth=16)
+    (record,) = caplog.records
+    assert "median depth of 2 panoramas is 0.375 m" in record.getMessage()
+    assert "metres = stored value / 4000" in record.getMessage()
+
+
+def test_splits_that_share_panoramas_are_warned_once(tmp_path, caplog):
+    from sphgnn.data.datasets import warn_shared
+
+    split = matterport_tree(tmp_path, 3)
+    lines = split.read_text().splitlines()
+    (tmp_path / "train.txt").write_text("\n".join(lines[:2]) + "\n")
+    (tmp_path / "test.txt").write_text("\n".join(lines[1:]) + "\n")
+    train, test = (
+        Matterport3D(tmp_path, tmp_path / f, height=H, width=W) for f in ("train.txt", "test.txt")
+    )
+    with caplog.at_level("WARNING", logger="sphgnn.data.datasets"):
+        shared = warn_shared(train, test, "test")
+    assert shared == [tmp_path / lines[1].split()[0]]
+    (record,) = caplog.records
+    assert "1 panorama(s) of the test split are also in the training split" in record.getMessage()
+    caplog.clear()
+    (tmp_path / "test.txt").write_text(lines[2] + "\n")
+    test = Matterport3D(tmp_path, tmp_path / "test.txt", height=H, width=W)
+    assert warn_shared(train, test, "test") == [] and not caplog.records

@@ -73,8 +73,11 @@ def describe_error(exc: BaseException) -> tuple[str, int]:
         extra = OPTIONAL_PACKAGES.get(exc.name.split(".")[0])
         if extra is not None:
             text = f"{exc.name} is not installed: pip install 'sphgnn[{extra}]'"
-    elif isinstance(exc, MemoryError) or type(exc).__name__ == "OutOfMemoryError":
-        return f"out of memory: {text} (a smaller batch or input needs less)", code or EXIT_FAILED
+    elif _out_of_memory(exc):
+        return (
+            f"out of memory: {text} (a smaller model.width, batch or input needs less)",
+            code or EXIT_FAILED,
+        )
     elif code is None and not isinstance(exc, (ValueError, TypeError, OSError, ImportError)):
         return (
             f"internal error {type(exc).__name__}: {text} (run again with --debug for the "
@@ -82,6 +85,14 @@ def describe_error(exc: BaseException) -> tuple[str, int]:
             EXIT_INTERNAL,
         )
     return text, code or EXIT_USAGE
+
+
+def _out_of_memory(exc: BaseException) -> bool:
+    """A failed allocation: Python's, torch's OutOfMemoryError, or the CPU allocator's
+    RuntimeError (``DefaultCPUAllocator: can't allocate memory``)."""
+    if isinstance(exc, MemoryError) or type(exc).__name__ == "OutOfMemoryError":
+        return True
+    return isinstance(exc, RuntimeError) and "can't allocate memory" in str(exc)
 
 
 def error_boundary(main: Callable[[list[str] | None], int]) -> Callable[[list[str] | None], int]:

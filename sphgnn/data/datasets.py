@@ -19,6 +19,9 @@ the dataset root; they are published with UniFuse, ``UniFuse/datasets/``):
 
 from __future__ import annotations
 
+import logging
+import math
+import os
 import re
 import warnings
 from collections.abc import Callable
@@ -32,6 +35,8 @@ import torch
 from .._checks import check_size
 from ..images import check_panorama, image_header, read_rgb
 from .transforms import resize
+
+log = logging.getLogger(__name__)
 
 """A panorama's width / height may differ from 2 by this much (real 360 cameras give 1183x591)."""
 
@@ -52,7 +57,8 @@ def read_split_file(path: str | Path, root: str | Path) -> list[SplitEntry]:
     if not path.is_file():
         raise FileNotFoundError(f"split file {path} not found")
     entries = []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+    lines = path.read_text(encoding="utf-8-sig").splitlines()  # a BOM is not part of a path
+    for number, line in enumerate(lines, start=1):
         text = line.split("#", 1)[0].strip()
         if not text:
             continue
@@ -74,11 +80,16 @@ def read_split_file(path: str | Path, root: str | Path) -> list[SplitEntry]:
 
 
 def _inside(path: Path, root: Path) -> bool:
+    """Whether ``path`` lies under ``root`` by its name (``..`` resolved, links not followed: a
+    scene folder may be a symbolic link to another disk)."""
+    return os.path.normpath(path.absolute()).startswith(os.path.normpath(root.absolute()) + os.sep)
+
+
+def _real(path: Path) -> str:
     try:
-        path.resolve().relative_to(root.resolve())
-    except ValueError:
-        return False
-    return True
+        return str(path.resolve())
+    except (OSError, RuntimeError):
+        return os.path.abspath(path)
 
 
 def _check_exists(path: Path, where: str) -> None:
@@ -147,6 +158,11 @@ class PanoramaDataset(torch.utils.data.Dataset):
 
     max_depth: float = 16.0
     """Evaluation cap of the dataset's protocol (metres)."""
+    expected_median_depth: tuple[float, float] | None = (1.0, 8.0)
+    """Where the median depth of a sample of indoor panoramas lies (metres): outside it,
+    :meth:`check` warns that the depth files may be in another unit (``None``: no check)."""
+    depth_unit = "metres"
+    """How the depth files store depth, for messages."""
     nonfinite_is_invalid = False
     """Whether inf / NaN are the dataset's own invalid marker (else they are masked with a
     warning)."""
@@ -219,6 +235,7 @@ class PanoramaDataset(torch.utils.data.Dataset):
                 + (" ..." if len(missing) > 3 else "")
             )
         n = len(self)
+        medians = []
         for i in sorted({int(k) for k in np.linspace(0, n - 1, min(samples, n))} if n else ()):
             _, depth = self.checked(i)
             valid = (depth > min_depth) & (depth <= max_depth)
@@ -229,6 +246,24 @@ class PanoramaDataset(torch.utils.data.Dataset):
                     f"{self.where(i)}: no depth in ({min_depth:g}, {max_depth:g}] m ({seen}): "
                     "check data.max_depth and the depth files' scale"
                 )
+            medians.append(float(np.median(depth[depth > 0])))
+        low, high = self.expected_median_depth or (0.0, math.inf)
+        if medians and not low <= float(np.median(medians)) <= high:
+            log.warning(
+                "%s: the median depth of %d panoramas is %.3g m, outside the %g-%g m of indoor "
+                "panoramas: are the depth files in the unit this dataset stores (%s)?",
+                type(self).__name__,
+                len(medians),
+                float(np.median(medians)),
+                low,
+                high,
+                self.depth_unit,
+            )
+
+    def shared_panoramas(self, other: PanoramaDataset) -> list[Path]:
+        """The panoramas this dataset and ``other`` both hold (none by default: generated
+        splits are disjoint by construction)."""
+        return []
 
     def missing_files(self) -> list[str]:
         """The listed files that do not exist, with where they were listed (none by default)."""
@@ -250,11 +285,40 @@ class PanoramaDataset(torch.utils.data.Dataset):
         }
 
 
+def warn_shared(train: PanoramaDataset, other: PanoramaDataset, split: str) -> list[Path]:
+    """Warn once when the ``split`` set lists panoramas of the training set (a panorama trained
+    on inflates every measure of it); returns them."""
+    shared = train.shared_panoramas(other)
+    if shared:
+        log.warning(
+            "%d panorama(s) of the %s split are also in the training split (first: %s): its "
+            "measures are not of unseen panoramas; check the split lists",
+            len(shared),
+            split,
+            shared[0],
+        )
+    return shared
+
+
 class ListedPanoramas(PanoramaDataset):
     """A dataset given by :class:`SplitEntry` pairs; subclasses say how depth is stored."""
 
     depth_scale: float = 1.0
     depth_invalid: float | None = None
+
+    @property
+    def depth_unit(self) -> str:
+        """How the depth files store depth (``metres = stored value / depth_scale``)."""
+        if self.depth_scale == 1.0:
+            return "metres"
+        return f"metres = stored value / {self.depth_scale:g}"
+
+    def shared_panoramas(self, other: PanoramaDataset) -> list[Path]:
+        """The colour files this dataset and ``other`` both list."""
+        if not isinstance(other, ListedPanoramas):
+            return []
+        mine = {_real(e.rgb): e.rgb for e in self.entries}
+        return sorted(mine[r] for r in {_real(e.rgb) for e in other.entries} if r in mine)
 
     def __init__(self, entries: list[SplitEntry], height: int, width: int, **kwargs):
         super().__init__(height, width, **kwargs)
@@ -423,4 +487,5 @@ __all__ = [
     "read_color",
     "read_depth",
     "read_split_file",
+    "warn_shared",
 ]

@@ -9,6 +9,7 @@ without being run.
 from __future__ import annotations
 
 import io
+import os
 import pickle
 from pathlib import Path
 
@@ -34,15 +35,31 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     """Read a checkpoint without unpickling code (``weights_only=True``); a clear ValueError
     otherwise."""
     path = Path(path)
+    if path.is_dir():
+        hint = (
+            " (a run folder: pass its best.pt or last.pt)" if (path / "last.pt").is_file() else ""
+        )
+        raise ValueError(f"checkpoint {path} is a folder, not a checkpoint file{hint}")
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} not found")
+        what = "a broken symbolic link" if os.path.lexists(path) else "not found"
+        if path.exists():
+            what = "not a regular file"
+        raise FileNotFoundError(f"checkpoint {path} {what}")
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic != b"PK\x03\x04":  # torch.save's zip container
+        raise ValueError(
+            f"checkpoint {path} is not a PyTorch checkpoint file (a best.pt / last.pt written by "
+            "training" + (", not an ONNX file" if path.suffix.lower() == ".onnx" else "") + ")"
+        )
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as exc:
         # no object refused by the weights-only unpickler: not a checkpoint at all
         if "GLOBAL" not in str(exc):
             raise ValueError(
-                f"checkpoint {path} is not a readable sphgnn checkpoint: {exc}"
+                f"checkpoint {path} is not a readable sphgnn checkpoint: "
+                f"{str(exc).splitlines()[0].split('. In PyTorch')[0]}"
             ) from exc
         raise ValueError(
             f"checkpoint {path} holds objects other than tensors and plain data (a checkpoint of "

@@ -345,7 +345,14 @@ def parse_override(text: str) -> dict:
     if "=" not in text:
         raise ConfigError(f"override must look like key.sub=value, got {text!r}")
     key, raw = text.split("=", 1)
-    value = yaml.safe_load(raw) if raw.strip() else None
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError as exc:
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(
+            f"override {text!r}: the value is not valid YAML ({problem}; quote a string, close a "
+            "list)"
+        ) from None
     tree: dict = {}
     node = tree
     parts = key.strip().split(".")
@@ -363,7 +370,9 @@ def _layers(path: Path, seen: tuple[Path, ...] = ()) -> list[dict]:
     if path.resolve() in seen:
         raise ConfigError(f"config file {path} includes itself through 'base'")
     try:
-        loaded = yaml.safe_load(path.read_text()) or {}
+        loaded = yaml.safe_load(path.read_text(encoding="utf-8-sig")) or {}  # a BOM is no key
+    except UnicodeDecodeError:
+        raise ConfigError(f"config file {path} is not text (a YAML config is UTF-8)") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
@@ -374,6 +383,11 @@ def _layers(path: Path, seen: tuple[Path, ...] = ()) -> list[dict]:
     base = loaded.pop("base", None)
     if base is None:
         return [loaded]
+    if not isinstance(base, str) or not base.strip():
+        raise ConfigError(
+            f"config file {path}: 'base' must be the path of another config (relative to this "
+            f"file), got {base!r}"
+        )
     return _layers(path.parent / base, (*seen, path.resolve())) + [loaded]
 
 

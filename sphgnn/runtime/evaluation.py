@@ -15,6 +15,7 @@ from torch import Tensor
 from .. import mesh, sampling
 from .._checks import level_of_faces
 from .._io import atomic_write_bytes, check_writable
+from ..data.datasets import ListedPanoramas, warn_shared
 from ..data.transforms import Tilt
 from ..images import write_rgb_png
 from ..metrics import METRICS, MetricAverager, depth_metrics, latitude_band, seam_jumps
@@ -169,6 +170,11 @@ def evaluate_checkpoint(
     )
     if len(dataset) == 0:
         raise ValueError(f"the {split} split is empty")
+    if split != "train" and isinstance(dataset, ListedPanoramas):
+        try:  # the training list may be absent where a model is only evaluated
+            warn_shared(build_dataset(config, "train", None, augment=False), dataset, split)
+        except (OSError, ValueError):
+            pass
     out = Path(out_dir) if out_dir is not None else checkpoint.parent / f"eval_{split}"
     check_writable(out, folder=True, name="the evaluation folder (--out)")  # before the work
     out.mkdir(parents=True, exist_ok=True)

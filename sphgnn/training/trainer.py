@@ -40,6 +40,7 @@ from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
 from .._io import atomic_write_bytes
+from ..data.datasets import warn_shared
 from ..losses import multi_scale_loss
 from ..metrics import HIGHER_IS_BETTER
 from ..runtime.build import build_dataset, build_model, build_to_sphere, resolve_device
@@ -183,6 +184,7 @@ class Trainer:
             raise ConfigError("the training split is empty")
         for dataset in (self.train_set, self.val_set):  # before the run folder exists
             dataset.check(config.data.min_depth, config.data.max_depth)
+        warn_shared(self.train_set, self.val_set, "val")
         if len(self.val_set) == 0:
             log.warning("the validation split is empty: no validation, no best.pt")
         self.net = self.model
