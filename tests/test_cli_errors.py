@@ -126,11 +126,10 @@ def test_evaluate_refuses_bad_checkpoints_and_keys(trained, tmp_path, capsys):
     torch.save(no_config, tmp_path / "no_config.pt")
     err = error_of(evaluate_main, ["--checkpoint", tmp_path / "no_config.pt"], capsys)
     assert "holds no run config" in err
-    state["config"]["model"]["mr"] = 2  # a config that disagrees with its weights
-    state["config"]["model"]["num_pools"] = 2
+    state["config"]["model"]["width"] = 0.25  # a config that disagrees with its weights
     torch.save(state, tmp_path / "mismatch.pt")
     err = error_of(evaluate_main, ["--checkpoint", tmp_path / "mismatch.pt"], capsys)
-    assert "the weights do not fit the config's model (spheredepth, mr=2" in err
+    assert "the weights do not fit the config's model (spheredepth, mr=3, tr=1, width=0.25" in err
 
 
 def test_evaluate_exits_1_with_strict_json_when_nothing_had_valid_depth(trained, tmp_path, capsys):
@@ -356,3 +355,16 @@ def test_wrong_kinds_of_file_and_value_are_named_for_what_they_are(trained, tmp_
     bom = tmp_path / "bom.yaml"
     bom.write_bytes("\ufefftrain:\n  epochs: 1\n".encode())  # Windows editors' byte order mark
     assert train_main(["--config", str(bom), "--set", *TINY, f"output.dir={tmp_path}"]) == 0
+
+
+def test_a_config_on_another_sphere_than_the_weights_is_refused(trained, tmp_path, capsys):
+    state = torch.load(trained, weights_only=True)
+    assert state["sphere"] == {"faces": 20 * 4**3, "depths_per_face": 4}  # TINY: mr 3, tr 1
+    # the record is checked before the weights: a mesh conv's weights would fit other levels
+    smaller = ["model.mr=2", "model.tr=2", "model.num_pools=2"]
+    err = error_of(evaluate_main, ["--checkpoint", trained, "--set", *smaller], capsys)
+    assert "was trained on 1280 faces x 4 depths; the config asks for 320 x 16" in err
+    state["config"]["model"].update(mr=2, tr=2, num_pools=2)  # edited into its own config
+    torch.save(state, tmp_path / "edited.pt")
+    err = error_of(evaluate_main, ["--checkpoint", tmp_path / "edited.pt"], capsys)
+    assert "(model.mr=2, model.tr=2)" in err

@@ -43,3 +43,10 @@ def test_evaluate_runs_the_onnx_file_like_the_checkpoint(checkpoint, exported, t
         assert b["equirect"][k] == pytest.approx(v, rel=1e-4)
     with pytest.raises(ValueError, match="applies to PyTorch checkpoints"):
         evaluate_checkpoint(exported, "test", out_dir=tmp_path / "x", precision="bf16")
+    # the ONNX file runs as exported: an override of its model is refused, not ignored
+    with pytest.raises(ValueError, match=r"runs the model as exported: --set model.width cannot"):
+        evaluate_checkpoint(exported, "test", ["model.width=0.5"], out_dir=tmp_path / "x")
+    data_only = evaluate_checkpoint(
+        exported, "test", ["data.num_workers=0"], out_dir=tmp_path / "d"
+    )
+    assert data_only["methods"]["SphereDepth"]["images"] == b["images"]

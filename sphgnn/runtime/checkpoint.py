@@ -103,6 +103,32 @@ def load_weights(model: torch.nn.Module, weights: dict, source: str | Path, conf
         ) from None
 
 
+SPHERE_MODELS = ("spheredepth", "fusion")
+"""The models whose output lives on the icosphere: their checkpoints record its faces."""
+
+
+def sphere_record(config: Config) -> dict | None:
+    """What a checkpoint records of the sphere its model predicts on: the faces of level MR and
+    the depths per face (4^TR); ``None`` for a model without one. The weights of a mesh conv fit
+    any level, so this record is what tells a config that disagrees with its training."""
+    m = config.model
+    if m.name not in SPHERE_MODELS:
+        return None
+    return {"faces": 20 * 4**m.mr, "depths_per_face": 4**m.tr}
+
+
+def check_sphere(state: dict, config: Config, source: str | Path) -> None:
+    """Refuse a config whose sphere is not the one the checkpoint's weights were trained on."""
+    recorded, wanted = state.get("sphere"), sphere_record(config)
+    if recorded is not None and wanted is not None and recorded != wanted:
+        raise ValueError(
+            f"{source} was trained on {recorded['faces']} faces x {recorded['depths_per_face']} "
+            f"depths; the config asks for {wanted['faces']} x {wanted['depths_per_face']} "
+            f"(model.mr={config.model.mr}, model.tr={config.model.tr}): the weights would run "
+            "at a resolution they never saw; keep the run's model.mr and model.tr"
+        )
+
+
 def load_model(
     checkpoint: str | Path, device: str | torch.device = "cpu", overrides: list[str] = ()
 ) -> tuple[torch.nn.Module, Config]:
@@ -113,6 +139,7 @@ def load_model(
     """
     state = load_checkpoint(checkpoint, map_location=device)
     config = apply_overrides(checkpoint_config(state, checkpoint), list(overrides))
+    check_sphere(state, config, f"checkpoint {checkpoint}")
     model = build_model(config)
     load_weights(model, state["model"], f"checkpoint {checkpoint}", config)
     return model.to(device).eval(), config
@@ -120,9 +147,12 @@ def load_model(
 
 __all__ = [
     "FORMAT",
+    "SPHERE_MODELS",
+    "check_sphere",
     "checkpoint_config",
     "load_checkpoint",
     "load_model",
     "load_weights",
     "save_checkpoint",
+    "sphere_record",
 ]

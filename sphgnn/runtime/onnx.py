@@ -20,7 +20,7 @@ from torch import Tensor
 from .._io import atomic_write_bytes
 from .build import build_model, example_input
 from .checkpoint import load_model
-from .config import Config, apply_overrides
+from .config import Config, ConfigError, apply_overrides, config_changes
 
 CONFIG_KEY = "sphgnn.config"
 """Metadata key of the run config (JSON) in an exported file."""
@@ -119,7 +119,18 @@ def load_for_inference(
     forward = OnnxModel(path)
     config = forward.config
     if overrides:
-        config = apply_overrides(config, list(overrides))
+        config = apply_overrides(Config.from_dict(forward.config.to_dict()), list(overrides))
+        reads_image = config.model.name != "spheredepth"  # its input has the image's size
+        fixed = [
+            k
+            for k in config_changes(forward.config, config)
+            if k.startswith("model.") or (reads_image and k in ("data.height", "data.width"))
+        ]
+        if fixed:
+            raise ConfigError(
+                f"{path} runs the model as exported: --set {', '.join(fixed)} cannot apply to an "
+                "ONNX file (use the .pt checkpoint, or export again)"
+            )
     return build_model(config).eval(), forward, config
 
 

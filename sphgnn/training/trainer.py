@@ -44,7 +44,13 @@ from ..data.datasets import warn_shared
 from ..losses import multi_scale_loss
 from ..metrics import HIGHER_IS_BETTER
 from ..runtime.build import build_dataset, build_model, build_to_sphere, resolve_device
-from ..runtime.checkpoint import checkpoint_config, load_checkpoint, load_weights, save_checkpoint
+from ..runtime.checkpoint import (
+    checkpoint_config,
+    load_checkpoint,
+    load_weights,
+    save_checkpoint,
+    sphere_record,
+)
 from ..runtime.config import Config, ConfigError, check_resumable, dump_config
 from ..runtime.domains import build_domain
 from ..runtime.evaluation import evaluate, strict_json
@@ -341,6 +347,7 @@ class Trainer:
             "history": self.history,
             "loss_since_validation": (float(self._loss_sum), self._loss_count),
             "config": self.config.to_dict(),
+            "sphere": sphere_record(self.config),
             "rng": {
                 "torch": torch.get_rng_state(),
                 "numpy": _numpy_rng_state(),
