@@ -38,8 +38,13 @@ def test_a_folder_with_a_run_is_never_replaced_silently(tmp_path, tiny_config):
     with pytest.raises(ConfigError, match="already holds a run .*--resume.*--overwrite"):
         Trainer(tiny_config(tmp_path), progress=False)
     assert load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 1  # untouched
+    (tmp_path / "run" / "eval_test").mkdir()  # evaluate's output of the run replaced
+    (tmp_path / "run" / "eval_test" / "metrics.json").write_text("{}")
+    (tmp_path / "run" / "notes.txt").write_text("mine")  # not a run's file
     again = Trainer(tiny_config(tmp_path, "train.max_steps=2"), progress=False, overwrite=True)
     assert not (tmp_path / "run" / "last.pt").exists()  # the earlier run was removed, and said so
+    assert not (tmp_path / "run" / "eval_test").exists()  # its evaluation went with it
+    assert (tmp_path / "run" / "notes.txt").read_text() == "mine"  # what no run writes stays
     assert not list((tmp_path / "run").glob(".*.tmp"))  # stale temporaries removed
     again.fit()
     assert load_checkpoint(tmp_path / "run" / "last.pt")["step"] == 2

@@ -55,7 +55,7 @@ from ..runtime.config import Config, ConfigError, check_resumable, dump_config
 from ..runtime.domains import build_domain
 from ..runtime.evaluation import evaluate, strict_json
 from ..visualize import depth_panel
-from .lock import RunLock
+from .lock import LOCK_NAME, RunLock
 
 log = logging.getLogger(__name__)
 """Run folder and validation lines at INFO (the scripts show them; a library user opts in)."""
@@ -157,8 +157,12 @@ class Trainer:
         "history.json",
         "resumes.json",
         "tb",
+        "eval_train",
+        "eval_val",
+        "eval_test",
     )
-    """What a run writes into its folder (``overwrite`` removes them)."""
+    """What a run writes into its folder, with evaluate's default output folders (``overwrite``
+    removes them: they describe the run replaced); anything else in the folder is kept."""
 
     def __init__(
         self,
@@ -281,13 +285,22 @@ class Trainer:
                         "continue it with --resume, start it again with --overwrite, or choose "
                         "another output.name"
                     )
-                log.warning("--overwrite: removing the earlier run in %s", self.run_dir)
-                for name in self.RUN_FILES:
+                removed = [n for n in self.RUN_FILES if (self.run_dir / n).exists()]
+                log.warning(
+                    "--overwrite: removing the earlier run in %s (%s)",
+                    self.run_dir,
+                    ", ".join(removed),
+                )
+                for name in removed:
                     target = self.run_dir / name
                     if target.is_dir():
                         shutil.rmtree(target)
-                    elif target.exists():
+                    else:
                         target.unlink()
+                kept = sorted(p.name for p in self.run_dir.iterdir() if p.name != LOCK_NAME)
+                kept = [n for n in kept if not n.endswith(".tmp")]
+                if kept:
+                    log.warning("--overwrite: kept what no run writes: %s", ", ".join(kept))
             for tmp in self.run_dir.glob(".*.tmp"):  # left by a kill during an atomic write
                 log.info("removing the stale temporary %s", tmp)
                 tmp.unlink()
