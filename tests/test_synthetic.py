@@ -115,6 +115,13 @@ def test_dataset_splits_cache_and_loader(tmp_path):
     again = ds[1]
     assert torch.equal(first["gt"], again["gt"]) and torch.equal(first["rgb"], again["rgb"])
     assert torch.equal(first["gt"], torch.from_numpy(render_panorama(0, 4, H, W)[1]))
+    (cached,) = tmp_path.glob("*.npz")
+    for damage in (cached.read_bytes()[:100], b""):  # cut short by a full disk, or emptied
+        cached.write_bytes(damage)
+        assert torch.equal(ds[1]["gt"], first["gt"])  # rendered again, not a crash
+        assert len(cached.read_bytes()) > 100  # and stored again
+    np.savez(cached, rgb=np.zeros((H, W, 3), np.uint8), depth=np.zeros((H // 2, W // 2)))
+    assert torch.equal(ds[1]["gt"], first["gt"])  # another size: not taken for this one
     with pytest.raises(IndexError):
         ds[2]
     with pytest.raises(ValueError, match="split must be one of"):

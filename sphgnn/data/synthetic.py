@@ -18,6 +18,8 @@ The same ``(seed, index)`` gives the same panorama: every random choice comes fr
 from __future__ import annotations
 
 import io
+import logging
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +29,8 @@ from .._checks import check_size
 from .._io import atomic_write_bytes
 from ..sampling import pixel_directions
 from .datasets import PanoramaDataset
+
+log = logging.getLogger(__name__)
 
 _EPS = 1e-9
 
@@ -447,14 +451,30 @@ class SyntheticPanoramas(PanoramaDataset):
             else self.cache_dir / f"{self.name(i)}_{self.height}x{self.width}.npz"
         )
         if path is not None and path.exists():
-            with np.load(path) as f:
-                return f["rgb"], f["depth"]
+            cached = _read_cached(path, (self.height, self.width))
+            if cached is not None:
+                return cached
+            log.warning("re-rendering %s: the cached file is damaged", path)
         rgb, depth = render_panorama(self.seed, self.offset + i, self.height, self.width)
         if path is not None:
             buf = io.BytesIO()
             np.savez_compressed(buf, rgb=rgb, depth=depth)
             atomic_write_bytes(path, buf.getvalue())
         return rgb, depth
+
+
+def _read_cached(path: Path, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray] | None:
+    """A cached (rgb, depth) pair, or ``None`` if the file is not a complete one of ``size``
+    (cut short by a full disk, overwritten, or written by another version: it is rendered
+    again; the cache holds nothing that cannot be)."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            rgb, depth = f["rgb"], f["depth"]
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
+    if rgb.shape != (*size, 3) or rgb.dtype != np.uint8 or depth.shape != size:
+        return None
+    return rgb, depth
 
 
 __all__ = [
