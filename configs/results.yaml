@@ -48,6 +48,11 @@ ablations:
     rows:
       "oriented, north (the default)": {config: synthetic.yaml}
       "oriented, canonical": {config: synthetic.yaml, set: [model.labelling=canonical]}
+  "Training precision: bf16 autocast against fp32 (MR 4, TR 1, width 0.3)":
+    seeds: [0, 1, 2]
+    rows:
+      "fp32 (the default)": {config: synthetic.yaml}
+      "bf16 (train.precision=bf16, fp32 weights)": {config: synthetic.yaml, set: [train.precision=bf16]}
   # The frontier at the resolutions users run (data.height 128 and 256; 300 training panoramas,
   # 10 epochs): every family at two budgets, widths matched within 10% of the budget's FLOPs
   # (the report prints each row's). The first row of each group, the 2x2-packed equirect UNet,

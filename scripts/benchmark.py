@@ -14,6 +14,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -32,7 +33,7 @@ from sphgnn.nn import (
     build_stencil,
     stencil_index,
 )
-from sphgnn.runtime import Config, build_model, example_input, load_config
+from sphgnn.runtime import Config, apply_overrides, build_model, example_input, load_config
 from studies.profiling import (
     INFERENCE_VARIANTS,
     inference_in_subprocess,
@@ -344,6 +345,43 @@ def section_model(repeat: int) -> list[str]:
                 f"| {100 * shares['gather'] / total:.0f}% | {100 * shares['other'] / total:.0f}% "
                 f"| {rate:.0f} | {100 * rate / reference:.0f}% |"
             )
+    lines.append("")
+    return lines
+
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+def section_training(repeat: int) -> list[str]:
+    """The training step at fp32 and at ``train.precision: bf16`` (autocast, fp32 weights): the
+    synthetic default that ``make demo`` and the study train, and the paper's width at {5,2}."""
+    rows = [
+        ("synthetic default", load_config(CONFIGS / "synthetic.yaml")),
+        ("{5,2} width 1.0", model_config(5, 2, 1.0)),
+    ]
+    lines = [
+        "## Training step: fp32 and bf16",
+        "",
+        "Forward (at `train.precision`), multi-scale log loss in fp32, backward, fused Adam on "
+        "fp32 weights, batch 4; each row in a fresh process, median of "
+        f"{max(3, repeat // 2)} steps after one warm-up. bf16: `torch.autocast` to bfloat16, "
+        "the matrix products on the CPU's AMX / AVX-512 BF16 units.",
+        "",
+        "| model | parameters | fp32 step (ms) | bf16 step (ms) | bf16 / fp32 |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name, config in rows:
+        times = {}
+        for precision in ("fp32", "bf16"):
+            run = apply_overrides(
+                Config.from_dict(config.to_dict()), [f"train.precision={precision}"]
+            )
+            times[precision] = profile_in_subprocess(run, batch=4, repeat=max(3, repeat // 2))
+        fp32, bf16 = times["fp32"]["train"], times["bf16"]["train"]
+        lines.append(
+            f"| {name} | {times['fp32']['parameters']:,} | {ms(fp32)} | {ms(bf16)} "
+            f"| {bf16 / fp32:.2f} |"
+        )
     lines.append("")
     return lines
 
@@ -731,6 +769,7 @@ SECTIONS: dict[str, Callable[[int], list[str]]] = {
     "geometry": section_geometry,
     "layers": section_layers,
     "model": section_model,
+    "training": section_training,
     "memory": section_memory,
     "peers": section_peers,
     "inference": section_inference,

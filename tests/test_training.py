@@ -426,3 +426,29 @@ def test_weights_that_do_not_fit_exactly_are_refused(checkpoint):
     extra = {**weights, "stray.weight": torch.zeros(1)}
     with pytest.raises(ValueError, match="do not fit"):
         load_weights(build_model(config), extra, checkpoint, config)
+
+
+@pytest.mark.parametrize("precision, dtype", [("fp32", torch.float32), ("bf16", torch.bfloat16)])
+def test_bf16_training_multiplies_in_bf16_and_keeps_fp32_weights(
+    tmp_path, tiny_config, precision, dtype
+):
+    trainer = Trainer(tiny_config(tmp_path, f"train.precision={precision}"), progress=False)
+    seen = []
+    conv = next(m for m in trainer.model.modules() if type(m).__name__.endswith("MeshConv"))
+    conv.register_forward_hook(lambda module, args, out: seen.append(out.dtype))
+    batch = torch.utils.data.default_collate([trainer.train_set[i] for i in range(2)])
+    before = [p.detach().clone() for p in trainer.model.parameters()]
+    loss = trainer.train_step(batch)
+    assert seen and set(seen) == {dtype}  # the products ran at the precision asked for
+    assert torch.isfinite(loss)
+    params = list(trainer.model.parameters())
+    assert all(p.dtype == torch.float32 for p in params)  # fp32 master weights ...
+    assert any(not torch.equal(a, p) for a, p in zip(before, params))  # ... that were updated
+    trainer.close()
+
+
+def test_two_mixed_precisions_at_once_are_refused(tmp_path, tiny_config):
+    with pytest.raises(ConfigError, match="train.amp .* and train.precision=bf16 .* choose one"):
+        tiny_config(tmp_path, "train.amp=true", "train.precision=bf16")
+    with pytest.raises(ConfigError, match="train.precision must be one of"):
+        tiny_config(tmp_path, "train.precision=fp8")

@@ -62,10 +62,12 @@ def _training_setup(config: Config, batch: int):
     masks = [torch.ones_like(t, dtype=torch.bool) for t in targets]
     optimizer = torch.optim.Adam(model.parameters(), lr=4e-4, fused=True)  # as the Trainer
 
-    def train_step():
+    def train_step():  # as Trainer.train_step, at the config's train.precision
         model.train()
         optimizer.zero_grad(set_to_none=True)
-        multi_scale_loss(model(x), targets, masks).backward()
+        with precision_context("cpu", config.train.precision):
+            preds = model(x)
+        multi_scale_loss([p.float() for p in preds], targets, masks).backward()
         optimizer.step()
 
     return model, x, train_step
@@ -85,9 +87,10 @@ def sgemm_gflops(n: int = 2048, repeat: int = 10) -> float:
 
 
 def profile_model(config: Config, batch: int = 4, repeat: int = 3, precision: str = "fp32") -> dict:
-    """Forward (eval, no grad, at ``precision``) and training-step (forward, multi-scale log loss,
-    backward, Adam; float32) times in seconds, their matrix-product FLOPs, the parameter count and
-    this process's sgemm rate measured just before (GFLOP/s)."""
+    """Forward (eval, no grad, at ``precision``) and training-step (forward at the config's
+    ``train.precision``, multi-scale log loss, backward, Adam) times in seconds, their
+    matrix-product FLOPs, the parameter count and this process's sgemm rate measured just before
+    (GFLOP/s)."""
     sgemm = sgemm_gflops()
     model, x, train_step = _training_setup(config, batch)
 

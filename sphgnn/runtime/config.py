@@ -31,6 +31,7 @@ from ..metrics import METRICS
 from ..models.fusion import EXCHANGES_OF_HEAD
 from ..models.sphere_depth import HEAD_STAGES
 from ..sampling import spherical_resolution
+from .precision import PRECISIONS
 
 
 class ConfigError(ValueError):
@@ -106,7 +107,8 @@ class TrainConfig:
     lr: float = 4.0e-4
     weight_decay: float = 0.0
     scheduler: Literal["none", "cosine"] = "cosine"
-    amp: bool = False  # mixed precision (CUDA only)
+    amp: bool = False  # float16 mixed precision with a loss scaler (CUDA only)
+    precision: str = "fp32"  # fp32 | bf16: autocast to bfloat16, fp32 weights (CPU AMX, GPUs)
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     log_every: int = 10  # steps between logged losses
     val_every: int = 1  # epochs between validations
@@ -262,6 +264,13 @@ class Config:
             )
         if not DEVICE.match(t.device):
             raise ConfigError(f"train.device must be auto, cpu, cuda or cuda:N, got {t.device!r}")
+        if t.precision not in PRECISIONS:
+            raise ConfigError(f"train.precision must be one of {PRECISIONS}, got {t.precision!r}")
+        if t.amp and t.precision != "fp32":
+            raise ConfigError(
+                f"train.amp (float16) and train.precision={t.precision} are two mixed precisions: "
+                "choose one"
+            )
         if d.dataset != "synthetic" and d.root is None:
             raise ConfigError(
                 f"data.root (the dataset folder) is required for data.dataset={d.dataset!r}"

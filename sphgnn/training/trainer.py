@@ -54,6 +54,7 @@ from ..runtime.checkpoint import (
 from ..runtime.config import Config, ConfigError, check_resumable, dump_config
 from ..runtime.domains import build_domain
 from ..runtime.evaluation import evaluate, strict_json
+from ..runtime.precision import precision_context
 from ..visualize import depth_panel
 from .lock import LOCK_NAME, RunLock
 
@@ -424,7 +425,7 @@ class Trainer:
             )
         x = self.domain.inputs(batch, self.device)
         targets, masks = self.domain.targets(batch, self.device)
-        with torch.autocast(self.device.type, enabled=self.amp):
+        with self._autocast():
             preds = self.net(x)
         loss_cfg = self.config.loss
         loss = multi_scale_loss(
@@ -441,6 +442,13 @@ class Trainer:
         self.scaler.update()
         self.scheduler.step()
         return loss.detach()
+
+    def _autocast(self):
+        """The forward pass's precision: float16 autocast (``train.amp``, CUDA), bfloat16
+        autocast (``train.precision: bf16``), or plain float32; the weights stay float32."""
+        if self.amp:
+            return torch.autocast(self.device.type)
+        return precision_context(self.device, self.config.train.precision)
 
     def fit(self) -> dict:
         """Train until ``train.epochs`` (or ``train.max_steps`` in this call); returns the last
@@ -573,6 +581,7 @@ class Trainer:
             limit=t.val_limit,
             on_image=keep_panel,
             min_depth=self.config.data.min_depth,
+            precision=t.precision,  # validated as it trains
         )
         metrics = result["equirect"]
         self._log_scalars({f"val/{k}": v for k, v in metrics.items()})
