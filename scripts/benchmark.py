@@ -41,6 +41,7 @@ from studies.profiling import (
     machine_description,
     median_time,
     memory_in_subprocess,
+    paired_switch_times,
     profile_in_subprocess,
     sgemm_gflops,
 )
@@ -353,34 +354,45 @@ CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 
 def section_training(repeat: int) -> list[str]:
-    """The training step at fp32 and at ``train.precision: bf16`` (autocast, fp32 weights): the
-    synthetic default that ``make demo`` and the study train, and the paper's width at {5,2}."""
+    """The training step at fp32 and at ``train.precision: bf16`` (autocast, fp32 weights), and
+    the layout gathers' backward against autograd's scatter: the synthetic default that
+    ``make demo`` and the study train, and the paper's width at {5,2}."""
     rows = [
-        ("synthetic default", load_config(CONFIGS / "synthetic.yaml")),
-        ("{5,2} width 1.0", model_config(5, 2, 1.0)),
+        ("synthetic default", load_config(CONFIGS / "synthetic.yaml"), max(4, repeat)),
+        ("{5,2} width 1.0", model_config(5, 2, 1.0), max(2, repeat // 3)),
     ]
+    steps = max(3, repeat // 2)
     lines = [
-        "## Training step: fp32 and bf16",
+        "## Training step: fp32 and bf16, the gathers' backward",
         "",
         "Forward (at `train.precision`), multi-scale log loss in fp32, backward, fused Adam on "
-        "fp32 weights, batch 4; each row in a fresh process, median of "
-        f"{max(3, repeat // 2)} steps after one warm-up. bf16: `torch.autocast` to bfloat16, "
-        "the matrix products on the CPU's AMX / AVX-512 BF16 units.",
+        f"fp32 weights, batch 4. fp32 and bf16: each in a fresh process, median of {steps} steps "
+        "after one warm-up; bf16 is `torch.autocast` to bfloat16, the matrix products on the "
+        "CPU's AMX / AVX-512 BF16 units. Gather backward: the layout gathers' gradients (stencils, "
+        "pooling, unpooling, packing) summed by one gather of the rows' readers and contiguous "
+        "adds up to 64 channels (`sphgnn.backend.gather_backward = 'auto'`, the default) against "
+        "autograd's `index_add_` everywhere (`'scatter'`, the reference), alternating in one "
+        "process (the rounds "
+        "given, two steps each): the median of the rounds' ratios, since a few percent is below "
+        "the drift between processes.",
         "",
-        "| model | parameters | fp32 step (ms) | bf16 step (ms) | bf16 / fp32 |",
-        "|---|---:|---:|---:|---:|",
+        "| model | parameters | fp32 step (ms) | bf16 step (ms) | bf16 / fp32 | rounds "
+        "| scatter backward (ms) | default backward (ms) | default / scatter |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for name, config in rows:
+    for name, config, rounds in rows:
         times = {}
         for precision in ("fp32", "bf16"):
             run = apply_overrides(
                 Config.from_dict(config.to_dict()), [f"train.precision={precision}"]
             )
-            times[precision] = profile_in_subprocess(run, batch=4, repeat=max(3, repeat // 2))
+            times[precision] = profile_in_subprocess(run, batch=4, repeat=steps)
+        paired = paired_switch_times(config, "gather_backward", ("scatter", "auto"), rounds)
         fp32, bf16 = times["fp32"]["train"], times["bf16"]["train"]
         lines.append(
             f"| {name} | {times['fp32']['parameters']:,} | {ms(fp32)} | {ms(bf16)} "
-            f"| {bf16 / fp32:.2f} |"
+            f"| {bf16 / fp32:.2f} | {rounds} | {ms(paired['median']['scatter'])} "
+            f"| {ms(paired['median']['auto'])} | {paired['ratio']:.3f} |"
         )
     lines.append("")
     return lines
@@ -512,7 +524,7 @@ def section_inference(repeat: int) -> list[str]:
         "Batch 1, width 1.0, random weights (seed 0), eval, no grad; each variant in a fresh "
         f"process, median of {calls} calls after a warm-up. *fp32*: the default, which gathers "
         "and multiplies 1024 rows at a time when there is no autograd; *no chunks*: each layer's "
-        "stencils gathered whole before one product (`sphgnn.nn.conv.CHUNK_ROWS = 0`, the path "
+        "stencils gathered whole before one product (`sphgnn.backend.chunk_rows = 0`, the path "
         "of training); *bf16 autocast*: `--precision bf16` of predict and evaluate; *bf16 "
         "weights*: the model and input cast to bfloat16; *ONNX Runtime*: `sphgnn-export`'s file "
         "(fp32) run by onnxruntime, as `--checkpoint model.onnx` does. Difference: the largest "

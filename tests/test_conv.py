@@ -373,7 +373,7 @@ def test_unsupported_pyg_options_and_inputs_are_one_line_errors():
 
 
 def test_class_linear_is_each_block_times_its_weights_with_exact_gradients():
-    from sphgnn.nn.conv import class_linear
+    from sphgnn.nn.functional import class_linear
 
     torch.manual_seed(0)
     h = torch.randn(6, 5, dtype=torch.float64, requires_grad=True)
@@ -391,7 +391,7 @@ def test_class_linear_is_each_block_times_its_weights_with_exact_gradients():
 
 
 def test_class_linear_under_autocast_computes_in_bfloat16_and_returns_float32_gradients():
-    from sphgnn.nn.conv import class_linear
+    from sphgnn.nn.functional import class_linear
 
     torch.manual_seed(0)
     h = torch.randn(64, 32, requires_grad=True)

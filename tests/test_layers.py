@@ -11,7 +11,7 @@ import sphgnn
 PACKAGE = Path(sphgnn.__file__).parent
 
 LAYERS = [
-    {"sphgnn", "sphgnn._checks", "sphgnn._io"},
+    {"sphgnn", "sphgnn._checks", "sphgnn._io", "sphgnn.backend"},
     {"sphgnn.mesh"},
     {"sphgnn.graph", "sphgnn.sampling"},
     {"sphgnn.nn"},
@@ -28,9 +28,9 @@ LAYERS = [
     {"sphgnn.training", "sphgnn.inference"},
     {"sphgnn.cli"},
 ]
-"""Bottom up: geometry, graphs and sampling, layers, models, data / losses / metrics, the runtime
-that every use of a trained run shares, training and inference beside each other, command lines.
-A subpackage is one unit."""
+"""Bottom up: the package's helpers and switches, geometry, graphs and sampling, layers, models,
+data / losses / metrics, the runtime that every use of a trained run shares, training and
+inference beside each other, command lines. A subpackage is one unit."""
 
 
 def unit(module: str) -> str:

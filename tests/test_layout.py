@@ -105,6 +105,7 @@ def test_a_flat_stencil_refuses_node_order_features():
 @pytest.mark.parametrize("labelling", LABELLINGS)
 @pytest.mark.parametrize("cls", [MeshConv, OrientedMeshConv, SubdivNetConv])
 def test_chunked_inference_equals_the_one_gather_path(cls, labelling, monkeypatch):
+    from sphgnn import backend
     from sphgnn.nn import conv as conv_module
 
     g = sphere_graph(2, labelling)
@@ -121,12 +122,70 @@ def test_chunked_inference_equals_the_one_gather_path(cls, labelling, monkeypatc
         conv = cls(4, 5, bias=bias).double()
         stencil = lay.stencil(3)
         with torch.no_grad():
-            monkeypatch.setattr(conv_module, "CHUNK_ROWS", 0)
+            monkeypatch.setattr(backend, "chunk_rows", 0)
             whole = conv(x, stencil=stencil)
-            monkeypatch.setattr(conv_module, "CHUNK_ROWS", 7)  # a partial chunk in every class
+            monkeypatch.setattr(backend, "chunk_rows", 7)  # a partial chunk in every class
             torch.testing.assert_close(conv(x, stencil=stencil), whole, rtol=0, atol=1e-12)
         assert calls  # the chunks ran
         calls.clear()
         out = conv(x.requires_grad_(), stencil=stencil)  # with autograd: the one-gather path
         assert not calls and out.requires_grad
         x = x.detach()
+
+
+@pytest.mark.parametrize("grouped", [True, False])
+def test_the_gather_backward_equals_autograds_scatter_and_runs_instead_of_it(grouped, monkeypatch):
+    from sphgnn import backend
+    from sphgnn.nn import functional
+    from sphgnn.runtime import build_model, example_input, load_config
+
+    kernel = "oriented" if grouped else "mesh"
+    config = load_config(
+        None,
+        ["model.mr=3", "model.tr=1", "model.width=0.125", "model.num_pools=2"]
+        + ["data.height=32", "data.width=64", f"model.kernel={kernel}"],
+    )
+    torch.manual_seed(0)
+    model = build_model(config)
+    x = example_input(config, 3)
+
+    def gradients(mode):
+        model.zero_grad()
+        with backend.switches(gather_backward=mode):
+            sum((o * o).sum() for o in model(x)).backward()
+        return [p.grad.clone() for p in model.parameters()]
+
+    reference = gradients("scatter")
+    calls = []
+    backward = functional._GatherRows.backward
+    monkeypatch.setattr(
+        functional._GatherRows,
+        "backward",
+        staticmethod(lambda ctx, g: calls.append(1) or backward(ctx, g)),
+    )
+    fast = gradients("gather")
+    assert calls  # the gather backward ran (stencils, pooling, unpooling, packing)
+    for a, b in zip(fast, reference):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+    calls.clear()
+    with backend.switches(gather_backward_max_channels=0):
+        gradients("auto")  # every feature wider than the limit: autograd's scatter
+    assert not calls
+    gradients("auto")  # the tiny model's features are all narrower than the default limit
+    assert calls
+
+
+def test_gather_rows_backward_is_the_adjoint_of_the_gather():
+    from sphgnn.nn.functional import gather_inverse, gather_rows
+
+    torch.manual_seed(1)
+    index = torch.cat([torch.randperm(6) for _ in range(4)])  # every row read 4 times
+    inverse = gather_inverse(index, 6)
+    x = torch.randn(6, 3, dtype=torch.double, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda t: gather_rows(t, index, inverse), (x,))
+    y = torch.randn(24, 3, dtype=torch.double)
+    (grad,) = torch.autograd.grad((gather_rows(x, index, inverse) * y).sum(), x)
+    expected = torch.zeros(6, 3, dtype=torch.double).index_add_(0, index, y)
+    torch.testing.assert_close(grad, expected)  # <G x, y> = <x, G^T y>
+    assert gather_inverse(index[:-1], 6) is None  # rows read unequally often: no inverse
+    assert gather_inverse(torch.tensor([0, 0, 1, 1]), 3) is None  # a row never read

@@ -23,10 +23,9 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from sphgnn import __version__
+from sphgnn import __version__, backend
 from sphgnn.cli import keep_freed_memory
 from sphgnn.losses import multi_scale_loss
-from sphgnn.nn import conv as conv_module
 from sphgnn.runtime import Config, build_model, example_input
 from sphgnn.runtime.precision import precision_context
 
@@ -73,6 +72,31 @@ def _training_setup(config: Config, batch: int):
     return model, x, train_step
 
 
+def paired_switch_times(
+    config: Config, switch: str, values: tuple, rounds: int = 8, batch: int = 4
+) -> dict:
+    """Training-step times (s) of ``config`` under each value of the :mod:`sphgnn.backend`
+    switch ``switch``, alternating in one process (round by round, two steps each after one):
+    ``{"median": {value: s}, "ratio": median over rounds of values[1] / values[0]}``. Pairing
+    the rounds keeps a few-percent effect above the drift between processes."""
+    _, _, train_step = _training_setup(config, batch)
+    train_step()
+    times: dict = {v: [] for v in values}
+    for _ in range(rounds):
+        for value in values:
+            with backend.switches(**{switch: value}):
+                train_step()
+                start = time.perf_counter()
+                train_step()
+                train_step()
+                times[value].append((time.perf_counter() - start) / 2)
+    ratios = [b / a for a, b in zip(times[values[0]], times[values[1]])]
+    return {
+        "median": {v: statistics.median(t) for v, t in times.items()},
+        "ratio": statistics.median(ratios),
+    }
+
+
 def sgemm_gflops(n: int = 2048, repeat: int = 10) -> float:
     """This process's fp32 matrix-multiply rate: the best of ``repeat`` ``torch.mm`` of two n x n
     matrices (the best, not the median: the reference is what the machine can do)."""
@@ -117,7 +141,7 @@ def profile_model(config: Config, batch: int = 4, repeat: int = 3, precision: st
 
 INFERENCE_VARIANTS = ("fp32", "fp32, no chunks", "bf16 autocast", "bf16 weights", "ONNX Runtime")
 """Ways to run a forward pass: the default, each layer's stencils gathered whole before one
-product (``sphgnn.nn.conv.CHUNK_ROWS = 0``), ``--precision bf16``, the model and input cast to
+product (``sphgnn.backend.chunk_rows = 0``), ``--precision bf16``, the model and input cast to
 bfloat16, and the exported file through onnxruntime."""
 
 
@@ -131,11 +155,8 @@ def inference_model(config: Config, variant: str, onnx_path: str | None = None):
     if variant == "fp32, no chunks":
 
         def unchunked(x):
-            saved, conv_module.CHUNK_ROWS = conv_module.CHUNK_ROWS, 0
-            try:
+            with backend.switches(chunk_rows=0):
                 return model(x)
-            finally:
-                conv_module.CHUNK_ROWS = saved
 
         return unchunked
     if variant == "bf16 autocast":
@@ -264,6 +285,7 @@ _OUT_OF_MEMORY = "OUT_OF_MEMORY"
 
 __all__ = [
     "machine_description",
+    "paired_switch_times",
     "median_time",
     "INFERENCE_VARIANTS",
     "inference_in_subprocess",

@@ -31,6 +31,9 @@ from torch import Tensor
 from torch_geometric.nn import MessagePassing
 from torch_scatter import scatter
 
+from .. import backend
+from .functional import class_linear, gather_rows
+
 NUM_SLOTS = 3
 
 
@@ -79,12 +82,16 @@ class Stencil(NamedTuple):
             ``index`` addresses the rows of ``x`` flattened to ``[M, C]`` (the whole batch) and the
             output is ``[R, C_out]`` in the index's row order, as a
             :class:`sphgnn.nn.GroupedLayout` keeps it (``restore`` unused).
+        inverse: for a flat stencil whose source rows are each read equally often (a closed
+            mesh: 4 times), the positions that read each row (:func:`~sphgnn.nn.functional.
+            gather_inverse`): the backward pass is then a gather too; ``None`` otherwise.
     """
 
     index: Tensor
     sizes: tuple[int, ...]
     restore: Tensor | None = None
     flat: bool = False
+    inverse: Tensor | None = None
 
 
 def build_stencil(
@@ -121,71 +128,6 @@ def build_stencil(
     return Stencil(grouped, tuple(int(c) for c in counts), restore)
 
 
-class _ClassLinear(torch.autograd.Function):
-    """``G`` equal blocks of rows, each times its own weights: one ``bmm`` forward and two
-    backward, every operand in the layout it is stored in (autograd through a transposed view of
-    ``Linear.weight`` would copy each weight gradient through a slow transpose). Under autocast
-    the products run in its dtype and the gradients come back in the inputs' own dtypes."""
-
-    @staticmethod
-    def forward(ctx, h: Tensor, weight: Tensor, bias: Tensor | None, classes: int) -> Tensor:
-        device = h.device.type
-        dtype = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else None
-        ctx.dtypes = h.dtype, weight.dtype, None if bias is None else bias.dtype
-        w = weight.view(classes, -1, weight.size(-1)).to(dtype or weight.dtype)  # [G, C_out, K]
-        blocks = h.view(classes, -1, h.size(-1)).to(dtype or h.dtype)  # [G, R / G, K]
-        ctx.save_for_backward(blocks, w)
-        with torch.autocast(device, enabled=False):
-            if bias is None:
-                out = torch.bmm(blocks, w.transpose(1, 2))
-            else:
-                b = bias.view(classes, 1, -1).to(dtype or bias.dtype)
-                out = torch.baddbmm(b, blocks, w.transpose(1, 2))
-        return out.view(-1, w.size(1))
-
-    @staticmethod
-    def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:
-        blocks, w = ctx.saved_tensors
-        h_dtype, w_dtype, b_dtype = ctx.dtypes
-        g = grad.reshape(w.size(0), -1, w.size(1)).to(blocks.dtype)  # [G, R / G, C_out]
-        grad_h = grad_w = grad_b = None
-        if ctx.needs_input_grad[0]:
-            grad_h = torch.bmm(g, w).view(-1, w.size(-1)).to(h_dtype)
-        if ctx.needs_input_grad[1]:
-            grad_w = torch.bmm(g.transpose(1, 2), blocks).view(-1, w.size(-1)).to(w_dtype)
-        if b_dtype is not None and ctx.needs_input_grad[2]:
-            grad_b = g.sum(1).view(-1).to(b_dtype)
-        return grad_h, grad_w, grad_b, None
-
-
-def class_linear(h: Tensor, weight: Tensor, bias: Tensor | None, classes: int) -> Tensor:
-    r"""Rows in ``classes`` equal blocks, block :math:`o` times its own weights:
-    :math:`\mathbf{y}_i = \mathbf{W}^{o(i)} \mathbf{h}_i + \mathbf{b}^{o(i)}`.
-
-    Args:
-        h: ``[R, K]``, the rows of block ``o`` at ``o R / G .. (o + 1) R / G - 1``.
-        weight: ``[G C_out, K]`` (``Linear.weight``: the rows of block ``o``'s weights are
-            ``o C_out .. (o + 1) C_out - 1``).
-        bias: ``[G C_out]`` or ``None``.
-        classes: the number of blocks ``G``.
-
-    Returns:
-        ``[R, C_out]``.
-    """
-    if h.dim() != 2 or h.size(0) % classes or weight.size(0) % classes:
-        raise ValueError(
-            f"class_linear: h must be [R, K] with R and the weight rows divisible by "
-            f"{classes}, got h {list(h.shape)} and weight {list(weight.shape)}"
-        )
-    return _ClassLinear.apply(h, weight, bias, classes)
-
-
-CHUNK_ROWS = 1024
-"""Output rows per chunk of the flat path's inference mode (see ``OrderedNeighbourConv._chunked``):
-at 64 to 512 channels a chunk's stencils are 1 to 8 MiB, about what the caches of a core hold;
-0 turns the chunks off."""
-
-
 def _chunked_inference(x: Tensor, num_rows: int) -> bool:
     """Whether the flat path may gather and multiply in chunks: no autograd, no autocast, not
     traced (``torch.compile`` / ``torch.export`` see the one-gather form), a CPU tensor, and at
@@ -193,11 +135,11 @@ def _chunked_inference(x: Tensor, num_rows: int) -> bool:
     if torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
         return False  # first: the row count may be symbolic there, and comparing it would guard
     return (
-        CHUNK_ROWS > 0
+        backend.chunk_rows > 0
         and x.device.type == "cpu"
         and not torch.is_grad_enabled()
         and not torch.is_autocast_enabled("cpu")
-        and num_rows >= 2 * CHUNK_ROWS
+        and num_rows >= 2 * backend.chunk_rows
     )
 
 
@@ -355,7 +297,7 @@ class OrderedNeighbourConv(MessagePassing):
             blocks = tuple(batch * size for size in stencil.sizes)
             if _chunked_inference(x, stencil.index.numel() // 4):
                 return self._chunked(x, stencil.index, blocks)
-            rows = x.index_select(0, stencil.index)
+            rows = gather_rows(x, stencil.index, stencil.inverse)
             return self._per_class(self.combine(rows.view(-1, 4, channels)), blocks, stencil.sizes)
         num_nodes = x.size(-2)
         if stencil.index.numel() != 4 * num_nodes:
@@ -397,20 +339,21 @@ class OrderedNeighbourConv(MessagePassing):
         return out.index_select(0, back.reshape(-1)).view(*lead, num_nodes, self.out_channels)
 
     def _chunked(self, x: Tensor, index: Tensor, blocks: tuple[int, ...]) -> Tensor:
-        """The flat path without autograd, :data:`CHUNK_ROWS` output rows at a time: gather their
-        stencils into one reused buffer, then one product straight into the output's rows, so
-        that each gathered chunk is still in cache when it is multiplied (and no ``[R, 4 C]``
+        """The flat path without autograd, ``sphgnn.backend.chunk_rows`` output rows at a time:
+        gather their stencils into one reused buffer, then one product straight into the output's
+        rows, so that each gathered chunk is still in cache when it is multiplied (no ``[R, 4 C]``
         stencil tensor is ever made)."""
         channels, num_rows = x.size(1), index.numel() // 4
         out = x.new_empty(num_rows, self.out_channels)
-        buffer = x.new_empty(4 * CHUNK_ROWS, channels)
+        chunk = backend.chunk_rows
+        buffer = x.new_empty(4 * chunk, channels)
         if self.num_orientations == 1:  # shared weights: the classes are one block
             blocks = (num_rows,)
         first = 0
         for o, size in enumerate(blocks):
             weight, bias = self._class_weights(o)  # the whole Linear with shared weights
-            for start in range(first, first + size, CHUNK_ROWS):
-                stop = min(start + CHUNK_ROWS, first + size)
+            for start in range(first, first + size, chunk):
+                stop = min(start + chunk, first + size)
                 part = buffer[: 4 * (stop - start)]
                 torch.index_select(x, 0, index[4 * start : 4 * stop], out=part)
                 h = self.combine(part.view(stop - start, 4, channels))
@@ -582,7 +525,6 @@ __all__ = [
     "Stencil",
     "SubdivNetConv",
     "build_stencil",
-    "class_linear",
     "stencil_index",
     "validate_slots",
 ]

@@ -21,6 +21,7 @@ import torch
 from torch import Tensor
 
 from .conv import NUM_SLOTS, Stencil
+from .functional import gather_inverse, gather_rows
 
 CHILDREN = 4
 
@@ -96,6 +97,7 @@ class GroupedLayout(torch.nn.Module):
                 f"table), got {int(nbr.min())}..{int(nbr.max())}"
             )
         self.num_nodes, self.grouped = num_nodes, orientation is not None
+        self._gathers: dict[tuple, tuple[Tensor, Tensor | None]] = {}
         level = _rows_of(orientation, num_nodes, "orientation")
         self.sizes = tuple(int(c) for c in level[3])
         order = torch.argsort(level[0], stable=True)  # the node at each grouped position
@@ -138,9 +140,26 @@ class GroupedLayout(torch.nn.Module):
             first += size
         return parts[0] if len(parts) == 1 else torch.cat(parts)
 
+    def _gather(
+        self, name: str, batch: int, sizes: tuple[int, ...], rows: int
+    ) -> tuple[Tensor, Tensor | None]:
+        """Gather ``name``'s flat index for ``batch`` samples and its inverse
+        (:func:`~sphgnn.nn.functional.gather_inverse` over ``rows`` source rows), kept per batch
+        size and device: the inverse reads counts once. Traced code builds the index alone."""
+        if torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
+            return self._index(name, batch, sizes), None
+        device = getattr(self, f"_{name}_start").device
+        key = (name, batch, device)
+        if key not in self._gathers:
+            index = self._index(name, batch, sizes)
+            self._gathers[key] = index, gather_inverse(index, rows)
+        return self._gathers[key]
+
     def stencil(self, batch: int) -> Stencil:
-        """The flat :class:`~sphgnn.nn.Stencil` of ``batch`` samples in this layout."""
-        return Stencil(self._index("stencil", batch, self.sizes), self.sizes, flat=True)
+        """The flat :class:`~sphgnn.nn.Stencil` of ``batch`` samples in this layout (with its
+        inverse: on a closed mesh every row is read by 4 stencils)."""
+        index, inverse = self._gather("stencil", batch, self.sizes, batch * self.num_nodes)
+        return Stencil(index, self.sizes, flat=True, inverse=inverse)
 
     def pack(self, x: Tensor) -> Tensor:
         """Node-order features ``[B, N, C]`` -> this layout's rows ``[B N, C]``."""
@@ -149,14 +168,14 @@ class GroupedLayout(torch.nn.Module):
         flat = x.reshape(-1, x.size(-1))
         if not self.grouped:
             return flat
-        return flat.index_select(0, self._index("pack", x.size(0), self.sizes))
+        return gather_rows(flat, *self._gather("pack", x.size(0), self.sizes, flat.size(0)))
 
     def unpack(self, rows: Tensor, batch: int) -> Tensor:
         """This layout's rows ``[B N, C]`` -> node-order features ``[B, N, C]``."""
         if not self.grouped:
             return rows.view(batch, self.num_nodes, -1)
-        index = self._index("unpack", batch, (self.num_nodes,))
-        return rows.index_select(0, index).view(batch, self.num_nodes, -1)
+        gather = self._gather("unpack", batch, (self.num_nodes,), rows.size(0))
+        return gather_rows(rows, *gather).view(batch, self.num_nodes, -1)
 
     def gather_children(self, rows: Tensor, batch: int) -> Tensor:
         """The rows of each parent's 4 children, parent by parent in the parent level's layout:
@@ -164,7 +183,7 @@ class GroupedLayout(torch.nn.Module):
         self._need_parent()
         if not self.grouped:
             return rows
-        return rows.index_select(0, self._index("children", batch, self.parent_sizes))
+        return gather_rows(rows, *self._gather("children", batch, self.parent_sizes, rows.size(0)))
 
     def gather_parents(self, rows: Tensor, batch: int) -> Tensor:
         """Copy unpooling: the parent level's rows ``[B N / 4, C]`` -> each row's parent's
@@ -172,7 +191,7 @@ class GroupedLayout(torch.nn.Module):
         self._need_parent()
         if not self.grouped:
             return rows.repeat_interleave(CHILDREN, dim=0)
-        return rows.index_select(0, self._index("parents", batch, self.sizes))
+        return gather_rows(rows, *self._gather("parents", batch, self.sizes, rows.size(0)))
 
     def _need_parent(self) -> None:
         if not self.with_parent:

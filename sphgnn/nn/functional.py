@@ -1,0 +1,131 @@
+"""Functions the layers are made of: products per orientation class and gathers whose backward
+pass is a gather as well.
+
+Both are autograd functions with hand-written backward passes that keep every operand in the
+layout it is stored in; each is tested against the plain PyTorch expression it replaces.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from .. import backend
+
+
+class _ClassLinear(torch.autograd.Function):
+    """``G`` equal blocks of rows, each times its own weights: one ``bmm`` forward and two
+    backward, every operand in the layout it is stored in (autograd through a transposed view of
+    ``Linear.weight`` would copy each weight gradient through a slow transpose). Under autocast
+    the products run in its dtype and the gradients come back in the inputs' own dtypes."""
+
+    @staticmethod
+    def forward(ctx, h: Tensor, weight: Tensor, bias: Tensor | None, classes: int) -> Tensor:
+        device = h.device.type
+        dtype = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else None
+        ctx.dtypes = h.dtype, weight.dtype, None if bias is None else bias.dtype
+        w = weight.view(classes, -1, weight.size(-1)).to(dtype or weight.dtype)  # [G, C_out, K]
+        blocks = h.view(classes, -1, h.size(-1)).to(dtype or h.dtype)  # [G, R / G, K]
+        ctx.save_for_backward(blocks, w)
+        with torch.autocast(device, enabled=False):
+            if bias is None:
+                out = torch.bmm(blocks, w.transpose(1, 2))
+            else:
+                b = bias.view(classes, 1, -1).to(dtype or bias.dtype)
+                out = torch.baddbmm(b, blocks, w.transpose(1, 2))
+        return out.view(-1, w.size(1))
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:
+        blocks, w = ctx.saved_tensors
+        h_dtype, w_dtype, b_dtype = ctx.dtypes
+        g = grad.reshape(w.size(0), -1, w.size(1)).to(blocks.dtype)  # [G, R / G, C_out]
+        grad_h = grad_w = grad_b = None
+        if ctx.needs_input_grad[0]:
+            grad_h = torch.bmm(g, w).view(-1, w.size(-1)).to(h_dtype)
+        if ctx.needs_input_grad[1]:
+            grad_w = torch.bmm(g.transpose(1, 2), blocks).view(-1, w.size(-1)).to(w_dtype)
+        if b_dtype is not None and ctx.needs_input_grad[2]:
+            grad_b = g.sum(1).view(-1).to(b_dtype)
+        return grad_h, grad_w, grad_b, None
+
+
+def class_linear(h: Tensor, weight: Tensor, bias: Tensor | None, classes: int) -> Tensor:
+    r"""Rows in ``classes`` equal blocks, block :math:`o` times its own weights:
+    :math:`\mathbf{y}_i = \mathbf{W}^{o(i)} \mathbf{h}_i + \mathbf{b}^{o(i)}`.
+
+    Args:
+        h: ``[R, K]``, the rows of block ``o`` at ``o R / G .. (o + 1) R / G - 1``.
+        weight: ``[G C_out, K]`` (``Linear.weight``: the rows of block ``o``'s weights are
+            ``o C_out .. (o + 1) C_out - 1``).
+        bias: ``[G C_out]`` or ``None``.
+        classes: the number of blocks ``G``.
+
+    Returns:
+        ``[R, C_out]``.
+    """
+    if h.dim() != 2 or h.size(0) % classes or weight.size(0) % classes:
+        raise ValueError(
+            f"class_linear: h must be [R, K] with R and the weight rows divisible by "
+            f"{classes}, got h {list(h.shape)} and weight {list(weight.shape)}"
+        )
+    return _ClassLinear.apply(h, weight, bias, classes)
+
+
+class _GatherRows(torch.autograd.Function):
+    """``x.index_select(0, index)`` whose backward reads, for each row of ``x``, the ``k``
+    positions of ``index`` that read it (``inverse``, :func:`gather_inverse`) and sums them: one
+    gather and ``k - 1`` contiguous adds instead of ``index_add_``'s scattered ones."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, index: Tensor, inverse: Tensor) -> Tensor:
+        ctx.save_for_backward(inverse)
+        ctx.rows = x.size(0)
+        return x.index_select(0, index)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:
+        (inverse,) = ctx.saved_tensors
+        reads = inverse.numel() // ctx.rows
+        g = grad.index_select(0, inverse)
+        if reads > 1:  # the k reads of a row are k blocks apart: a sum of k contiguous blocks
+            g = g.view(reads, ctx.rows, *grad.shape[1:]).sum(0)
+        return g, None, None
+
+
+def gather_inverse(index: Tensor, rows: int) -> Tensor | None:
+    """When every row ``0 .. rows - 1`` is read ``k`` times by ``index``, the positions that read
+    them, ``[k * rows]``: entry ``j * rows + m`` is the ``j``-th position reading row ``m``; else
+    ``None``. Reads a count (a host sync on a GPU): build it once per topology and batch size."""
+    if rows == 0 or index.numel() % rows:
+        return None
+    reads = index.numel() // rows
+    counts = torch.bincount(index, minlength=rows)
+    if counts.numel() != rows or not bool((counts == reads).all()):
+        return None
+    return torch.argsort(index, stable=True).view(rows, reads).t().reshape(-1)
+
+
+def gather_rows(x: Tensor, index: Tensor, inverse: Tensor | None = None) -> Tensor:
+    r"""``x.index_select(0, index)``: rows ``[len(index), ...]`` of ``x`` ``[M, ...]``.
+
+    With ``inverse`` (:func:`gather_inverse` of ``index``: every row of ``x`` read ``k`` times)
+    and ``sphgnn.backend.gather_backward`` choosing it (:mod:`sphgnn.backend`), the gradient
+    :math:`\partial x_m = \sum_{p:\, index_p = m} \partial y_p` is one gather of the ``k``
+    positions per row and a sum, not scattered adds. Traced exports use the plain gather.
+    """
+    mode = backend.gather_backward
+    if mode == "auto":
+        narrow = x.dim() == 2 and x.size(1) <= backend.gather_backward_max_channels
+        mode = "gather" if narrow else "scatter"
+    if (
+        inverse is None
+        or mode != "gather"
+        or not (torch.is_grad_enabled() and x.requires_grad)
+        or torch.onnx.is_in_onnx_export()
+    ):
+        return x.index_select(0, index)
+    return _GatherRows.apply(x, index, inverse)
+
+
+__all__ = ["class_linear", "gather_inverse", "gather_rows"]
