@@ -1,4 +1,3 @@
-# Ablation on 3D60 (paper Tables 2-4): the paper's {MR 5, TR 2} log-loss model (its shared-weight
-# kernel on canonical frames, faceted output) with one change.
-base: 3d60.yaml
-model: {kernel: mesh, labelling: canonical, interpolation: nearest, mr: 6, tr: 1}
+# Ablation on 3D60 (paper Tables 2-4): the paper's model (3d60_paper.yaml) with one change.
+base: 3d60_paper.yaml
+model: {mr: 6, tr: 1}

@@ -21,7 +21,8 @@ gather_backward: str = "auto"
 """How the backward pass of a layout gather (:class:`~sphgnn.nn.GroupedLayout`: the stencil,
 pooling, unpooling and packing gathers) sums the gradient of the rows read more than once:
 ``"gather"`` reads, for each source row, the positions that read it (every row of a closed mesh
-is read equally often: one gather and contiguous adds, no scattered ones); ``"scatter"``:
+is read equally often: one gather and contiguous adds, no scattered ones; on the CPU the same
+sums in the same order, equal to the last bit); ``"scatter"``:
 autograd's ``index_select`` backward (``index_add_``), the reference; ``"auto"``: the gather up
 to :data:`gather_backward_max_channels` channels, where it is faster (docs/benchmarks.md), the
 scatter above."""

@@ -18,12 +18,16 @@ METRICS = ("MRE", "MAE", "RMSE", "RMSE_log", "delta1", "delta2", "delta3")
 """The columns of the paper's Table 5, in its order."""
 HIGHER_IS_BETTER = {"delta1", "delta2", "delta3"}
 
+MIN_DEPTH = 0.1
+"""The protocol's floor (metres): valid pixels have ``MIN_DEPTH < gt <= max_depth`` and
+predictions are clamped to ``[MIN_DEPTH, max_depth]`` (``data.min_depth`` by default)."""
+
 
 def depth_metrics(
     pred: np.ndarray,
     gt: np.ndarray,
     max_depth: float,
-    min_depth: float = 0.1,
+    min_depth: float = MIN_DEPTH,
     median_scaling: bool = False,
     weights: np.ndarray | None = None,
 ) -> dict[str, float] | None:
@@ -109,6 +113,7 @@ class MetricAverager:
 __all__ = [
     "HIGHER_IS_BETTER",
     "METRICS",
+    "MIN_DEPTH",
     "MetricAverager",
     "depth_metrics",
     "latitude_band",

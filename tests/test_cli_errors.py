@@ -61,7 +61,7 @@ def test_train_refuses_bad_files_and_folders(tmp_path, capsys, root):
     assert "is not valid YAML" in error_of(train_main, ["--config", bad], capsys)
     assert "not found" in error_of(train_main, ["--resume", tmp_path / "no_run"], capsys)
     (tmp_path / "junk.pt").write_bytes(b"junk")
-    assert "not a readable sphgnn checkpoint" in error_of(
+    assert "junk.pt is not a PyTorch checkpoint file" in error_of(
         train_main, ["--resume", tmp_path / "junk.pt"], capsys
     )
     err = error_of(

@@ -165,8 +165,8 @@ def test_the_gather_backward_equals_autograds_scatter_and_runs_instead_of_it(gro
     )
     fast = gradients("gather")
     assert calls  # the gather backward ran (stencils, pooling, unpooling, packing)
-    for a, b in zip(fast, reference):
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+    for a, b in zip(fast, reference):  # the same sums in the same order: equal to the last bit
+        assert torch.equal(a, b)
     calls.clear()
     with backend.switches(gather_backward_max_channels=0):
         gradients("auto")  # every feature wider than the limit: autograd's scatter

@@ -27,6 +27,7 @@ from sphgnn.runtime import (
     to_equirect,
 )
 from sphgnn.runtime.checkpoint import checkpoint_config, load_weights
+from sphgnn.runtime.config import config_changes
 from sphgnn.runtime.evaluation import CONSTANT, strict_json
 from sphgnn.training import Trainer
 
@@ -184,8 +185,11 @@ def test_bad_config_keys_and_missing_checkpoints(tmp_path, root):
     with pytest.raises(FileNotFoundError, match="checkpoint .*missing.pt not found"):
         load_checkpoint(tmp_path / "missing.pt")
     (tmp_path / "junk.pt").write_bytes(b"garbage")
-    with pytest.raises(ValueError, match="is not a readable sphgnn checkpoint"):
+    with pytest.raises(ValueError, match="junk.pt is not a PyTorch checkpoint file"):
         load_checkpoint(tmp_path / "junk.pt")
+    (tmp_path / "cut.pt").write_bytes(b"PK\x03\x04" + b"\0" * 60)  # a zip, but no checkpoint
+    with pytest.raises(ValueError, match="cut.pt is not a readable sphgnn checkpoint"):
+        load_checkpoint(tmp_path / "cut.pt")
     for script, args in (
         ("train.py", ["--set", "model.kernal=mesh"]),
         ("evaluate.py", ["--checkpoint", str(tmp_path / "missing.pt")]),
@@ -212,6 +216,24 @@ def test_every_shipped_config_loads(root):
             else [],
         )
         assert config.output.name == path.stem
+
+
+def test_each_ablation_is_the_paper_model_with_its_one_change(root):
+    data = ["data.root=/data", "data.train_split=a", "data.val_split=b", "data.test_split=c"]
+    paper = load_config(root / "configs" / "3d60_paper.yaml", data)
+    changed = {}
+    for path in sorted((root / "configs").glob("ablation_*.yaml")):
+        assert "base: 3d60_paper.yaml" in path.read_text()  # starts from it, repeats nothing
+        diff = config_changes(paper, load_config(path, data))
+        changed[path.stem] = sorted(k for k in diff if k != "output.name")
+    assert changed == {
+        "ablation_kernel_subdivnet": ["model.kernel"],
+        "ablation_labelling_native": ["model.labelling"],
+        "ablation_loss_abs": ["loss.kind"],
+        "ablation_loss_berhu": ["loss.kind"],
+        "ablation_mr5_tr1": ["model.tr"],
+        "ablation_mr6_tr1": ["model.mr", "model.tr"],
+    }
 
 
 @pytest.mark.slow

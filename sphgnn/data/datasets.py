@@ -34,6 +34,7 @@ import torch
 
 from .._checks import check_size
 from ..images import check_panorama, image_header, read_rgb
+from ..metrics import MIN_DEPTH
 from .transforms import resize
 
 log = logging.getLogger(__name__)
@@ -222,7 +223,9 @@ class PanoramaDataset(torch.utils.data.Dataset):
             depth = np.maximum(depth, 0.0)
         return rgb, depth
 
-    def check(self, min_depth: float = 0.1, max_depth: float = 16.0, samples: int = 8) -> None:
+    def check(
+        self, min_depth: float = MIN_DEPTH, max_depth: float = 16.0, samples: int = 8
+    ) -> None:
         """Check the data before a run uses it: every listed file exists (all of them), and
         ``samples`` panoramas spread over the set read, fit, and hold valid depth in
         ``(min_depth, max_depth]``. Raises ``FileNotFoundError`` / ``ValueError`` naming the

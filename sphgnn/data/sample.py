@@ -15,6 +15,7 @@ import torch
 
 from .. import mesh, sampling
 from .._checks import MAX_LEVEL, check_level
+from ..metrics import MIN_DEPTH
 
 
 def masked_mean_pool(
@@ -58,7 +59,7 @@ class ToSphere:
         mr: int,
         tr: int,
         stages: Sequence[int] = (0, 1, 2, 3),
-        min_depth: float = 0.1,
+        min_depth: float = MIN_DEPTH,
         max_depth: float | None = None,
         labelling: str = "canonical",
     ):

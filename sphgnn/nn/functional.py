@@ -88,9 +88,15 @@ class _GatherRows(torch.autograd.Function):
         (inverse,) = ctx.saved_tensors
         reads = inverse.numel() // ctx.rows
         g = grad.index_select(0, inverse)
-        if reads > 1:  # the k reads of a row are k blocks apart: a sum of k contiguous blocks
-            g = g.view(reads, ctx.rows, *grad.shape[1:]).sum(0)
-        return g, None, None
+        if reads == 1:
+            return g, None, None
+        # the k reads of a row are k blocks apart: add the blocks in turn, in the order of the
+        # positions, as index_add_ adds them (so the sum is the same to the last bit)
+        blocks = g.view(reads, ctx.rows, *grad.shape[1:])
+        total = blocks[0].clone()
+        for block in blocks[1:]:
+            total.add_(block)
+        return total, None, None
 
 
 def gather_inverse(index: Tensor, rows: int) -> Tensor | None:

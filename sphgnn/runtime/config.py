@@ -27,7 +27,7 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
-from ..metrics import METRICS
+from ..metrics import METRICS, MIN_DEPTH
 from ..models.fusion import EXCHANGES_OF_HEAD
 from ..models.sphere_depth import HEAD_STAGES
 from ..sampling import spherical_resolution
@@ -51,9 +51,7 @@ class DataConfig:
     test_split: str | None = None
     height: int = 64  # panoramas are resized to height x width; height sets SR (Table 1)
     width: int = 128
-    min_depth: float = (
-        0.1  # valid targets and evaluated pixels: min_depth < gt <= max_depth (metres)
-    )
+    min_depth: float = MIN_DEPTH  # valid targets and pixels: min_depth < gt <= max_depth (m)
     max_depth: float = 16.0
     synthetic_seed: int = 0
     synthetic_sizes: list[int] = field(default_factory=lambda: [400, 40, 40])  # train, val, test

@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from .. import mesh, sampling
+from ..metrics import MIN_DEPTH
 from .config import Config
 
 INTERPOLATIONS = ("smooth", "nearest")
@@ -124,7 +125,7 @@ class EquirectDomain:
         mr: int,
         tr: int,
         labelling: str = "native",
-        min_depth: float = 0.1,
+        min_depth: float = MIN_DEPTH,
         max_depth: float = 16.0,
     ):
         self.model, self.mr, self.tr, self.labelling = model, mr, tr, labelling

@@ -18,7 +18,7 @@ from .._io import atomic_write_bytes, check_writable
 from ..data.datasets import ListedPanoramas, warn_shared
 from ..data.transforms import Tilt
 from ..images import write_rgb_png
-from ..metrics import METRICS, MetricAverager, depth_metrics, latitude_band, seam_jumps
+from ..metrics import METRICS, MIN_DEPTH, MetricAverager, depth_metrics, latitude_band, seam_jumps
 from ..pointcloud import equirect_to_points, write_ply
 from ..visualize import depth_panel
 from .build import build_dataset, build_to_sphere, resolve_device
@@ -40,7 +40,7 @@ def evaluate(
     limit: int | None = None,
     on_image: Callable[[dict, np.ndarray], None] | None = None,
     predict: Callable[[Tensor], list[Tensor]] | None = None,
-    min_depth: float = 0.1,
+    min_depth: float = MIN_DEPTH,
     precision: str = "fp32",
 ) -> dict:
     """Mean per-image metrics of ``domain.model`` (or ``predict``) over ``batches``.
@@ -120,7 +120,7 @@ def evaluate(
     }
 
 
-def train_median_depth(dataset, limit: int = 200, min_depth: float = 0.1) -> float:
+def train_median_depth(dataset, limit: int = 200, min_depth: float = MIN_DEPTH) -> float:
     """Median valid ground-truth depth over (up to ``limit``) training panoramas: the constant
     baseline."""
     values = []
