@@ -8,7 +8,7 @@ from torch_geometric.nn import GCNConv, Sequential
 
 from sphgnn.graph import sphere_graph
 from sphgnn.nn import MeshConv, OrientedMeshConv, SubdivNetConv, build_stencil
-from sphgnn.nn.conv import validate_slots
+from sphgnn.nn.stencil import validate_slots
 
 
 def random_slot_graph(num_nodes=25, p=0.7, seed=0):

@@ -2,18 +2,10 @@
 blocks."""
 
 from .blocks import KERNELS, ConvBNReLU, MeshConvBlock, NodeBatchNorm
-from .conv import (
-    MeshConv,
-    OrderedNeighbourConv,
-    OrientedMeshConv,
-    Stencil,
-    SubdivNetConv,
-    build_stencil,
-    stencil_index,
-    validate_slots,
-)
+from .conv import MeshConv, OrderedNeighbourConv, OrientedMeshConv, SubdivNetConv
 from .layout import GroupedLayout
 from .pool import MeshPool, MeshUnpool
+from .stencil import Stencil, build_stencil, stencil_index, validate_slots
 
 __all__ = [
     "KERNELS",

@@ -14,14 +14,8 @@ from contextvars import ContextVar
 import torch
 from torch import Tensor
 
-from .conv import (
-    MeshConv,
-    OrderedNeighbourConv,
-    OrientedMeshConv,
-    Stencil,
-    SubdivNetConv,
-    build_stencil,
-)
+from .conv import MeshConv, OrderedNeighbourConv, OrientedMeshConv, SubdivNetConv
+from .stencil import Stencil, build_stencil
 
 KERNELS: dict[str, type[OrderedNeighbourConv]] = {
     "mesh": MeshConv,

@@ -20,8 +20,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from .conv import NUM_SLOTS, Stencil
 from .functional import gather_inverse, gather_rows
+from .stencil import NUM_SLOTS, Stencil
 
 CHILDREN = 4
 

@@ -1,0 +1,106 @@
+"""The fast path's topology: a node's stencil ``(i, n1(i), n2(i), n3(i))`` of ordered neighbour
+slots, precomputed once as a gather index (:class:`Stencil`, :func:`build_stencil`), and the check
+of the slots of a general graph (:func:`validate_slots`)."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import Tensor
+
+NUM_SLOTS = 3
+
+
+def stencil_index(nbr: Tensor) -> Tensor:
+    """``[N, 3]`` neighbour table -> flat gather index ``[4N]`` of ``(i, n1(i), n2(i), n3(i))``."""
+    if nbr.dim() != 2 or nbr.size(1) != NUM_SLOTS or nbr.dtype.is_floating_point:
+        raise ValueError(
+            f"nbr must be an integer tensor of shape [N, 3], got {nbr.dtype} {list(nbr.shape)}"
+        )
+    own = torch.arange(nbr.size(0), device=nbr.device, dtype=nbr.dtype).unsqueeze(1)
+    return torch.cat([own, nbr], dim=1).reshape(-1)
+
+
+def validate_slots(edge_index: Tensor, edge_type: Tensor, num_nodes: int) -> None:
+    """Raise unless ``edge_type`` [E] holds slots 0..2 with at most one incoming edge per slot and
+    node."""
+    if edge_type.dim() != 1 or edge_type.numel() != edge_index.size(1):
+        raise ValueError(
+            f"edge_type must have shape [E] = [{edge_index.size(1)}], got {list(edge_type.shape)}"
+        )
+    if edge_type.dtype.is_floating_point or edge_type.dtype == torch.bool:
+        raise ValueError(
+            f"edge_type must be an integer tensor of slots 0..2, got {edge_type.dtype}"
+        )
+    if edge_type.numel():
+        if int(edge_type.min()) < 0 or int(edge_type.max()) >= NUM_SLOTS:
+            raise ValueError("edge_type must hold slots 0, 1 or 2")
+        key = edge_index[1] * NUM_SLOTS + edge_type
+        if int(torch.bincount(key, minlength=num_nodes * NUM_SLOTS).max()) > 1:
+            raise ValueError("each node may have at most one incoming edge per slot (edge_type)")
+
+
+class Stencil(NamedTuple):
+    """The fast path's precomputed topology (:func:`build_stencil`): built once, reused every call.
+
+    Attributes:
+        index: int64 ``[4R]``, the flat gather index of ``(i, n1(i), n2(i), n3(i))`` for each of
+            the ``R`` output rows, the rows grouped by orientation class (class 0 first).
+        sizes: output rows per class, in that order (one entry when the rows are not grouped); for
+            a flat stencil the nodes per class of one sample (the rows of class ``c`` are one block
+            of ``B * sizes[c]``).
+        restore: int64 ``[N]``, the row of node ``i`` among the grouped rows (``None`` if not
+            grouped, or if the output stays grouped).
+        flat: ``False``: ``index`` addresses the node dim of ``x`` ``[..., N, C]`` (shared by the
+            leading dims, ``R = N``) and ``restore`` puts the rows back in node order. ``True``:
+            ``index`` addresses the rows of ``x`` flattened to ``[M, C]`` (the whole batch) and the
+            output is ``[R, C_out]`` in the index's row order, as a
+            :class:`sphgnn.nn.GroupedLayout` keeps it (``restore`` unused).
+        inverse: for a flat stencil whose source rows are each read equally often (a closed
+            mesh: 4 times), the positions that read each row (:func:`~sphgnn.nn.functional.
+            gather_inverse`): the backward pass is then a gather too; ``None`` otherwise.
+    """
+
+    index: Tensor
+    sizes: tuple[int, ...]
+    restore: Tensor | None = None
+    flat: bool = False
+    inverse: Tensor | None = None
+
+
+def build_stencil(
+    nbr: Tensor, orientation: Tensor | None = None, num_orientations: int = 2
+) -> Stencil:
+    """The :class:`Stencil` of a full neighbour table ``nbr`` [N, 3].
+
+    With ``orientation`` (int [N], class 0 .. ``num_orientations - 1`` of each node, e.g.
+    ``SphereGraph.orientation``) the rows are grouped by class, so that an orientation-aware layer
+    runs one matrix product per class. Reads the class counts once (a host sync on a GPU): build it
+    once per graph, not per call.
+    """
+    index = stencil_index(nbr)
+    if nbr.numel() and (int(nbr.min()) < 0 or int(nbr.max()) >= nbr.size(0)):
+        raise ValueError(
+            f"nbr must hold node indices 0..{nbr.size(0) - 1} in every slot (a full neighbour "
+            f"table), got {int(nbr.min())}..{int(nbr.max())}: use edge_index / edge_type for "
+            "graphs with empty slots"
+        )
+    if orientation is None:
+        return Stencil(index, (nbr.size(0),))
+    if orientation.shape != (nbr.size(0),) or orientation.dtype.is_floating_point:
+        raise ValueError(
+            f"orientation must be an integer tensor of shape [N] = [{nbr.size(0)}], "
+            f"got {orientation.dtype} {list(orientation.shape)}"
+        )
+    counts = torch.bincount(orientation, minlength=num_orientations)
+    if counts.numel() != num_orientations or int(orientation.min()) < 0:
+        raise ValueError(f"orientation must hold classes 0..{num_orientations - 1}")
+    order = torch.argsort(orientation, stable=True)
+    restore = torch.empty_like(order)
+    restore[order] = torch.arange(order.numel(), device=order.device)
+    grouped = index.view(-1, 4).index_select(0, order).reshape(-1)
+    return Stencil(grouped, tuple(int(c) for c in counts), restore)
+
+
+__all__ = ["NUM_SLOTS", "Stencil", "build_stencil", "stencil_index", "validate_slots"]
