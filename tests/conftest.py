@@ -14,9 +14,9 @@ Tolerances across the suite follow one rule, stated here once:
 from pathlib import Path
 
 import pytest
-import torch
 
 from sphgnn.runtime import Config, load_config
+from sphgnn.testing import reference_conv
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -55,24 +55,11 @@ def tiny_config():
     return make_tiny_config
 
 
-def _naive_mesh_conv(conv, x, edge_index, edge_type, orientation=None):
-    """The formula node by node: weights ``[classes, 4, out, in]``, class 0 unless
-    ``orientation``."""
-    out = torch.zeros(x.size(0), conv.out_channels, dtype=x.dtype)
-    for i in range(x.size(0)):
-        o = 0 if orientation is None else int(orientation[i])
-        W, b = conv.weight[o], conv.bias[o]
-        out[i] = W[0] @ x[i] + b
-        for e in range(edge_index.size(1)):
-            if edge_index[1, e] == i:
-                out[i] += W[1 + edge_type[e]] @ x[edge_index[0, e]]
-    return out
-
-
 @pytest.fixture(scope="session")
 def naive_mesh_conv():
-    """``naive_mesh_conv(conv, x, edge_index, edge_type, orientation=None)``: Eq. (2) by loops."""
-    return _naive_mesh_conv
+    """``naive_mesh_conv(conv, x, edge_index, edge_type, orientation=None)``: Eq. (2) by loops
+    (the oracle sphgnn ships, :func:`sphgnn.testing.reference_conv`)."""
+    return reference_conv
 
 
 @pytest.fixture(scope="module")

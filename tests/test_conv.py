@@ -405,3 +405,29 @@ def test_class_linear_under_autocast_computes_in_bfloat16_and_returns_float32_gr
     for g, r in zip(grads, g_ref):
         assert g.dtype == torch.float32
         torch.testing.assert_close(g, r, rtol=0.05, atol=0.05 * float(r.abs().max()))
+
+
+def test_the_shipped_property_checks_pass_the_layers_and_catch_broken_ones():
+    from sphgnn.testing import assert_paths_agree, assert_relabelling_commutes
+
+    for labelling in ("north", "canonical"):  # equal and unequal orientation classes
+        g = sphere_graph(2, labelling)
+        for cls in (MeshConv, OrientedMeshConv, SubdivNetConv):
+            assert_paths_agree(cls(5, 3), g)
+            assert_relabelling_commutes(cls(5, 3), g)
+
+    class SwappedSlots(MeshConv):  # a fast path that reads the slots in another order
+        def _fast(self, x, stencil):
+            index = stencil.index.view(-1, 4)[:, [0, 2, 1, 3]].reshape(-1)
+            return super()._fast(x, stencil._replace(index=index))
+
+    with pytest.raises(AssertionError, match="nbr path: output"):
+        assert_paths_agree(SwappedSlots(5, 3), sphere_graph(2))
+
+    class NodeOrder(MeshConv):  # reads the node numbering, not the graph
+        def forward(self, x, *args, **kwargs):
+            ramp = torch.arange(x.size(0), dtype=x.dtype).unsqueeze(1)
+            return super().forward(x, *args, **kwargs) + ramp
+
+    with pytest.raises(AssertionError, match="relabelled nodes"):
+        assert_relabelling_commutes(NodeOrder(5, 3), sphere_graph(2))

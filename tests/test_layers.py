@@ -15,7 +15,7 @@ LAYERS = [
     {"sphgnn.mesh"},
     {"sphgnn.graph", "sphgnn.sampling"},
     {"sphgnn.nn"},
-    {"sphgnn.models"},
+    {"sphgnn.models", "sphgnn.testing"},
     {
         "sphgnn.data",
         "sphgnn.metrics",
