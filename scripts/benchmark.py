@@ -514,7 +514,6 @@ def section_inference(repeat: int) -> list[str]:
     import tempfile
     from pathlib import Path
 
-    from sphgnn.runtime import save_checkpoint
     from sphgnn.runtime.onnx import export_onnx
 
     calls = max(3, repeat // 2)
@@ -540,14 +539,7 @@ def section_inference(repeat: int) -> list[str]:
             onnx_path = Path(tmp) / "model.onnx"
             variants = list(INFERENCE_VARIANTS)
             try:
-                checkpoint = save_checkpoint(
-                    Path(tmp) / "model.pt",
-                    {
-                        "model": inference_model(config, "fp32").state_dict(),
-                        "config": config.to_dict(),
-                    },
-                )
-                export_onnx(checkpoint, onnx_path, check=False)
+                export_onnx(inference_model(config, "fp32"), config, onnx_path, check=False)
             except ImportError:  # onnx / onnxruntime not installed: pip install sphgnn[onnx]
                 variants.remove("ONNX Runtime")
             with torch.no_grad():

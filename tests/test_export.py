@@ -7,7 +7,7 @@ import pytest
 from sphgnn.cli.export import main as export_main
 from sphgnn.data import render_panorama
 from sphgnn.inference import DepthPredictor
-from sphgnn.runtime import evaluate_checkpoint
+from sphgnn.runtime import evaluate_checkpoint, load_model
 
 pytest.importorskip("onnxruntime")
 pytest.importorskip("onnxscript")
@@ -23,7 +23,7 @@ def exported(checkpoint, tmp_path_factory):
 def test_the_exported_model_equals_pytorch_and_carries_its_config(checkpoint, exported, capsys):
     from sphgnn.runtime.onnx import OnnxModel, export_onnx
 
-    result = export_onnx(checkpoint, exported.with_name("again.onnx"))
+    result = export_onnx(*load_model(checkpoint), exported.with_name("again.onnx"))
     assert result["max_abs_diff"] < 1e-4  # float32 kernels of two runtimes
     onnx_model = OnnxModel(exported)
     torch_predictor = DepthPredictor(checkpoint)

@@ -11,7 +11,7 @@ import torch
 from sphgnn.data import ToSphere
 from sphgnn.inference import DepthPredictor
 from sphgnn.models import EquirectUNet, FusionUNet, SphereDepthUNet
-from sphgnn.runtime import ConfigError, build_model, evaluate_checkpoint
+from sphgnn.runtime import ConfigError, build_model, evaluate_checkpoint, load_model
 from sphgnn.runtime.domains import EquirectDomain, ImageToSphereDomain, build_domain
 from sphgnn.runtime.onnx import export_onnx
 from sphgnn.training import Trainer
@@ -132,7 +132,8 @@ def test_fusion_trains_evaluates_and_tilts_through_the_one_loop(tiny_config, tmp
     assert depth.shape == (50, 100) and np.isfinite(depth).all() and depth.min() > 0
     if head == "equirect":  # the whole model, tap tables included, as one ONNX graph
         pytest.importorskip("onnxruntime")
-        assert export_onnx(best, tmp_path / "fusion.onnx")["max_abs_diff"] < 1e-4
+        model, config = load_model(best)
+        assert export_onnx(model, config, tmp_path / "fusion.onnx")["max_abs_diff"] < 1e-4
     assert (
         stored["methods"]["fusion"]["equirect"]["MRE"]
         != level["methods"]["fusion"]["equirect"]["MRE"]

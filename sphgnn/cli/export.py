@@ -13,6 +13,7 @@ from __future__ import annotations
 import sys
 
 from .._io import check_writable
+from ..runtime import load_model
 from ..runtime.onnx import export_onnx
 from . import EXIT_USAGE, command_parser, error_boundary, keep_freed_memory
 
@@ -30,7 +31,8 @@ def main(argv: list[str] | None = None) -> int:
     if out.exists() and not args.overwrite:
         print(f"error: {out} exists (--overwrite to replace it)", file=sys.stderr)
         return EXIT_USAGE
-    result = export_onnx(args.checkpoint, out)
+    model, config = load_model(args.checkpoint, "cpu")
+    result = export_onnx(model, config, out)
     print(
         f"written {out} (outputs {', '.join(result['outputs'])}); largest difference from "
         f"PyTorch on a random batch: {result['max_abs_diff']:.2e}"

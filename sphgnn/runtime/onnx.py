@@ -35,14 +35,17 @@ def _require(module: str):
         ) from None
 
 
-def export_onnx(checkpoint: str | Path, path: str | Path, check: bool = True) -> dict:
-    """Write the model of ``checkpoint`` to ``path`` (ONNX, any batch size, config in metadata).
+def export_onnx(
+    model: torch.nn.Module, config: Config, path: str | Path, check: bool = True
+) -> dict:
+    """Write ``model`` (built from ``config``, e.g. by :func:`~sphgnn.runtime.load_model`) to
+    ``path``: ONNX, any batch size, ``config`` in the metadata.
 
     With ``check``, runs the file with onnxruntime on a random batch and returns the largest
     absolute difference from PyTorch of every output (``max_abs_diff``).
     """
     onnx = _require("onnx")
-    model, config = load_model(checkpoint, "cpu")
+    model = model.cpu().eval()
     x = example_input(config, batch=2)
     stages = [f"depth_{s}" for s in model.output_stages]
     with tempfile.TemporaryDirectory() as tmp:  # the exporter writes the file itself
