@@ -1,4 +1,5 @@
-"""The training loop (:mod:`.trainer`) and its run folder's lock (:mod:`.lock`); what it shares
+"""The training loop (:mod:`.trainer`), its run folder (:mod:`.run_folder`) and the folder's lock
+(:mod:`.lock`); what it shares
 with prediction and evaluation (config, builders, checkpoints, evaluation) is :mod:`sphgnn.runtime`.
 """
 

@@ -8,9 +8,9 @@ rank 0 validates, logs and writes checkpoints.
 A run lives in ``<output.dir>/<output.name>/``: ``config.yaml`` (the config of ``last.pt``),
 ``last.pt`` and ``best.pt``, ``val_metrics.json`` (the last validation), ``history.json`` (every
 validation with the mean training loss since the one before), ``resumes.json`` (what each
-``--resume`` changed) and ``tb/`` (TensorBoard). One process trains into a folder at a time
-(:class:`~sphgnn.training.lock.RunLock`); a folder that holds a run is continued with ``resume``
-or started again with ``overwrite``, never replaced silently.
+``--resume`` changed) and ``tb/`` (TensorBoard). One process trains into a folder at a time, and a
+folder that holds a run is continued with ``resume`` or started again with ``overwrite``, never
+replaced silently (:class:`~sphgnn.training.run_folder.RunFolder`).
 
 ``resume`` continues exactly where ``last.pt`` stopped: weights, optimizer, scheduler, epoch,
 position inside the epoch, a validation still due, and RNG states; the data order and the
@@ -26,7 +26,6 @@ import logging
 import math
 import os
 import random
-import shutil
 import signal
 import threading
 import weakref
@@ -56,7 +55,7 @@ from ..runtime.domains import build_domain
 from ..runtime.evaluation import evaluate, strict_json
 from ..runtime.precision import precision_context
 from ..visualize import depth_panel
-from .lock import LOCK_NAME, RunLock
+from .run_folder import RunFolder
 
 log = logging.getLogger(__name__)
 """Run folder and validation lines at INFO (the scripts show them; a library user opts in)."""
@@ -150,21 +149,6 @@ class Trainer:
             and logs are removed, with a log line); without it such a folder is refused.
     """
 
-    RUN_FILES = (
-        "last.pt",
-        "best.pt",
-        "config.yaml",
-        "val_metrics.json",
-        "history.json",
-        "resumes.json",
-        "tb",
-        "eval_train",
-        "eval_val",
-        "eval_test",
-    )
-    """What a run writes into its folder, with evaluate's default output folders (``overwrite``
-    removes them: they describe the run replaced); anything else in the folder is kept."""
-
     def __init__(
         self,
         config: Config,
@@ -222,10 +206,18 @@ class Trainer:
             )
         if state is not None:
             self._restore(state)
-        self.lock = RunLock(self.run_dir)
+        self.folder = RunFolder(self.run_dir)
+        self.lock = self.folder.lock
         weakref.finalize(self, self.lock.release)  # a Trainer dropped without fit or close
         if self.main:
-            self._claim_run_dir(resumed=state is not None, overwrite=overwrite)
+            self.folder.claim(
+                dump_config(self.config), resumed=state is not None, overwrite=overwrite
+            )
+            if self.resume_changes:
+                self.folder.record_resume(self.step, self.epoch, self.resume_changes)
+            log.info(
+                "run folder: %s  (device %s, %d process(es))", self.run_dir, self.device, self.world
+            )
 
     # ----------------------------------------------------------------- setup
 
@@ -272,63 +264,6 @@ class Trainer:
         path = Path(resume)
         return load_checkpoint(
             path / "last.pt" if path.is_dir() else path, map_location=self.device
-        )
-
-    def _claim_run_dir(self, resumed: bool, overwrite: bool) -> None:
-        """Lock the run folder, refuse to replace a run in it silently, clear stale temporaries."""
-        self.lock.acquire()
-        try:
-            held = [n for n in ("last.pt", "best.pt") if (self.run_dir / n).exists()]
-            if held and not resumed:
-                if not overwrite:
-                    raise ConfigError(
-                        f"run folder {self.run_dir} already holds a run ({', '.join(held)}): "
-                        "continue it with --resume, start it again with --overwrite, or choose "
-                        "another output.name"
-                    )
-                removed = [n for n in self.RUN_FILES if (self.run_dir / n).exists()]
-                log.warning(
-                    "--overwrite: removing the earlier run in %s (%s)",
-                    self.run_dir,
-                    ", ".join(removed),
-                )
-                for name in removed:
-                    target = self.run_dir / name
-                    if target.is_dir():
-                        shutil.rmtree(target)
-                    else:
-                        target.unlink()
-                kept = sorted(p.name for p in self.run_dir.iterdir() if p.name != LOCK_NAME)
-                kept = [n for n in kept if not n.endswith(".tmp")]
-                if kept:
-                    log.warning("--overwrite: kept what no run writes: %s", ", ".join(kept))
-            for tmp in self.run_dir.glob(".*.tmp"):  # left by a kill during an atomic write
-                log.info("removing the stale temporary %s", tmp)
-                tmp.unlink()
-            atomic_write_bytes(self.run_dir / "config.yaml", dump_config(self.config).encode())
-            if self.resume_changes:
-                self._record_resume()
-        except BaseException:
-            self.lock.release()
-            raise
-        log.info(
-            "run folder: %s  (device %s, %d process(es))", self.run_dir, self.device, self.world
-        )
-
-    def _record_resume(self) -> None:
-        path = self.run_dir / "resumes.json"
-        entries = json.loads(path.read_text()) if path.is_file() else []
-        entries.append(
-            {
-                "step": self.step,
-                "epoch": self.epoch,
-                "changed": {k: list(v) for k, v in self.resume_changes.items()},
-            }
-        )
-        atomic_write_bytes(path, json.dumps(entries, indent=1).encode())
-        log.info(
-            "resumed with changes: %s",
-            ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in self.resume_changes.items()),
         )
 
     def close(self) -> None:
