@@ -35,7 +35,7 @@ def test_attribute_access_and_a_plain_dict_round_trip():
         ("train.epoch=3", r"unknown config key 'train.epoch'; did you mean train.epochs"),
         (
             "model.kernel=meshh",
-            r"'model.kernel' must be one of 'oriented', 'mesh', 'subdivnet', got 'meshh'; "
+            r"'model.kernel' must be one of 'mesh', 'oriented', 'subdivnet', got 'meshh'; "
             r"did you mean 'mesh'\?",
         ),
         ("loss.kind=l2", r"'loss.kind' must be one of 'log', 'abs', 'berhu'"),
@@ -129,3 +129,12 @@ def test_every_field_is_typed_and_its_type_is_enforced():
             assert _coerce(key, hints[f.name], default) == default, key
             with pytest.raises(ConfigError, match=re.escape(repr(key))):
                 _coerce(key, hints[f.name], {"not": "a value"})
+
+
+def test_the_schemas_choices_are_the_registries(monkeypatch):
+    from sphgnn.nn import KERNELS, MeshConv
+
+    with pytest.raises(ConfigError, match="'model.kernel' must be one of"):
+        load_config(None, ["model.kernel=mine"])
+    monkeypatch.setitem(KERNELS, "mine", MeshConv)  # a kernel registered: a valid config value
+    assert load_config(None, ["model.kernel=mine"]).model.kernel == "mine"

@@ -472,5 +472,5 @@ def test_bf16_training_multiplies_in_bf16_and_keeps_fp32_weights(
 def test_two_mixed_precisions_at_once_are_refused(tmp_path, tiny_config):
     with pytest.raises(ConfigError, match="train.amp .* and train.precision=bf16 .* choose one"):
         tiny_config(tmp_path, "train.amp=true", "train.precision=bf16")
-    with pytest.raises(ConfigError, match="train.precision must be one of"):
+    with pytest.raises(ConfigError, match="'train.precision' must be one of 'fp32', 'bf16'"):
         tiny_config(tmp_path, "train.precision=fp8")

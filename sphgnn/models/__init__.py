@@ -5,4 +5,7 @@ from .equirect_unet import EquirectUNet
 from .fusion import FusionUNet
 from .sphere_depth import SphereDepthUNet
 
-__all__ = ["EquirectUNet", "FusionUNet", "SphereDepthUNet"]
+MODELS = {"spheredepth": SphereDepthUNet, "equirect_unet": EquirectUNet, "fusion": FusionUNet}
+"""``model.name`` -> the class it builds."""
+
+__all__ = ["MODELS", "EquirectUNet", "FusionUNet", "SphereDepthUNet"]

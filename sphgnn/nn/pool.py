@@ -70,6 +70,11 @@ class MeshPool(torch.nn.Module):
         return f"reduce={self.reduce!r}"
 
 
+UNPOOL_MODES = ("copy", "smooth")
+""":class:`MeshUnpool`'s modes: each child a copy of its parent, or interpolated from the parent's
+neighbours."""
+
+
 class MeshUnpool(torch.nn.Module):
     r"""Split each face into its 4 children.
 
@@ -89,9 +94,9 @@ class MeshUnpool(torch.nn.Module):
         - **output:** :math:`(*, 4N, C)`.
     """
 
-    def __init__(self, mode: Literal["copy", "smooth"] = "copy", level: int | None = None):
+    def __init__(self, mode: str = "copy", level: int | None = None):
         super().__init__()
-        if mode not in ("copy", "smooth"):
+        if mode not in UNPOOL_MODES:
             raise ValueError(f"mode must be 'copy' or 'smooth', got {mode!r}")
         self.mode, self.level = mode, level
         if mode == "smooth":

@@ -6,13 +6,11 @@ from pathlib import Path
 
 import torch
 
-from ..data import Matterport3D, Stanford2D3D, SyntheticPanoramas, ThreeD60, ToSphere
+from ..data import DATASETS, Matterport3D, Stanford2D3D, SyntheticPanoramas, ThreeD60, ToSphere
 from ..data.datasets import PanoramaDataset
 from ..data.transforms import training_transforms
-from ..models import EquirectUNet, FusionUNet, SphereDepthUNet
+from ..models import MODELS, EquirectUNet, FusionUNet, SphereDepthUNet
 from .config import Config, ConfigError
-
-DATASETS = ("synthetic", "stanford2d3d", "matterport3d", "3d60")
 
 
 def build_model(config: Config) -> torch.nn.Module:
@@ -36,9 +34,7 @@ def build_model(config: Config) -> torch.nn.Module:
             head=m.head,
         )
     if m.name != "spheredepth":
-        raise ConfigError(
-            f"model.name must be 'spheredepth', 'equirect_unet' or 'fusion', got {m.name!r}"
-        )
+        raise ConfigError(f"model.name must be one of {tuple(MODELS)}, got {m.name!r}")
     return SphereDepthUNet(
         m.mr,
         m.tr,
@@ -95,7 +91,7 @@ def build_dataset(
             **common,
         )
     if name not in DATASETS:
-        raise ConfigError(f"data.dataset must be one of {DATASETS}, got {name!r}")
+        raise ConfigError(f"data.dataset must be one of {tuple(DATASETS)}, got {name!r}")
     split_file = getattr(d, f"{split}_split")
     if name == "stanford2d3d":
         return Stanford2D3D(Path(d.root), split, split_file=split_file, **common)
@@ -127,7 +123,6 @@ def resolve_device(name: str) -> torch.device:
 
 
 __all__ = [
-    "DATASETS",
     "build_dataset",
     "build_model",
     "build_to_sphere",

@@ -27,11 +27,30 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 
 import yaml
 
+from ..data import DATASETS
+from ..losses import LOSSES
+from ..mesh import LABELLINGS
 from ..metrics import METRICS, MIN_DEPTH
-from ..models.fusion import EXCHANGES_OF_HEAD
+from ..models import MODELS
+from ..models.equirect_unet import PADDINGS
+from ..models.fusion import EXCHANGES, EXCHANGES_OF_HEAD, HEADS
 from ..models.sphere_depth import HEAD_STAGES
+from ..nn import KERNELS
+from ..nn.pool import UNPOOL_MODES
 from ..sampling import spherical_resolution
 from .precision import PRECISIONS
+
+INTERPOLATIONS = ("smooth", "nearest")
+"""How a sphere prediction becomes an equirectangular map
+(:func:`sphgnn.sampling.sphere_to_equirect`):
+``"smooth"`` interpolates across the faces of SR (barycentric over vertex averages), ``"nearest"``
+gives every pixel its face's value (the paper's output; the mesh's facets show)."""
+
+SCHEDULERS = ("none", "cosine")
+"""``train.scheduler``: a constant learning rate, or cosine annealing to the last step."""
+
+# Each choice of the schema below is its registry's keys (``Literal[tuple]`` unpacks them), so a
+# kernel, model or dataset added to its registry is a valid config value without a second list.
 
 
 class ConfigError(ValueError):
@@ -42,7 +61,7 @@ class ConfigError(ValueError):
 class DataConfig:
     """Where the panoramas come from, their size and the valid depth range."""
 
-    dataset: Literal["synthetic", "stanford2d3d", "matterport3d", "3d60"] = "synthetic"
+    dataset: Literal[tuple(DATASETS)] = "synthetic"
     root: str | None = None  # dataset root (real datasets)
     train_split: str | None = (
         None  # split list files (Matterport3D, 3D60; optional for Stanford2D3D)
@@ -66,24 +85,22 @@ class ModelConfig:
     """The network: SphereDepth's UNet on the icosphere, the equirectangular 2-D baseline, or the
     fusion of the two (a grid branch and a mesh branch, :class:`~sphgnn.models.FusionUNet`)."""
 
-    name: Literal["spheredepth", "equirect_unet", "fusion"] = "spheredepth"
+    name: Literal[tuple(MODELS)] = "spheredepth"
     mr: int = (
         4  # mesh resolution; mr + tr <= SR of the panoramas (also the baseline's sphere metrics)
     )
     tr: int = 1  # triangle resolution: 4^tr samples per face
     width: float = 0.3  # multiplies every channel count (1.0 is the paper)
     num_pools: int = 3
-    kernel: Literal["oriented", "mesh", "subdivnet"] = (
-        "oriented"  # mesh: the paper's, one weight set
-    )
-    labelling: Literal["north", "canonical", "native"] = "north"
-    unpool: Literal["copy", "smooth"] = "copy"
-    interpolation: Literal["smooth", "nearest"] = "smooth"  # sphere output -> map (nearest: facets)
-    padding: Literal["zeros", "circular"] = "zeros"  # grid models only (circular wraps longitude)
+    kernel: Literal[tuple(KERNELS)] = "oriented"  # mesh: the paper's, one weight set
+    labelling: Literal[LABELLINGS] = "north"
+    unpool: Literal[UNPOOL_MODES] = "copy"
+    interpolation: Literal[INTERPOLATIONS] = "smooth"  # sphere output -> map (nearest: facets)
+    padding: Literal[PADDINGS] = "zeros"  # grid models only (circular wraps longitude)
     pack: int = 1  # grid models only: pixel_unshuffle factor (4 = the 2-D twin of TR 2)
     grid_width: float = 0.12  # fusion only: the grid branch's width (model.width: the mesh's)
-    exchange: Literal["both", "to_sphere", "to_grid"] = "both"  # fusion only
-    head: Literal["equirect", "sphere"] = "equirect"  # fusion only: the branch that predicts
+    exchange: Literal[EXCHANGES] = "both"  # fusion only
+    head: Literal[HEADS] = "equirect"  # fusion only: the branch that predicts
     activation_checkpointing: bool = False  # recompute blocks in the backward pass (saves memory)
 
 
@@ -91,7 +108,7 @@ class ModelConfig:
 class LossConfig:
     """The depth loss and the weight of each output stage."""
 
-    kind: Literal["log", "abs", "berhu"] = "log"
+    kind: Literal[LOSSES] = "log"
     weights: list[float] = field(default_factory=lambda: [1.0, 0.5, 0.25, 0.125])  # finest first
     berhu_c: float = 0.2
 
@@ -104,9 +121,9 @@ class TrainConfig:
     batch_size: int = 4
     lr: float = 4.0e-4
     weight_decay: float = 0.0
-    scheduler: Literal["none", "cosine"] = "cosine"
+    scheduler: Literal[SCHEDULERS] = "cosine"
     amp: bool = False  # float16 mixed precision with a loss scaler (CUDA only)
-    precision: str = "fp32"  # fp32 | bf16: autocast to bfloat16, fp32 weights (CPU AMX, GPUs)
+    precision: Literal[PRECISIONS] = "fp32"  # bf16: autocast, fp32 weights (CPU AMX, GPUs)
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     log_every: int = 10  # steps between logged losses
     val_every: int = 1  # epochs between validations
@@ -262,8 +279,6 @@ class Config:
             )
         if not DEVICE.match(t.device):
             raise ConfigError(f"train.device must be auto, cpu, cuda or cuda:N, got {t.device!r}")
-        if t.precision not in PRECISIONS:
-            raise ConfigError(f"train.precision must be one of {PRECISIONS}, got {t.precision!r}")
         if t.amp and t.precision != "fp32":
             raise ConfigError(
                 f"train.amp (float16) and train.precision={t.precision} are two mixed precisions: "

@@ -15,13 +15,7 @@ from torch import Tensor
 
 from .. import mesh, sampling
 from ..metrics import MIN_DEPTH
-from .config import Config
-
-INTERPOLATIONS = ("smooth", "nearest")
-"""How a sphere prediction becomes an equirectangular map
-(:func:`sphgnn.sampling.sphere_to_equirect`):
-``"smooth"`` interpolates across the faces of SR (barycentric over vertex averages), ``"nearest"``
-gives every pixel its face's value (the paper's output; the mesh's facets show)."""
+from .config import INTERPOLATIONS, Config
 
 
 def to_equirect(
