@@ -368,3 +368,16 @@ def test_a_config_on_another_sphere_than_the_weights_is_refused(trained, tmp_pat
     torch.save(state, tmp_path / "edited.pt")
     err = error_of(evaluate_main, ["--checkpoint", tmp_path / "edited.pt"], capsys)
     assert "(model.mr=2, model.tr=2)" in err
+
+
+def test_a_model_too_wide_for_the_memory_is_refused_before_a_run_folder(
+    tmp_path, capsys, monkeypatch
+):
+    from sphgnn.runtime import build
+
+    monkeypatch.setattr(build, "free_memory", lambda device: 2**10)  # a machine with 1 KiB free
+    err = error_of(train_main, ["--set", *TINY, f"output.dir={tmp_path}"], capsys)
+    assert "model.width=0.125 gives" in err and "GiB, and cpu has 0.0 GiB free" in err
+    assert "lower model.width" in err and not any(tmp_path.iterdir())
+    monkeypatch.setattr(build, "free_memory", lambda device: None)  # unknown: no refusal
+    assert train_main(["--set", *TINY, "train.max_steps=1", f"output.dir={tmp_path}"]) == 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import torch
@@ -109,6 +110,34 @@ def example_input(config: Config, batch: int = 1, seed: int = 0) -> torch.Tensor
     return torch.rand(batch, 20 * 4**m.mr, 3 * 4**m.tr, generator=g)
 
 
+TRAINING_BYTES_PER_PARAMETER = 16
+"""fp32 weight, gradient and Adam's two moments: what training holds per parameter before any
+activation."""
+
+
+def free_memory(device: torch.device) -> int | None:
+    """Bytes free on ``device`` now (the CPU's available physical memory); ``None`` if unknown."""
+    if device.type == "cuda":
+        return int(torch.cuda.mem_get_info(device)[0])
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_trainable(config: Config, model: torch.nn.Module, device: torch.device) -> None:
+    """Refuse a model whose weights, gradients and optimiser state alone exceed the free memory of
+    ``device``, naming ``model.width``: such a run would swap or be killed without a word."""
+    parameters = sum(p.numel() for p in model.parameters())
+    need, free = TRAINING_BYTES_PER_PARAMETER * parameters, free_memory(device)
+    if free is not None and need > free:
+        raise ConfigError(
+            f"model.width={config.model.width:g} gives {parameters / 1e6:,.0f} M parameters: "
+            f"their weights, gradients and Adam state alone need {need / 2**30:.1f} GiB, and "
+            f"{device} has {free / 2**30:.1f} GiB free; lower model.width"
+        )
+
+
 def resolve_device(name: str) -> torch.device:
     """``"auto"`` (CUDA when available), ``"cpu"``, ``"cuda"`` or ``"cuda:N"`` as a device."""
     if name == "auto":
@@ -126,6 +155,7 @@ __all__ = [
     "build_dataset",
     "build_model",
     "build_to_sphere",
+    "check_trainable",
     "example_input",
     "resolve_device",
 ]

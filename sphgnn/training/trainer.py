@@ -42,7 +42,13 @@ from .._io import atomic_write_bytes
 from ..data.datasets import warn_shared
 from ..losses import multi_scale_loss
 from ..metrics import HIGHER_IS_BETTER
-from ..runtime.build import build_dataset, build_model, build_to_sphere, resolve_device
+from ..runtime.build import (
+    build_dataset,
+    build_model,
+    build_to_sphere,
+    check_trainable,
+    resolve_device,
+)
 from ..runtime.checkpoint import (
     checkpoint_config,
     load_checkpoint,
@@ -170,7 +176,9 @@ class Trainer:
             if state is None
             else check_resumable(checkpoint_config(state, "the resumed checkpoint"), config)
         )
-        self.model = build_model(config).to(self.device)
+        model = build_model(config)
+        check_trainable(config, model, self.device)  # before the weights reach the device
+        self.model = model.to(self.device)
         self.to_sphere = build_to_sphere(config, self.model)
         self.domain = build_domain(config, self.model)
         self.train_set = build_dataset(config, "train", self.to_sphere)
