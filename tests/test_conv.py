@@ -431,3 +431,22 @@ def test_the_shipped_property_checks_pass_the_layers_and_catch_broken_ones():
 
     with pytest.raises(AssertionError, match="relabelled nodes"):
         assert_relabelling_commutes(NodeOrder(5, 3), sphere_graph(2))
+
+
+def test_blocks_reset_every_layer_they_hold():
+    from sphgnn.nn import ConvBNReLU, MeshConvBlock
+
+    g = sphere_graph(2)
+    for block in (ConvBNReLU(4, 6, "oriented"), MeshConvBlock(4, 6, "oriented")):
+        block.train()(torch.randn(g.num_nodes, 4), nbr=g.nbr, orientation=g.orientation)
+        with torch.no_grad():
+            for p in block.parameters():
+                p.fill_(0.5)
+        block.reset_parameters()
+        for name, module in block.named_modules():
+            if isinstance(module, torch.nn.BatchNorm1d):  # weights 1, bias 0, statistics reset
+                assert torch.equal(module.weight, torch.ones_like(module.weight)), name
+                assert torch.equal(module.running_mean, torch.zeros_like(module.running_mean))
+                assert int(module.num_batches_tracked) == 0
+            elif isinstance(module, torch.nn.Linear):  # the conv's weights drawn again
+                assert not torch.equal(module.weight, torch.full_like(module.weight, 0.5)), name

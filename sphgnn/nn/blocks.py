@@ -100,6 +100,11 @@ class ConvBNReLU(torch.nn.Module):
         self.bn = NodeBatchNorm(out_channels)
         self.relu = relu
 
+    def reset_parameters(self) -> None:
+        """Reinitialise the conv's weights and the BatchNorm's affine weights and statistics."""
+        self.conv.reset_parameters()
+        self.bn.reset_parameters()
+
     def forward(
         self,
         x: Tensor,
@@ -139,6 +144,11 @@ class MeshConvBlock(torch.nn.Module):
         self.conv1 = ConvBNReLU(in_channels, out_channels, kernel)
         self.conv2 = ConvBNReLU(out_channels, out_channels, kernel)
         self.conv3 = ConvBNReLU(out_channels, out_channels, kernel, relu=False)
+
+    def reset_parameters(self) -> None:
+        """Reinitialise the three layers (:meth:`ConvBNReLU.reset_parameters`)."""
+        for layer in (self.conv1, self.conv2, self.conv3):
+            layer.reset_parameters()
 
     def forward(
         self,
