@@ -141,19 +141,66 @@ def mesh_dual_graph(pos: Tensor, face: Tensor) -> MeshGraph:
     )
 
 
+def vertex_to_face(values: Tensor, face: Tensor) -> Tensor:
+    """Per-vertex values ``[V, ...]`` -> per-face ``[F, ...]``: floats by the mean of the three
+    corners (exact for values linear in space: the centroid's); integer labels by vote (the label
+    of two or three corners; three different ones give the smallest)."""
+    if face.dim() != 2 or face.size(0) != 3:
+        raise ValueError(f"face must be [3, F] (PyG's layout), got {list(face.shape)}")
+    corners = values[face.t()]  # [F, 3, ...]
+    if values.is_floating_point():
+        return corners.mean(dim=1)
+    a, b, c = corners.unbind(1)
+    smallest = torch.minimum(torch.minimum(a, b), c)
+    return torch.where((a == b) | (a == c), a, torch.where(b == c, b, smallest))
+
+
+def face_to_vertex(values: Tensor, face: Tensor, area: Tensor, num_vertices: int) -> Tensor:
+    """Per-face float values ``[F, ...]`` -> per-vertex ``[V, ...]``: the area-weighted mean over
+    the faces around each vertex (a constant stays constant; a vertex in no face gets 0). ``face``
+    [3, F] and ``area`` [F] are the mesh's (``MeshGraph.area``)."""
+    if not values.is_floating_point():
+        raise ValueError(f"values must be floats to average, got {values.dtype}")
+    if face.dim() != 2 or face.size(0) != 3 or values.size(0) != face.size(1):
+        raise ValueError(
+            f"values [F, ...] must have a row per face of face [3, F], got values "
+            f"{list(values.shape)} and face {list(face.shape)}"
+        )
+    if area.shape != (face.size(1),):
+        raise ValueError(f"area must be [F] = [{face.size(1)}], got {list(area.shape)}")
+    trailing = [1] * (values.dim() - 1)
+    weight = area.to(values.dtype)
+    index = face.reshape(-1)  # corner 0 of every face, then corner 1, then corner 2
+    weighted = (weight.view(-1, *trailing) * values).repeat(3, *trailing)
+    total = values.new_zeros(num_vertices, *values.shape[1:]).index_add_(0, index, weighted)
+    norm = values.new_zeros(num_vertices).index_add_(0, index, weight.repeat(3))
+    return total / norm.clamp_min(torch.finfo(values.dtype).tiny).view(-1, *trailing)
+
+
 class MeshDualGraph(BaseTransform):
     """A PyG transform: ``Data(pos, face)`` of a triangle mesh -> its :class:`MeshGraph` dual graph.
 
-    Other attributes of the input are dropped (they belong to vertices, the output's nodes are
-    faces). Meshes load with trimesh and ``torch_geometric.utils.from_trimesh``
-    (.obj / .ply / .off / .stl). See :func:`mesh_dual_graph` for the attributes and errors.
+    The input's other attributes are kept: those with one row per vertex (``x``, ``y`` or any
+    ``[V, ...]`` tensor) move to the faces by :func:`vertex_to_face` (floats by the corners' mean,
+    integer labels by vote); the rest (graph-level ``y``, names) are copied as they are. The
+    mesh's own ``pos`` and ``face`` are replaced by the dual graph's. :func:`face_to_vertex` maps
+    per-face outputs back to the vertices (area-weighted). Meshes load with trimesh and
+    ``torch_geometric.utils.from_trimesh`` (.obj / .ply / .off / .stl). See
+    :func:`mesh_dual_graph` for the attributes and errors.
     """
 
     def forward(self, data: Data) -> MeshGraph:
         """The dual graph of ``data`` (needs ``data.pos`` [V, 3] and ``data.face`` [3, F])."""
         if getattr(data, "pos", None) is None or getattr(data, "face", None) is None:
             raise ValueError("MeshDualGraph needs data.pos [V, 3] and data.face [3, F]")
-        return mesh_dual_graph(data.pos, data.face)
+        dual = mesh_dual_graph(data.pos, data.face)
+        vertices = data.pos.size(0)
+        for key, value in data.items():
+            if key in ("pos", "face", "num_nodes") or key in dual:
+                continue
+            per_vertex = isinstance(value, Tensor) and value.dim() > 0 and value.size(0) == vertices
+            dual[key] = vertex_to_face(value, data.face) if per_vertex else value
+        return dual
 
 
 class SphereGraph(MeshGraph):
@@ -336,6 +383,8 @@ __all__ = [
     "MeshHierarchy",
     "SphereGraph",
     "SphereHierarchy",
+    "face_to_vertex",
     "mesh_dual_graph",
     "sphere_graph",
+    "vertex_to_face",
 ]

@@ -211,3 +211,48 @@ def test_meshes_load_from_files_with_trimesh(tmp_path, suffix):
     assert g.num_nodes == len(shape.faces)
     # a sum of float32 areas over the whole shape against trimesh's float64 total
     np.testing.assert_allclose(g.area.sum().item(), shape.area, rtol=1e-4)
+
+
+def test_vertex_values_move_to_faces_and_back_by_their_rules():
+    from sphgnn.graph import face_to_vertex, vertex_to_face
+
+    data = from_trimesh(shapes()["torus"])
+    pos, face = data.pos.double(), data.face
+    a, b = torch.tensor([0.3, -1.2, 2.0], dtype=torch.float64), 0.7
+    linear = pos @ a + b  # linear in space: a face's mean is the value at its centroid, exactly
+    dual = mesh_dual_graph(pos, face)
+    torch.testing.assert_close(vertex_to_face(linear, face), dual.pos @ a + b)
+    labels = torch.tensor([4, 4, 9, 1, 2, 3])
+    tri = torch.tensor([[0, 1, 3], [1, 2, 4], [2, 0, 5]])  # faces: corners (0,1,2) (1,2,0) (3,4,5)
+    assert vertex_to_face(labels, tri).tolist() == [4, 4, 1]  # majority, majority, smallest of 3
+    constant = torch.full((face.size(1), 2), 3.5, dtype=torch.float64)
+    torch.testing.assert_close(  # a constant stays constant
+        face_to_vertex(constant, face, dual.area, pos.size(0)),
+        torch.full((pos.size(0), 2), 3.5, dtype=torch.float64),
+    )
+    # area-weighted: <face_to_vertex(f), vertex mass> equals <f, face area>
+    values = torch.randn(face.size(1), dtype=torch.float64)
+    mass = torch.zeros(pos.size(0), dtype=torch.float64).index_add_(
+        0, face.reshape(-1), dual.area.repeat(3)
+    )
+    back = face_to_vertex(values, face, dual.area, pos.size(0))
+    torch.testing.assert_close((back * mass).sum(), 3 * (values * dual.area).sum())
+    with pytest.raises(ValueError, match="values must be floats"):
+        face_to_vertex(labels[:3], tri, torch.ones(3), 6)
+
+
+def test_the_dual_graph_keeps_what_it_does_not_replace():
+    data = from_trimesh(shapes()["capsule"])
+    vertices, faces = data.pos.size(0), data.face.size(1)
+    data.x = torch.randn(vertices, 5)  # per-vertex features
+    data.seg = torch.randint(0, 3, (vertices,))  # per-vertex labels
+    data.y = torch.tensor([7])  # a graph-level class
+    data.name = "capsule"
+    dual = MeshDualGraph()(data)
+    assert dual.x.shape == (faces, 5) and dual.seg.shape == (faces,)
+    torch.testing.assert_close(dual.x, data.x[data.face.t()].mean(1))
+    assert dual.seg.dtype == torch.long and int(dual.y) == 7 and dual.name == "capsule"
+    assert dual.pos.shape == (faces, 3) and "face" not in dual  # the mesh's own are replaced
+    assert dual.x.size(0) == dual.num_nodes  # features on the nodes: batches keep them aligned
+    batch = Batch.from_data_list([dual, dual])
+    assert batch.x.shape == (2 * faces, 5) and batch.y.tolist() == [7, 7]
