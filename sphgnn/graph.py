@@ -99,41 +99,62 @@ class MeshGraph(Data):
             out.nbr, out.rev = nbr, self.rev[keep]
         return out
 
+    def edge_subgraph(self, subset: Tensor) -> MeshGraph:
+        """PyG's ``Data.edge_subgraph`` (edges ``subset``). Removing an edge empties a slot, so
+        ``nbr`` and ``rev`` are dropped unless every edge is kept: the generic path stays exact,
+        and no stale table feeds the fast path."""
+        out = super().edge_subgraph(subset)
+        kept = int(subset.sum()) if subset.dtype == torch.bool else subset.unique().numel()
+        if getattr(out, "nbr", None) is not None and kept < self.edge_index.size(1):
+            del out.nbr, out.rev
+        return out
 
-def mesh_dual_graph(pos: Tensor, face: Tensor) -> MeshGraph:
-    """The dual graph of a closed, manifold, consistently wound triangle mesh.
+
+def mesh_dual_graph(pos: Tensor, face: Tensor, open_boundary: bool = False) -> MeshGraph:
+    """The dual graph of a manifold, consistently wound triangle mesh: closed, or with
+    ``open_boundary`` a mesh with holes or borders (scans, segmentation sets).
 
     Args:
         pos: float [V, 3] vertex positions.
         face: int64 [3, F] (PyG's ``Data.face``): vertex indices of each triangle. Edge ``k`` of
             face ``f`` runs from vertex ``face[k, f]`` to ``face[(k + 1) % 3, f]``: its slot.
+        open_boundary: accept boundary edges (on one face only). Their slots stay empty: no edge
+            fills them, so the layers' generic path reads zeros there, as for any graph with
+            slots; ``nbr`` / ``rev`` (the fast path's full tables) are then absent.
 
     Returns:
         A :class:`MeshGraph` with ``pos`` (face centroids), ``edge_index``, ``edge_type``, ``nbr``,
-        ``rev``, ``orientation`` (all 0: a plain mesh has one orientation class; a subdivision
-        hierarchy has two), ``normal`` (unit face normals, by the winding) and ``area`` [F].
+        ``rev`` (closed meshes only), ``orientation`` (all 0: a plain mesh has one orientation
+        class; a subdivision hierarchy has two), ``normal`` (unit face normals, by the winding)
+        and ``area`` [F].
 
     Raises:
-        ValueError: for a mesh that is open, non-manifold or not consistently wound, naming the
-            offending edge or faces (:func:`sphgnn.mesh.half_edge_twins`).
+        ValueError: for a mesh that is open (unless ``open_boundary``), non-manifold or not
+            consistently wound, naming the offending edge or faces
+            (:func:`sphgnn.mesh.half_edge_twins`).
     """
     if pos.dim() != 2 or pos.size(1) != 3 or not pos.is_floating_point():
         raise ValueError(f"pos must be a float tensor [V, 3], got {pos.dtype} {list(pos.shape)}")
     if face.dim() != 2 or face.size(0) != 3:
         raise ValueError(f"face must be [3, F] (PyG's layout), got {list(face.shape)}")
     faces = face.t().cpu().numpy()
-    twin, _, _ = mesh.half_edge_twins(faces, pos.size(0))
+    twin, _, _ = mesh.half_edge_twins(faces, pos.size(0), open_boundary=open_boundary)
     num = faces.shape[0]
-    nbr = torch.from_numpy(twin // 3).view(num, 3).to(pos.device)
-    rev = torch.from_numpy(twin % 3).view(num, 3).to(pos.device)
+    twin = torch.from_numpy(twin).view(num, 3).to(pos.device)
+    nbr, rev = twin.div(3, rounding_mode="floor"), twin.remainder(3)
     tri = pos[face.t()]  # [F, 3 corners, 3]
     cross = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = cross.norm(dim=1, keepdim=True)
+    edges = _slot_edges(nbr)
+    tables = {"nbr": nbr, "rev": rev}
+    if bool((twin < 0).any()):  # boundary slots: no edge fills them, no full table exists
+        filled = edges["edge_index"][0] >= 0
+        edges = {k: v[..., filled] for k, v in edges.items()}
+        tables = {}
     return MeshGraph(
         pos=tri.mean(dim=1),
-        **_slot_edges(nbr),
-        nbr=nbr,
-        rev=rev,
+        **edges,
+        **tables,
         orientation=torch.zeros(num, dtype=torch.long, device=pos.device),
         normal=cross / norm.clamp_min(torch.finfo(pos.dtype).tiny),
         area=0.5 * norm[:, 0],
@@ -178,7 +199,8 @@ def face_to_vertex(values: Tensor, face: Tensor, area: Tensor, num_vertices: int
 
 
 class MeshDualGraph(BaseTransform):
-    """A PyG transform: ``Data(pos, face)`` of a triangle mesh -> its :class:`MeshGraph` dual graph.
+    """A PyG transform: ``Data(pos, face)`` of a triangle mesh -> its :class:`MeshGraph` dual graph
+    (``open_boundary``: as :func:`mesh_dual_graph`).
 
     The input's other attributes are kept: those with one row per vertex (``x``, ``y`` or any
     ``[V, ...]`` tensor) move to the faces by :func:`vertex_to_face` (floats by the corners' mean,
@@ -189,11 +211,14 @@ class MeshDualGraph(BaseTransform):
     :func:`mesh_dual_graph` for the attributes and errors.
     """
 
+    def __init__(self, open_boundary: bool = False):
+        self.open_boundary = open_boundary
+
     def forward(self, data: Data) -> MeshGraph:
         """The dual graph of ``data`` (needs ``data.pos`` [V, 3] and ``data.face`` [3, F])."""
         if getattr(data, "pos", None) is None or getattr(data, "face", None) is None:
             raise ValueError("MeshDualGraph needs data.pos [V, 3] and data.face [3, F]")
-        dual = mesh_dual_graph(data.pos, data.face)
+        dual = mesh_dual_graph(data.pos, data.face, self.open_boundary)
         vertices = data.pos.size(0)
         for key, value in data.items():
             if key in ("pos", "face", "num_nodes") or key in dual:

@@ -136,9 +136,10 @@ def _icosahedron() -> tuple[np.ndarray, np.ndarray]:
 
 
 def half_edge_twins(
-    faces: np.ndarray, num_vertices: int | None = None
+    faces: np.ndarray, num_vertices: int | None = None, open_boundary: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pair the half-edges of a closed, manifold, consistently wound triangle mesh.
+    """Pair the half-edges of a manifold, consistently wound triangle mesh (closed, unless
+    ``open_boundary``).
 
     Half-edge ``3 f + k`` runs from ``faces[f, k]`` to ``faces[f, (k + 1) % 3]``; its twin runs the
     other way in the face across that edge.
@@ -146,9 +147,10 @@ def half_edge_twins(
     Args:
         faces: int [F, 3] vertex indices.
         num_vertices: vertex count (default ``faces.max() + 1``).
+        open_boundary: accept edges on one face only (a boundary): their twin is ``-1``.
 
     Returns:
-        twin: int64 [3F], the opposite half-edge of each half-edge.
+        twin: int64 [3F], the opposite half-edge of each half-edge (``-1`` on a boundary).
         edge_id: int64 [3F], the undirected edge of each half-edge, numbered by sorted vertex pair.
         edge_vertices: int64 [E, 2], the sorted vertex pair of each undirected edge.
 
@@ -187,8 +189,9 @@ def half_edge_twins(
     order = np.argsort(keys, kind="stable")
     sorted_keys = keys[order]
     _, first_of, counts = np.unique(sorted_keys, return_index=True, return_counts=True)
-    if np.any(counts != 2):
-        i = int(np.argmax(counts != 2))
+    allowed = (counts == 2) | (open_boundary & (counts == 1))
+    if not np.all(allowed):
+        i = int(np.argmax(~allowed))
         half = order[first_of[i] : first_of[i] + counts[i]]
         a, b = int(lo[half[0]]), int(hi[half[0]])
         kind = (
@@ -200,7 +203,8 @@ def half_edge_twins(
             f"edge ({a}, {b}) of face(s) {sorted(set((half // 3).tolist()))}: {kind}; "
             "expected a closed 2-manifold (every edge on exactly two faces)"
         )
-    first, second = order[0::2], order[1::2]
+    paired = first_of[counts == 2]
+    first, second = order[paired], order[paired + 1]
     same = start[first] == start[second]
     if np.any(same):
         i = int(np.argmax(same))
@@ -209,12 +213,12 @@ def half_edge_twins(
             f"({int(start[first[i]])} -> {int(end[first[i]])}) the same way: the mesh is not "
             "consistently wound (orient it, e.g. trimesh.repair.fix_winding)"
         )
-    twin = np.empty_like(order)
+    twin = np.full_like(order, -1)
     twin[first] = second
     twin[second] = first
     edge_id = np.empty_like(order)
-    edge_id[order] = np.arange(len(order)) // 2
-    edge_keys = sorted_keys[0::2]
+    edge_id[order] = np.repeat(np.arange(len(counts)), counts)
+    edge_keys = sorted_keys[first_of]
     edge_vertices = np.stack([edge_keys // n, edge_keys % n], axis=1)
     return twin, edge_id, edge_vertices
 

@@ -256,3 +256,37 @@ def test_the_dual_graph_keeps_what_it_does_not_replace():
     assert dual.x.size(0) == dual.num_nodes  # features on the nodes: batches keep them aligned
     batch = Batch.from_data_list([dual, dual])
     assert batch.x.shape == (2 * faces, 5) and batch.y.tolist() == [7, 7]
+
+
+def test_an_open_mesh_has_empty_slots_that_read_zeros():
+    from sphgnn.testing import reference_conv
+
+    closed = from_trimesh(shapes()["capsule"])
+    face = closed.face[:, 1:]  # one triangle removed: a hole with three boundary edges
+    with pytest.raises(ValueError, match="open mesh: the edge lies on one face only"):
+        mesh_dual_graph(closed.pos, face)
+    g = MeshDualGraph(open_boundary=True)(Data(pos=closed.pos, face=face))
+    faces = face.size(1)
+    assert g.num_nodes == faces and g.edge_index.size(1) == 3 * faces - 3
+    assert "nbr" not in g and "rev" not in g  # no full table: the fast path cannot be fed
+    assert torch.bincount(g.edge_index[1], minlength=faces).min() == 2  # three faces lost a slot
+    conv = MeshConv(3, 4).double()
+    x = torch.randn(faces, 3, dtype=torch.float64)
+    torch.testing.assert_close(
+        conv(x, g.edge_index, g.edge_type),
+        reference_conv(conv, x, g.edge_index, g.edge_type),  # empty slots read zeros
+        rtol=0,
+        atol=1e-12,
+    )
+    closed_graph = MeshDualGraph(open_boundary=True)(closed)  # a closed mesh: unchanged
+    assert torch.equal(closed_graph.nbr, mesh_dual_graph(closed.pos, closed.face).nbr)
+
+
+def test_removing_edges_drops_the_full_slot_tables():
+    g = MeshDualGraph()(from_trimesh(shapes()["torus"]))
+    every = torch.ones(g.edge_index.size(1), dtype=torch.bool)
+    assert torch.equal(g.edge_subgraph(every).nbr, g.nbr)  # nothing removed: still true
+    fewer = every.clone()
+    fewer[0] = False
+    sub = g.edge_subgraph(fewer)
+    assert "nbr" not in sub and sub.edge_index.size(1) == g.edge_index.size(1) - 1
