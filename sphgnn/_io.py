@@ -1,5 +1,6 @@
-"""File helpers: atomic writes (a file complete or not at all; a set of files all or none), and
-the check that an output can be written before the work that produces it."""
+"""File helpers: atomic writes (a file complete or not at all; a set of files all or none), the
+check that an output can be written before the work that produces it, and what stands at an
+input's path when it is not a regular file."""
 
 from __future__ import annotations
 
@@ -57,6 +58,31 @@ def atomic_write_files(files: dict[str | os.PathLike, bytes]) -> list[Path]:
     for tmp, path in staged:
         os.replace(tmp, path)
     return [path for _, path in staged]
+
+
+def check_regular_file(path: Path, what: str, label: str = "") -> None:
+    """Raise unless ``path`` is a regular file, saying what is there instead: a folder or a
+    device, pipe or socket (``ValueError``), a broken symbolic link or nothing
+    (``FileNotFoundError``). ``what`` names the file expected (``"an image"``); ``label``
+    prefixes the path in the message (``"checkpoint "``)."""
+    shown = f"{label}{path}"
+    if path.is_dir():
+        raise ValueError(f"{shown} is a folder, not {what}")
+    if not path.exists():
+        if os.path.lexists(path):
+            raise FileNotFoundError(f"{shown} is a broken symbolic link (or a loop of them)")
+        raise FileNotFoundError(f"{shown} not found")
+    if not path.is_file():
+        raise ValueError(f"{shown} is not a regular file (a device, pipe or socket), not {what}")
+
+
+def real_path(path: str | os.PathLike) -> str:
+    """The real path of ``path`` (links followed); its absolute path where links loop or break:
+    the identity of a file named twice or through a link."""
+    try:
+        return str(Path(path).resolve(strict=True))
+    except (OSError, RuntimeError):
+        return os.path.abspath(path)
 
 
 def check_writable(path: str | os.PathLike, folder: bool = False, name: str = "output") -> Path:

@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ._io import atomic_write_bytes
+from ._io import atomic_write_bytes, check_regular_file
 
 DEPTH_PNG_SCALE = 1000.0
 """16-bit depth PNGs store millimetres: metres = value / 1000 (0 = no depth)."""
@@ -261,14 +261,7 @@ def read_rgb(path: str | os.PathLike, max_megapixels: float = MAX_MEGAPIXELS) ->
 
 def _read_regular_file(path: Path, what: str) -> bytes:
     """The bytes of ``path``, or an error that says what is there instead of a file."""
-    if path.is_dir():
-        raise ValueError(f"{path} is a folder, not {what}")
-    if not path.exists():
-        if os.path.lexists(path):
-            raise FileNotFoundError(f"{path} is a broken symbolic link (or a loop of them)")
-        raise FileNotFoundError(f"{path} not found")
-    if not path.is_file():
-        raise ValueError(f"{path} is not a regular file (a device, pipe or socket), not {what}")
+    check_regular_file(path, what)
     data = path.read_bytes()
     if not data:
         raise ValueError(f"{path} is empty (0 bytes), not {what}")

@@ -78,14 +78,15 @@ class DepthPredictor:
         self.height, self.width = self.config.data.height, self.config.data.width
 
     @torch.no_grad()
-    def predict(self, rgb: np.ndarray) -> np.ndarray:
-        """RGB uint8 [H, W, 3] (width / height near 2) -> depth float32 [H, W] in metres."""
+    def predict(self, rgb: np.ndarray, name: str = "rgb") -> np.ndarray:
+        """RGB uint8 [H, W, 3] (width / height near 2) -> depth float32 [H, W] in metres; ``name``
+        names the image in the error for one that is not a panorama."""
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise ValueError(
                 f"expected an RGB uint8 image [H, W, 3], got {rgb.dtype} {list(rgb.shape)}"
             )
         h, w = rgb.shape[:2]
-        check_panorama(h, w, "rgb")
+        check_panorama(h, w, name)
         batch = self.domain.prepare(resize_color(rgb, self.height, self.width))
         with precision_context(self.device, self.precision):
             finest = self.forward(self.domain.inputs(batch, self.device))[0][0].float()
@@ -119,8 +120,7 @@ class DepthPredictor:
         if existing and not overwrite:
             raise FileExistsError(f"{', '.join(existing)} exist in {Path(out_dir)} (--overwrite)")
         rgb = read_rgb(path, max_megapixels)
-        check_panorama(*rgb.shape[:2], str(path))
-        depth = self.predict(rgb)
+        depth = self.predict(rgb, str(path))
         h = rgb.shape[0]
         rows = min(h, PREVIEW_HEIGHT)
         preview_size = (rows, max(1, round(rgb.shape[1] * rows / h)))

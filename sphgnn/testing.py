@@ -21,6 +21,8 @@ Example::
 
 from __future__ import annotations
 
+import copy
+
 import torch
 from torch import Tensor
 
@@ -82,12 +84,12 @@ def assert_paths_agree(
     ``edge_type``, ``nbr``, ``orientation``) gives :func:`reference_conv`'s output, and that the
     fast paths' gradients (of the input and every parameter) equal the generic path's.
 
-    Runs in float64 on a copy of ``conv``; ``x`` defaults to a seeded random ``[N, C_in]``.
+    Runs in float64 on a copy of ``conv`` with seeded random parameters; ``x`` defaults to a
+    seeded random ``[N, C_in]``.
     Paths: generic (``edge_index``, ``edge_type``), ``nbr``, a :func:`build_stencil` stencil on
     ``batch`` stacked copies, and a :class:`~sphgnn.nn.GroupedLayout` (packed, then unpacked).
     """
-    conv = type(conv)(conv.in_channels, conv.out_channels, bias=conv.lin.bias is not None)
-    conv = conv.double()
+    conv = copy.deepcopy(conv).double()  # the caller's layer, with whatever it was built with
     gen = torch.Generator().manual_seed(0)  # the caller's random state is left alone
     with torch.no_grad():
         for p in conv.parameters():
@@ -127,7 +129,7 @@ def assert_relabelling_commutes(
 ) -> None:
     """Assert that renumbering the nodes of ``graph`` (node ``i`` becomes ``p[i]``, edges and
     orientation moved with them) renumbers ``conv``'s output the same way."""
-    conv = conv.double()
+    conv = copy.deepcopy(conv).double()  # the caller's layer is left in its dtype
     g = torch.Generator().manual_seed(seed)
     n = graph.nbr.size(0)
     p = torch.randperm(n, generator=g)

@@ -21,7 +21,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from .._io import check_writable
+from .._io import check_writable, real_path
 from ..images import MAX_MEGAPIXELS
 from ..inference import DepthPredictor, output_paths
 from . import (
@@ -44,10 +44,10 @@ def expand(
     like an image), and how many files of a folder were left out as this command's own outputs
     (``*_depth.png``, ``*_depth_color.png`` inside ``out_dir``)."""
     files, problems, own = [], [], 0
-    outputs = _identity(out_dir) if out_dir is not None else None
+    outputs = real_path(out_dir) if out_dir is not None else None
     for p in map(Path, paths):
         if p.is_dir():
-            inside_out = outputs is not None and _identity(p) == outputs
+            inside_out = outputs is not None and real_path(p) == outputs
             for f in sorted(p.iterdir()):
                 if f.suffix.lower() not in IMAGE_SUFFIXES:
                     continue
@@ -61,20 +61,12 @@ def expand(
             files.append(p)  # a broken link is reported by the read, with its reason
         else:
             problems.append((p, "not found"))
-    unique = {_identity(f): f for f in reversed(files)}  # the first mention of each file
-    return [f for f in files if unique[_identity(f)] is f], problems, own
+    unique = {real_path(f): f for f in reversed(files)}  # the first mention of each file
+    return [f for f in files if unique[real_path(f)] is f], problems, own
 
 
 OUTPUT_SUFFIXES = tuple(p.name for p in output_paths("", "").values() if p.suffix == ".png")
 """How :meth:`~sphgnn.inference.DepthPredictor.predict_file` ends its images' names."""
-
-
-def _identity(path: Path) -> str:
-    """The real path of ``path``; its absolute path where links loop or break."""
-    try:
-        return str(path.resolve(strict=True))
-    except (OSError, RuntimeError):
-        return os.path.abspath(path)
 
 
 def output_stems(files: list[Path]) -> list[str]:
@@ -85,7 +77,7 @@ def output_stems(files: list[Path]) -> list[str]:
         counts = Counter(stems)
         if all(counts[s] == 1 for s in stems):
             break
-        resolved = [Path(_identity(f)) for f in files]
+        resolved = [Path(real_path(f)) for f in files]
         base = Path(os.path.commonpath([r.parent for r in resolved])) if resolved else Path()
         for i, f in enumerate(files):
             if counts[stems[i]] > 1:

@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from .._checks import check_size
+from .._io import real_path
 from ..images import check_panorama, image_header, read_rgb
 from ..metrics import MIN_DEPTH
 from .transforms import resize
@@ -86,13 +87,6 @@ def _inside(path: Path, root: Path) -> bool:
     return os.path.normpath(path.absolute()).startswith(os.path.normpath(root.absolute()) + os.sep)
 
 
-def _real(path: Path) -> str:
-    try:
-        return str(path.resolve())
-    except (OSError, RuntimeError):
-        return os.path.abspath(path)
-
-
 def _check_exists(path: Path, where: str) -> None:
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found (listed at {where})")
@@ -102,9 +96,10 @@ def read_color(path: Path, where: str) -> np.ndarray:
     """RGB uint8 [H, W, 3] (grey and alpha are converted) with predict's checks
     (:func:`sphgnn.images.read_rgb`: truncation, size from the header), or a clear error naming
     the file and where it is listed."""
-    _check_exists(path, where)
     try:
         return read_rgb(path)
+    except FileNotFoundError as exc:
+        raise FileNotFoundError(f"{exc} (listed at {where})") from None
     except ValueError as exc:
         raise ValueError(f"colour image {exc} (listed at {where})") from None
 
@@ -251,13 +246,14 @@ class PanoramaDataset(torch.utils.data.Dataset):
                 )
             medians.append(float(np.median(depth[depth > 0])))
         low, high = self.expected_median_depth or (0.0, math.inf)
-        if medians and not low <= float(np.median(medians)) <= high:
+        median = float(np.median(medians)) if medians else None
+        if median is not None and not low <= median <= high:
             log.warning(
                 "%s: the median depth of %d panoramas is %.3g m, outside the %g-%g m of indoor "
                 "panoramas: are the depth files in the unit this dataset stores (%s)?",
                 type(self).__name__,
                 len(medians),
-                float(np.median(medians)),
+                median,
                 low,
                 high,
                 self.depth_unit,
@@ -320,8 +316,8 @@ class ListedPanoramas(PanoramaDataset):
         """The colour files this dataset and ``other`` both list."""
         if not isinstance(other, ListedPanoramas):
             return []
-        mine = {_real(e.rgb): e.rgb for e in self.entries}
-        return sorted(mine[r] for r in {_real(e.rgb) for e in other.entries} if r in mine)
+        mine = {real_path(e.rgb): e.rgb for e in self.entries}
+        return sorted(mine[r] for r in {real_path(e.rgb) for e in other.entries} if r in mine)
 
     def __init__(self, entries: list[SplitEntry], height: int, width: int, **kwargs):
         super().__init__(height, width, **kwargs)

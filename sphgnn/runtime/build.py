@@ -7,7 +7,7 @@ from pathlib import Path
 
 import torch
 
-from ..data import DATASETS, Matterport3D, Stanford2D3D, SyntheticPanoramas, ThreeD60, ToSphere
+from ..data import DATASETS, Stanford2D3D, SyntheticPanoramas, ToSphere
 from ..data.datasets import PanoramaDataset
 from ..data.transforms import training_transforms
 from ..models import MODELS, EquirectUNet, FusionUNet, SphereDepthUNet
@@ -96,8 +96,7 @@ def build_dataset(
     split_file = getattr(d, f"{split}_split")
     if name == "stanford2d3d":
         return Stanford2D3D(Path(d.root), split, split_file=split_file, **common)
-    cls = Matterport3D if name == "matterport3d" else ThreeD60
-    return cls(Path(d.root), split_file, **common)
+    return DATASETS[name](Path(d.root), split_file, **common)  # Matterport3D, ThreeD60
 
 
 def example_input(config: Config, batch: int = 1, seed: int = 0) -> torch.Tensor:

@@ -9,13 +9,12 @@ without being run.
 from __future__ import annotations
 
 import io
-import os
 import pickle
 from pathlib import Path
 
 import torch
 
-from .._io import atomic_write_bytes
+from .._io import atomic_write_bytes, check_regular_file
 from .build import build_model
 from .config import Config, ConfigError, apply_overrides
 
@@ -40,11 +39,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
             " (a run folder: pass its best.pt or last.pt)" if (path / "last.pt").is_file() else ""
         )
         raise ValueError(f"checkpoint {path} is a folder, not a checkpoint file{hint}")
-    if not path.is_file():
-        what = "a broken symbolic link" if os.path.lexists(path) else "not found"
-        if path.exists():
-            what = "not a regular file"
-        raise FileNotFoundError(f"checkpoint {path} {what}")
+    check_regular_file(path, "a checkpoint file", label="checkpoint ")
     with open(path, "rb") as fh:
         magic = fh.read(4)
     if magic != b"PK\x03\x04":  # torch.save's zip container

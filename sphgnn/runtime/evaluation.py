@@ -170,11 +170,14 @@ def evaluate_checkpoint(
     )
     if len(dataset) == 0:
         raise ValueError(f"the {split} split is empty")
+    train = None  # the training split: listed once, for the overlap check and the baseline
     if split != "train" and isinstance(dataset, ListedPanoramas):
         try:  # the training list may be absent where a model is only evaluated
-            warn_shared(build_dataset(config, "train", None, augment=False), dataset, split)
+            train = build_dataset(config, "train", None, augment=False)
         except (OSError, ValueError):
             pass
+        else:
+            warn_shared(train, dataset, split)
     out = Path(out_dir) if out_dir is not None else checkpoint.parent / f"eval_{split}"
     check_writable(out, folder=True, name="the evaluation folder (--out)")  # before the work
     out.mkdir(parents=True, exist_ok=True)
@@ -206,7 +209,8 @@ def evaluate_checkpoint(
         domain, loader, on_image=pictures, predict=forward, **common
     )
     if baseline:
-        train = build_dataset(config, "train", None, augment=False)
+        if train is None:
+            train = build_dataset(config, "train", None, augment=False)
         median = train_median_depth(train, min_depth=d.min_depth)
         constant = lambda x: domain.constant(x, median)  # noqa: E731
         results["methods"][CONSTANT] = evaluate(domain, loader, predict=constant, **common)

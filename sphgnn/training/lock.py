@@ -87,13 +87,23 @@ class RunLock:
         self.held = False
 
     def owner(self) -> dict | None:
-        """The lock file's content (``host``, ``pid``, ``started``); ``None`` if there is none."""
+        """The lock file's content (``host``, ``pid``, ``started``, ...); ``None`` if there is
+        none, ``{}`` if it cannot be read (treated as stale)."""
+        return self._look()[1]
+
+    def _look(self) -> tuple[str | None, dict | None]:
+        """One read of the lock file: its text (``None`` if absent or unreadable) and its owner
+        (as :meth:`owner`)."""
         try:
-            return json.loads(self.path.read_text())
+            text = self.path.read_text()
         except FileNotFoundError:
-            return None
-        except (OSError, ValueError):
-            return {}  # unreadable: treated as stale
+            return None, None
+        except OSError:
+            return None, {}
+        try:
+            return text, json.loads(text)
+        except ValueError:
+            return text, {}
 
     def acquire(self) -> None:
         """Take the lock, or raise :class:`RunLockedError` naming the process that holds it."""
@@ -111,8 +121,7 @@ class RunLock:
             if self._create(json.dumps(me)):
                 self.held = True
                 return
-            seen = _read(str(self.path))
-            owner = self.owner()
+            seen, owner = self._look()
             if owner is None:
                 continue  # released meanwhile: try again
             if owner and owner_alive(owner, me["host"]):
@@ -127,7 +136,7 @@ class RunLock:
                     "or train into another output.name"
                 )
             log.warning("removing the stale lock %s (%s)", self.path, owner or "unreadable")
-            if _read(str(self.path)) == seen:  # still the lock judged stale, not a new owner's
+            if self._look()[0] == seen:  # still the lock judged stale, not a new owner's
                 self.path.unlink(missing_ok=True)
         raise RunLockedError(f"could not take the lock {self.path}")
 

@@ -215,8 +215,7 @@ class Trainer:
         if state is not None:
             self._restore(state)
         self.folder = RunFolder(self.run_dir)
-        self.lock = self.folder.lock
-        weakref.finalize(self, self.lock.release)  # a Trainer dropped without fit or close
+        weakref.finalize(self, self.folder.lock.release)  # a Trainer dropped without fit or close
         if self.main:
             self.folder.claim(
                 dump_config(self.config), resumed=state is not None, overwrite=overwrite
@@ -276,7 +275,7 @@ class Trainer:
 
     def close(self) -> None:
         """Release the run folder (also done when :meth:`fit` returns or raises)."""
-        self.lock.release()
+        self.folder.lock.release()
         if self.writer is not None:
             self.writer.flush()
 
@@ -399,8 +398,8 @@ class Trainer:
         (a second Ctrl-C stops at once, without saving)."""
         t = self.config.train
         steps_this_call, result = 0, {}
-        if self.main and not self.lock.held:  # a second fit() of this trainer
-            self.lock.acquire()
+        if self.main and not self.folder.lock.held:  # a second fit() of this trainer
+            self.folder.lock.acquire()
         restore = self._catch_interrupts()
         try:
             if self.pending_validation:  # the run stopped before this epoch's validation
