@@ -1,11 +1,12 @@
-# What scripts/results.py trains and evaluates for docs/results.md (synthetic scenes, CPU; about 4
-# minutes a run on 2 cores; resumable across sessions: every finished run's results are kept in
+# What scripts/results.py trains and evaluates for docs/results.md (synthetic scenes, CPU; about 6
+# minutes a 64x128 run on 2 cores; resumable across sessions: every finished run's results are kept in
 # docs/results/runs/). Every run: the config named, the budget overrides, its own overrides, the
 # seed; rows that share a seed share its scene set and are compared pairwise (studies/paired.py).
 # main: every seed, trained seed by seed; each `role: ours` row is compared with every
 # `role: baseline` (2-D models at equal or higher FLOPs). tilts: the test split evaluated again
-# with the camera turned by each angle about a random horizontal axis. ablations: groups trained
-# on their own seeds, each row compared pairwise with the group's first.
+# with the camera turned by each angle about a random horizontal axis. ablations: groups trained in
+# the order listed (what the verdicts need first), on their own seeds, each row compared pairwise
+# with the group's first.
 budget: [train.epochs=12]
 title: "Results: does learning on the sphere pay off?"
 seeds: [0, 1, 2, 3, 4]
@@ -24,35 +25,6 @@ main:
   "Packed 2-D control, 2x2 pixel_unshuffle, circular (width 0.32)":
     {config: synthetic_equirect.yaml, set: [model.pack=2, model.width=0.32, model.padding=circular], role: baseline}
 ablations:
-  "Fusion: each branch alone, which way the features cross, which branch predicts":
-    seeds: [0, 1, 2]
-    rows:
-      "exchange both ways, grid head (the fusion row)": {config: synthetic_fusion.yaml}
-      "sphere -> grid only, grid head": {config: synthetic_fusion.yaml, set: [model.exchange=to_grid]}
-      "exchange both ways, sphere head (widths 0.08 / 0.25)":
-        {config: synthetic_fusion.yaml, set: [model.head=sphere, model.width=0.25, model.grid_width=0.08]}
-      "grid -> sphere only, sphere head (widths 0.08 / 0.25)":
-        {config: synthetic_fusion.yaml, set: [model.head=sphere, model.exchange=to_sphere, model.width=0.25, model.grid_width=0.08]}
-      "the grid branch alone (equirect UNet, circular, width 0.12)":
-        {config: synthetic_equirect.yaml, set: [model.padding=circular, model.width=0.12]}
-      "the mesh branch alone (SphereDepth, width 0.2)": {config: synthetic.yaml, set: [model.width=0.2]}
-  "Trained with random 3-D rotations up to 20 degrees (data.rotation_degrees=20)":
-    seeds: [0, 1, 2]
-    rows:
-      "SphereDepth, level training": {config: synthetic.yaml}
-      "SphereDepth, rotation-augmented": {config: synthetic.yaml, set: [data.rotation_degrees=20]}
-      "Equirect circular, rotation-augmented": {config: synthetic_equirect.yaml, set: [model.padding=circular, data.rotation_degrees=20]}
-      "Fusion, rotation-augmented": {config: synthetic_fusion.yaml, set: [data.rotation_degrees=20]}
-  "Slot frames under tilt (MR 4, TR 1, width 0.3)":
-    seeds: [0, 1, 2]
-    rows:
-      "oriented, north (the default)": {config: synthetic.yaml}
-      "oriented, canonical": {config: synthetic.yaml, set: [model.labelling=canonical]}
-  "Training precision: bf16 autocast against fp32 (MR 4, TR 1, width 0.3)":
-    seeds: [0, 1, 2]
-    rows:
-      "fp32 (the default)": {config: synthetic.yaml}
-      "bf16 (train.precision=bf16, fp32 weights)": {config: synthetic.yaml, set: [train.precision=bf16]}
   # The frontier at the resolutions users run (data.height 128 and 256; 300 training panoramas,
   # 10 epochs): every family at two budgets, widths matched within 10% of the budget's FLOPs
   # (the report prints each row's). The first row of each group, the 2x2-packed equirect UNet,
@@ -71,6 +43,30 @@ ablations:
       "SphereDepth {5,1} (width 0.15)": {config: synthetic.yaml, set: [model.mr=5, model.tr=1, model.width=0.15]}
       "Fusion {4,2} + grid 2x2 packed (widths 0.114 / 0.19)":
         {config: synthetic_fusion.yaml, set: [model.mr=4, model.tr=2, model.pack=2, model.width=0.19, model.grid_width=0.114]}
+  "Trained with random 3-D rotations up to 20 degrees (data.rotation_degrees=20)":
+    seeds: [0, 1, 2]
+    rows:
+      "SphereDepth, level training": {config: synthetic.yaml}
+      "SphereDepth, rotation-augmented": {config: synthetic.yaml, set: [data.rotation_degrees=20]}
+      "Equirect circular, rotation-augmented": {config: synthetic_equirect.yaml, set: [model.padding=circular, data.rotation_degrees=20]}
+      "Fusion, rotation-augmented": {config: synthetic_fusion.yaml, set: [data.rotation_degrees=20]}
+  "Slot frames under tilt (MR 4, TR 1, width 0.3)":
+    seeds: [0, 1, 2]
+    rows:
+      "oriented, north (the default)": {config: synthetic.yaml}
+      "oriented, canonical": {config: synthetic.yaml, set: [model.labelling=canonical]}
+  "Fusion: each branch alone, which way the features cross, which branch predicts":
+    seeds: [0, 1, 2]
+    rows:
+      "exchange both ways, grid head (the fusion row)": {config: synthetic_fusion.yaml}
+      "sphere -> grid only, grid head": {config: synthetic_fusion.yaml, set: [model.exchange=to_grid]}
+      "exchange both ways, sphere head (widths 0.08 / 0.25)":
+        {config: synthetic_fusion.yaml, set: [model.head=sphere, model.width=0.25, model.grid_width=0.08]}
+      "grid -> sphere only, sphere head (widths 0.08 / 0.25)":
+        {config: synthetic_fusion.yaml, set: [model.head=sphere, model.exchange=to_sphere, model.width=0.25, model.grid_width=0.08]}
+      "the grid branch alone (equirect UNet, circular, width 0.12)":
+        {config: synthetic_equirect.yaml, set: [model.padding=circular, model.width=0.12]}
+      "the mesh branch alone (SphereDepth, width 0.2)": {config: synthetic.yaml, set: [model.width=0.2]}
   "Frontier at 128x256, about 1.25 GFLOP":
     seeds: [0, 1, 2]
     set: [data.height=128, data.width=256, "data.synthetic_sizes=[300,40,40]", train.epochs=10]
@@ -94,6 +90,11 @@ ablations:
       "SphereDepth {5,2} (width 0.28)": {config: synthetic.yaml, set: [model.mr=5, model.tr=2, model.width=0.28]}
       "Fusion {5,2} + grid 4x4 packed (widths 0.15 / 0.25)":
         {config: synthetic_fusion.yaml, set: [model.mr=5, model.tr=2, model.pack=4, model.width=0.25, model.grid_width=0.15]}
+  "Training precision: bf16 autocast against fp32 (MR 4, TR 1, width 0.3)":
+    seeds: [0, 1, 2]
+    rows:
+      "fp32 (the default)": {config: synthetic.yaml}
+      "bf16 (train.precision=bf16, fp32 weights)": {config: synthetic.yaml, set: [train.precision=bf16]}
   "Kernel x slot labelling (MR 3, TR 2, width 0.25)":
     seeds: [0, 1, 2]
     set: [model.mr=3, model.tr=2, model.width=0.25]
