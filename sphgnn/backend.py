@@ -13,7 +13,7 @@ import contextlib
 from collections.abc import Iterator
 
 chunk_rows: int = 1024
-"""Output rows per chunk of a flat stencil's no-grad CPU inference
+"""Output rows per chunk of a LayoutStencil's no-grad CPU inference
 (:class:`~sphgnn.nn.OrderedNeighbourConv`): at 64 to 512 channels a chunk's stencils are 1 to
 8 MiB, about what the caches of a core hold; 0 gathers each layer's stencils whole first."""
 

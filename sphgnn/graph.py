@@ -249,7 +249,7 @@ def _fresh(tensors: dict[str, Tensor]) -> dict[str, Tensor]:
     return {key: value.clone() for key, value in tensors.items()}
 
 
-def sphere_graph(level: int, labelling: str = "canonical") -> SphereGraph:
+def sphere_graph(level: int, labelling: str = mesh.DEFAULT_LABELLING) -> SphereGraph:
     """The dual graph of icosphere ``level`` (0..9) as a :class:`SphereGraph` with ``20 * 4**level``
     nodes.
 
@@ -280,8 +280,9 @@ class MeshHierarchy(Data):
         base: the level-0 mesh, ``Data(pos [V, 3], face [3, F])`` (e.g.
             ``torch_geometric.utils.from_trimesh``): closed, manifold, consistently wound.
         max_level: finest level, 0..9.
-        labelling: ``"canonical"`` (default), ``"native"`` or ``"north"`` slot labelling and
-            orientation classes, as on the sphere (:func:`sphgnn.mesh.subdivision_levels`).
+        labelling: ``"canonical"``, ``"native"`` or ``"north"`` slot labelling and orientation
+            classes as on the sphere (:func:`sphgnn.mesh.subdivision_levels`; default
+            :data:`~sphgnn.mesh.DEFAULT_LABELLING`).
         project: push new vertices to the unit sphere (for a base mesh inscribed in it).
     """
 
@@ -289,7 +290,7 @@ class MeshHierarchy(Data):
         self,
         base: Data | None = None,
         max_level: int | None = None,
-        labelling: str = "canonical",
+        labelling: str = mesh.DEFAULT_LABELLING,
         project: bool = False,
         **kwargs: Any,
     ):
@@ -382,11 +383,13 @@ class SphereHierarchy(MeshHierarchy):
 
     Args:
         max_level: finest level, 0..9.
-        labelling: ``"canonical"`` (default), ``"native"`` or ``"north"`` slot labelling (see
-            :mod:`sphgnn.mesh`).
+        labelling: ``"canonical"``, ``"native"`` or ``"north"`` slot labelling (see
+            :mod:`sphgnn.mesh`; default :data:`~sphgnn.mesh.DEFAULT_LABELLING`).
     """
 
-    def __init__(self, max_level: int | None = None, labelling: str = "canonical", **kwargs: Any):
+    def __init__(
+        self, max_level: int | None = None, labelling: str = mesh.DEFAULT_LABELLING, **kwargs: Any
+    ):
         if max_level is None:
             Data.__init__(self, **kwargs)
             return

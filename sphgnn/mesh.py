@@ -32,7 +32,7 @@ depend on the labelling.
 ``"native"``
     Plain subdivision: the central child is ``(ab, bc, ca)``. Its edge 0 runs along the parent's
     edge 2 reversed, so from face to face slot 0 points in up to six directions (from level 5 on).
-``"canonical"`` (the default of the functions here; the shipped configs use ``"north"``)
+``"canonical"`` (the paper's)
     The central child is rotated to ``(bc, ca, ab)`` (its vertex ``k`` is the midpoint opposite
     parent vertex ``k``). By induction, edge ``k`` of every descendant of a base face is parallel to
     edge ``k`` of that base face for *upright* faces and anti-parallel for *inverted* ones (the
@@ -76,6 +76,10 @@ import numpy as np
 from ._checks import MAX_LEVEL, check_level
 
 LABELLINGS = ("canonical", "native", "north")
+
+DEFAULT_LABELLING = "north"
+"""The slot frames of every default in the package (library, models and configs): north-aligned
+frames, the study's winner (docs/results.md, the kernel x labelling table)."""
 
 UP = np.array([0.0, 0.0, -1.0])
 """The up direction (north) of this package's axes: the top image row is ``z = -1``."""
@@ -395,7 +399,7 @@ def _north_frames(
     return best % 3, np.where(best < 3, 1, -1).astype(np.int8)
 
 
-def north_deviation(level: int, labelling: str = "north") -> np.ndarray:
+def north_deviation(level: int, labelling: str = DEFAULT_LABELLING) -> np.ndarray:
     """Signed angle (degrees) from each face's up to the local north, float64 [F].
 
     A face's up is :func:`frame_up` for upright faces and its opposite for inverted ones
@@ -408,7 +412,7 @@ def north_deviation(level: int, labelling: str = "north") -> np.ndarray:
     return np.degrees(np.arctan2(sin, np.einsum("ij,ij->i", up, north)))
 
 
-def get_level(level: int, labelling: str = "canonical") -> Level:
+def get_level(level: int, labelling: str = DEFAULT_LABELLING) -> Level:
     """The icosphere of ``level`` with its neighbourhoods, built once per process and cached.
 
     Both labellings share vertices and the face layout (face ``f`` is the same triangle); they
@@ -454,7 +458,7 @@ def subdivision_levels(
     vertices: np.ndarray,
     faces: np.ndarray,
     max_level: int,
-    labelling: str = "canonical",
+    labelling: str = DEFAULT_LABELLING,
     project: bool = False,
 ) -> list[Level]:
     """Levels ``0 .. max_level`` of 1-to-4 subdivisions of any closed triangle mesh
@@ -486,7 +490,7 @@ def subdivision_levels(
     return levels
 
 
-def icosphere(level: int, labelling: str = "canonical") -> tuple[np.ndarray, np.ndarray]:
+def icosphere(level: int, labelling: str = DEFAULT_LABELLING) -> tuple[np.ndarray, np.ndarray]:
     """Vertices float64 [10 * 4**level + 2, 3] on the unit sphere and faces int64
     [20 * 4**level, 3].
 
@@ -498,7 +502,7 @@ def icosphere(level: int, labelling: str = "canonical") -> tuple[np.ndarray, np.
     return lv.vertices, lv.faces
 
 
-def neighbours(level: int, labelling: str = "canonical") -> tuple[np.ndarray, np.ndarray]:
+def neighbours(level: int, labelling: str = DEFAULT_LABELLING) -> tuple[np.ndarray, np.ndarray]:
     """Edge-ordered 3-neighbourhoods ``(nbr, rev)``, int64 [F, 3] each.
 
     ``nbr[f, k]`` is the face across edge ``k`` of face ``f`` and ``rev[f, k]`` its reverse slot:
@@ -537,7 +541,7 @@ def _base_orientation(level: int, num_base_faces: int = 20) -> np.ndarray:
     return sign
 
 
-def orientation(level: int, labelling: str = "canonical") -> np.ndarray:
+def orientation(level: int, labelling: str = DEFAULT_LABELLING) -> np.ndarray:
     """Orientation class of each face, int8 [F]: +1 upright, -1 inverted (read-only).
 
     ``"canonical"`` and ``"native"``: relative to the base face (each central child flips its
@@ -547,7 +551,7 @@ def orientation(level: int, labelling: str = "canonical") -> np.ndarray:
     return get_level(level, labelling).orientation
 
 
-def subface_order(level: int, tr: int, labelling: str = "canonical") -> np.ndarray:
+def subface_order(level: int, tr: int, labelling: str = DEFAULT_LABELLING) -> np.ndarray:
     """Face of level ``level + tr`` at each packed position, int64 [20 * 4**(level + tr)].
 
     Position ``f * 4**tr + s`` holds sub-face ``s`` of face ``f`` in ``f``'s frame (module
@@ -582,7 +586,7 @@ def cluster(level: int) -> np.ndarray:
 
 
 def subface_spread(
-    level: int, tr: int, labelling: str = "canonical", order: np.ndarray | None = None
+    level: int, tr: int, labelling: str = DEFAULT_LABELLING, order: np.ndarray | None = None
 ) -> np.ndarray:
     """How far packed sample ``s`` wanders in the frames of the faces of ``level``, degrees [4**tr].
 
@@ -663,6 +667,7 @@ def face_areas(level: int) -> np.ndarray:
 
 
 __all__ = [
+    "DEFAULT_LABELLING",
     "LABELLINGS",
     "MAX_LEVEL",
     "UP",

@@ -310,7 +310,7 @@ def _subface_permutation(
     return order, inverse
 
 
-def pack_subfaces(values, tr: int, labelling: str = "native"):
+def pack_subfaces(values, tr: int, labelling: str = mesh.DEFAULT_LABELLING):
     """``[..., 20 * 4**(MR + TR), C] -> [..., 20 * 4**MR, 4**TR * C]`` (numpy array or torch
     tensor).
 
@@ -332,7 +332,7 @@ def pack_subfaces(values, tr: int, labelling: str = "native"):
     return values.reshape(*lead, n // 4**tr, 4**tr * c)
 
 
-def unpack_subfaces(values, tr: int, labelling: str = "native"):
+def unpack_subfaces(values, tr: int, labelling: str = mesh.DEFAULT_LABELLING):
     """Inverse of :func:`pack_subfaces`: ``[..., F_MR, 4**TR * C] -> [..., F_MR * 4**TR, C]``."""
     tr = check_level(tr, "tr")
     *lead, n, k = values.shape
@@ -391,7 +391,7 @@ def equirect_to_sphere(
     level: int,
     mode: Literal["bilinear", "nearest"] = "bilinear",
     tr: int = 0,
-    labelling: str = "native",
+    labelling: str = mesh.DEFAULT_LABELLING,
 ) -> np.ndarray:
     """Sample an equirectangular panorama at the face centres of the icosphere.
 

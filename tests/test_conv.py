@@ -416,14 +416,6 @@ def test_the_shipped_property_checks_pass_the_layers_and_catch_broken_ones():
             assert_paths_agree(cls(5, 3), g)
             assert_relabelling_commutes(cls(5, 3), g)
 
-    class SwappedSlots(MeshConv):  # a fast path that reads the slots in another order
-        def _fast(self, x, stencil):
-            index = stencil.index.view(-1, 4)[:, [0, 2, 1, 3]].reshape(-1)
-            return super()._fast(x, stencil._replace(index=index))
-
-    with pytest.raises(AssertionError, match="nbr path: output"):
-        assert_paths_agree(SwappedSlots(5, 3), sphere_graph(2))
-
     class NodeOrder(MeshConv):  # reads the node numbering, not the graph
         def forward(self, x, *args, **kwargs):
             ramp = torch.arange(x.size(0), dtype=x.dtype).unsqueeze(1)
@@ -431,6 +423,26 @@ def test_the_shipped_property_checks_pass_the_layers_and_catch_broken_ones():
 
     with pytest.raises(AssertionError, match="relabelled nodes"):
         assert_relabelling_commutes(NodeOrder(5, 3), sphere_graph(2))
+
+
+@pytest.mark.parametrize(
+    "method, labelling, path",
+    [
+        ("_batch_gather", "north", "nbr path: output"),  # equal classes: one batch gather
+        ("_unequal_classes", "canonical", "nbr path: output"),
+        ("_layout_rows", "north", "GroupedLayout path: output"),
+    ],
+)
+def test_the_shipped_path_check_catches_each_broken_fast_path(method, labelling, path):
+    from sphgnn.testing import assert_paths_agree
+
+    def swapped(self, x, stencil):  # this path alone reads the slots in another order
+        index = stencil.index.view(-1, 4)[:, [0, 2, 1, 3]].reshape(-1)
+        return getattr(OrientedMeshConv, method)(self, x, stencil._replace(index=index))
+
+    broken = type("Swapped", (OrientedMeshConv,), {method: swapped})
+    with pytest.raises(AssertionError, match=path):
+        assert_paths_agree(broken(5, 3), sphere_graph(2, labelling))
 
 
 def test_blocks_reset_every_layer_they_hold():

@@ -107,7 +107,7 @@ def test_bad_meshes_are_named():
 
 def test_mesh_hierarchy_subdivides_any_closed_mesh_with_the_sphere_layout():
     box = from_trimesh(trimesh.creation.box())
-    h = MeshHierarchy(box, 3)
+    h = MeshHierarchy(box, 3, labelling="canonical")
     assert h.max_level == 3 and h.num_nodes == 12 * 4**3
     for level in range(4):
         g = h.graph(level)

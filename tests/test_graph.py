@@ -108,7 +108,7 @@ def _assert_indices_inside_own_graph(batch, num_graphs, max_level):
 
 def test_batch_from_data_list_offsets_every_level():
     b = Batch.from_data_list([SphereHierarchy(3) for _ in range(3)])
-    assert b.num_graphs == 3 and b.max_level == 3 and b.labelling_name == "canonical"
+    assert b.num_graphs == 3 and b.max_level == 3 and b.labelling_name == "north"
     _assert_indices_inside_own_graph(b, 3, 3)
     g = b.graph(2)  # a level of a batch is the disjoint union of its copies
     assert g.num_nodes == 3 * 320 and g.nbr.max() == 3 * 320 - 1

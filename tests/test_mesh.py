@@ -136,7 +136,7 @@ def _edge_alignment(level, labelling):
     e0 = (v0[np.roll(f0, -1, 1)] - v0[f0])[mesh.base_face(level)]
     e /= np.linalg.norm(e, axis=2, keepdims=True)
     e0 /= np.linalg.norm(e0, axis=2, keepdims=True)
-    return np.einsum("fkd,fkd->fk", e, e0) * mesh.orientation(level)[:, None]
+    return np.einsum("fkd,fkd->fk", e, e0) * mesh.orientation(level, labelling)[:, None]
 
 
 @pytest.mark.parametrize("level", range(1, 7))
@@ -145,7 +145,7 @@ def test_canonical_edges_parallel_to_base_edges(level):
     # anti-parallel for inverted ones (on the sphere: within 35 degrees at every level)
     assert _edge_alignment(level, "canonical").min() > np.cos(np.radians(35))
     # two orientation classes: per base face (4^l + 2^l) / 2 upright faces, the rest inverted
-    o = mesh.orientation(level)
+    o = mesh.orientation(level, "canonical")
     assert np.count_nonzero(o == 1) == 20 * (4**level + 2**level) // 2
 
 

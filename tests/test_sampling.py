@@ -158,13 +158,13 @@ def test_more_than_four_channels_and_2d_images():
 def test_triangle_resolution_is_a_reshape_of_the_finer_level():
     img = np.random.default_rng(0).random((H, W, 3)).astype(np.float32)
     mr, tr = 3, 2
-    packed = S.equirect_to_sphere(img, mr, tr=tr)
+    packed = S.equirect_to_sphere(img, mr, tr=tr, labelling="native")
     fine = S.equirect_to_sphere(img, mr + tr)
     assert packed.shape == (mesh.num_faces(mr), 3 * 4**tr)
     f, s, c = 17, 5, 2  # feature s * C + c of face f is channel c of descendant f * 4**tr + s
     assert packed[f, s * 3 + c] == fine[f * 4**tr + s, c]
-    np.testing.assert_array_equal(S.unpack_subfaces(packed, tr), fine)
-    np.testing.assert_array_equal(S.pack_subfaces(fine, tr), packed)
+    np.testing.assert_array_equal(S.unpack_subfaces(packed, tr, "native"), fine)
+    np.testing.assert_array_equal(S.pack_subfaces(fine, tr, "native"), packed)
     # the 4**tr sub-samples of a face lie inside it
     centers = mesh.face_centers(mr + tr)
     assert S.contains(centers, np.arange(len(centers)) // 4**tr, mr).all()

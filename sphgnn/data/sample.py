@@ -44,7 +44,7 @@ class ToSphere:
         min_depth, max_depth: depths in ``(min_depth, max_depth]`` are valid targets (the paper's
             "preset depth range"); ``max_depth=None`` keeps every positive depth above
             ``min_depth``.
-        labelling: the model's slot labelling (default: ``SphereDepthUNet``'s, ``"canonical"``):
+        labelling: the model's slot labelling (default :data:`sphgnn.mesh.DEFAULT_LABELLING`):
             packed sub-faces follow its frames (:func:`sphgnn.sampling.pack_subfaces`); a ToSphere
             and a model with different labellings disagree on where each packed sample lies.
 
@@ -61,7 +61,7 @@ class ToSphere:
         stages: Sequence[int] = (0, 1, 2, 3),
         min_depth: float = MIN_DEPTH,
         max_depth: float | None = None,
-        labelling: str = "canonical",
+        labelling: str = mesh.DEFAULT_LABELLING,
     ):
         self.mr = check_level(mr, "mr")
         self.tr = check_level(tr, "tr", max_level=MAX_LEVEL - self.mr)

@@ -77,7 +77,7 @@ class FusionUNet(torch.nn.Module):
         grid_width: float = 0.12,
         num_pools: int = 3,
         kernel: str = "oriented",
-        labelling: str = "north",
+        labelling: str = mesh.DEFAULT_LABELLING,
         padding: str = "circular",
         pack: int = 1,
         exchange: str = "both",

@@ -12,7 +12,14 @@ from torch.utils.checkpoint import checkpoint as activation_checkpoint
 from .. import mesh
 from .._checks import check_level
 from ..graph import sphere_graph
-from ..nn import ConvBNReLU, GroupedLayout, MeshConvBlock, MeshPool, MeshUnpool, Stencil
+from ..nn import (
+    ConvBNReLU,
+    GroupedLayout,
+    LayoutStencil,
+    MeshConvBlock,
+    MeshPool,
+    MeshUnpool,
+)
 from ..nn.blocks import conv_class, recomputation
 
 ENCODER_CHANNELS: tuple[tuple[int, ...], ...] = (
@@ -111,7 +118,7 @@ class SphereDepthUNet(torch.nn.Module):
         width: float = 1.0,
         num_pools: int = 5,
         kernel: str = "mesh",
-        labelling: str = "canonical",
+        labelling: str = mesh.DEFAULT_LABELLING,
         activation_checkpointing: bool = False,
         depth_floor: float = 1e-3,
         unpool: str = "copy",
@@ -180,7 +187,7 @@ class SphereDepthUNet(torch.nn.Module):
         """The :class:`~sphgnn.nn.GroupedLayout` of ``level`` (its buffers follow ``.to``)."""
         return self.layouts[str(level)]
 
-    def _run(self, block: torch.nn.Module, x: Tensor, stencil: Stencil) -> Tensor:
+    def _run(self, block: torch.nn.Module, x: Tensor, stencil: LayoutStencil) -> Tensor:
         if self.activation_checkpointing and self.training and torch.is_grad_enabled():
             return activation_checkpoint(
                 block,

@@ -5,12 +5,13 @@ from .blocks import KERNELS, ConvBNReLU, MeshConvBlock, NodeBatchNorm
 from .conv import MeshConv, OrderedNeighbourConv, OrientedMeshConv, SubdivNetConv
 from .layout import GroupedLayout
 from .pool import MeshPool, MeshUnpool
-from .stencil import Stencil, build_stencil, stencil_index, validate_slots
+from .stencil import LayoutStencil, Stencil, build_stencil, stencil_index, validate_slots
 
 __all__ = [
     "KERNELS",
     "ConvBNReLU",
     "GroupedLayout",
+    "LayoutStencil",
     "MeshConv",
     "MeshConvBlock",
     "MeshPool",

@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from .conv import MeshConv, OrderedNeighbourConv, OrientedMeshConv, SubdivNetConv
-from .stencil import Stencil, build_stencil
+from .stencil import LayoutStencil, Stencil, build_stencil
 
 KERNELS: dict[str, type[OrderedNeighbourConv]] = {
     "mesh": MeshConv,
@@ -111,7 +111,7 @@ class ConvBNReLU(torch.nn.Module):
         edge_index: Tensor | None = None,
         edge_type: Tensor | None = None,
         nbr: Tensor | None = None,
-        stencil: Stencil | Tensor | None = None,
+        stencil: Stencil | LayoutStencil | Tensor | None = None,
         orientation: Tensor | None = None,
     ) -> Tensor:
         """Convolve, normalise and (with ``relu``) rectify: ``[*, N, C_in] -> [*, N, C_out]``."""
@@ -156,7 +156,7 @@ class MeshConvBlock(torch.nn.Module):
         edge_index: Tensor | None = None,
         edge_type: Tensor | None = None,
         nbr: Tensor | None = None,
-        stencil: Stencil | Tensor | None = None,
+        stencil: Stencil | LayoutStencil | Tensor | None = None,
         orientation: Tensor | None = None,
     ) -> Tensor:
         """Apply the three layers and the residual: ``[*, F, C_in] -> [*, F, C_out]``."""

@@ -52,8 +52,8 @@ class GridToSphere(_Taps):
         level (int): the icosphere level of the output.
         height (int): grid rows (``width = 2 * height`` columns).
         tr (int, optional): packed samples per face, ``4**tr`` (default ``0``).
-        labelling (str, optional): frames of the packed samples (default ``"native"``; pass the
-            model's).
+        labelling (str, optional): frames of the packed samples (default ``"north"``,
+            :data:`sphgnn.mesh.DEFAULT_LABELLING`; pass the model's).
         depth (int, optional): averaging depth for ``tr = 0`` (default: matched to the grid).
 
     Shapes:
@@ -66,7 +66,7 @@ class GridToSphere(_Taps):
         level: int,
         height: int,
         tr: int = 0,
-        labelling: str = "native",
+        labelling: str = mesh.DEFAULT_LABELLING,
         depth: int | None = None,
     ):
         self.level, (self.height, self.width) = check_level(level), check_size(height, 2 * height)

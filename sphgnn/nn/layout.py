@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 
 from .functional import gather_inverse, gather_rows
-from .stencil import NUM_SLOTS, Stencil
+from .stencil import NUM_SLOTS, LayoutStencil
 
 CHILDREN = 4
 
@@ -73,7 +73,7 @@ class GroupedLayout(torch.nn.Module):
 
     Shapes:
         - :meth:`pack`: ``[B, N, C] -> [B N, C]``; :meth:`unpack`: ``[B N, C] -> [B, N, C]``.
-        - :meth:`stencil`: a flat :class:`~sphgnn.nn.Stencil` of the ``B N`` rows.
+        - :meth:`stencil`: the :class:`~sphgnn.nn.LayoutStencil` of the ``B N`` rows.
         - :meth:`gather_children`: ``[B N, C] -> [B N, C]``, the 4 children of each row of the
           parent level's layout in turn (then :class:`~sphgnn.nn.MeshPool` reduces each 4);
           :meth:`gather_parents`: ``[B N / 4, C] -> [B N, C]``, each row's parent (copy
@@ -155,11 +155,11 @@ class GroupedLayout(torch.nn.Module):
             self._gathers[key] = index, gather_inverse(index, rows)
         return self._gathers[key]
 
-    def stencil(self, batch: int) -> Stencil:
-        """The flat :class:`~sphgnn.nn.Stencil` of ``batch`` samples in this layout (with its
+    def stencil(self, batch: int) -> LayoutStencil:
+        """The :class:`~sphgnn.nn.LayoutStencil` of ``batch`` samples in this layout (with its
         inverse: on a closed mesh every row is read by 4 stencils)."""
         index, inverse = self._gather("stencil", batch, self.sizes, batch * self.num_nodes)
-        return Stencil(index, self.sizes, flat=True, inverse=inverse)
+        return LayoutStencil(index, self.sizes, inverse)
 
     def pack(self, x: Tensor) -> Tensor:
         """Node-order features ``[B, N, C]`` -> this layout's rows ``[B N, C]``."""

@@ -1,6 +1,7 @@
-"""The fast path's topology: a node's stencil ``(i, n1(i), n2(i), n3(i))`` of ordered neighbour
-slots, precomputed once as a gather index (:class:`Stencil`, :func:`build_stencil`), and the check
-of the slots of a general graph (:func:`validate_slots`)."""
+"""The fast paths' topology: a node's stencil ``(i, n1(i), n2(i), n3(i))`` of ordered neighbour
+slots, precomputed once as a gather index, in node order (:class:`Stencil`, :func:`build_stencil`)
+or over a :class:`~sphgnn.nn.GroupedLayout`'s rows (:class:`LayoutStencil`), and the check of the
+slots of a general graph (:func:`validate_slots`)."""
 
 from __future__ import annotations
 
@@ -42,30 +43,41 @@ def validate_slots(edge_index: Tensor, edge_type: Tensor, num_nodes: int) -> Non
 
 
 class Stencil(NamedTuple):
-    """The fast path's precomputed topology (:func:`build_stencil`): built once, reused every call.
+    """A node-order stencil (:func:`build_stencil`): built once, reused every call.
+
+    The layer reads ``x`` ``[..., N, C]`` (every leading dim shares the stencil) and returns
+    ``[..., N, C_out]`` in node order.
 
     Attributes:
-        index: int64 ``[4R]``, the flat gather index of ``(i, n1(i), n2(i), n3(i))`` for each of
-            the ``R`` output rows, the rows grouped by orientation class (class 0 first).
-        sizes: output rows per class, in that order (one entry when the rows are not grouped); for
-            a flat stencil the nodes per class of one sample (the rows of class ``c`` are one block
-            of ``B * sizes[c]``).
-        restore: int64 ``[N]``, the row of node ``i`` among the grouped rows (``None`` if not
-            grouped, or if the output stays grouped).
-        flat: ``False``: ``index`` addresses the node dim of ``x`` ``[..., N, C]`` (shared by the
-            leading dims, ``R = N``) and ``restore`` puts the rows back in node order. ``True``:
-            ``index`` addresses the rows of ``x`` flattened to ``[M, C]`` (the whole batch) and the
-            output is ``[R, C_out]`` in the index's row order, as a
-            :class:`sphgnn.nn.GroupedLayout` keeps it (``restore`` unused).
-        inverse: for a flat stencil whose source rows are each read equally often (a closed
-            mesh: 4 times), the positions that read each row (:func:`~sphgnn.nn.functional.
-            gather_inverse`): the backward pass is then a gather too; ``None`` otherwise.
+        index: int64 ``[4N]``, the gather index of ``(i, n1(i), n2(i), n3(i))`` into the node dim,
+            the nodes grouped by orientation class (class 0 first) when ``restore`` is set.
+        sizes: nodes per class, in that order (one entry when the nodes are not grouped).
+        restore: int64 ``[N]``, the row of node ``i`` among the grouped rows (``None``: not
+            grouped).
     """
 
     index: Tensor
     sizes: tuple[int, ...]
     restore: Tensor | None = None
-    flat: bool = False
+
+
+class LayoutStencil(NamedTuple):
+    """The stencil of the rows of a :class:`sphgnn.nn.GroupedLayout` (``GroupedLayout.stencil``).
+
+    The layer reads the layout's rows ``[M, C]`` (the whole batch, grouped by class) and returns
+    ``[R, C_out]`` in the index's row order, so that features stay grouped from layer to layer.
+
+    Attributes:
+        index: int64 ``[4R]``, the gather index of each output row's stencil into the ``M`` rows.
+        sizes: nodes per class of one sample: the rows of class ``c`` are one block of
+            ``B * sizes[c]``.
+        inverse: when the source rows are each read equally often (a closed mesh: 4 times), the
+            positions that read each row (:func:`~sphgnn.nn.functional.gather_inverse`): the
+            backward pass is then a gather too; ``None`` otherwise.
+    """
+
+    index: Tensor
+    sizes: tuple[int, ...]
     inverse: Tensor | None = None
 
 
@@ -103,4 +115,11 @@ def build_stencil(
     return Stencil(grouped, tuple(int(c) for c in counts), restore)
 
 
-__all__ = ["NUM_SLOTS", "Stencil", "build_stencil", "stencil_index", "validate_slots"]
+__all__ = [
+    "NUM_SLOTS",
+    "LayoutStencil",
+    "Stencil",
+    "build_stencil",
+    "stencil_index",
+    "validate_slots",
+]

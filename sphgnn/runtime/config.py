@@ -29,7 +29,7 @@ import yaml
 
 from ..data import DATASETS
 from ..losses import LOSSES
-from ..mesh import LABELLINGS
+from ..mesh import DEFAULT_LABELLING, LABELLINGS
 from ..metrics import METRICS, MIN_DEPTH
 from ..models import MODELS
 from ..models.equirect_unet import PADDINGS
@@ -93,7 +93,7 @@ class ModelConfig:
     width: float = 0.3  # multiplies every channel count (1.0 is the paper)
     num_pools: int = 3
     kernel: Literal[tuple(KERNELS)] = "oriented"  # mesh: the paper's, one weight set
-    labelling: Literal[LABELLINGS] = "north"
+    labelling: Literal[LABELLINGS] = DEFAULT_LABELLING
     unpool: Literal[UNPOOL_MODES] = "copy"
     interpolation: Literal[INTERPOLATIONS] = "smooth"  # sphere output -> map (nearest: facets)
     padding: Literal[PADDINGS] = "zeros"  # grid models only (circular wraps longitude)

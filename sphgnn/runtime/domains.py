@@ -23,7 +23,7 @@ def to_equirect(
     tr: int,
     height: int,
     width: int,
-    labelling: str = "native",
+    labelling: str = mesh.DEFAULT_LABELLING,
     interpolation: str = "nearest",
 ) -> np.ndarray:
     """Stage-0 prediction [F_MR, 4^TR] packed in the frames of ``labelling`` -> equirectangular [H,
@@ -118,7 +118,7 @@ class EquirectDomain:
         model: torch.nn.Module,
         mr: int,
         tr: int,
-        labelling: str = "native",
+        labelling: str = mesh.DEFAULT_LABELLING,
         min_depth: float = MIN_DEPTH,
         max_depth: float = 16.0,
     ):

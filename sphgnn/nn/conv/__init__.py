@@ -16,7 +16,7 @@ Two ways to build the stencil give the same numbers:
   ``x`` may then carry leading batch dimensions, ``[..., N, C]``, all sharing one ``nbr``. The
   topology can be precomputed once as a :class:`Stencil` (:func:`build_stencil`), or as a
   :class:`sphgnn.nn.GroupedLayout` that keeps a whole network's features grouped by orientation
-  class (a *flat* stencil: no reordering between layers).
+  class (its :class:`LayoutStencil`: no reordering between layers).
 
 Orientation-aware layers (``num_orientations = 2``, :class:`OrientedMeshConv`) keep one weight set
 per triangle orientation class and read each node's class from ``orientation`` (or the stencil).

@@ -14,11 +14,11 @@ from torch_scatter import scatter
 
 from ... import backend
 from ..functional import class_linear, gather_rows
-from ..stencil import NUM_SLOTS, Stencil, build_stencil, validate_slots
+from ..stencil import NUM_SLOTS, LayoutStencil, Stencil, build_stencil, validate_slots
 
 
 def _chunked_inference(x: Tensor, num_rows: int) -> bool:
-    """Whether the flat path may gather and multiply in chunks: no autograd, no autocast, not
+    """Whether the layout path may gather and multiply in chunks: no autograd, no autocast, not
     traced (``torch.compile`` / ``torch.export`` see the one-gather form), a CPU tensor, and at
     least two chunks of rows."""
     if torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
@@ -93,22 +93,26 @@ class OrderedNeighbourConv(MessagePassing):
         edge_index: Tensor | None = None,
         edge_type: Tensor | None = None,
         nbr: Tensor | None = None,
-        stencil: Stencil | Tensor | None = None,
+        stencil: Stencil | LayoutStencil | Tensor | None = None,
         orientation: Tensor | None = None,
     ) -> Tensor:
         """
         Args:
-            x: node features ``[N, in_channels]`` (``[..., N, in_channels]`` on the fast path).
+            x: node features ``[N, in_channels]`` (``[..., N, in_channels]`` with a
+                :class:`Stencil`; a :class:`GroupedLayout`'s rows ``[M, in_channels]`` with its
+                :class:`LayoutStencil`).
             edge_index: ``[2, E]``, messages flow ``edge_index[0] -> edge_index[1]``.
             edge_type: ``[E]``, the slot 0..2 of each edge.
             nbr: ``[N, 3]`` full neighbour table: the fast path (``edge_index`` is then ignored).
             stencil: :func:`build_stencil` precomputed (or a plain :func:`stencil_index` when the
-                layer has one orientation), for callers that reuse it: the fast path.
+                layer has one orientation), for callers that reuse it, or
+                ``GroupedLayout.stencil``: the fast paths.
             orientation: ``[N]`` orientation class 0 / 1 of each node (``SphereGraph.orientation``);
                 required with ``num_orientations = 2`` unless ``stencil`` carries it.
 
         Returns:
-            ``[..., N, out_channels]``.
+            ``[..., N, out_channels]`` (the layout's rows ``[R, out_channels]`` with a
+            :class:`LayoutStencil`).
         """
         if not isinstance(x, Tensor):
             raise ValueError(
@@ -121,14 +125,31 @@ class OrderedNeighbourConv(MessagePassing):
                 f"{type(self).__name__}: x must have {self.in_channels} channels in its last dim, "
                 f"got shape {list(x.shape)}"
             )
-        grouped = self.num_orientations > 1
+        if isinstance(stencil, LayoutStencil):
+            return self._layout_rows(x, stencil)
         if stencil is None and nbr is not None:
             self._need_orientation(orientation)
+            grouped = self.num_orientations > 1
             stencil = build_stencil(nbr, orientation if grouped else None, self.num_orientations)
         if isinstance(stencil, Tensor):
             stencil = Stencil(stencil, (stencil.numel() // 4,))
         if stencil is not None:
-            return self._fast(x, stencil)
+            return self._node_order(x, stencil)
+        return self._generic(x, edge_index, edge_type, orientation)
+
+    # ------------------------------------------------------------------------ execution paths
+    # _generic is the specification; every other path gives its numbers (sphgnn.testing
+    # .assert_paths_agree checks them against it and against the formula).
+
+    def _generic(
+        self,
+        x: Tensor,
+        edge_index: Tensor | None,
+        edge_type: Tensor | None,
+        orientation: Tensor | None,
+    ) -> Tensor:
+        """Any graph with slots: messages ``x_j`` scattered into slot ``edge_type`` of their
+        target (an empty slot reads zeros), one product per class for every node."""
         if edge_index is None or edge_type is None:
             raise ValueError(f"{type(self).__name__} needs edge_index and edge_type, or nbr")
         if (
@@ -149,7 +170,7 @@ class OrderedNeighbourConv(MessagePassing):
         slots = self.propagate(edge_index, x=x, edge_type=edge_type)
         stencil_rows = torch.cat([x.unsqueeze(1), slots.view(-1, NUM_SLOTS, x.size(1))], dim=1)
         h = self.combine(stencil_rows)
-        if not grouped:
+        if self.num_orientations == 1:
             return self.lin(h)
         self._need_orientation(orientation)
         if orientation.shape != (x.size(0),):
@@ -162,32 +183,25 @@ class OrderedNeighbourConv(MessagePassing):
         )
         return out.gather(0, orientation.view(1, -1, 1).expand(1, -1, self.out_channels)).squeeze(0)
 
-    def _need_orientation(self, orientation: Tensor | None) -> None:
-        if self.num_orientations > 1 and orientation is None:
+    def _layout_rows(self, x: Tensor, stencil: LayoutStencil) -> Tensor:
+        """A :class:`GroupedLayout`'s rows: one gather (its backward a gather too, with the
+        stencil's inverse), one product per class block; chunked without autograd."""
+        if x.dim() != 2 or stencil.index.numel() != 4 * x.size(0):
             raise ValueError(
-                f"{type(self).__name__} has {self.num_orientations} orientation classes: pass "
-                "orientation (e.g. SphereGraph.orientation) or a stencil built with it"
+                f"{type(self).__name__}: a LayoutStencil (GroupedLayout.stencil) takes the "
+                f"layout's rows [{stencil.index.numel() // 4}, C] (GroupedLayout.pack), got x of "
+                f"shape {list(x.shape)}"
             )
+        batch = stencil.index.numel() // (4 * sum(stencil.sizes))
+        blocks = tuple(batch * size for size in stencil.sizes)
+        if _chunked_inference(x, stencil.index.numel() // 4):
+            return self._chunked(x, stencil.index, blocks)
+        rows = gather_rows(x, stencil.index, stencil.inverse)
+        return self._per_class(self.combine(rows.view(-1, 4, x.size(1))), blocks, stencil.sizes)
 
-    def _class_weights(self, o: int) -> tuple[Tensor, Tensor | None]:
-        rows = slice(o * self.out_channels, (o + 1) * self.out_channels)
-        return self.lin.weight[rows], None if self.lin.bias is None else self.lin.bias[rows]
-
-    def _fast(self, x: Tensor, stencil: Stencil) -> Tensor:
-        channels = x.size(-1)
-        if stencil.flat:
-            if x.dim() != 2 or stencil.index.numel() != 4 * x.size(0):
-                raise ValueError(
-                    f"{type(self).__name__}: a flat stencil (GroupedLayout.stencil) takes the "
-                    f"layout's rows [{stencil.index.numel() // 4}, C] (GroupedLayout.pack), got x "
-                    f"of shape {list(x.shape)}"
-                )
-            batch = stencil.index.numel() // (4 * sum(stencil.sizes))
-            blocks = tuple(batch * size for size in stencil.sizes)
-            if _chunked_inference(x, stencil.index.numel() // 4):
-                return self._chunked(x, stencil.index, blocks)
-            rows = gather_rows(x, stencil.index, stencil.inverse)
-            return self._per_class(self.combine(rows.view(-1, 4, channels)), blocks, stencil.sizes)
+    def _node_order(self, x: Tensor, stencil: Stencil) -> Tensor:
+        """Node-order features ``[..., N, C]`` and a :class:`Stencil`: one gather of the whole
+        batch, or one per class when the classes are unequal."""
         num_nodes = x.size(-2)
         if stencil.index.numel() != 4 * num_nodes:
             raise ValueError(
@@ -200,16 +214,24 @@ class OrderedNeighbourConv(MessagePassing):
                 f"{type(self).__name__} has {self.num_orientations} orientation classes: its "
                 "stencil must be built with orientation (build_stencil(nbr, orientation))"
             )
-        lead = x.shape[:-2]
+        if self.num_orientations > 1 and len(set(stencil.sizes)) > 1:
+            return self._unequal_classes(x, stencil)
+        return self._batch_gather(x, stencil)
+
+    def _unequal_classes(self, x: Tensor, stencil: Stencil) -> Tensor:
+        """Classes of unequal sizes (a general mesh): one gather, one product per class."""
+        rows = x.index_select(-2, stencil.index).unflatten(-2, (x.size(-2), 4))
+        out = self._per_class(self.combine(rows), stencil.sizes, stencil.sizes)
+        return out.index_select(-2, stencil.restore)
+
+    def _batch_gather(self, x: Tensor, stencil: Stencil) -> Tensor:
+        """Equal classes (or one): one flat gather of the whole batch, its rows ordered
+        (class, sample, node) so that each class is one block of one product, then back to node
+        order."""
+        lead, (num_nodes, channels) = x.shape[:-2], x.shape[-2:]
         batch = math.prod(lead)
-        oriented = grouped and self.num_orientations > 1
-        if oriented and len(set(stencil.sizes)) > 1:  # unequal classes: one product per class
-            h = self.combine(x.index_select(-2, stencil.index).unflatten(-2, (num_nodes, 4)))
-            out = self._per_class(h, stencil.sizes, stencil.sizes)
-            return out.index_select(-2, stencil.restore)
-        # one flat gather of the whole batch, rows (class, batch, node), so that each class is one
-        # block (one class when the rows are not grouped by orientation or the weights shared)
-        classes = len(stencil.sizes) if oriented else 1
+        grouped = stencil.restore is not None
+        classes = len(stencil.sizes) if grouped and self.num_orientations > 1 else 1
         per_class = num_nodes // classes
         index = stencil.index.view(classes, 1, -1) + (
             torch.arange(batch, device=x.device) * num_nodes
@@ -227,8 +249,19 @@ class OrderedNeighbourConv(MessagePassing):
         ).view(-1, 1)
         return out.index_select(0, back.reshape(-1)).view(*lead, num_nodes, self.out_channels)
 
+    def _need_orientation(self, orientation: Tensor | None) -> None:
+        if self.num_orientations > 1 and orientation is None:
+            raise ValueError(
+                f"{type(self).__name__} has {self.num_orientations} orientation classes: pass "
+                "orientation (e.g. SphereGraph.orientation) or a stencil built with it"
+            )
+
+    def _class_weights(self, o: int) -> tuple[Tensor, Tensor | None]:
+        rows = slice(o * self.out_channels, (o + 1) * self.out_channels)
+        return self.lin.weight[rows], None if self.lin.bias is None else self.lin.bias[rows]
+
     def _chunked(self, x: Tensor, index: Tensor, blocks: tuple[int, ...]) -> Tensor:
-        """The flat path without autograd, ``sphgnn.backend.chunk_rows`` output rows at a time:
+        """The layout path without autograd, ``sphgnn.backend.chunk_rows`` output rows at a time:
         gather their stencils into one reused buffer, then one product straight into the output's
         rows, so that each gathered chunk is still in cache when it is multiplied (no ``[R, 4 C]``
         stencil tensor is ever made)."""
