@@ -79,7 +79,8 @@ LABELLINGS = ("canonical", "native", "north")
 
 DEFAULT_LABELLING = "north"
 """The slot frames of every default in the package (library, models and configs): north-aligned
-frames, the study's winner (docs/results.md, the kernel x labelling table)."""
+frames, what the shipped configs train (the kernel x labelling ablation of docs/results.md sets
+them against the others)."""
 
 UP = np.array([0.0, 0.0, -1.0])
 """The up direction (north) of this package's axes: the top image row is ``z = -1``."""
