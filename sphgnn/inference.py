@@ -71,10 +71,8 @@ class DepthPredictor:
     ):
         self.precision = check_precision(precision)
         self.device = resolve_device(device)
-        self.model, self.forward, self.config = load_for_inference(
-            checkpoint, self.device, precision=precision
-        )
-        self.domain = build_domain(self.config, self.model, interpolation)
+        self.forward, self.config = load_for_inference(checkpoint, self.device, precision=precision)
+        self.domain = build_domain(self.config, interpolation)
         self.height, self.width = self.config.data.height, self.config.data.width
 
     @torch.no_grad()

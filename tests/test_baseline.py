@@ -29,8 +29,9 @@ def test_shapes_and_a_parameter_count_like_the_sphere_model():
 
 
 def test_equirect_targets_are_masked_block_means():
-    net = EquirectUNet(width=0.125, num_pools=2)
-    domain = EquirectDomain(net, 2, 1, min_depth=0.1, max_depth=16)
+    domain = EquirectDomain(
+        EquirectUNet(width=0.125, num_pools=2).output_stages, 2, 1, max_depth=16
+    )
     gt = torch.zeros(1, 8, 16)
     gt[0, :2, :2] = torch.tensor([[1.0, 3.0], [0.0, 20.0]])  # 0 invalid, 20 beyond max depth
     gt[0, 2, 2] = 0.05  # below min_depth
@@ -40,7 +41,7 @@ def test_equirect_targets_are_masked_block_means():
     assert not masks[1][0, 0, 1, 1] and targets[1][0, 0, 1, 1] == 0
     assert not masks[0][0, 0, 2, 2]
     # the valid range is the domain's (config data.min_depth / max_depth), not a literal
-    wide = EquirectDomain(net, 2, 1, min_depth=0.01, max_depth=32)
+    wide = EquirectDomain([0, 1], 2, 1, min_depth=0.01, max_depth=32)
     targets, masks = wide.targets({"gt": gt}, torch.device("cpu"))
     assert masks[0][0, 0, 2, 2] and targets[1][0, 0, 0, 0] == 8.0  # (1 + 3 + 20) / 3
 

@@ -36,6 +36,24 @@ def test_the_exported_model_equals_pytorch_and_carries_its_config(checkpoint, ex
     assert "exists" in capsys.readouterr().err
 
 
+def test_an_onnx_file_runs_without_building_a_network(checkpoint, exported, monkeypatch):
+    import sphgnn.runtime.build
+
+    reference = DepthPredictor(exported)
+    rgb, _ = render_panorama(3, 4, 32, 64)
+    expected = reference.predict(rgb)
+
+    def no_network(*args, **kwargs):
+        raise AssertionError("an ONNX load built a PyTorch network")
+
+    for module in ("sphgnn.runtime.build", "sphgnn.runtime.checkpoint", "sphgnn.runtime.onnx"):
+        monkeypatch.setattr(f"{module}.build_model", no_network, raising=False)
+    assert sphgnn.runtime.build.build_model is no_network
+    np.testing.assert_array_equal(DepthPredictor(exported).predict(rgb), expected)
+    with pytest.raises(AssertionError, match="built a PyTorch network"):
+        DepthPredictor(checkpoint)  # the patch bites where a network is built
+
+
 def test_evaluate_runs_the_onnx_file_like_the_checkpoint(checkpoint, exported, tmp_path):
     a = evaluate_checkpoint(checkpoint, "test", out_dir=tmp_path / "pt")["methods"]["SphereDepth"]
     b = evaluate_checkpoint(exported, "test", out_dir=tmp_path / "onnx")["methods"]["SphereDepth"]

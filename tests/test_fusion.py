@@ -104,9 +104,10 @@ def test_config_builds_the_fusion_model_and_its_domain(tiny_config, tmp_path):
     model = build_model(cfg)
     assert isinstance(model, FusionUNet) and isinstance(model.grid, EquirectUNet)
     assert isinstance(model.sphere, SphereDepthUNet) and model.grid.padding == "circular"
-    assert isinstance(build_domain(cfg, model), EquirectDomain)
+    assert isinstance(build_domain(cfg), EquirectDomain)
+    assert build_domain(cfg).stages == model.output_stages
     cfg = tiny_config(tmp_path, "model.name=fusion", "model.head=sphere")
-    assert isinstance(build_domain(cfg, build_model(cfg)), ImageToSphereDomain)
+    assert isinstance(build_domain(cfg), ImageToSphereDomain)
     with pytest.raises(ConfigError, match="model.exchange"):
         tiny_config(tmp_path, "model.name=fusion", "model.exchange=to_sphere")
     with pytest.raises(ConfigError, match="multiple of"):

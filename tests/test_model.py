@@ -218,3 +218,22 @@ def test_the_forward_pass_traces_as_one_graph_in_training_and_in_eval():
         model.train(train)
         dynamo.reset()
         assert dynamo.explain(model)(x).graph_break_count == 0
+
+
+@pytest.mark.parametrize(
+    "name, extra",
+    [("spheredepth", []), ("equirect_unet", []), ("fusion", []), ("fusion", ["model.head=sphere"])],
+)
+@pytest.mark.parametrize("num_pools", [1, 2, 3])
+def test_the_runtime_knows_each_models_output_stages_without_building_it(
+    tiny_config, tmp_path, name, extra, num_pools
+):
+    from sphgnn.runtime import build_domain, build_model, build_to_sphere
+
+    cfg = tiny_config(tmp_path, f"model.name={name}", f"model.num_pools={num_pools}", *extra)
+    stages = build_model(cfg).output_stages
+    assert stages == list(range(num_pools))  # every stage of up to HEAD_STAGES pools has a head
+    assert list(build_to_sphere(cfg).stages) == stages
+    domain = build_domain(cfg)
+    if hasattr(domain, "stages"):
+        assert domain.stages == stages

@@ -212,7 +212,7 @@ def test_bf16_inference_multiplies_in_bfloat16_and_stays_close(checkpoint):
     rgb, _ = render_panorama(5, 2, 32, 64)
     fp32, bf16 = DepthPredictor(checkpoint), DepthPredictor(checkpoint, precision="bf16")
     seen = []
-    conv = bf16.model.encoder[0][0].conv1.conv
+    conv = bf16.forward.encoder[0][0].conv1.conv
     conv.register_forward_hook(lambda m, i, o: seen.append(o.dtype))
     a, b = fp32.predict(rgb), bf16.predict(rgb)
     assert seen and set(seen) == {torch.bfloat16}  # the matrix products ran in bf16

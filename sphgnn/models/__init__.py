@@ -3,9 +3,9 @@ of the two."""
 
 from .equirect_unet import EquirectUNet
 from .fusion import FusionUNet
-from .sphere_depth import SphereDepthUNet
+from .sphere_depth import SphereDepthUNet, head_stages
 
 MODELS = {"spheredepth": SphereDepthUNet, "equirect_unet": EquirectUNet, "fusion": FusionUNet}
 """``model.name`` -> the class it builds."""
 
-__all__ = ["MODELS", "EquirectUNet", "FusionUNet", "SphereDepthUNet"]
+__all__ = ["MODELS", "EquirectUNet", "FusionUNet", "SphereDepthUNet", "head_stages"]

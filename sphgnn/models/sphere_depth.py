@@ -44,6 +44,12 @@ HEAD_STAGES = 4
 """Depth heads ``output_0 .. output_3``."""
 
 
+def head_stages(num_pools: int) -> list[int]:
+    """The stages with a depth head in a UNet of ``num_pools`` pools, finest first (the
+    ``output_stages`` of every model here, known without building one)."""
+    return [stage for stage in range(num_pools) if stage < HEAD_STAGES]
+
+
 def unet_plan(
     in_channels: int, width: float, num_pools: int
 ) -> tuple[list[list[tuple[int, int]]], list[tuple[int, int, int, bool]]]:
@@ -68,7 +74,8 @@ def unet_plan(
     decoder = []
     for stage in reversed(range(num_pools)):
         skip = ch(ENCODER_CHANNELS[stage][-1]) if stage < SKIP_STAGES else 0
-        decoder.append((stage, c_in + skip, ch(DECODER_CHANNELS[stage]), stage < HEAD_STAGES))
+        head = stage in head_stages(num_pools)
+        decoder.append((stage, c_in + skip, ch(DECODER_CHANNELS[stage]), head))
         c_in = ch(DECODER_CHANNELS[stage])
     return encoder, decoder
 
@@ -256,4 +263,10 @@ class SphereDepthUNet(torch.nn.Module):
         )
 
 
-__all__ = ["DECODER_CHANNELS", "ENCODER_CHANNELS", "SphereDepthUNet", "unet_plan"]
+__all__ = [
+    "DECODER_CHANNELS",
+    "ENCODER_CHANNELS",
+    "SphereDepthUNet",
+    "head_stages",
+    "unet_plan",
+]

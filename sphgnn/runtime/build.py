@@ -10,7 +10,7 @@ import torch
 from ..data import DATASETS, Stanford2D3D, SyntheticPanoramas, ToSphere
 from ..data.datasets import PanoramaDataset
 from ..data.transforms import training_transforms
-from ..models import MODELS, EquirectUNet, FusionUNet, SphereDepthUNet
+from ..models import MODELS, EquirectUNet, FusionUNet, SphereDepthUNet, head_stages
 from .config import Config, ConfigError
 
 
@@ -48,14 +48,14 @@ def build_model(config: Config) -> torch.nn.Module:
     )
 
 
-def build_to_sphere(config: Config, model: torch.nn.Module) -> ToSphere:
-    """The transform that puts a panorama and its depth on ``model``'s sphere (inputs and
-    targets)."""
+def build_to_sphere(config: Config) -> ToSphere:
+    """The transform that puts a panorama and its depth on the sphere of ``config``'s model
+    (inputs and targets of every output stage)."""
     m = config.model
     return ToSphere(
         m.mr,
         m.tr,
-        stages=model.output_stages,
+        stages=head_stages(m.num_pools),
         min_depth=config.data.min_depth,
         max_depth=config.data.max_depth,
         labelling=m.labelling,

@@ -1,11 +1,14 @@
 """Where a model works: on the sphere (SphereDepth) or on the equirectangular image (the baseline).
 
-A domain tells the one training and evaluation loop what a model eats, what it is compared with,
-and how its output becomes an equirectangular depth map and a sphere signal, so that both kinds
-of model see the same data, augmentation, loss and metrics.
+A :class:`Domain` tells the one training and evaluation loop what a model eats, what it is
+compared with, and how its output becomes an equirectangular depth map and a sphere signal, so
+that both kinds of model see the same data, augmentation, loss and metrics. A domain is made from
+the config alone (:func:`build_domain`): it holds no network, so an exported model needs none.
 """
 
 from __future__ import annotations
+
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -15,6 +18,7 @@ from torch import Tensor
 
 from .. import mesh, sampling
 from ..metrics import MIN_DEPTH
+from ..models import head_stages
 from .config import INTERPOLATIONS, Config
 
 
@@ -43,12 +47,51 @@ def _image_batch(rgb: np.ndarray) -> dict:
     return {"rgb": torch.from_numpy(np.ascontiguousarray(rgb))[None]}
 
 
-class SphereDomain:
-    """Input ``x`` [B, 20*4^MR, 3*4^TR]; stage ``s`` predicts [B, 20*4^(MR-s), 4^TR]."""
+class Domain(Protocol):
+    """What the training and evaluation loop asks of a model's domain (``batch``: a collated
+    batch of the dataset; ``finest``: the stage-0 output of one panorama). ``mr``, ``tr`` and
+    ``labelling`` name the sphere its outputs are scored on."""
 
-    def __init__(self, model: torch.nn.Module, interpolation: str = "smooth"):
-        self.model = model
-        self.tr, self.labelling, self.interpolation = model.tr, model.labelling, interpolation
+    mr: int
+    tr: int
+    labelling: str
+
+    def inputs(self, batch: dict, device: torch.device) -> Tensor:
+        """The model's input for ``batch``, on ``device``."""
+
+    def has_valid_target(self, batch: dict) -> bool:
+        """Whether ``batch`` (as loaded, on the host) has any valid target."""
+
+    def targets(self, batch: dict, device: torch.device) -> tuple[list[Tensor], list[Tensor]]:
+        """Targets and validity masks of every output stage, finest first."""
+
+    def prepare(self, rgb: np.ndarray) -> dict:
+        """A batch of one from an RGB uint8 panorama at the training size."""
+
+    def constant(self, x: Tensor, value: float) -> list[Tensor]:
+        """What a model predicting ``value`` everywhere would output for input ``x``."""
+
+    def equirect(self, finest: Tensor, height: int, width: int) -> np.ndarray:
+        """``finest`` as an equirectangular depth map ``[height, width]``."""
+
+    def sphere(self, finest: Tensor) -> np.ndarray:
+        """``finest`` in the layout of the sphere targets ``[F_MR, 4^TR]``."""
+
+
+class SphereDomain:
+    """Input ``x`` [B, 20*4^MR, 3*4^TR]; stage ``s`` predicts [B, 20*4^(MR-s), 4^TR].
+
+    ``interpolation``: how the output becomes a map (:data:`INTERPOLATIONS`)."""
+
+    def __init__(
+        self,
+        mr: int,
+        tr: int,
+        labelling: str = mesh.DEFAULT_LABELLING,
+        interpolation: str = "smooth",
+    ):
+        self.mr, self.tr, self.labelling = mr, tr, labelling
+        self.interpolation = interpolation
 
     def inputs(self, batch: dict, device: torch.device) -> Tensor:
         """The packed sphere colours of a batch, on ``device``."""
@@ -70,7 +113,7 @@ class SphereDomain:
         """A batch of one from an RGB uint8 panorama at the training size."""
         x = (
             sampling.equirect_to_sphere(
-                rgb, self.model.mr, "bilinear", tr=self.tr, labelling=self.labelling
+                rgb, self.mr, "bilinear", tr=self.tr, labelling=self.labelling
             )
             / 255.0
         )
@@ -105,24 +148,25 @@ class ImageToSphereDomain(SphereDomain):
 
     def constant(self, x: Tensor, value: float) -> list[Tensor]:
         """What a model predicting ``value`` everywhere would output (the trivial baseline)."""
-        faces = mesh.num_faces(self.model.mr)
+        faces = mesh.num_faces(self.mr)
         return [torch.full((x.shape[0], faces, 4**self.tr), float(value), device=x.device)]
 
 
 class EquirectDomain:
-    """Input the RGB image [B, 3, H, W]; stage ``s`` predicts [B, 1, H / 2^s, W / 2^s] and is
-    compared with the masked mean of the valid ground truth over each 2^s x 2^s block."""
+    """Input the RGB image [B, 3, H, W]; stage ``s`` of ``stages`` predicts [B, 1, H / 2^s,
+    W / 2^s] and is compared with the masked mean of the valid ground truth over each 2^s x 2^s
+    block. ``mr``, ``tr``, ``labelling``: the sphere its output is also scored on."""
 
     def __init__(
         self,
-        model: torch.nn.Module,
+        stages: list[int],
         mr: int,
         tr: int,
         labelling: str = mesh.DEFAULT_LABELLING,
         min_depth: float = MIN_DEPTH,
         max_depth: float = 16.0,
     ):
-        self.model, self.mr, self.tr, self.labelling = model, mr, tr, labelling
+        self.stages, self.mr, self.tr, self.labelling = list(stages), mr, tr, labelling
         self.min_depth, self.max_depth = min_depth, max_depth
 
     def inputs(self, batch: dict, device: torch.device) -> Tensor:
@@ -140,7 +184,7 @@ class EquirectDomain:
         gt = batch["gt"].to(device, non_blocking=True)[:, None]
         valid = ((gt > self.min_depth) & (gt <= self.max_depth)).float()
         targets, masks = [], []
-        for stage in self.model.output_stages:
+        for stage in self.stages:
             k = 2**stage
             total = F.avg_pool2d(gt * valid, k) if k > 1 else gt * valid
             count = F.avg_pool2d(valid, k) if k > 1 else valid
@@ -175,22 +219,23 @@ class EquirectDomain:
         return sampling.pack_subfaces(values[:, None], self.tr, self.labelling)
 
 
-def build_domain(
-    config: Config, model: torch.nn.Module, interpolation: str | None = None
-) -> SphereDomain | EquirectDomain:
+def build_domain(config: Config, interpolation: str | None = None) -> Domain:
     """The domain of ``config``'s model; ``interpolation`` overrides ``model.interpolation``."""
     m = config.model
+    interpolation = interpolation or m.interpolation
     if m.name == "fusion" and m.head == "sphere":
-        return ImageToSphereDomain(model, interpolation or m.interpolation)
+        return ImageToSphereDomain(m.mr, m.tr, m.labelling, interpolation)
     if m.name != "spheredepth":
+        stages = head_stages(m.num_pools)
         return EquirectDomain(
-            model, m.mr, m.tr, m.labelling, config.data.min_depth, config.data.max_depth
+            stages, m.mr, m.tr, m.labelling, config.data.min_depth, config.data.max_depth
         )
-    return SphereDomain(model, interpolation or m.interpolation)
+    return SphereDomain(m.mr, m.tr, m.labelling, interpolation)
 
 
 __all__ = [
     "INTERPOLATIONS",
+    "Domain",
     "EquirectDomain",
     "ImageToSphereDomain",
     "SphereDomain",

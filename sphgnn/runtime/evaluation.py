@@ -22,7 +22,7 @@ from ..metrics import METRICS, MIN_DEPTH, MetricAverager, depth_metrics, latitud
 from ..pointcloud import equirect_to_points, write_ply
 from ..visualize import depth_panel
 from .build import build_dataset, build_to_sphere, resolve_device
-from .domains import build_domain
+from .domains import Domain, build_domain
 from .onnx import load_for_inference
 from .precision import check_precision, precision_context
 
@@ -32,25 +32,25 @@ CONSTANT = "constant median"
 
 @torch.no_grad()
 def evaluate(
-    domain,
+    predict: Callable[[Tensor], list[Tensor]],
+    domain: Domain,
     batches: Iterable[dict],
     max_depth: float,
     device: torch.device | str = "cpu",
     median_scaling: bool = False,
     limit: int | None = None,
     on_image: Callable[[dict, np.ndarray], None] | None = None,
-    predict: Callable[[Tensor], list[Tensor]] | None = None,
     min_depth: float = MIN_DEPTH,
     precision: str = "fp32",
 ) -> dict:
-    """Mean per-image metrics of ``domain.model`` (or ``predict``) over ``batches``.
+    """Mean per-image metrics of ``predict`` (a model, or any function with a model's outputs:
+    stage tensors, finest first) over ``batches``.
 
     Returns ``{"equirect", "sphere" (area-weighted), "polar" (|latitude| > 60 deg, equirect grid):
     metrics, "seam": {"pred_jump", "gt_jump", "ratio"}, "images", "skipped"}``. ``on_image(sample,
     prediction [H, W])`` sees every evaluated image (for panels, point clouds). Valid pixels:
     ``min_depth < gt <= max_depth``. ``precision``: ``"fp32"`` or ``"bf16"`` (autocast).
     """
-    predict = domain.model if predict is None else predict
     equirect, sphere, polar = MetricAverager(), MetricAverager(), MetricAverager()
     jumps: list[tuple[float, float]] = []
     area = band = None
@@ -162,12 +162,10 @@ def evaluate_checkpoint(
     checkpoint = Path(checkpoint)
     check_precision(precision)
     dev = resolve_device(device)
-    model, forward, config = load_for_inference(checkpoint, dev, overrides, precision)
-    domain = build_domain(config, model, interpolation)
+    forward, config = load_for_inference(checkpoint, dev, overrides, precision)
+    domain = build_domain(config, interpolation)
     camera = Tilt(tilt, pitch, roll) if tilt or pitch or roll else None
-    dataset = build_dataset(
-        config, split, build_to_sphere(config, model), augment=False, transform=camera
-    )
+    dataset = build_dataset(config, split, build_to_sphere(config), augment=False, transform=camera)
     if len(dataset) == 0:
         raise ValueError(f"the {split} split is empty")
     train = None  # the training split: listed once, for the overlap check and the baseline
@@ -205,15 +203,13 @@ def evaluate_checkpoint(
         "precision": precision,
     }
     name = "SphereDepth" if config.model.name == "spheredepth" else config.model.name
-    results["methods"][name] = evaluate(
-        domain, loader, on_image=pictures, predict=forward, **common
-    )
+    results["methods"][name] = evaluate(forward, domain, loader, on_image=pictures, **common)
     if baseline:
         if train is None:
             train = build_dataset(config, "train", None, augment=False)
         median = train_median_depth(train, min_depth=d.min_depth)
         constant = lambda x: domain.constant(x, median)  # noqa: E731
-        results["methods"][CONSTANT] = evaluate(domain, loader, predict=constant, **common)
+        results["methods"][CONSTANT] = evaluate(constant, domain, loader, **common)
         results["baseline_depth"] = median
     results.update(pictures.written)
     write_metrics(out, results)

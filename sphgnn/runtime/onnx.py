@@ -18,7 +18,7 @@ import torch
 from torch import Tensor
 
 from .._io import atomic_write_bytes
-from .build import build_model, example_input
+from .build import example_input
 from .checkpoint import load_model
 from .config import Config, ConfigError, apply_overrides, config_changes
 
@@ -109,14 +109,14 @@ def load_for_inference(
     device: torch.device | str = "cpu",
     overrides: list[str] = (),
     precision: str = "fp32",
-) -> tuple[torch.nn.Module, Callable[[Tensor], list[Tensor]], Config]:
-    """``(model, forward, config)`` of a checkpoint (``.pt``: forward is the model) or of an
-    exported ``.onnx`` file (forward is an :class:`OnnxModel` on CPU; the returned PyTorch model
-    is untrained and only describes the layout). ``precision`` other than ``"fp32"`` is refused
-    for an ONNX file, which runs as exported."""
+) -> tuple[Callable[[Tensor], list[Tensor]], Config]:
+    """``(forward, config)`` of a checkpoint (``.pt``: forward is the trained model, in eval
+    mode) or of an exported ``.onnx`` file (forward is an :class:`OnnxModel` on CPU; no network
+    is built). ``precision`` other than ``"fp32"`` is refused for an ONNX file, which runs as
+    exported."""
     if Path(path).suffix.lower() != ".onnx":
         model, config = load_model(path, device, overrides)
-        return model, model, config
+        return model, config
     if precision != "fp32":
         raise ValueError(f"precision {precision!r} applies to PyTorch checkpoints, not {path}")
     forward = OnnxModel(path)
@@ -134,7 +134,7 @@ def load_for_inference(
                 f"{path} runs the model as exported: --set {', '.join(fixed)} cannot apply to an "
                 "ONNX file (use the .pt checkpoint, or export again)"
             )
-    return build_model(config).eval(), forward, config
+    return forward, config
 
 
 __all__ = ["CONFIG_KEY", "OnnxModel", "export_onnx", "load_for_inference"]

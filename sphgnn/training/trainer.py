@@ -179,8 +179,8 @@ class Trainer:
         model = build_model(config)
         check_trainable(config, model, self.device)  # before the weights reach the device
         self.model = model.to(self.device)
-        self.to_sphere = build_to_sphere(config, self.model)
-        self.domain = build_domain(config, self.model)
+        self.to_sphere = build_to_sphere(config)
+        self.domain = build_domain(config)
         self.train_set = build_dataset(config, "train", self.to_sphere)
         self.val_set = build_dataset(config, "val", self.to_sphere)
         if len(self.train_set) == 0:
@@ -516,6 +516,7 @@ class Trainer:
 
         self.model.eval()
         result = evaluate(
+            self.model,
             self.domain,
             self._interruptible(self._loader(self.val_set)),
             self.config.data.max_depth,
