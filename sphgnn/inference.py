@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from ._io import atomic_write_files
-from .data.transforms import resize, resize_color
+from .data.transforms import resize_color
 from .images import (
     DEPTH_PNG_SCALE,
     MAX_MEGAPIXELS,
@@ -25,11 +25,12 @@ from .runtime.precision import check_precision, precision_context
 from .visualize import colorize_depth
 
 MAP_HEIGHT = 1024
-"""The prediction is interpolated to a map of at most this many rows, then resized to the input
-(linear for ``smooth``, nearest for ``nearest``): memory stays bounded for any input size."""
+"""The prediction is interpolated to a map of at most this many rows (:meth:`DepthPredictor.
+depth_map`), and each output is resized from it once (linear for ``smooth``, nearest for
+``nearest``): memory stays bounded for any input size."""
 
 PREVIEW_HEIGHT = 2048
-"""Rows of the colour preview and of the point cloud's grid at most (inputs above are shrunk)."""
+"""Rows of the colour preview at most (inputs above are shrunk)."""
 
 CLOUD_HEIGHT = 1024
 """Rows of the equirectangular grid behind the PLY point cloud at most (2M points)."""
@@ -75,26 +76,34 @@ class DepthPredictor:
         self.domain = build_domain(self.config, interpolation)
         self.height, self.width = self.config.data.height, self.config.data.width
 
-    @torch.no_grad()
     def predict(self, rgb: np.ndarray, name: str = "rgb") -> np.ndarray:
         """RGB uint8 [H, W, 3] (width / height near 2) -> depth float32 [H, W] in metres; ``name``
         names the image in the error for one that is not a panorama."""
+        return self._resized(self.depth_map(rgb, name), *rgb.shape[:2])
+
+    @torch.no_grad()
+    def depth_map(self, rgb: np.ndarray, name: str = "rgb") -> np.ndarray:
+        """The prediction as an equirectangular map of ``min(H, MAP_HEIGHT)`` rows and twice as
+        many columns (what :meth:`predict` resizes to the input)."""
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise ValueError(
                 f"expected an RGB uint8 image [H, W, 3], got {rgb.dtype} {list(rgb.shape)}"
             )
-        h, w = rgb.shape[:2]
-        check_panorama(h, w, name)
+        check_panorama(*rgb.shape[:2], name)
         batch = self.domain.prepare(resize_color(rgb, self.height, self.width))
         with precision_context(self.device, self.precision):
             finest = self.forward(self.domain.inputs(batch, self.device))[0][0].float()
-        rows = min(h, MAP_HEIGHT)
-        depth = self.domain.equirect(finest, rows, 2 * rows)
-        if depth.shape == (h, w):
-            return depth
+        rows = min(rgb.shape[0], MAP_HEIGHT)
+        return self.domain.equirect(finest, rows, 2 * rows)
+
+    def _resized(self, depth_map: np.ndarray, height: int, width: int) -> np.ndarray:
+        """``depth_map`` at ``height x width`` (linear for ``smooth`` sphere outputs, else
+        nearest)."""
+        if depth_map.shape == (height, width):
+            return depth_map
         smooth = getattr(self.domain, "interpolation", "nearest") == "smooth"
         flag = cv2.INTER_LINEAR if smooth else cv2.INTER_NEAREST
-        return cv2.resize(depth, (w, h), interpolation=flag)
+        return cv2.resize(depth_map, (width, height), interpolation=flag)
 
     def predict_file(
         self,
@@ -118,13 +127,14 @@ class DepthPredictor:
         if existing and not overwrite:
             raise FileExistsError(f"{', '.join(existing)} exist in {Path(out_dir)} (--overwrite)")
         rgb = read_rgb(path, max_megapixels)
-        depth = self.predict(rgb, str(path))
-        h = rgb.shape[0]
+        depth_map = self.depth_map(rgb, str(path))  # each output is made from this map once
+        h, w = rgb.shape[:2]
+        depth = self._resized(depth_map, h, w)
         rows = min(h, PREVIEW_HEIGHT)
-        preview_size = (rows, max(1, round(rgb.shape[1] * rows / h)))
-        preview = colorize_depth(depth if rows == h else resize(rgb, depth, *preview_size)[1])
+        preview = colorize_depth(self._resized(depth_map, rows, max(1, round(w * rows / h))))
         cloud_rows = min(h, CLOUD_HEIGHT)
-        cloud_rgb, cloud_depth = resize(rgb, depth, cloud_rows, 2 * cloud_rows)
+        cloud_depth = self._resized(depth_map, cloud_rows, 2 * cloud_rows)
+        cloud_rgb = resize_color(rgb, cloud_rows, 2 * cloud_rows)
         points, colors = equirect_to_points(cloud_depth, cloud_rgb, z_up=True)
         atomic_write_files(
             {

@@ -208,6 +208,30 @@ def test_large_inputs_interpolate_a_bounded_map(checkpoint, monkeypatch):
     assert depth.shape == rgb.shape[:2] and sizes == [(MAP_HEIGHT, 2 * MAP_HEIGHT)]
 
 
+def test_every_output_is_resized_once_from_the_one_depth_map(checkpoint, tmp_path, monkeypatch):
+    import trimesh
+
+    import sphgnn.inference as inference
+
+    for name, rows in (("MAP_HEIGHT", 8), ("CLOUD_HEIGHT", 8), ("PREVIEW_HEIGHT", 16)):
+        monkeypatch.setattr(inference, name, rows)
+    predictor = DepthPredictor(checkpoint)
+    rgb = panorama(tmp_path / "pano.png", h=32)
+    depth_map = predictor.depth_map(rgb)
+    assert depth_map.shape == (8, 16)
+    out = predictor.predict_file(tmp_path / "pano.png", tmp_path / "out")
+    # the point cloud's grid is the map's own: its ranges are the map, not a map enlarged to the
+    # input and shrunk back (which would interpolate between its pixels)
+    ranges = np.linalg.norm(trimesh.load(out["ply"]).vertices, axis=1)
+    np.testing.assert_allclose(ranges, depth_map.reshape(-1), rtol=1e-6)
+    assert cv2.imread(str(out["preview"])).shape == (16, 32, 3)
+    written = cv2.imread(str(out["depth"]), cv2.IMREAD_UNCHANGED)
+    assert written.shape == (32, 64)
+    np.testing.assert_array_equal(
+        written, np.round(predictor.predict(rgb) * 1000).astype(np.uint16)
+    )
+
+
 def test_bf16_inference_multiplies_in_bfloat16_and_stays_close(checkpoint):
     rgb, _ = render_panorama(5, 2, 32, 64)
     fp32, bf16 = DepthPredictor(checkpoint), DepthPredictor(checkpoint, precision="bf16")
