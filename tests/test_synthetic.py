@@ -137,3 +137,21 @@ def test_dataloader_with_two_workers():
     assert batches[0]["x"].shape == (2, 1280, 12)
     assert [t.shape for t in batches[1]["depth"]] == [(2, 1280, 4), (2, 320, 4)]
     assert batches[1]["name"] == ["synthetic_s0_000002", "synthetic_s0_000003"]
+
+
+def test_scene_parts_are_typed_and_each_one_reaches_the_render():
+    from sphgnn.data.synthetic import Hole, Light, Surface
+
+    a = 2.0
+    room = (Box((-a, -a, -a), (a, a, a)),)
+    base = Scene(rooms=room, camera=(0.0, 0.0, 0.0))
+    rgb, depth = render(base, 32, 64)
+    brighter = Scene(rooms=room, camera=(0.0, 0.0, 0.0), lights=(Light(0.0, 0.0, 1.5, 30.0),))
+    assert render(brighter, 32, 64)[0].mean() > rgb.mean() + 5
+    red = Scene(rooms=room, camera=(0.0, 0.0, 0.0), floor=Surface("plain", (1.0, 0.0, 0.0), 1.0))
+    bottom = render(red, 32, 64)[0][-4:]  # the floor fills the bottom rows
+    assert (bottom[..., 0] > 0).all() and (bottom[..., 1:] == 0).all()
+    holed = Scene(rooms=room, camera=(0.0, 0.0, 0.0), dropout=(Hole(0.5, 0.5, 0.1),))
+    holed_depth = render(holed, 32, 64)[1]
+    assert holed_depth[16, 32] == 0 and holed_depth[16, 0] == depth[16, 0] > 0
+    assert (depth > 0).all()

@@ -20,7 +20,7 @@ from __future__ import annotations
 import io
 import logging
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -35,13 +35,17 @@ log = logging.getLogger(__name__)
 _EPS = 1e-9
 
 
+Vec3 = tuple[float, float, float]
+"""A point (world metres, Z up) or an RGB colour in 0..1."""
+
+
 @dataclass(frozen=True)
 class Box:
     """Axis-aligned box ``lo <= p <= hi`` (world metres)."""
 
-    lo: tuple[float, float, float]
-    hi: tuple[float, float, float]
-    color: tuple[float, float, float] = (0.6, 0.6, 0.6)
+    lo: Vec3
+    hi: Vec3
+    color: Vec3 = (0.6, 0.6, 0.6)
     texture: str = "plain"  # plain | grain | stripes
     scale: float = 0.2  # texture period in metres
 
@@ -54,7 +58,7 @@ class Cylinder:
     y: float
     radius: float
     height: float
-    color: tuple[float, float, float] = (0.5, 0.4, 0.3)
+    color: Vec3 = (0.5, 0.4, 0.3)
 
 
 @dataclass(frozen=True)
@@ -72,24 +76,50 @@ class Window:
 
 
 @dataclass(frozen=True)
+class Light:
+    """A point light at ``(x, y, z)`` of ``power`` (Lambertian, falling off as 1 / (4 + d^2))."""
+
+    x: float
+    y: float
+    z: float
+    power: float
+
+
+@dataclass(frozen=True)
+class Surface:
+    """The look of the floor or of the walls: a ``texture`` of period ``scale`` metres times
+    ``color``."""
+
+    texture: str  # plain | tiles | planks | stripes | grain
+    color: Vec3
+    scale: float
+
+
+@dataclass(frozen=True)
+class Hole:
+    """A disc of missing depth (a sensor dropout) at ``(u, v)`` of ``radius``, in 0..1 image units
+    (``u`` wraps around)."""
+
+    u: float
+    v: float
+    radius: float
+
+
+@dataclass(frozen=True)
 class Scene:
     """Everything the renderer needs. ``rooms[0]`` holds the camera; the others are attached to
     it."""
 
     rooms: tuple[Box, ...]
-    camera: tuple[float, float, float]
+    camera: Vec3
     yaw: float = 0.0
     furniture: tuple[Box | Cylinder, ...] = ()
-    lights: tuple[tuple[float, float, float, float], ...] = (
-        (0.0, 0.0, 2.5, 6.0),
-    )  # x, y, z, power
+    lights: tuple[Light, ...] = (Light(0.0, 0.0, 2.5, 6.0),)
     windows: tuple[Window, ...] = ()
-    floor: tuple[str, tuple[float, float, float], float] = ("tiles", (0.55, 0.5, 0.45), 0.5)
-    wall: tuple[str, tuple[float, float, float], float] = ("plain", (0.8, 0.78, 0.72), 0.3)
-    ceiling_color: tuple[float, float, float] = (0.92, 0.92, 0.9)
-    dropout: tuple[tuple[float, float, float], ...] = field(
-        default=()
-    )  # (u, v, radius) in 0..1 image units
+    floor: Surface = Surface("tiles", (0.55, 0.5, 0.45), 0.5)
+    wall: Surface = Surface("plain", (0.8, 0.78, 0.72), 0.3)
+    ceiling_color: Vec3 = (0.92, 0.92, 0.9)
+    dropout: tuple[Hole, ...] = ()
 
 
 # --------------------------------------------------------------------------- random scenes
@@ -97,11 +127,51 @@ class Scene:
 
 def random_scene(rng: np.random.Generator) -> Scene:
     """A random furnished room: box, L-shaped or with alcoves; camera, yaw, lights, windows."""
+    rooms, kind = _random_rooms(rng)
+    sx, sy, height = rooms[0].hi
+    cam = (rng.uniform(0.8, sx - 0.8), rng.uniform(0.8, sy - 0.8), rng.uniform(1.0, 1.7))
+    furniture = _random_furniture(rng, rooms[0], cam)
+    lights = tuple(
+        Light(
+            rng.uniform(0.5, sx - 0.5), rng.uniform(0.5, sy - 0.5), height - 0.2, rng.uniform(3, 10)
+        )
+        for _ in range(rng.integers(1, 3))
+    )
+    windows = _random_windows(rng, rooms[0], on_far_walls=kind != "L")
+    floor = Surface(
+        str(rng.choice(["tiles", "planks"])),
+        tuple(rng.uniform(0.25, 0.7, 3)),
+        rng.uniform(0.15, 0.6),
+    )
+    wall = Surface(
+        str(rng.choice(["plain", "stripes"])),
+        tuple(rng.uniform(0.55, 0.9, 3)),
+        rng.uniform(0.1, 0.4),
+    )
+    dropout = tuple(
+        Hole(rng.random(), rng.random(), rng.uniform(0.01, 0.04)) for _ in range(rng.integers(0, 3))
+    )
+    return Scene(
+        rooms,
+        cam,
+        float(rng.uniform(-np.pi, np.pi)),
+        furniture,
+        lights,
+        windows,
+        floor,
+        wall,
+        tuple(rng.uniform(0.85, 0.97, 3)),
+        dropout,
+    )
+
+
+def _random_rooms(rng: np.random.Generator) -> tuple[tuple[Box, ...], str]:
+    """The main room ``(0, 0, 0) .. (sx, sy, height)`` and what is attached to it, and the kind
+    (``"box"``, ``"L"`` or ``"alcoves"``)."""
     sx, sy = rng.uniform(3.0, 8.0, 2)
     height = rng.uniform(2.4, 3.4)
-    main = Box((0.0, 0.0, 0.0), (sx, sy, height))
-    rooms = [main]
-    kind = rng.choice(["box", "L", "alcoves"], p=[0.4, 0.3, 0.3])
+    rooms = [Box((0.0, 0.0, 0.0), (sx, sy, height))]
+    kind = str(rng.choice(["box", "L", "alcoves"], p=[0.4, 0.3, 0.3]))
     if kind == "L":  # a second box sharing part of the wall X = sx
         ex, ey = rng.uniform(2.0, 5.0), rng.uniform(1.5, sy * 0.8)
         y0 = rng.uniform(0, sy - ey)
@@ -117,8 +187,13 @@ def random_scene(rng: np.random.Generator) -> Scene:
             else:  # on a wall X = 0 (the L extension, if any, is on X = sx)
                 y0 = rng.uniform(0.3, max(0.31, sy - span - 0.3))
                 rooms.append(Box((-depth, y0, 0.0), (0.1, y0 + span, top)))
-    cam = (rng.uniform(0.8, sx - 0.8), rng.uniform(0.8, sy - 0.8), rng.uniform(1.0, 1.7))
+    return tuple(rooms), kind
 
+
+def _random_furniture(rng: np.random.Generator, room: Box, cam: Vec3) -> tuple[Box | Cylinder, ...]:
+    """1 to 6 boxes (70%) and cylinders in ``room``, each kept at least 0.5 m from the camera
+    (10 tries, else left out)."""
+    sx, sy, height = room.hi
     furniture: list[Box | Cylinder] = []
     for _ in range(rng.integers(1, 7)):
         color = tuple(rng.uniform(0.15, 0.85, 3))
@@ -143,16 +218,13 @@ def random_scene(rng: np.random.Generator) -> Scene:
             if far:
                 furniture.append(item)
                 break
+    return tuple(furniture)
 
-    lights = tuple(
-        (
-            rng.uniform(0.5, sx - 0.5),
-            rng.uniform(0.5, sy - 0.5),
-            height - 0.2,
-            rng.uniform(3.0, 10.0),
-        )
-        for _ in range(rng.integers(1, 3))
-    )
+
+def _random_windows(rng: np.random.Generator, room: Box, on_far_walls: bool) -> tuple[Window, ...]:
+    """None (half the scenes) or 1 to 2 windows on the walls of ``room``: ``X = 0`` / ``Y = 0``,
+    or with ``on_far_walls`` also ``X = sx`` / ``Y = sy``."""
+    sx, sy, height = room.hi
     windows = []
     if rng.random() < 0.5:
         for _ in range(rng.integers(1, 3)):
@@ -164,36 +236,12 @@ def random_scene(rng: np.random.Generator) -> Scene:
             windows.append(
                 Window(
                     axis,
-                    0.0 if rng.random() < 0.5 or kind == "L" else (sx, sy)[axis],
+                    0.0 if rng.random() < 0.5 or not on_far_walls else (sx, sy)[axis],
                     (u0, u0 + span),
                     (z0, min(height - 0.2, z0 + rng.uniform(0.8, 1.4))),
                 )
             )
-    floor = (
-        str(rng.choice(["tiles", "planks"])),
-        tuple(rng.uniform(0.25, 0.7, 3)),
-        rng.uniform(0.15, 0.6),
-    )
-    wall = (
-        str(rng.choice(["plain", "stripes"])),
-        tuple(rng.uniform(0.55, 0.9, 3)),
-        rng.uniform(0.1, 0.4),
-    )
-    dropout = tuple(
-        (rng.random(), rng.random(), rng.uniform(0.01, 0.04)) for _ in range(rng.integers(0, 3))
-    )
-    return Scene(
-        tuple(rooms),
-        cam,
-        float(rng.uniform(-np.pi, np.pi)),
-        tuple(furniture),
-        lights,
-        tuple(windows),
-        floor,
-        wall,
-        tuple(rng.uniform(0.85, 0.97, 3)),
-        dropout,
-    )
+    return tuple(windows)
 
 
 # --------------------------------------------------------------------------- ray casting
@@ -300,19 +348,48 @@ def render(scene: Scene, height: int, width: int) -> tuple[np.ndarray, np.ndarra
     """Ray-cast ``scene`` into an equirectangular RGB uint8 [H, W, 3] and range depth float32
     [H, W]."""
     height, width = check_size(height, width)
+    o, d = _camera_rays(scene, height, width)
+    hit = _first_hits(scene, o, d)
+    p = o + hit.t[:, None] * d
+    rgb = _albedo(scene, hit, p) * _shading(scene, hit.normal, p)[:, None]
+    depth = hit.t.copy()
+    invalid = _windows(scene, hit, p, d, rgb) | _dropout(scene, height, width)
+    depth[invalid] = 0.0
+    rgb8 = np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    return rgb8.reshape(height, width, 3), depth.astype(np.float32).reshape(height, width)
+
+
+def _camera_rays(scene: Scene, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """The camera's origin [3] and the world direction [H W, 3] of every pixel."""
     cam_dir = pixel_directions(height, width).reshape(-1, 3)
     c, s = np.cos(scene.yaw), np.sin(scene.yaw)
     # camera frame (x forward, y right, z down) -> world (Z up), then the yaw about Z
     fx, fy, fz = cam_dir[:, 0], -cam_dir[:, 1], -cam_dir[:, 2]
     d = np.stack([c * fx - s * fy, s * fx + c * fy, fz], axis=1)
-    o = np.asarray(scene.camera, dtype=np.float64)
-    n = len(d)
+    return np.asarray(scene.camera, dtype=np.float64), d
 
+
+@dataclass
+class _Hits:
+    """The first surface along each ray: distance ``t``, the room's face ``axis`` and ``room``
+    it left by, the inward ``normal``, ``surface`` (0 floor, 1 ceiling, 2 wall, 3 furniture) and
+    the furniture ``item`` (-1 none)."""
+
+    t: np.ndarray
+    axis: np.ndarray
+    room: np.ndarray
+    normal: np.ndarray
+    surface: np.ndarray
+    item: np.ndarray
+
+
+def _first_hits(scene: Scene, o: np.ndarray, d: np.ndarray) -> _Hits:
+    n = len(d)
     t, axis, room_box = _room_exit(o, d, scene.rooms)
     sign = np.sign(d[np.arange(n), axis])
     normal = np.zeros((n, 3))
     normal[np.arange(n), axis] = -sign  # room surfaces face inward
-    surface = np.where(axis == 2, np.where(sign < 0, 0, 1), 2)  # 0 floor, 1 ceiling, 2 wall
+    surface = np.where(axis == 2, np.where(sign < 0, 0, 1), 2)
     item = np.full(n, -1)
     for k, obj in enumerate(scene.furniture):
         if isinstance(obj, Box):
@@ -330,20 +407,22 @@ def render(scene: Scene, height: int, width: int) -> tuple[np.ndarray, np.ndarra
         normal[closer] = nk
         item[closer] = k
         surface[closer] = 3
-    p = o + t[:, None] * d
+    return _Hits(t, axis, room_box, normal, surface, item)
 
-    albedo = np.empty((n, 3))
-    floor_kind, floor_color, floor_scale = scene.floor
-    wall_kind, wall_color, wall_scale = scene.wall
-    m = surface == 0
-    albedo[m] = np.outer(_pattern(floor_kind, p[m, 0], p[m, 1], floor_scale, 1), floor_color)
-    m = surface == 1
+
+def _albedo(scene: Scene, hit: _Hits, p: np.ndarray) -> np.ndarray:
+    """The surface colour [N, 3] at the hit points ``p`` [N, 3]."""
+    albedo = np.empty((len(p), 3))
+    floor, wall, normal = scene.floor, scene.wall, hit.normal
+    m = hit.surface == 0
+    albedo[m] = np.outer(_pattern(floor.texture, p[m, 0], p[m, 1], floor.scale, 1), floor.color)
+    m = hit.surface == 1
     albedo[m] = np.outer(_pattern("plain", p[m, 0], p[m, 1], 1.0, 2), scene.ceiling_color)
-    m = surface == 2
+    m = hit.surface == 2
     along = np.where(np.abs(normal[m, 0]) > 0.5, p[m, 1], p[m, 0])
-    albedo[m] = np.outer(_pattern(wall_kind, along, p[m, 2], wall_scale, 3), wall_color)
+    albedo[m] = np.outer(_pattern(wall.texture, along, p[m, 2], wall.scale, 3), wall.color)
     for k, obj in enumerate(scene.furniture):
-        m = item == k
+        m = hit.item == k
         if not m.any():
             continue
         if isinstance(obj, Box):
@@ -358,22 +437,28 @@ def render(scene: Scene, height: int, width: int) -> tuple[np.ndarray, np.ndarra
                 ),
                 obj.color,
             )
+    return albedo
 
-    shade = np.full(n, 0.25)
-    for lx, ly, lz, power in scene.lights:
-        to_light = np.array([lx, ly, lz]) - p
+
+def _shading(scene: Scene, normal: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Ambient 0.25 plus the Lambertian light of every point light, [N]."""
+    shade = np.full(len(p), 0.25)
+    for light in scene.lights:
+        to_light = np.array([light.x, light.y, light.z]) - p
         dist2 = np.einsum("ij,ij->i", to_light, to_light)
         lam = np.einsum("ij,ij->i", normal, to_light) / np.sqrt(dist2 + _EPS)
-        shade += np.maximum(lam, 0) * power / (4.0 + dist2)
-    rgb = albedo * shade[:, None]
+        shade += np.maximum(lam, 0) * light.power / (4.0 + dist2)
+    return shade
 
-    depth = t.copy()
-    invalid = np.zeros(n, bool)
+
+def _windows(scene: Scene, hit: _Hits, p: np.ndarray, d: np.ndarray, rgb: np.ndarray) -> np.ndarray:
+    """The rays [N] that leave through a window (no depth); paints their sky into ``rgb``."""
+    invalid = np.zeros(len(p), bool)
     for w in scene.windows:  # windows sit on the main room's walls
         on_plane = (
-            (surface == 2)
-            & (room_box == 0)
-            & (axis == w.axis)
+            (hit.surface == 2)
+            & (hit.room == 0)
+            & (hit.axis == w.axis)
             & (np.abs(p[:, w.axis] - w.value) < 1e-6)
         )
         along = p[:, 1 - w.axis]
@@ -384,14 +469,18 @@ def render(scene: Scene, height: int, width: int) -> tuple[np.ndarray, np.ndarra
         rgb[inside] = (
             np.stack([0.75 + 0.2 * d[inside, 2]] * 2 + [0.95 + 0.05 * d[inside, 2]], 1) * 1.3
         )
+    return invalid
+
+
+def _dropout(scene: Scene, height: int, width: int) -> np.ndarray:
+    """The pixels [H W] inside a :class:`Hole` of the scene."""
+    invalid = np.zeros(height * width, bool)
     if scene.dropout:
-        v, u = np.divmod(np.arange(n), width)
-        for cu, cv, r in scene.dropout:
-            du = np.minimum(np.abs(u / width - cu), 1 - np.abs(u / width - cu))
-            invalid |= du**2 + (v / height - cv) ** 2 < r**2
-    depth[invalid] = 0.0
-    rgb8 = np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    return rgb8.reshape(height, width, 3), depth.astype(np.float32).reshape(height, width)
+        v, u = np.divmod(np.arange(height * width), width)
+        for hole in scene.dropout:
+            du = np.minimum(np.abs(u / width - hole.u), 1 - np.abs(u / width - hole.u))
+            invalid |= du**2 + (v / height - hole.v) ** 2 < hole.radius**2
+    return invalid
 
 
 def render_panorama(
@@ -480,8 +569,12 @@ def _read_cached(path: Path, size: tuple[int, int]) -> tuple[np.ndarray, np.ndar
 __all__ = [
     "Box",
     "Cylinder",
+    "Hole",
+    "Light",
     "Scene",
+    "Surface",
     "SyntheticPanoramas",
+    "Vec3",
     "Window",
     "random_scene",
     "render",
