@@ -183,6 +183,13 @@ class Config:
 
     def validate(self) -> Config:
         """Check every value and their combinations; raise :class:`ConfigError` naming the key."""
+        self._check_ranges()
+        self._check_geometry()
+        self._check_settings()
+        return self
+
+    def _check_ranges(self) -> None:
+        """Every number within its range."""
         d, m, t = self.data, self.model, self.train
         positive = {
             "data.height": d.height,
@@ -222,6 +229,10 @@ class Config:
                 raise ConfigError(
                     f"config key {key!r} must be null (no limit) or >= 1, got {value!r}"
                 )
+
+    def _check_geometry(self) -> None:
+        """The depth range, the panorama's size and what the model's levels and pools need."""
+        d, m = self.data, self.model
         if d.min_depth >= d.max_depth:
             raise ConfigError(
                 f"data.min_depth ({d.min_depth:g}) must be below data.max_depth ({d.max_depth:g})"
@@ -255,6 +266,10 @@ class Config:
                 f"data.height={d.height} must be a multiple of model.pack * 2**model.num_pools = "
                 f"{step} for model.name={m.name!r} (every pool halves the grid)"
             )
+
+    def _check_settings(self) -> None:
+        """The lists, names and choices that ranges do not cover, and what each dataset needs."""
+        d, m, t = self.data, self.model, self.train
         if len(d.synthetic_sizes) != 3 or min(d.synthetic_sizes) < 0 or d.synthetic_sizes[0] < 1:
             raise ConfigError(
                 f"data.synthetic_sizes must be [train, val, test] counts (train >= 1), "
@@ -294,7 +309,6 @@ class Config:
                     raise ConfigError(
                         f"data.{split}_split (a split list file) is required for {d.dataset}"
                     )
-        return self
 
 
 def _flat_keys(node: Any, prefix: str = ""):

@@ -22,12 +22,85 @@ from ..metrics import METRICS, MIN_DEPTH, MetricAverager, depth_metrics, latitud
 from ..pointcloud import equirect_to_points, write_ply
 from ..visualize import depth_panel
 from .build import build_dataset, build_to_sphere, resolve_device
+from .config import Config
 from .domains import Domain, build_domain
 from .onnx import load_for_inference
 from .precision import check_precision, precision_context
 
 CONSTANT = "constant median"
 """The method name of the constant baseline (the median training depth) in evaluation results."""
+
+
+class _Scores:
+    """The running means of one evaluation: the equirect grid, the sphere (area-weighted), the
+    polar caps and the seam."""
+
+    def __init__(self, domain: Domain, max_depth: float, min_depth: float, median_scaling: bool):
+        self.domain = domain
+        self.options = {"median_scaling": median_scaling}
+        self.range = (max_depth, min_depth)
+        self.equirect, self.sphere, self.polar = (
+            MetricAverager(),
+            MetricAverager(),
+            MetricAverager(),
+        )
+        self.jumps: list[tuple[float, float]] = []
+        self.area = self.band = None
+
+    def add(self, finest: Tensor, gt: np.ndarray, target: np.ndarray, mask: np.ndarray):
+        """Score one panorama's stage-0 output against its ground truth ``gt`` [H, W] and its
+        sphere ``target`` / ``mask``; returns the prediction as a map [H, W]."""
+        pred = self.domain.equirect(finest, *gt.shape)
+        self.equirect.add(depth_metrics(pred, gt, *self.range, **self.options))
+        if self.band is None:
+            self.band = latitude_band(*gt.shape)
+        self.polar.add(
+            depth_metrics(pred, np.where(self.band, gt, 0.0), *self.range, **self.options)
+        )
+        jump = seam_jumps(pred, gt)
+        if jump is not None:
+            self.jumps.append(jump)
+        if self.area is None:  # solid angle of every sub-face, in the packed layout
+            areas = mesh.face_areas(level_of_faces(target.size))[:, None]
+            self.area = sampling.pack_subfaces(areas, self.domain.tr, self.domain.labelling)
+        on_sphere = self.domain.sphere(finest)
+        self.sphere.add(
+            depth_metrics(
+                on_sphere,
+                np.where(mask, target, 0.0),
+                *self.range,
+                **self.options,
+                weights=self.area,
+            )
+        )
+        return pred
+
+    def result(self) -> dict:
+        """The means (see :func:`evaluate`)."""
+        jumps = self.jumps
+        pred_jump, gt_jump = (
+            np.mean([j[k] for j in jumps]) if jumps else float("nan") for k in (0, 1)
+        )
+        return {
+            "equirect": self.equirect.result(),
+            "sphere": self.sphere.result(),
+            "polar": self.polar.result(),
+            "seam": {
+                "pred_jump": float(pred_jump),
+                "gt_jump": float(gt_jump),
+                "ratio": float(pred_jump / gt_jump) if jumps and gt_jump > 0 else float("nan"),
+            },
+            "images": self.equirect.count,
+            "skipped": self.equirect.skipped,
+        }
+
+
+def _sample(batch: dict, b: int) -> dict:
+    """Sample ``b`` of a collated batch (the per-stage lists ``depth`` and ``mask`` too)."""
+    return {
+        key: [v[b] for v in value] if key in ("depth", "mask") else value[b]
+        for key, value in batch.items()
+    }
 
 
 @torch.no_grad()
@@ -37,6 +110,7 @@ def evaluate(
     batches: Iterable[dict],
     max_depth: float,
     device: torch.device | str = "cpu",
+    *,
     median_scaling: bool = False,
     limit: int | None = None,
     on_image: Callable[[dict, np.ndarray], None] | None = None,
@@ -51,9 +125,7 @@ def evaluate(
     prediction [H, W])`` sees every evaluated image (for panels, point clouds). Valid pixels:
     ``min_depth < gt <= max_depth``. ``precision``: ``"fp32"`` or ``"bf16"`` (autocast).
     """
-    equirect, sphere, polar = MetricAverager(), MetricAverager(), MetricAverager()
-    jumps: list[tuple[float, float]] = []
-    area = band = None
+    scores = _Scores(domain, max_depth, min_depth, median_scaling)
     seen = 0
     for batch in batches:
         with precision_context(device, precision):
@@ -61,63 +133,18 @@ def evaluate(
         for b in range(finest.shape[0]):
             if limit is not None and seen >= limit:
                 break
-            gt = batch["gt"][b].numpy()
-            pred_eq = domain.equirect(finest[b], *gt.shape)
-            equirect.add(
-                depth_metrics(pred_eq, gt, max_depth, min_depth, median_scaling=median_scaling)
-            )
-            if band is None:
-                band = latitude_band(*gt.shape)
-            polar.add(
-                depth_metrics(
-                    pred_eq,
-                    np.where(band, gt, 0.0),
-                    max_depth,
-                    min_depth,
-                    median_scaling=median_scaling,
-                )
-            )
-            jump = seam_jumps(pred_eq, gt)
-            if jump is not None:
-                jumps.append(jump)
-            target, mask = batch["depth"][0][b].numpy(), batch["mask"][0][b].numpy()
-            if area is None:  # solid angle of every sub-face, in the packed layout
-                areas = mesh.face_areas(level_of_faces(target.size))[:, None]
-                area = sampling.pack_subfaces(areas, domain.tr, domain.labelling)
-            sphere.add(
-                depth_metrics(
-                    domain.sphere(finest[b]),
-                    np.where(mask, target, 0.0),
-                    max_depth,
-                    min_depth,
-                    median_scaling=median_scaling,
-                    weights=area,
-                )
+            pred = scores.add(
+                finest[b],
+                batch["gt"][b].numpy(),
+                batch["depth"][0][b].numpy(),
+                batch["mask"][0][b].numpy(),
             )
             if on_image is not None:
-                on_image(
-                    {
-                        key: [v[b] for v in value] if key in ("depth", "mask") else value[b]
-                        for key, value in batch.items()
-                    },
-                    pred_eq,
-                )
+                on_image(_sample(batch, b), pred)
             seen += 1
         if limit is not None and seen >= limit:
             break
-    pred_jump, gt_jump = (np.mean([j[k] for j in jumps]) if jumps else float("nan") for k in (0, 1))
-    return {
-        "equirect": equirect.result(),
-        "sphere": sphere.result(),
-        "polar": polar.result(),
-        "seam": {
-            "pred_jump": float(pred_jump),
-            "gt_jump": float(gt_jump),
-            "ratio": float(pred_jump / gt_jump) if jumps and gt_jump > 0 else float("nan"),
-        },
-        "images": equirect.count,
-        "skipped": equirect.skipped,
-    }
+    return scores.result()
 
 
 def train_median_depth(dataset, limit: int = 200, min_depth: float = MIN_DEPTH) -> float:
@@ -134,6 +161,7 @@ def evaluate_checkpoint(
     checkpoint: str | Path,
     split: str = "test",
     overrides: list[str] = (),
+    *,
     out_dir: str | Path | None = None,
     panels: int = 0,
     point_clouds: int = 0,
@@ -168,14 +196,7 @@ def evaluate_checkpoint(
     dataset = build_dataset(config, split, build_to_sphere(config), augment=False, transform=camera)
     if len(dataset) == 0:
         raise ValueError(f"the {split} split is empty")
-    train = None  # the training split: listed once, for the overlap check and the baseline
-    if split != "train" and isinstance(dataset, ListedPanoramas):
-        try:  # the training list may be absent where a model is only evaluated
-            train = build_dataset(config, "train", None, augment=False)
-        except (OSError, ValueError):
-            pass
-        else:
-            warn_shared(train, dataset, split)
+    train = _listed_training_split(config, dataset, split)  # for the overlap check, the baseline
     out = Path(out_dir) if out_dir is not None else checkpoint.parent / f"eval_{split}"
     check_writable(out, folder=True, name="the evaluation folder (--out)")  # before the work
     out.mkdir(parents=True, exist_ok=True)
@@ -215,6 +236,20 @@ def evaluate_checkpoint(
     write_metrics(out, results)
     results["out_dir"] = str(out)
     return results
+
+
+def _listed_training_split(config: Config, dataset, split: str):
+    """The training split of a listed dataset evaluated on another ``split`` (warning when the
+    two share panoramas), or ``None`` where there is none to list (a model only evaluated may
+    come without its training list)."""
+    if split == "train" or not isinstance(dataset, ListedPanoramas):
+        return None
+    try:
+        train = build_dataset(config, "train", None, augment=False)
+    except (OSError, ValueError):
+        return None
+    warn_shared(train, dataset, split)
+    return train
 
 
 class _Pictures:
