@@ -24,17 +24,17 @@ def test_the_peer_is_a_resnet50_encoder_with_a_full_resolution_decoder():
 
 
 def test_the_device_section_runs_its_code_path_on_the_cpu():
-    import benchmark
+    from benchmarks.device import section_device
 
     config = load_config(
         None,
         ["model.mr=3", "model.tr=1", "model.width=0.0625", "model.num_pools=2"]
         + ["data.height=32", "data.width=64"],
     )
-    lines = benchmark.section_device(1, "cpu", [config], batch=2)
+    lines = section_device(1, "cpu", [config], batch=2)
     rows = [line for line in lines if line.startswith("| 3,1 |")]
     assert [row.split(" | ")[2] for row in rows] == ["fp32", "bf16", "fp16"]
     assert all(row.split(" | ")[5] == "n/a" for row in rows)  # peak memory: CUDA only
     if not torch.cuda.is_available():
         with pytest.raises(SystemExit, match="needs a CUDA GPU"):
-            benchmark.section_device(1, "cuda")
+            section_device(1, "cuda")

@@ -1,0 +1,57 @@
+"""Synthetic rendering and the loading pipeline."""
+
+from __future__ import annotations
+
+import statistics
+
+from .common import ms, once
+
+
+def section_data(repeat: int) -> list[str]:
+    """Markdown lines of the data section: synthetic rendering and the loading pipeline's rate."""
+    import tempfile
+
+    from sphgnn.data import SyntheticPanoramas, ToSphere, render_panorama
+    from sphgnn.data.transforms import training_transforms
+
+    lines = ["## Data", ""]
+    count = max(4, repeat)
+    for h, w in ((256, 512), (512, 1024)):
+        t = statistics.median(once(lambda i=i: render_panorama(0, i, h, w)) for i in range(count))
+        lines.append(
+            f"Synthetic render {h}x{w}: **{ms(t)} ms** per panorama "
+            f"(median of {count} scenes, one process)."
+        )
+    lines += [
+        "",
+        "Full loading pipeline in one process (render or read the cached `.npz`, "
+        "random yaw + flip + colour",
+        "jitter, sample to the sphere at SR = MR + TR with targets for output stages 0..3), "
+        "samples per second:",
+        "",
+        "| MR,TR | panorama | render each time | from the on-disk cache "
+        "| with a random 3-D rotation too |",
+        "|---|---|---:|---:|---:|",
+    ]
+    for (mr, tr), (h, w) in (((5, 2), (256, 512)), ((6, 2), (512, 1024))):
+        to_sphere = ToSphere(mr, tr, stages=(0, 1, 2, 3), max_depth=16)
+        with tempfile.TemporaryDirectory() as cache:
+            rates = []
+            for kwargs in ({}, {"cache_dir": cache}, {"cache_dir": cache, "rotation": True}):
+                rotation = kwargs.pop("rotation", False)
+                ds = SyntheticPanoramas(
+                    "train",
+                    sizes=(count, 0, 0),
+                    height=h,
+                    width=w,
+                    to_sphere=to_sphere,
+                    transform=training_transforms(rotation_degrees=180 if rotation else 0),
+                    **kwargs,
+                )
+                ds[0]  # sampling maps, first render into the cache
+                for i in range(count):
+                    ds.read(i)
+                rates.append(count / once(lambda ds=ds: [ds[i] for i in range(count)]))
+        lines.append(f"| {mr},{tr} | {h}x{w} | {rates[0]:.1f} | {rates[1]:.1f} | {rates[2]:.1f} |")
+    lines.append("")
+    return lines

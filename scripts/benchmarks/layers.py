@@ -1,0 +1,111 @@
+"""The convolutions, pooling and the whole SphereDepthUNet, layer by layer."""
+
+from __future__ import annotations
+
+import torch
+from torch_geometric.data import Batch
+
+from sphgnn import graph, mesh
+from sphgnn.nn import (
+    GroupedLayout,
+    MeshConv,
+    MeshPool,
+    OrientedMeshConv,
+    build_stencil,
+    stencil_index,
+)
+from studies.profiling import (
+    median_time,
+    sgemm_gflops,
+)
+
+from .common import ms
+
+
+def section_layers(repeat: int) -> list[str]:
+    """Markdown lines of the layers section: convolutions, pooling and the whole SphereDepthUNet."""
+    torch.manual_seed(0)
+    batch, channels = 4, 64
+    peak = sgemm_gflops()
+    lines = [
+        "## Layers",
+        "",
+        f"Batch {batch}, {channels} -> {channels} channels, float32, {torch.get_num_threads()} "
+        f"threads; median of {repeat} calls. Reference: gather the 3 neighbours, concatenate with "
+        "the node, one Linear. Conv2d:",
+        "a 2x2 kernel (the same 4 taps) on an image with as many pixels as the level has faces. "
+        "The",
+        "machine's measured fp32 matrix-multiply throughput (2048^3 torch.mm): "
+        f"**{peak:.0f} GFLOP/s**.",
+        "",
+        "| level | faces | layer | forward (ms) | forward+backward (ms) | vs reference (f+b) |",
+        "|---:|---:|---|---:|---:|---:|",
+    ]
+    for level in (5, 6):
+        g = graph.sphere_graph(level)
+        num = g.num_nodes
+        conv = MeshConv(channels, channels)
+        lin = torch.nn.Linear(4 * channels, channels)
+        x = torch.randn(batch, num, channels, requires_grad=True)
+        gi = stencil_index(g.nbr)
+        oriented = OrientedMeshConv(channels, channels)
+        grouped = build_stencil(g.nbr, g.orientation)
+        layout = GroupedLayout(g.nbr, g.orientation)
+        layout_stencil = layout.stencil(batch)
+        rows = layout.pack(x.detach()).requires_grad_()
+        big = Batch.from_data_list([g] * batch)
+        x_flat = x.detach().reshape(-1, channels).requires_grad_()
+        nbr = g.nbr
+        side = {5: (128, 160), 6: (256, 320)}[level]
+        conv2d = torch.nn.Conv2d(
+            channels, channels, 2
+        )  # input padded by one: output has `num` pixels
+        img = torch.randn(batch, channels, side[0] + 1, side[1] + 1, requires_grad=True)
+        assert side[0] * side[1] == num
+        variants = {
+            "reference": (
+                lambda: lin(torch.cat([x] + [x.index_select(1, nbr[:, k]) for k in range(3)], -1)),
+                x,
+            ),
+            "MeshConv fast (nbr)": (lambda: conv(x, stencil=gi), x),
+            "OrientedMeshConv fast (grouped stencil)": (lambda: oriented(x, stencil=grouped), x),
+            "OrientedMeshConv on a GroupedLayout": (
+                lambda: oriented(rows, stencil=layout_stencil),
+                rows,
+            ),
+            "MeshConv generic (edge_index)": (
+                lambda: conv(x_flat, big.edge_index, big.edge_type),
+                x_flat,
+            ),
+            "Conv2d 2x2": (lambda: conv2d(img), img),
+        }
+        results = {}
+        for name, (fn, _) in variants.items():
+            with torch.no_grad():
+                t_fwd = median_time(fn, repeat)
+            t_fb = median_time(lambda: fn().sum().backward(), repeat)
+            results[name] = (t_fwd, t_fb)
+        ref = results["reference"][1]
+        for name, (t_fwd, t_fb) in results.items():
+            lines.append(
+                f"| {level} | {num:,} | {name} | {ms(t_fwd)} | {ms(t_fb)} | {t_fb / ref:.2f}x |"
+            )
+
+    lines += [
+        "",
+        "Pooling (max over the 4 children), batch 4, 64 channels, forward+backward:",
+        "",
+        "| level | reshape (ms) | torch_scatter with a cluster vector (ms) |",
+        "|---:|---:|---:|",
+    ]
+    pool = MeshPool("max")
+    for level in (5, 6):
+        num = mesh.num_faces(level)
+        x = torch.randn(batch * num, channels, requires_grad=True)
+        cluster = torch.arange(batch * num) // 4
+        t_reshape = median_time(lambda: pool(x).sum().backward(), repeat)
+        t_scatter = median_time(lambda: pool(x, cluster, batch * num // 4).sum().backward(), repeat)
+        lines.append(f"| {level} | {ms(t_reshape)} | {ms(t_scatter)} |")
+
+    lines.append("")
+    return lines

@@ -1,0 +1,56 @@
+"""The training step at fp32 and bf16, and the gather backward paired."""
+
+from __future__ import annotations
+
+from sphgnn.runtime import Config, apply_overrides, load_config
+from studies.profiling import (
+    paired_switch_times,
+    profile_in_subprocess,
+)
+
+from .common import CONFIGS, model_config, ms
+
+
+def section_training(repeat: int) -> list[str]:
+    """The training step at fp32 and at ``train.precision: bf16`` (autocast, fp32 weights), and
+    the layout gathers' backward against autograd's scatter: the synthetic default that
+    ``make demo`` and the study train, and the paper's width at {5,2}."""
+    rows = [
+        ("synthetic default", load_config(CONFIGS / "synthetic.yaml"), max(4, repeat)),
+        ("{5,2} width 1.0", model_config(5, 2, 1.0), max(2, repeat // 3)),
+    ]
+    steps = max(3, repeat // 2)
+    lines = [
+        "## Training step: fp32 and bf16, the gathers' backward",
+        "",
+        "Forward (at `train.precision`), multi-scale log loss in fp32, backward, fused Adam on "
+        f"fp32 weights, batch 4. fp32 and bf16: each in a fresh process, median of {steps} steps "
+        "after one warm-up; bf16 is `torch.autocast` to bfloat16, the matrix products on the "
+        "CPU's AMX / AVX-512 BF16 units. Gather backward: the layout gathers' gradients (stencils, "
+        "pooling, unpooling, packing) summed by one gather of the rows' readers and contiguous "
+        "adds up to 64 channels (`sphgnn.backend.gather_backward = 'auto'`, the default) against "
+        "autograd's `index_add_` everywhere (`'scatter'`, the reference), alternating in one "
+        "process (the rounds "
+        "given, two steps each): the median of the rounds' ratios, since a few percent is below "
+        "the drift between processes.",
+        "",
+        "| model | parameters | fp32 step (ms) | bf16 step (ms) | bf16 / fp32 | rounds "
+        "| scatter backward (ms) | default backward (ms) | default / scatter |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, config, rounds in rows:
+        times = {}
+        for precision in ("fp32", "bf16"):
+            run = apply_overrides(
+                Config.from_dict(config.to_dict()), [f"train.precision={precision}"]
+            )
+            times[precision] = profile_in_subprocess(run, batch=4, repeat=steps)
+        paired = paired_switch_times(config, "gather_backward", ("scatter", "auto"), rounds)
+        fp32, bf16 = times["fp32"]["train"], times["bf16"]["train"]
+        lines.append(
+            f"| {name} | {times['fp32']['parameters']:,} | {ms(fp32)} | {ms(bf16)} "
+            f"| {bf16 / fp32:.2f} | {rounds} | {ms(paired['median']['scatter'])} "
+            f"| {ms(paired['median']['auto'])} | {paired['ratio']:.3f} |"
+        )
+    lines.append("")
+    return lines
