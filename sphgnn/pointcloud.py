@@ -12,7 +12,6 @@ import os
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from . import mesh
 from ._checks import check_size, level_of_faces
@@ -84,7 +83,9 @@ def _as_rgb8(colors: np.ndarray, count: int, name: str) -> np.ndarray:
 
 
 def ply_bytes(points: np.ndarray, colors: np.ndarray | None = None, z_up: bool = False) -> bytes:
-    """Points [N, 3] (and uint8 colours [N, 3]) as a binary PLY file's bytes.
+    """Points [N, 3] (and uint8 colours [N, 3]) as a binary little-endian PLY file's bytes:
+    float32 ``x y z`` in metres (the header says so, and the up axis), then ``red green blue
+    alpha`` (alpha 255).
 
     ``z_up`` only records the frame in the header comment: pass the same value that produced the
     points.
@@ -92,14 +93,25 @@ def ply_bytes(points: np.ndarray, colors: np.ndarray | None = None, z_up: bool =
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must have shape [N, 3], got {list(points.shape)}")
-    cloud = trimesh.PointCloud(
-        points, colors=None if colors is None else _as_rgb8(colors, len(points), "colors")
-    )
-    data = cloud.export(file_type="ply")
-    head, sep, body = data.partition(b"end_header\n")
-    comment = f"comment sphgnn point cloud, metres, up axis {'+z' if z_up else '-z'}\n".encode()
-    head = head.replace(b"\nelement", b"\n" + comment + b"element", 1)
-    return head + sep + body
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if colors is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1"), ("alpha", "u1")]
+    vertices = np.empty(len(points), dtype=fields)
+    vertices["x"], vertices["y"], vertices["z"] = points.T
+    if colors is not None:
+        rgb = _as_rgb8(colors, len(points), "colors")
+        vertices["red"], vertices["green"], vertices["blue"] = rgb.T
+        vertices["alpha"] = 255
+    kind = {"<f4": "float", "u1": "uchar"}
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        f"comment sphgnn point cloud, metres, up axis {'+z' if z_up else '-z'}",
+        f"element vertex {len(points)}",
+        *(f"property {kind[dtype]} {name}" for name, dtype in fields),
+        "end_header",
+    ]
+    return ("\n".join(header) + "\n").encode() + vertices.tobytes()
 
 
 def write_ply(

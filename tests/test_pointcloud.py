@@ -47,7 +47,7 @@ def test_ply_roundtrip_with_colours_and_up_axis(tmp_path):
     col = np.random.default_rng(1).integers(0, 255, (50, 3)).astype(np.uint8)
     path = write_ply(tmp_path / "sub" / "cloud.ply", pts, col, z_up=True)
     header = path.read_bytes().split(b"end_header")[0]
-    assert b"up axis +z" in header and b"element vertex 50" in header
+    assert b"up axis +z" in header and b"element vertex 50" in header and b"metres" in header
     loaded = trimesh.load(path)
     np.testing.assert_allclose(loaded.vertices, pts, atol=1e-6)
     np.testing.assert_array_equal(loaded.colors[:, :3], col)
