@@ -19,11 +19,15 @@ class MeshConv(OrderedNeighbourConv):
     graph matters (see :mod:`sphgnn.mesh`).
 
     Args:
-        in_channels: input features per node.
-        out_channels: output features per node.
-        bias: learn the additive bias :math:`\mathbf{b}`.
-        num_orientations: 1 (the paper: one weight set for every face) or 2 (one per orientation
-            class; :class:`OrientedMeshConv`).
+        in_channels (int): input features per node.
+        out_channels (int): output features per node.
+        bias (bool, optional): learn the additive bias :math:`\mathbf{b}` (default: :obj:`True`).
+        num_orientations (int, optional): 1 (the paper: one weight set for every face) or 2 (one
+            per orientation class; :class:`OrientedMeshConv`) (default: :obj:`1`).
+        check_slots (bool, optional): validate ``edge_type`` on every generic call (default:
+            :obj:`True`; see :class:`OrderedNeighbourConv`).
+        **kwargs (optional): additional arguments of
+            :class:`torch_geometric.nn.conv.MessagePassing` (``aggr`` must stay ``"sum"``).
 
     Shapes:
         - **input:** ``x`` :math:`(|\mathcal{V}|, F_{in})`, ``edge_index``
@@ -69,7 +73,11 @@ class OrientedMeshConv(MeshConv):
     class, one matrix product per class).
 
     Args:
-        in_channels, out_channels, bias: as :class:`MeshConv`.
+        in_channels (int): input features per node.
+        out_channels (int): output features per node.
+        bias (bool, optional): learn the additive biases (default: :obj:`True`).
+        **kwargs (optional): as :class:`MeshConv` (``check_slots``, and
+            :class:`torch_geometric.nn.conv.MessagePassing`'s arguments).
 
     Shapes:
         - **input:** as :class:`MeshConv`, plus ``orientation`` :math:`(|\mathcal{V}|)`

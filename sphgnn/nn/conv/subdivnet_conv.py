@@ -20,9 +20,11 @@ class SubdivNetConv(OrderedNeighbourConv):
     reversing them), so the labelling does not matter.
 
     Args:
-        in_channels: input features per node.
-        out_channels: output features per node.
-        bias: learn the additive bias :math:`\mathbf{b}`.
+        in_channels (int): input features per node.
+        out_channels (int): output features per node.
+        bias (bool, optional): learn the additive bias :math:`\mathbf{b}` (default: :obj:`True`).
+        **kwargs (optional): as :class:`MeshConv` (``check_slots``, and
+            :class:`torch_geometric.nn.conv.MessagePassing`'s arguments).
 
     Shapes:
         - **input:** ``x`` :math:`(|\mathcal{V}|, F_{in})`, ``edge_index``
