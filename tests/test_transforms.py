@@ -209,7 +209,7 @@ def test_to_sphere_layout_targets_and_masks(labelling):
     depth[: H // 4] = 0.0  # the ceiling has no depth
     depth[H // 4 : H // 2] = 20.0  # beyond max_depth
     kwargs = {} if labelling is None else {"labelling": labelling}
-    labelling = labelling or "canonical"  # the default is SphereDepthUNet's
+    labelling = labelling or mesh.DEFAULT_LABELLING  # the one default of ToSphere and the models
     s = ToSphere(mr, tr, stages=(0, 1, 2), max_depth=16, **kwargs)(rgb, depth, "pano")
     x = s["x"].numpy()
     np.testing.assert_allclose(
