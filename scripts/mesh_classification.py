@@ -8,7 +8,7 @@ capsule or cone) with random extents, a random anisotropic stretch and a random 
 to subdivision connectivity by casting the vertices of an icosphere level radially onto its surface
 (every primitive is convex around its centre). All samples then share the icosphere's hierarchy, so
 each one is a :class:`sphgnn.graph.SphereHierarchy` carrying rotation-invariant face features
-``x`` and a label ``y``; PyG's DataLoader batches them (``follow_batch=["pos_0"]`` gives the
+``x`` and a label ``y``; PyG's DataLoader batches them (``level_batch(0)`` gives the
 level-0 batch vector for the readout). The network: OrientedMeshConv + BatchNorm + ReLU and
 MeshPool per level, a global mean pool and a linear classifier.
 """
@@ -127,7 +127,7 @@ class MeshClassifier(torch.nn.Module):
             )
             if level:
                 x = self.pool(x)  # children of face i are 4i .. 4i+3, in a batch too
-        return self.head(global_mean_pool(x, data.pos_0_batch))
+        return self.head(global_mean_pool(x, data.level_batch(0)))
 
 
 def run(epochs: int = 12, train: int = 240, test: int = 80, level: int = 3, seed: int = 0) -> dict:
@@ -139,7 +139,7 @@ def run(epochs: int = 12, train: int = 240, test: int = 80, level: int = 3, seed
     model = MeshClassifier(train_set[0].x.size(1), len(CLASSES), level)
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, epochs)
-    loader = DataLoader(train_set, batch_size=16, shuffle=True, follow_batch=["pos_0"])
+    loader = DataLoader(train_set, batch_size=16, shuffle=True)
     for _ in range(epochs):
         model.train()
         for batch in loader:
@@ -150,7 +150,7 @@ def run(epochs: int = 12, train: int = 240, test: int = 80, level: int = 3, seed
     model.eval()
     correct = 0
     with torch.no_grad():
-        for batch in DataLoader(test_set, batch_size=32, follow_batch=["pos_0"]):
+        for batch in DataLoader(test_set, batch_size=32):
             correct += int((model(batch).argmax(dim=1) == batch.y).sum())
     return {
         "accuracy": correct / test,

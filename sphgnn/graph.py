@@ -260,21 +260,37 @@ def sphere_graph(level: int, labelling: str = mesh.DEFAULT_LABELLING) -> SphereG
     return SphereGraph(**t, num_nodes=len(t["pos"]), level=level, labelling=labelling)
 
 
-_LEVEL_KEY = re.compile(r"^(pos|edge_index|edge_type|nbr|rev|orientation|cluster)_(\d+)$")
+_LEVEL_KEY = re.compile(r"^(face|edge_index|edge_type|nbr|rev|orientation|cluster)_(\d+)$")
+_GRAPH_KEYS = ("edge_index", "edge_type", "nbr", "rev", "orientation")
 
 
 class MeshHierarchy(Data):
     """The dual graphs of the subdivision levels ``0 .. max_level`` of a closed triangle mesh and
     the cluster maps between them: what :class:`sphgnn.nn.MeshPool` / ``MeshUnpool`` pool along.
 
-    For each level ``l`` the attributes ``pos_l``, ``edge_index_l``, ``edge_type_l``, ``nbr_l``,
-    ``rev_l``, ``orientation_l`` are those of its :class:`MeshGraph`, and for ``l >= 1``,
-    ``cluster_l`` int64 [F_l] maps each face to its parent at level ``l - 1`` (``arange(F_l) // 4``:
-    children of face ``i`` are faces ``4i .. 4i+3``). The finest level is also exposed as the plain
-    ``pos`` / ``edge_index`` / ``edge_type`` / ``orientation`` with ``num_nodes = F_max``, so the
-    hierarchy is an ordinary graph to PyG. Batching offsets every level by its own face count; a
-    batch of ``B`` hierarchies keeps ``cluster_l == arange(B * F_l) // 4``. For per-level batch
-    vectors pass ``follow_batch=["pos_0", "pos_1", ...]`` to PyG's ``DataLoader``.
+    One geometry for every level: ``pos`` holds the vertices of the finest level (subdivision only
+    appends vertices, so level ``l`` uses the first ones), and each level's face centres, normals
+    and areas are computed from it when asked for (:meth:`graph`, :meth:`face_centres`). A
+    transform that moves ``pos`` (``NormalizeScale``, ``RandomRotate``, ``RandomScale``, ...)
+    therefore moves every level, and nothing derived can go stale. A mirror (``RandomFlip``) turns
+    the winding, and with it the slot order, inside out: :meth:`graph` refuses it.
+
+    Attributes:
+        pos: float32 [V, 3], the vertices of the finest level.
+        face_l: int64 [3, F_l], the triangles of level ``l`` (into ``pos``), in its slot frames.
+        edge_index_l, edge_type_l, nbr_l, rev_l, orientation_l: level ``l``'s dual graph
+            (:class:`MeshGraph`).
+        cluster_l: int64 [F_l] for ``l >= 1``, each face's parent at level ``l - 1``
+            (``arange(F_l) // 4``: children of face ``i`` are faces ``4i .. 4i+3``).
+        num_levels, labelling, project: ``max_level + 1``, the slot labelling, and whether face
+            centres lie on the unit sphere.
+
+    ``num_nodes`` is the finest level's face count, so per-face features ``x`` / labels ``y`` of
+    the finest level batch as PyG node attributes. Batching offsets every level by its own face
+    count (faces by the vertex count); a batch of ``B`` hierarchies keeps ``cluster_l ==
+    arange(B * F_l) // 4`` and :meth:`level_batch` gives each level's batch vector. A batch of
+    hierarchies of different depths or labellings is refused when it is used. ``subgraph`` and
+    ``edge_subgraph`` are refused: a node subset breaks the cluster maps (take ``graph(l)``'s).
 
     Args:
         base: the level-0 mesh, ``Data(pos [V, 3], face [3, F])`` (e.g.
@@ -306,31 +322,40 @@ class MeshHierarchy(Data):
             labelling,
             project,
         )
-        self._init_levels([_tensors(lv) for lv in levels], mesh.check_labelling(labelling), kwargs)
+        graphs = [_tensors(lv) for lv in levels]
+        self._init_levels(levels, graphs, mesh.check_labelling(labelling), project, kwargs)
 
-    def _init_levels(self, tensors: list[dict[str, Tensor]], labelling: str, kwargs: dict) -> None:
+    def _init_levels(
+        self,
+        levels: list[mesh.Level],
+        graphs: list[dict[str, Tensor]],
+        labelling: str,
+        project: bool,
+        kwargs: dict,
+    ) -> None:
         attrs: dict[str, Any] = {}
-        for level, t in enumerate(tensors):
-            attrs.update({f"{key}_{level}": value for key, value in t.items()})
+        for level, (lv, t) in enumerate(zip(levels, graphs)):
+            attrs[f"face_{level}"] = torch.from_numpy(np.ascontiguousarray(lv.faces.T))
+            attrs.update({f"{key}_{level}": t[key] for key in _GRAPH_KEYS})
             if level:
-                attrs[f"cluster_{level}"] = torch.arange(len(t["pos"])) // 4
-        finest = tensors[-1]
+                attrs[f"cluster_{level}"] = torch.arange(len(lv.faces)) // 4
         Data.__init__(
             self,
-            pos=finest["pos"],
-            edge_index=finest["edge_index"],
-            edge_type=finest["edge_type"],
-            orientation=finest["orientation"],
-            num_nodes=len(finest["pos"]),
+            pos=torch.from_numpy(levels[-1].vertices.astype(np.float32)),
+            num_nodes=len(levels[-1].faces),
+            num_levels=len(levels),
             labelling=labelling,
+            project=bool(project),
             **attrs,
             **kwargs,
         )
 
     def __inc__(self, key: str, value: Any, *args: Any, **kwargs: Any) -> Any:
         match = _LEVEL_KEY.match(key)
-        if match:  # offsets by the graph's own face count at that level, read from the tensor
+        if match:  # offsets by the graph's own count at that level, read from the tensors
             name = match.group(1)
+            if name == "face":
+                return self.pos.size(0)
             if name == "edge_index":
                 return value.size(1) // 3
             if name == "nbr":
@@ -340,45 +365,127 @@ class MeshHierarchy(Data):
             return 0
         return super().__inc__(key, value, *args, **kwargs)
 
+    def __cat_dim__(self, key: str, value: Any, *args: Any, **kwargs: Any) -> Any:
+        if key.startswith("face_") and _LEVEL_KEY.match(key):
+            return -1
+        return super().__cat_dim__(key, value, *args, **kwargs)
+
+    def _one(self, key: str, what: str) -> Any:
+        """Graph-level ``key``, which a batch stores once per graph: refused unless they agree."""
+        value = self[key]
+        values = value.tolist() if isinstance(value, Tensor) else value
+        if not isinstance(values, list):
+            return values
+        if len(set(values)) > 1:
+            raise ValueError(
+                f"this batch mixes {type(self).__name__} samples of different {what} "
+                f"({sorted(set(values))}): batch hierarchies of one depth and labelling"
+            )
+        return values[0]
+
     @property
     def max_level(self) -> int:
-        """Finest level held (read from the stored ``pos_l`` keys, so it also works on a batch)."""
-        levels = [
-            int(m.group(2)) for m in map(_LEVEL_KEY.match, self.keys()) if m and m.group(1) == "pos"
-        ]
-        if not levels:
+        """Finest level held (a batch of mixed depths is refused here, by name)."""
+        if "num_levels" not in self:
             raise AttributeError(f"this {type(self).__name__} holds no levels")
-        return max(levels)
+        return int(self._one("num_levels", "max_level (num_levels)")) - 1
 
     @property
     def labelling_name(self) -> str:
-        """The slot labelling (a batch stores one copy per graph; they agree)."""
-        value = self.labelling
-        return value if isinstance(value, str) else value[0]
+        """The slot labelling (a batch stores one copy per graph: refused unless they agree)."""
+        return self._one("labelling", "labellings")
+
+    def face_centres(self, level: int) -> Tensor:
+        """Face centres [F_l, 3] of ``level`` from ``pos`` (on the unit sphere with ``project``),
+        in ``pos``'s dtype."""
+        check_level(level, "level", max_level=self.max_level)
+        tri = self.pos.double()[self[f"face_{level}"].t()]
+        centres = tri.mean(dim=1)
+        if bool(self._one("project", "project flags")):
+            centres = centres / centres.norm(dim=1, keepdim=True)
+        return centres.to(self.pos.dtype)
+
+    def _check_winding(self) -> None:
+        """Raise if ``pos`` was mirrored: every closed mesh here is wound outward (positive
+        volume), and a mirror turns the winding and the slot order inside out."""
+        tri = self.pos.double()[self["face_0"].t()]
+        volume = torch.linalg.det(tri).sum() / 6  # the batch's volumes add up
+        if volume <= 0:
+            raise ValueError(
+                f"{type(self).__name__}: pos was mirrored (e.g. by RandomFlip): its faces now wind "
+                "inward and their slots run the other way; mirror the mesh before building the "
+                "hierarchy"
+            )
 
     def graph(self, level: int) -> MeshGraph:
-        """Level ``level`` as a :class:`MeshGraph` (for a batch: the disjoint union of its
-        copies)."""
-        check_level(level, "level", max_level=self.max_level)
+        """Level ``level`` as a :class:`MeshGraph` with its face centres (for a batch: the
+        disjoint union of its copies)."""
         return MeshGraph(**self._level_attrs(level))
 
     def _level_attrs(self, level: int) -> dict[str, Any]:
-        keys = ("pos", "edge_index", "edge_type", "nbr", "rev", "orientation")
-        return {key: self[f"{key}_{level}"] for key in keys} | {
-            "num_nodes": len(self[f"pos_{level}"])
-        }
+        check_level(level, "level", max_level=self.max_level)
+        self._one("labelling", "labellings")  # a mixed batch is refused before a level is read
+        self._check_winding()
+        attrs = {key: self[f"{key}_{level}"] for key in _GRAPH_KEYS}
+        return attrs | {"pos": self.face_centres(level), "num_nodes": len(attrs["nbr"])}
+
+    def level_batch(self, level: int) -> Tensor:
+        """The graph of each face of ``level`` [F_l] (zeros for one hierarchy): children of face
+        ``i`` are faces ``4i .. 4i+3`` across a whole batch too."""
+        check_level(level, "level", max_level=self.max_level)
+        batch = getattr(self, "batch", None)
+        if batch is None:
+            return torch.zeros(self[f"nbr_{level}"].size(0), dtype=torch.long)
+        return batch[:: 4 ** (self.max_level - level)]
 
     def cluster(self, level: int) -> Tensor:
         """Parent index (level ``level - 1``) of each face of ``level``."""
         check_level(level, "level", max_level=self.max_level, min_level=1)
         return self[f"cluster_{level}"]
 
+    def subgraph(self, subset: Tensor) -> MeshHierarchy:
+        """Refused: a node subset of the finest level breaks the cluster maps between levels."""
+        raise ValueError(
+            f"{type(self).__name__}.subgraph: a subset of faces breaks the cluster maps between "
+            "levels (children of face i are 4i..4i+3); take graph(level).subgraph(subset)"
+        )
+
+    def edge_subgraph(self, subset: Tensor) -> MeshHierarchy:
+        """Refused, as :meth:`subgraph`."""
+        raise ValueError(
+            f"{type(self).__name__}.edge_subgraph: the levels' slots are tied to their faces; "
+            "take graph(level).edge_subgraph(subset)"
+        )
+
+    def validate(self, raise_on_error: bool = True) -> bool:
+        """PyG's checks, and each level's: face / slot / cluster tables of the right shapes and
+        in range, one depth and labelling, outward winding."""
+        ok = super().validate(raise_on_error=raise_on_error)
+        try:
+            max_level, _ = self.max_level, self.labelling_name
+            self._check_winding()
+            vertices = self.pos.size(0)
+            for level in range(max_level + 1):
+                faces, nbr = self[f"face_{level}"], self[f"nbr_{level}"]
+                n = nbr.size(0)
+                if faces.shape != (3, n) or int(faces.min()) < 0 or int(faces.max()) >= vertices:
+                    raise ValueError(f"face_{level} must be [3, {n}] indices into pos")
+                if nbr.shape != (n, 3) or int(nbr.min()) < 0 or int(nbr.max()) >= n:
+                    raise ValueError(f"nbr_{level} must be [{n}, 3] face indices of its level")
+                if level and not torch.equal(self[f"cluster_{level}"], torch.arange(n) // 4):
+                    raise ValueError(f"cluster_{level} must be arange({n}) // 4")
+        except ValueError:
+            if raise_on_error:
+                raise
+            return False
+        return ok
+
 
 class SphereHierarchy(MeshHierarchy):
     """The :class:`MeshHierarchy` of the icosahedron projected to the sphere: icosphere levels
     ``0 .. max_level``, whose levels are the graphs of :func:`sphere_graph`.
 
-    Built from cached per-level tensors (built once per process, level 8 in about 2 s); another
+    Built from cached per-level tensors (built once per process, level 8 in about 3 s); another
     hierarchy costs only copies of them (its own: editing it in place changes no other).
 
     Args:
@@ -395,13 +502,13 @@ class SphereHierarchy(MeshHierarchy):
             return
         max_level = check_level(max_level, "max_level")
         labelling = mesh.check_labelling(labelling)
-        levels = [_fresh(_level_tensors(level, labelling)) for level in range(max_level + 1)]
-        self._init_levels(levels, labelling, kwargs)
+        levels = [mesh.get_level(level, labelling) for level in range(max_level + 1)]
+        graphs = [_fresh(_level_tensors(level, labelling)) for level in range(max_level + 1)]
+        self._init_levels(levels, graphs, labelling, True, kwargs)
 
     def graph(self, level: int) -> SphereGraph:
         """Level ``level`` as a :class:`SphereGraph` (for a batch: the disjoint union of its
         copies)."""
-        check_level(level, "level", max_level=self.max_level)
         return SphereGraph(**self._level_attrs(level), level=level, labelling=self.labelling_name)
 
 

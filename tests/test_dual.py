@@ -176,6 +176,73 @@ def test_batches_of_different_meshes_keep_every_level_inside_its_graph():
             torch.testing.assert_close(pooled, pool(x))  # children are contiguous in the batch too
 
 
+def _box_hierarchy(max_level=2, labelling="north"):
+    return MeshHierarchy(
+        from_trimesh(trimesh.creation.box(extents=(1, 2, 3))), max_level, labelling
+    )
+
+
+def _parents_are_their_childrens_mean(h):
+    """A flat 1-to-4 split keeps each face's centroid the mean of its children's."""
+    for level in range(1, h.max_level + 1):
+        fine, coarse = h.graph(level).pos, h.graph(level - 1).pos
+        torch.testing.assert_close(fine.view(-1, 4, 3).mean(1), coarse, rtol=0, atol=1e-5)
+
+
+def test_pyg_geometric_transforms_move_every_level_of_a_hierarchy():
+    import torch_geometric.transforms as T
+
+    h = _box_hierarchy()
+    before = [h.graph(level) for level in range(3)]
+    torch.manual_seed(0)
+    for transform in (T.NormalizeScale(), T.RandomRotate(180, axis=0), T.RandomScale((2, 3))):
+        h = transform(h)
+        _parents_are_their_childrens_mean(h)  # a transform of one level alone breaks this
+        for level in range(3):
+            g = h.graph(level)
+            assert torch.equal(g.nbr, before[level].nbr)
+            # every level's centres are the moved vertices' centroids
+            tri = h.pos.double()[h[f"face_{level}"].t()]
+            torch.testing.assert_close(g.pos, tri.mean(1).float())
+    for level in range(3):  # NormalizeScale, a rotation, a scaling: centres moved as a whole
+        d0 = torch.cdist(before[level].pos, before[level].pos)
+        d1 = torch.cdist(h.graph(level).pos, h.graph(level).pos)
+        ratio = d1[d0 > 0] / d0[d0 > 0]
+        torch.testing.assert_close(
+            ratio, torch.full_like(ratio, float(ratio.mean())), atol=1e-4, rtol=0
+        )
+    h2 = T.ToUndirected()(h)  # nothing for it to merge: the levels carry no plain edge_index
+    assert torch.equal(h2.graph(2).edge_index, before[2].edge_index)
+
+
+def test_a_mirrored_hierarchy_and_node_subsets_are_refused_in_one_line():
+    import torch_geometric.transforms as T
+
+    h = _box_hierarchy()
+    with pytest.raises(ValueError, match="mirrored"):
+        T.RandomFlip(axis=0, p=1.0)(h).graph(1)
+    with pytest.raises(ValueError, match="breaks the cluster maps"):
+        h.subgraph(torch.randperm(h.num_nodes))
+    with pytest.raises(ValueError, match="take graph"):
+        h.edge_subgraph(torch.ones(10, dtype=torch.bool))
+
+
+def test_batches_of_mixed_depth_or_labelling_are_refused_by_name():
+    mixed_depth = Batch.from_data_list([_box_hierarchy(1), _box_hierarchy(2)])
+    with pytest.raises(ValueError, match=r"different max_level.*\[2, 3\]"):
+        mixed_depth.graph(0)
+    mixed = Batch.from_data_list([_box_hierarchy(2, "north"), _box_hierarchy(2, "canonical")])
+    with pytest.raises(ValueError, match="different labellings"):
+        mixed.graph(0)
+    one = Batch.from_data_list([_box_hierarchy(2), _box_hierarchy(2)])
+    one.validate()
+    assert torch.equal(one.level_batch(0), torch.arange(2).repeat_interleave(12))
+    assert torch.equal(one.level_batch(2), one.batch)
+    one.nbr_1[0, 0] = 10**6
+    with pytest.raises(ValueError, match="nbr_1 must be"):
+        one.validate()
+
+
 def test_mesh_hierarchy_refuses_open_meshes():
     box = trimesh.creation.box()
     open_box = Data(

@@ -50,9 +50,12 @@ def test_hierarchy_holds_every_level_and_cluster():
         g = h.graph(level)
         ref = sphere_graph(level)
         assert torch.equal(g.edge_index, ref.edge_index) and torch.equal(g.nbr, ref.nbr)
+        torch.testing.assert_close(g.pos, ref.pos, rtol=0, atol=1e-6)  # centres from the vertices
     for level in range(1, 5):
         assert torch.equal(h.cluster(level), torch.arange(20 * 4**level) // 4)
-    assert torch.equal(h.edge_index, h.edge_index_4)
+    # one geometry, the finest vertices; no alias of the finest level for PyG's tools to corrupt
+    assert h.pos.shape == (10 * 4**4 + 2, 3) and "edge_index" not in h
+    h.validate()
     with pytest.raises(ValueError, match="level must be an integer in 1..4"):
         h.cluster(0)
     with pytest.raises(ValueError, match="level must be an integer in 0..4"):
