@@ -65,10 +65,81 @@ class MeshGraph(Data):
         nbr: int64 [F, 3], ``nbr[f, k]`` is the face across edge ``k`` of ``f``.
         rev: int64 [F, 3], the slot of ``f`` in ``nbr[f, k]``.
         orientation: int64 [F], the orientation class of each face (0 or 1).
+        normal, area, geometry_pos: for a mesh's dual graph (:func:`mesh_dual_graph`), unit face
+            normals [F, 3], face areas [F], and the ``pos`` they were computed at.
 
     Batching offsets ``nbr`` by the node count and leaves ``rev`` and ``orientation`` as they are.
-    :meth:`subgraph` keeps ``nbr`` / ``rev`` consistent (remapped) or drops them.
+    :meth:`subgraph` keeps ``nbr`` / ``rev`` consistent (remapped) or drops them. A transform that
+    moves ``pos`` after the dual graph was built (``NormalizeScale``, ``RandomRotate``, ...)
+    leaves ``normal`` and ``area`` behind: :meth:`refresh_geometry` (or the
+    :class:`RefreshGeometry` transform) brings them along, and :meth:`validate` refuses them
+    stale.
     """
+
+    def check_geometry(self) -> None:
+        """Raise if ``normal`` / ``area`` no longer belong to ``pos`` (:meth:`refresh_geometry`)."""
+        built = getattr(self, "geometry_pos", None)
+        if built is not None and not torch.equal(built, self.pos):
+            raise ValueError(
+                f"{type(self).__name__}: pos has moved since normal and area were computed (a "
+                "transform after MeshDualGraph): call refresh_geometry() or append "
+                "RefreshGeometry()"
+            )
+
+    def refresh_geometry(self) -> MeshGraph:
+        """Bring ``normal`` and ``area`` to where ``pos`` moved, in place; returns ``self``.
+
+        Every geometric transform of PyG is affine, and an affine map moves face centroids as it
+        moves the vertices, so the map is recovered from ``geometry_pos -> pos`` (least squares)
+        and applied to each face's normal and area (the cofactor matrix). Raises for a move that
+        is not affine (e.g. ``RandomJitter``), for one that cannot be told (coplanar centres), and
+        for a mirror, which also reverses every face's slot order: mirror the mesh before the dual
+        graph instead.
+        """
+        built = getattr(self, "geometry_pos", None)
+        if built is None or torch.equal(built, self.pos):
+            return self
+        src, dst = built.double(), self.pos.double()
+        ones = torch.ones(len(src), 1, dtype=src.dtype, device=src.device)
+        design = torch.cat([src, ones], dim=1)
+        if len(src) < 4 or int(torch.linalg.matrix_rank(design)) < 4:
+            raise ValueError(
+                f"{type(self).__name__}.refresh_geometry: the face centres are coplanar, so the "
+                "move of pos cannot be told; transform the mesh before MeshDualGraph"
+            )
+        solution = torch.linalg.lstsq(design, dst).solution  # [4, 3]: rows A (3) and t
+        residual = (design @ solution - dst).abs().max()
+        if residual > 1e-5 * max(1.0, float(dst.abs().max())):
+            raise ValueError(
+                f"{type(self).__name__}.refresh_geometry: pos moved by a map that is not affine "
+                f"(residual {float(residual):.2g}); normals cannot follow it: recompute the dual "
+                "graph from the moved mesh"
+            )
+        linear = solution[:3].t()  # column form: p' = linear @ p + t
+        det = torch.linalg.det(linear)
+        if det <= 0:
+            raise ValueError(
+                f"{type(self).__name__}.refresh_geometry: pos was mirrored, which reverses every "
+                "face's winding and slot order; mirror the mesh before MeshDualGraph"
+            )
+        cofactor = det * torch.linalg.inv(linear).t()
+        scaled = self.normal.double() @ cofactor.t()  # each normal times the face's area change
+        stretch = scaled.norm(dim=1)
+        self.normal = (scaled / stretch[:, None]).to(self.normal.dtype)
+        self.area = (self.area.double() * stretch).to(self.area.dtype)
+        self.geometry_pos = self.pos.clone()
+        return self
+
+    def validate(self, raise_on_error: bool = True) -> bool:
+        """PyG's checks, and :meth:`check_geometry`."""
+        ok = super().validate(raise_on_error=raise_on_error)
+        try:
+            self.check_geometry()
+        except ValueError:
+            if raise_on_error:
+                raise
+            return False
+        return ok
 
     def __inc__(self, key: str, value: Any, *args: Any, **kwargs: Any) -> Any:
         if key == "nbr":
@@ -151,13 +222,15 @@ def mesh_dual_graph(pos: Tensor, face: Tensor, open_boundary: bool = False) -> M
         filled = edges["edge_index"][0] >= 0
         edges = {k: v[..., filled] for k, v in edges.items()}
         tables = {}
+    centres = tri.mean(dim=1)
     return MeshGraph(
-        pos=tri.mean(dim=1),
+        pos=centres,
         **edges,
         **tables,
         orientation=torch.zeros(num, dtype=torch.long, device=pos.device),
         normal=cross / norm.clamp_min(torch.finfo(pos.dtype).tiny),
         area=0.5 * norm[:, 0],
+        geometry_pos=centres.clone(),
         num_nodes=num,
     )
 
@@ -226,6 +299,18 @@ class MeshDualGraph(BaseTransform):
             per_vertex = isinstance(value, Tensor) and value.dim() > 0 and value.size(0) == vertices
             dual[key] = vertex_to_face(value, data.face) if per_vertex else value
         return dual
+
+
+class RefreshGeometry(BaseTransform):
+    """A PyG transform: :meth:`MeshGraph.refresh_geometry` (``normal`` and ``area`` follow the
+    geometric transforms before it), e.g. ``Compose([MeshDualGraph(), RandomRotate(30),
+    RefreshGeometry()])``."""
+
+    def forward(self, data: MeshGraph) -> MeshGraph:
+        """``data`` with its ``normal`` / ``area`` brought to its ``pos``."""
+        if not isinstance(data, MeshGraph):
+            raise ValueError(f"RefreshGeometry needs a MeshGraph, got {type(data).__name__}")
+        return data.refresh_geometry()
 
 
 class SphereGraph(MeshGraph):
@@ -516,6 +601,7 @@ __all__ = [
     "MeshDualGraph",
     "MeshGraph",
     "MeshHierarchy",
+    "RefreshGeometry",
     "SphereGraph",
     "SphereHierarchy",
     "face_to_vertex",

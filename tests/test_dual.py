@@ -357,3 +357,34 @@ def test_removing_edges_drops_the_full_slot_tables():
     fewer[0] = False
     sub = g.edge_subgraph(fewer)
     assert "nbr" not in sub and sub.edge_index.size(1) == g.edge_index.size(1) - 1
+
+
+def test_normals_and_areas_follow_the_transforms_after_the_dual_graph_or_are_refused_stale():
+    import torch_geometric.transforms as T
+
+    from sphgnn.graph import RefreshGeometry
+
+    shape = from_trimesh(trimesh.creation.capsule(height=1.0, radius=0.4))
+    shape.pos = shape.pos.double()
+    matrix = torch.tensor([[1.2, 0.3, 0.0], [-0.2, 0.9, 0.4], [0.1, 0.0, 1.5]], dtype=torch.float64)
+    shift = torch.tensor([0.5, -1.0, 2.0], dtype=torch.float64)
+    moved = shape.clone()
+    moved.pos = T.LinearTransformation(matrix)(moved.clone()).pos + shift
+    reference = mesh_dual_graph(moved.pos, moved.face)  # built from the moved mesh itself
+    g = MeshDualGraph()(shape.clone())
+    g = T.LinearTransformation(matrix)(g)
+    g.pos = g.pos + shift
+    with pytest.raises(ValueError, match="pos has moved since normal and area"):
+        g.validate()
+    g = RefreshGeometry()(g)
+    torch.testing.assert_close(g.pos, reference.pos)
+    torch.testing.assert_close(g.normal, reference.normal, rtol=0, atol=1e-10)
+    torch.testing.assert_close(g.area, reference.area, rtol=1e-10, atol=0)
+    g.validate()
+    torch.manual_seed(0)
+    jittered = T.RandomJitter(0.01)(MeshDualGraph()(shape.clone()))
+    with pytest.raises(ValueError, match="not affine"):
+        jittered.refresh_geometry()
+    flipped = T.RandomFlip(axis=1, p=1.0)(MeshDualGraph()(shape.clone()))
+    with pytest.raises(ValueError, match="mirrored"):
+        flipped.refresh_geometry()
