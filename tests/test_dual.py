@@ -1,5 +1,7 @@
 """The dual graph of any closed triangle mesh (MeshDualGraph) and the half-edge pairing under it."""
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -64,7 +66,9 @@ def test_layers_run_on_a_batch_of_dual_graphs_both_paths_agree():
     batch = Batch.from_data_list(graphs)
     x = torch.randn(batch.num_nodes, 5)
     for conv in (MeshConv(5, 4), OrientedMeshConv(5, 4)):
-        generic = conv(x, batch.edge_index, batch.edge_type, orientation=batch.orientation)
+        with warnings.catch_warnings():  # plain meshes: one orientation class (warned, tested)
+            warnings.simplefilter("ignore", UserWarning)
+            generic = conv(x, batch.edge_index, batch.edge_type, orientation=batch.orientation)
         torch.testing.assert_close(
             conv(x, nbr=batch.nbr, orientation=batch.orientation), generic, rtol=1e-5, atol=1e-6
         )
@@ -388,3 +392,21 @@ def test_normals_and_areas_follow_the_transforms_after_the_dual_graph_or_are_ref
     flipped = T.RandomFlip(axis=1, p=1.0)(MeshDualGraph()(shape.clone()))
     with pytest.raises(ValueError, match="mirrored"):
         flipped.refresh_geometry()
+
+
+def test_an_oriented_layer_on_one_orientation_class_warns_once():
+    import warnings
+
+    g = MeshDualGraph()(from_trimesh(trimesh.creation.box()))  # a plain mesh: all class 0
+    conv = OrientedMeshConv(3, 2)
+    x = torch.randn(g.num_nodes, 3)
+    with pytest.warns(UserWarning, match="one orientation class only"):
+        conv(x, g.edge_index, g.edge_type, orientation=g.orientation)
+    fast = OrientedMeshConv(3, 2)
+    with pytest.warns(UserWarning, match="as MeshConv would"):
+        fast(x, nbr=g.nbr, orientation=g.orientation)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        conv(x, g.edge_index, g.edge_type, orientation=g.orientation)  # once per layer
+        h = MeshHierarchy(from_trimesh(trimesh.creation.box()), 1).graph(1)  # two classes
+        OrientedMeshConv(3, 2)(torch.randn(h.num_nodes, 3), nbr=h.nbr, orientation=h.orientation)

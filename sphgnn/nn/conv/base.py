@@ -5,6 +5,7 @@ combination to its subclasses."""
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 import torch.nn.functional as F
@@ -78,6 +79,7 @@ class OrderedNeighbourConv(MessagePassing):
         self.out_channels = out_channels
         self.num_orientations = num_orientations
         self.check_slots = check_slots
+        self._classes_seen = False  # whether the first input's orientation classes were checked
         self.lin = torch.nn.Linear(4 * in_channels, num_orientations * out_channels, bias=bias)
         self.reset_parameters()
 
@@ -177,6 +179,7 @@ class OrderedNeighbourConv(MessagePassing):
             raise ValueError(
                 f"orientation must have shape [N] = [{x.size(0)}], got {list(orientation.shape)}"
             )
+        self._warn_one_class(orientation)
         # one product per class for every node, then each node keeps its own class's (no host sync)
         out = torch.stack(
             [F.linear(h, *self._class_weights(o)) for o in range(self.num_orientations)]
@@ -192,6 +195,7 @@ class OrderedNeighbourConv(MessagePassing):
                 f"layout's rows [{stencil.index.numel() // 4}, C] (GroupedLayout.pack), got x of "
                 f"shape {list(x.shape)}"
             )
+        self._warn_one_class(stencil.sizes)
         batch = stencil.index.numel() // (4 * sum(stencil.sizes))
         blocks = tuple(batch * size for size in stencil.sizes)
         if _chunked_inference(x, stencil.index.numel() // 4):
@@ -214,6 +218,7 @@ class OrderedNeighbourConv(MessagePassing):
                 f"{type(self).__name__} has {self.num_orientations} orientation classes: its "
                 "stencil must be built with orientation (build_stencil(nbr, orientation))"
             )
+        self._warn_one_class(stencil.sizes)
         if self.num_orientations > 1 and len(set(stencil.sizes)) > 1:
             return self._unequal_classes(x, stencil)
         return self._batch_gather(x, stencil)
@@ -248,6 +253,27 @@ class OrderedNeighbourConv(MessagePassing):
             torch.arange(batch, device=x.device) * per_class
         ).view(-1, 1)
         return out.index_select(0, back.reshape(-1)).view(*lead, num_nodes, self.out_channels)
+
+    def _warn_one_class(self, classes: Tensor | tuple[int, ...]) -> None:
+        """Warn once (on the first input, outside tracing) when an orientation-aware layer sees a
+        single orientation class (``orientation`` values, or a stencil's class sizes): it then
+        trains one weight set, as :class:`MeshConv` would (e.g. on a plain mesh's dual graph)."""
+        if self.num_orientations == 1 or self._classes_seen:
+            return
+        if torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
+            return
+        self._classes_seen = True
+        if isinstance(classes, Tensor):
+            present = int(torch.unique(classes).numel())
+        else:
+            present = sum(1 for size in classes if size)
+        if present < 2:
+            warnings.warn(
+                f"{type(self).__name__} sees one orientation class only: it trains one weight set "
+                "of its two, as MeshConv would (a plain mesh's dual graph has one class; a "
+                "subdivision hierarchy, MeshHierarchy / SphereHierarchy, has two)",
+                stacklevel=3,
+            )
 
     def _need_orientation(self, orientation: Tensor | None) -> None:
         if self.num_orientations > 1 and orientation is None:
