@@ -89,3 +89,33 @@ def test_bad_input():
         MeshUnpool("smooth")
     with pytest.raises(ValueError, match="expects 80 faces"):
         MeshUnpool("smooth", 1)(torch.randn(20, 3))
+
+
+def test_the_traceable_max_equals_scatter_max_and_gives_each_cluster_one_gradient():
+    from torch_scatter import scatter_max
+
+    from sphgnn.nn.pool import first_max
+
+    torch.manual_seed(0)
+    cluster = torch.randint(0, 6, (40,))
+    cluster[cluster == 5] = 4  # cluster 5 stays empty: it reads 0
+    x = torch.randn(40, 3).round()  # rounded: many tied maxima
+    x.requires_grad_()
+    out = first_max(x, cluster, 7)
+    torch.testing.assert_close(out, scatter_max(x.detach(), cluster, dim=0, dim_size=7)[0])
+    assert torch.equal(out[5:], torch.zeros(2, 3))
+    (grad,) = torch.autograd.grad(out.sum(), x)
+    per_cluster = torch.zeros(7, 3).index_add_(0, cluster, grad)
+    present = torch.bincount(cluster, minlength=7) > 0
+    assert torch.equal(per_cluster[present], torch.ones(int(present.sum()), 3))  # one row takes it
+    assert set(grad.unique().tolist()) <= {0.0, 1.0}
+
+
+@pytest.mark.slow
+def test_max_pool_over_a_cluster_compiles_without_a_graph_break():
+    torch._dynamo.reset()
+    pool = MeshPool("max")
+    cluster = torch.arange(64) // 4
+    x = torch.randn(64, 5)
+    compiled = torch.compile(pool, fullgraph=True)  # fullgraph: a break would raise
+    torch.testing.assert_close(compiled(x, cluster, 16), pool(x, cluster, 16))

@@ -19,6 +19,27 @@ from ..mesh import smooth_unpool_stencil
 CHILDREN = 4
 
 
+def first_max(x: Tensor, cluster: Tensor, num_clusters: int) -> Tensor:
+    """``torch_scatter.scatter_max(x, cluster, dim=0)[0]`` in torch's own operations, which
+    ``torch.compile`` traces without a break: each ``(cluster, channel)`` takes its first maximal
+    row, so the whole gradient goes to one row, as ``scatter_max``'s does; a cluster with no row
+    reads 0.
+
+    Shapes: ``x`` [N, C], ``cluster`` [N] -> [num_clusters, C].
+    """
+    rows = x.size(0)
+    index = cluster.unsqueeze(1).expand_as(x)
+    with torch.no_grad():
+        best = x.new_full((num_clusters, x.size(1)), float("-inf"))
+        best = best.scatter_reduce(0, index, x, "amax", include_self=True)
+        order = torch.arange(rows, device=x.device).unsqueeze(1).expand_as(x)
+        candidate = torch.where(x == best.gather(0, index), order, rows)
+        first = torch.full_like(best, rows, dtype=torch.long)
+        first = first.scatter_reduce(0, index, candidate, "amin", include_self=True)
+    picked = x.gather(0, first.clamp_max(rows - 1))
+    return torch.where(first < rows, picked, torch.zeros_like(picked))
+
+
 class MeshPool(torch.nn.Module):
     r"""Merge each face's children:
     :math:`\mathbf{x}'_p = \mathrm{reduce}_{i : c(i) = p}\, \mathbf{x}_i`.
@@ -35,7 +56,8 @@ class MeshPool(torch.nn.Module):
 
     Shapes:
         - **input:** ``x`` :math:`(*, N, C)`; optional ``cluster`` :math:`(N)` with ``x``
-          :math:`(N, C)` and ``num_clusters`` (default ``cluster.max() + 1``, a host sync).
+          :math:`(N, C)` and ``num_clusters`` (default ``cluster.max() + 1``, a host sync; pass
+          it under ``torch.compile``, which then traces :func:`first_max`, break-free).
         - **output:** :math:`(*, N / 4, C)`, or ``(num_clusters, C)`` with ``cluster``.
     """
 
@@ -62,6 +84,9 @@ class MeshPool(torch.nn.Module):
                 f"and {list(cluster.shape)}"
             )
         if self.reduce == "max":
+            if torch.compiler.is_compiling():  # scatter_max has no kernel for tracing
+                size = int(cluster.max()) + 1 if num_clusters is None else num_clusters
+                return first_max(x, cluster, size)
             return scatter_max(x, cluster, dim=0, dim_size=num_clusters)[0]
         return scatter_mean(x, cluster, dim=0, dim_size=num_clusters)
 
@@ -127,4 +152,4 @@ class MeshUnpool(torch.nn.Module):
         return f"mode={self.mode!r}" + (f", level={self.level}" if self.level is not None else "")
 
 
-__all__ = ["MeshPool", "MeshUnpool"]
+__all__ = ["MeshPool", "MeshUnpool", "first_max"]
