@@ -42,23 +42,26 @@ def depth_metrics(
     if not valid.any():
         return None
     p, g = pred[valid], gt[valid]
-    w = (
-        np.ones_like(g)
-        if weights is None
-        else np.broadcast_to(np.asarray(weights, np.float64), gt.shape)[valid]
-    )
+    w = None if weights is None else np.broadcast_to(np.asarray(weights, np.float64), gt.shape)
+    w = None if w is None else w[valid]
     p = np.nan_to_num(p, nan=min_depth, posinf=max_depth, neginf=min_depth)
     if median_scaling:
         p = p * np.median(g) / max(np.median(p), 1e-12)
-    p = np.clip(p, min_depth, max_depth)
+    return metric_values(np.clip(p, min_depth, max_depth), g, w)
+
+
+def metric_values(pred: np.ndarray, gt: np.ndarray, weights: np.ndarray | None = None) -> dict:
+    """The :data:`METRICS` of matched positive depths ``pred`` and ``gt`` (1-D, already selected
+    and clamped), each mean weighted by ``weights`` (default equal)."""
+    w = np.ones_like(gt) if weights is None else np.asarray(weights, np.float64)
     w = w / w.sum()
-    err = np.abs(g - p)
-    ratio = np.maximum(g / p, p / g)
+    err = np.abs(gt - pred)
+    ratio = np.maximum(gt / pred, pred / gt)
     out = {
-        "MRE": float((w * err / g).sum()),
+        "MRE": float((w * err / gt).sum()),
         "MAE": float((w * err).sum()),
         "RMSE": float(np.sqrt((w * err**2).sum())),
-        "RMSE_log": float(np.sqrt((w * (np.log10(g) - np.log10(p)) ** 2).sum())),
+        "RMSE_log": float(np.sqrt((w * (np.log10(gt) - np.log10(pred)) ** 2).sum())),
     }
     for n in (1, 2, 3):
         out[f"delta{n}"] = float((w * (ratio < 1.25**n)).sum())
@@ -117,5 +120,6 @@ __all__ = [
     "MetricAverager",
     "depth_metrics",
     "latitude_band",
+    "metric_values",
     "seam_jumps",
 ]

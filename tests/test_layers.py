@@ -19,6 +19,7 @@ LAYERS = [
     {
         "sphgnn.data",
         "sphgnn.metrics",
+        "sphgnn.protocols",
         "sphgnn.losses",
         "sphgnn.pointcloud",
         "sphgnn.visualize",

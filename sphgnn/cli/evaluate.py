@@ -5,12 +5,14 @@ python scripts/evaluate.py --checkpoint best.pt --split test --baseline --panels
 python scripts/evaluate.py --checkpoint m3d.pt --set data.root=/data/m3d data.test_split=test.txt
 python scripts/evaluate.py --checkpoint best.pt --tilt 10     # each panorama tilted by 10 degrees
 python scripts/evaluate.py --checkpoint best.pt --pitch 5 --roll -3
+python scripts/evaluate.py --checkpoint best.pt --protocol unifuse,spheredepth,median
 """
 
 from __future__ import annotations
 
 import sys
 
+from ..protocols import DEFAULT_PROTOCOL, PROTOCOLS, check_protocols
 from ..runtime.evaluation import evaluate_checkpoint, format_table
 from . import EXIT_FAILED, add_inference_options, command_parser, error_boundary, keep_freed_memory
 
@@ -54,8 +56,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--roll", type=float, default=0.0, metavar="DEG", help="roll the camera (degrees)"
     )
+    parser.add_argument(
+        "--protocol",
+        default=DEFAULT_PROTOCOL,
+        metavar="NAME[,NAME...]",
+        help=f"evaluation protocols, one table each: {', '.join(PROTOCOLS)} "
+        "(docs/protocols.md; default %(default)s)",
+    )
     add_inference_options(parser, "equirect map")
     args = parser.parse_args(argv)
+    names = [n.strip() for n in args.protocol.split(",") if n.strip()]
+    try:
+        protocols = check_protocols(names)
+    except ValueError as error:
+        parser.error(f"--protocol: {error}")
     results = evaluate_checkpoint(
         args.checkpoint,
         args.split,
@@ -71,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         tilt=args.tilt,
         pitch=args.pitch,
         roll=args.roll,
+        protocols=tuple(protocols),
     )
     print(format_table(results))
     print(f"\nwritten to {results['out_dir']} (metrics.json, metrics.csv)")

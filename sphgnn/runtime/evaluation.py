@@ -20,6 +20,7 @@ from ..data.transforms import Tilt
 from ..images import write_rgb_png
 from ..metrics import METRICS, MIN_DEPTH, MetricAverager, depth_metrics, latitude_band, seam_jumps
 from ..pointcloud import equirect_to_points, write_ply
+from ..protocols import DEFAULT_PROTOCOL, PROTOCOLS, check_protocols, protocol_metrics
 from ..visualize import depth_panel
 from .build import build_dataset, build_to_sphere, resolve_device
 from .config import Config
@@ -35,8 +36,16 @@ class _Scores:
     """The running means of one evaluation: the equirect grid, the sphere (area-weighted), the
     polar caps and the seam."""
 
-    def __init__(self, domain: Domain, max_depth: float, min_depth: float, median_scaling: bool):
+    def __init__(
+        self,
+        domain: Domain,
+        max_depth: float,
+        min_depth: float,
+        median_scaling: bool,
+        protocols: tuple[str, ...] = (),
+    ):
         self.domain = domain
+        self.protocols = {name: (PROTOCOLS[name], MetricAverager()) for name in protocols}
         self.options = {"median_scaling": median_scaling}
         self.range = (max_depth, min_depth)
         self.equirect, self.sphere, self.polar = (
@@ -64,15 +73,16 @@ class _Scores:
             areas = mesh.face_areas(level_of_faces(target.size))[:, None]
             self.area = sampling.pack_subfaces(areas, self.domain.tr, self.domain.labelling)
         on_sphere = self.domain.sphere(finest)
+        target = np.where(mask, target, 0.0)
         self.sphere.add(
-            depth_metrics(
-                on_sphere,
-                np.where(mask, target, 0.0),
-                *self.range,
-                **self.options,
-                weights=self.area,
-            )
+            depth_metrics(on_sphere, target, *self.range, **self.options, weights=self.area)
         )
+        for protocol, averager in self.protocols.values():
+            if protocol.sphere:
+                metrics = protocol_metrics(on_sphere, target, protocol, self.range[0], self.area)
+            else:
+                metrics = protocol_metrics(pred, gt, protocol, self.range[0])
+            averager.add(metrics)
         return pred
 
     def result(self) -> dict:
@@ -92,6 +102,11 @@ class _Scores:
             },
             "images": self.equirect.count,
             "skipped": self.equirect.skipped,
+            **(
+                {"protocols": {name: avg.result() for name, (_, avg) in self.protocols.items()}}
+                if self.protocols
+                else {}
+            ),
         }
 
 
@@ -116,6 +131,7 @@ def evaluate(
     on_image: Callable[[dict, np.ndarray], None] | None = None,
     min_depth: float = MIN_DEPTH,
     precision: str = "fp32",
+    protocols: tuple[str, ...] = (),
 ) -> dict:
     """Mean per-image metrics of ``predict`` (a model, or any function with a model's outputs:
     stage tensors, finest first) over ``batches``.
@@ -124,8 +140,10 @@ def evaluate(
     metrics, "seam": {"pred_jump", "gt_jump", "ratio"}, "images", "skipped"}``. ``on_image(sample,
     prediction [H, W])`` sees every evaluated image (for panels, point clouds). Valid pixels:
     ``min_depth < gt <= max_depth``. ``precision``: ``"fp32"`` or ``"bf16"`` (autocast).
+    ``protocols`` (names of :data:`~sphgnn.protocols.PROTOCOLS`) adds ``"protocols": {name:
+    metrics}``, each image scored under each.
     """
-    scores = _Scores(domain, max_depth, min_depth, median_scaling)
+    scores = _Scores(domain, max_depth, min_depth, median_scaling, tuple(protocols))
     seen = 0
     for batch in batches:
         with precision_context(device, precision):
@@ -173,6 +191,7 @@ def evaluate_checkpoint(
     tilt: float = 0.0,
     pitch: float = 0.0,
     roll: float = 0.0,
+    protocols: tuple[str, ...] = (DEFAULT_PROTOCOL,),
 ) -> dict:
     """Evaluate a checkpoint (or an exported ``.onnx`` model) on a split of its own config (with
     ``overrides``) and write the results.
@@ -185,9 +204,12 @@ def evaluate_checkpoint(
     ``tilt``, ``pitch`` and ``roll`` (degrees) evaluate a tilted camera
     (:class:`~sphgnn.data.transforms.Tilt`): each panorama and its depth turned by the fixed pitch
     and roll, then by ``tilt`` about a random horizontal axis drawn from the config's seed and the
-    image's index (rows of one seed see the same tilts).
+    image's index (rows of one seed see the same tilts). ``protocols``: the evaluation rules of
+    :data:`~sphgnn.protocols.PROTOCOLS` to score under, each a table of its own (the
+    ``equirect`` / ``sphere`` results follow the run's ``data.min_depth`` / ``max_depth``).
     """
     checkpoint = Path(checkpoint)
+    protocols = tuple(check_protocols(tuple(protocols)))
     check_precision(precision)
     dev = resolve_device(device)
     forward, config = load_for_inference(checkpoint, dev, overrides, precision)
@@ -214,9 +236,11 @@ def evaluate_checkpoint(
         "interpolation": getattr(domain, "interpolation", None),
         "precision": precision,
         "tilt": {"degrees": tilt, "pitch": pitch, "roll": roll},
+        "protocols": {name: PROTOCOLS[name].source for name in protocols},
         "methods": {},
     }
     common = {
+        "protocols": protocols,
         "max_depth": d.max_depth,
         "device": dev,
         "median_scaling": median_scaling,
@@ -291,8 +315,10 @@ def write_metrics(out: Path, results: dict) -> None:
     atomic_write_bytes(out / "metrics.json", text.encode())
     rows = ["method,grid," + ",".join(METRICS)]
     for method, r in results["methods"].items():
-        for grid in ("equirect", "sphere"):
-            cells = (r[grid].get(k, float("nan")) for k in METRICS)
+        tables = {grid: r[grid] for grid in ("equirect", "sphere")}
+        tables.update({f"protocol={p}": m for p, m in r.get("protocols", {}).items()})
+        for grid, metrics in tables.items():
+            cells = (metrics.get(k, float("nan")) for k in METRICS)
             rows.append(
                 f"{method},{grid},"
                 + ",".join(f"{v:.6f}" if math.isfinite(v) else "" for v in cells)
@@ -301,15 +327,24 @@ def write_metrics(out: Path, results: dict) -> None:
 
 
 def format_table(results: dict) -> str:
-    """The paper's Table 5 columns as a markdown table, one row per method (equirect grid)."""
+    """The paper's Table 5 columns as markdown, one row per method: one table (the equirect grid)
+    for the default protocol alone, else one table per protocol, each under its name."""
+    protocols = list(results.get("protocols", {}))
+    if protocols in ([], [DEFAULT_PROTOCOL]):
+        return _table({m: r["equirect"] for m, r in results["methods"].items()})
+    parts = []
+    for name in protocols:
+        table = _table({m: r["protocols"][name] for m, r in results["methods"].items()})
+        parts.append(f"Protocol {name}: {results['protocols'][name]}\n\n{table}")
+    return "\n\n".join(parts)
+
+
+def _table(rows: dict[str, dict[str, float]]) -> str:
     head = "| method | " + " | ".join(METRICS) + " |"
     lines = [head, "|---|" + "---:|" * len(METRICS)]
-    for method, r in results["methods"].items():
-        lines.append(
-            f"| {method} | "
-            + " | ".join(f"{r['equirect'].get(k, float('nan')):.4f}" for k in METRICS)
-            + " |"
-        )
+    for method, metrics in rows.items():
+        cells = " | ".join(f"{metrics.get(k, float('nan')):.4f}" for k in METRICS)
+        lines.append(f"| {method} | {cells} |")
     return "\n".join(lines)
 
 
