@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import re
 import struct
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +23,10 @@ from ._io import atomic_write_bytes, check_regular_file
 
 DEPTH_PNG_SCALE = 1000.0
 """16-bit depth PNGs store millimetres: metres = value / 1000 (0 = no depth)."""
+
+DEPTH_PNG_TEXT = {"depth_unit": "mm", "depth_scale": "0.001"}
+"""The PNG text chunks (``tEXt``) of every depth PNG written here: the unit of its values, and
+metres per unit, so that a reader need not guess (0 = no depth)."""
 
 MAX_MEGAPIXELS = 100.0
 """Default limit of :func:`read_rgb`: 100 megapixels (e.g. 14142 x 7071) decode within about
@@ -42,7 +47,39 @@ def encode_depth_png(depth: np.ndarray) -> bytes:
     if depth.ndim != 2:
         raise ValueError(f"expected a depth map [H, W], got shape {list(depth.shape)}")
     mm = np.clip(np.round(np.nan_to_num(depth, nan=0.0) * DEPTH_PNG_SCALE), 0, 65535)
-    return _encode(mm.astype(np.uint16))
+    return with_png_text(_encode(mm.astype(np.uint16)), DEPTH_PNG_TEXT)
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def with_png_text(png: bytes, text: dict[str, str]) -> bytes:
+    """``png`` with a ``tEXt`` chunk per ``key: value`` (Latin-1) right after its header."""
+    if not png.startswith(_PNG_SIGNATURE) or png[12:16] != b"IHDR":
+        raise ValueError("not a PNG stream")
+    header_end = 8 + 8 + int.from_bytes(png[8:12], "big") + 4
+    chunks = b""
+    for key, value in text.items():
+        body = b"tEXt" + key.encode("latin-1") + b"\0" + value.encode("latin-1")
+        crc = zlib.crc32(body).to_bytes(4, "big")
+        chunks += (len(body) - 4).to_bytes(4, "big") + body + crc
+    return png[:header_end] + chunks + png[header_end:]
+
+
+def png_text(data: bytes) -> dict[str, str]:
+    """The ``tEXt`` chunks of PNG bytes, ``{keyword: text}`` (``{}`` for none)."""
+    if not data.startswith(_PNG_SIGNATURE):
+        raise ValueError("not a PNG stream")
+    found, at = {}, 8
+    while at + 8 <= len(data):
+        length, kind = int.from_bytes(data[at : at + 4], "big"), data[at + 4 : at + 8]
+        if kind == b"tEXt":
+            key, _, value = data[at + 8 : at + 8 + length].partition(b"\0")
+            found[key.decode("latin-1")] = value.decode("latin-1")
+        if kind == b"IEND":
+            break
+        at += 12 + length
+    return found
 
 
 def write_rgb_png(path: str | os.PathLike, rgb: np.ndarray) -> Path:
@@ -56,11 +93,20 @@ def write_depth_png(path: str | os.PathLike, depth: np.ndarray) -> Path:
 
 
 def read_depth_png(path: str | os.PathLike) -> np.ndarray:
-    """The metric depth float32 [H, W] of a millimetre PNG written by :func:`write_depth_png`."""
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    """The metric depth float32 [H, W] of a 16-bit depth PNG: in the scale its ``depth_scale``
+    text chunk states (:data:`DEPTH_PNG_TEXT`), millimetres without one."""
+    data = Path(path).read_bytes()
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None or image.dtype != np.uint16 or image.ndim != 2:
         raise ValueError(f"{path} is not a 16-bit single-channel depth PNG")
-    return image.astype(np.float32) / DEPTH_PNG_SCALE
+    scale = png_text(data).get("depth_scale", DEPTH_PNG_TEXT["depth_scale"])
+    try:
+        units_per_metre = (
+            DEPTH_PNG_SCALE if scale == DEPTH_PNG_TEXT["depth_scale"] else 1 / float(scale)
+        )
+    except (ValueError, ZeroDivisionError):
+        raise ValueError(f"{path}: its depth_scale text chunk {scale!r} is not a scale") from None
+    return image.astype(np.float32) / np.float32(units_per_metre)
 
 
 IMAGE_FORMATS = ("PNG", "JPEG", "BMP", "TIFF", "WebP")
@@ -278,6 +324,7 @@ def _encode(image: np.ndarray) -> bytes:
 __all__ = [
     "ASPECT_TOLERANCE",
     "DEPTH_PNG_SCALE",
+    "DEPTH_PNG_TEXT",
     "IMAGE_FORMATS",
     "MAX_MEGAPIXELS",
     "MIN_PANORAMA_HEIGHT",
@@ -287,8 +334,10 @@ __all__ = [
     "encode_rgb_png",
     "image_header",
     "image_size",
+    "png_text",
     "read_depth_png",
     "read_rgb",
+    "with_png_text",
     "write_depth_png",
     "write_rgb_png",
 ]

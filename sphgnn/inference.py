@@ -35,6 +35,12 @@ PREVIEW_HEIGHT = 2048
 CLOUD_HEIGHT = 1024
 """Rows of the equirectangular grid behind the PLY point cloud at most (2M points)."""
 
+OUTPUT_UNITS = (
+    "depth PNGs: uint16 millimetres, 0 = no depth (each file says so: PNG text depth_unit=mm, "
+    "depth_scale=0.001); point clouds: metres, up axis +z (in the PLY header)"
+)
+"""The units of :meth:`DepthPredictor.predict_file`'s outputs, as ``predict`` prints them once."""
+
 OUTPUTS = ("depth", "preview", "ply")
 """The files of one input: ``<stem>_depth.png``, ``<stem>_depth_color.png``, ``<stem>.ply``."""
 
@@ -146,4 +152,11 @@ class DepthPredictor:
         return out
 
 
-__all__ = ["CLOUD_HEIGHT", "DEPTH_PNG_SCALE", "MAP_HEIGHT", "DepthPredictor", "output_paths"]
+__all__ = [
+    "CLOUD_HEIGHT",
+    "DEPTH_PNG_SCALE",
+    "MAP_HEIGHT",
+    "OUTPUT_UNITS",
+    "DepthPredictor",
+    "output_paths",
+]

@@ -119,3 +119,21 @@ def test_panorama_shapes(height, width, message):
         check_panorama(height, width, "pano")
     check_panorama(MIN_PANORAMA_HEIGHT, 2 * MIN_PANORAMA_HEIGHT, "pano")
     check_panorama(100, 203, "pano")  # within the aspect tolerance
+
+
+def test_depth_pngs_carry_their_unit_and_are_read_in_the_scale_they_state(tmp_path):
+    from sphgnn.images import encode_depth_png, png_text, read_depth_png, with_png_text
+
+    depth = np.array([[0.0, 1.234], [2.5, 10.0]], np.float32)
+    data = encode_depth_png(depth)
+    assert png_text(data) == {"depth_unit": "mm", "depth_scale": "0.001"}
+    decoded = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert decoded.tolist() == [[0, 1234], [2500, 10000]]  # any PNG reader still reads it
+    (tmp_path / "mm.png").write_bytes(data)
+    np.testing.assert_array_equal(read_depth_png(tmp_path / "mm.png"), decoded / np.float32(1000))
+    plain = cv2.imencode(".png", decoded)[1].tobytes()  # a file of 1/512 m (Stanford2D3D's unit)
+    (tmp_path / "512.png").write_bytes(with_png_text(plain, {"depth_scale": str(1 / 512)}))
+    np.testing.assert_allclose(read_depth_png(tmp_path / "512.png"), decoded / 512.0, rtol=1e-6)
+    (tmp_path / "bad.png").write_bytes(with_png_text(plain, {"depth_scale": "cm"}))
+    with pytest.raises(ValueError, match="depth_scale text chunk 'cm' is not a scale"):
+        read_depth_png(tmp_path / "bad.png")

@@ -66,6 +66,11 @@ def test_every_input_gets_its_own_outputs_and_reruns_keep_them(checkpoint, tmp_p
     proc = run(checkpoint, *inputs, "--out", out)
     assert proc.returncode == 0, proc.stderr
     assert "4 written, 0 skipped, 0 failed" in proc.stdout
+    assert proc.stdout.count("uint16 millimetres") == 1  # the units, said once
+    from sphgnn.images import png_text
+
+    for depth in out.glob("*_depth.png"):  # and carried by every depth file
+        assert png_text(depth.read_bytes()) == {"depth_unit": "mm", "depth_scale": "0.001"}
     stems = {p.name.removesuffix("_depth.png") for p in out.glob("*_depth.png")}
     assert stems == {"pano_jpg", "pano_png", "a__room_jpg", "b__room_jpg"}
     assert len(list(out.glob("*.ply"))) == 4 and len(list(out.glob("*_depth_color.png"))) == 4

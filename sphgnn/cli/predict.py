@@ -23,7 +23,7 @@ from pathlib import Path
 
 from .._io import check_writable, real_path
 from ..images import MAX_MEGAPIXELS
-from ..inference import DepthPredictor, output_paths
+from ..inference import OUTPUT_UNITS, DepthPredictor, output_paths
 from . import (
     EXIT_USAGE,
     add_inference_options,
@@ -137,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
             written += 1
             print(f"{path} -> {out['depth']}, {out['preview']}, {out['ply']}")
     print(f"{written} written, {skipped} skipped, {failed} failed (outputs in {out_dir})")
+    if written:
+        print(OUTPUT_UNITS)
     return 1 if failed else 3 if skipped else 0
 
 
