@@ -92,6 +92,46 @@ def write_depth_png(path: str | os.PathLike, depth: np.ndarray) -> Path:
     return atomic_write_bytes(path, encode_depth_png(depth))
 
 
+_GPANO = {
+    key: re.compile(rb"GPano:" + key.encode() + rb"""(?:\s*=\s*["']([^"']*)["']|\s*>\s*([^<]*)<)""")
+    for key in ("PosePitchDegrees", "PoseRollDegrees")
+}
+
+XMP_SEARCH_BYTES = 1 << 20
+"""How much of a file :func:`read_gpano_pose` searches: XMP packets sit before the image data."""
+
+
+def gpano_pose(data: bytes) -> tuple[float, float] | None:
+    """The camera's ``(pitch, roll)`` in degrees from a GPano XMP packet in ``data``
+    (``GPano:PosePitchDegrees``: the centre's angle above the horizon; ``GPano:PoseRollDegrees``:
+    positive turns the horizon counterclockwise in the image), as attributes or elements; a
+    missing one reads 0. ``None`` when the file states neither."""
+    found = {}
+    for key, pattern in _GPANO.items():
+        match = pattern.search(data)
+        if match:
+            text = (match.group(1) or match.group(2) or b"").strip()
+            try:
+                found[key] = float(text)
+            except ValueError:
+                raise ValueError(
+                    f"GPano:{key} is {text.decode('latin-1')!r}, not an angle"
+                ) from None
+    if not found:
+        return None
+    return found.get("PosePitchDegrees", 0.0), found.get("PoseRollDegrees", 0.0)
+
+
+def read_gpano_pose(path: str | os.PathLike) -> tuple[float, float] | None:
+    """:func:`gpano_pose` of the first :data:`XMP_SEARCH_BYTES` of a file."""
+    with open(path, "rb") as f:
+        head = f.read(XMP_SEARCH_BYTES)
+    try:
+        return gpano_pose(head)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from None
+
+
 def read_depth_png(path: str | os.PathLike) -> np.ndarray:
     """The metric depth float32 [H, W] of a 16-bit depth PNG: in the scale its ``depth_scale``
     text chunk states (:data:`DEPTH_PNG_TEXT`), millimetres without one."""
@@ -328,14 +368,17 @@ __all__ = [
     "IMAGE_FORMATS",
     "MAX_MEGAPIXELS",
     "MIN_PANORAMA_HEIGHT",
+    "XMP_SEARCH_BYTES",
     "ImageHeader",
     "check_panorama",
     "encode_depth_png",
     "encode_rgb_png",
+    "gpano_pose",
     "image_header",
     "image_size",
     "png_text",
     "read_depth_png",
+    "read_gpano_pose",
     "read_rgb",
     "with_png_text",
     "write_depth_png",

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from ._io import atomic_write_files
-from .data.transforms import resize_color
+from .data.transforms import camera_tilt, resize_color
 from .images import (
     DEPTH_PNG_SCALE,
     MAX_MEGAPIXELS,
@@ -22,6 +22,7 @@ from .pointcloud import equirect_to_points, ply_bytes
 from .runtime import build_domain, resolve_device
 from .runtime.onnx import load_for_inference
 from .runtime.precision import check_precision, precision_context
+from .sampling import pixel_directions, sample_directions
 from .visualize import colorize_depth
 
 MAP_HEIGHT = 1024
@@ -82,25 +83,47 @@ class DepthPredictor:
         self.domain = build_domain(self.config, interpolation)
         self.height, self.width = self.config.data.height, self.config.data.width
 
-    def predict(self, rgb: np.ndarray, name: str = "rgb") -> np.ndarray:
+    def predict(
+        self, rgb: np.ndarray, name: str = "rgb", tilt: tuple[float, float] | None = None
+    ) -> np.ndarray:
         """RGB uint8 [H, W, 3] (width / height near 2) -> depth float32 [H, W] in metres; ``name``
-        names the image in the error for one that is not a panorama."""
-        return self._resized(self.depth_map(rgb, name), *rgb.shape[:2])
+        names the image in the error for one that is not a panorama; ``tilt``: see
+        :meth:`depth_map`."""
+        return self._resized(self.depth_map(rgb, name, tilt), *rgb.shape[:2])
 
     @torch.no_grad()
-    def depth_map(self, rgb: np.ndarray, name: str = "rgb") -> np.ndarray:
+    def depth_map(
+        self, rgb: np.ndarray, name: str = "rgb", tilt: tuple[float, float] | None = None
+    ) -> np.ndarray:
         """The prediction as an equirectangular map of ``min(H, MAP_HEIGHT)`` rows and twice as
-        many columns (what :meth:`predict` resizes to the input)."""
+        many columns (what :meth:`predict` resizes to the input).
+
+        ``tilt``: the camera's ``(pitch, roll)`` in degrees
+        (:func:`~sphgnn.data.transforms.camera_tilt`, the convention of ``evaluate --pitch
+        --roll`` and of GPano's ``PosePitchDegrees`` / ``PoseRollDegrees``): the panorama is
+        levelled first (a rotation on the sphere, at the map's size), and the map turned back into
+        the input's own frame.
+        """
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise ValueError(
                 f"expected an RGB uint8 image [H, W, 3], got {rgb.dtype} {list(rgb.shape)}"
             )
         check_panorama(*rgb.shape[:2], name)
+        rows = min(rgb.shape[0], MAP_HEIGHT)
+        rotation = camera_tilt(*tilt) if tilt is not None and any(tilt) else None
+        if rotation is not None:  # the level view: direction d shows the input at R^T d
+            small = resize_color(rgb, rows, 2 * rows)
+            level = sample_directions(small, pixel_directions(rows, 2 * rows) @ rotation)
+            rgb = np.clip(level + 0.5, 0, 255).astype(np.uint8)
         batch = self.domain.prepare(resize_color(rgb, self.height, self.width))
         with precision_context(self.device, self.precision):
             finest = self.forward(self.domain.inputs(batch, self.device))[0][0].float()
-        rows = min(rgb.shape[0], MAP_HEIGHT)
-        return self.domain.equirect(finest, rows, 2 * rows)
+        depth = self.domain.equirect(finest, rows, 2 * rows)
+        if rotation is None:
+            return depth
+        smooth = getattr(self.domain, "interpolation", "nearest") == "smooth"
+        back = pixel_directions(rows, 2 * rows) @ rotation.T  # the input's d sees level R d
+        return sample_directions(depth, back, "bilinear" if smooth else "nearest")
 
     def _resized(self, depth_map: np.ndarray, height: int, width: int) -> np.ndarray:
         """``depth_map`` at ``height x width`` (linear for ``smooth`` sphere outputs, else
@@ -118,14 +141,17 @@ class DepthPredictor:
         stem: str | None = None,
         overwrite: bool = False,
         max_megapixels: float = MAX_MEGAPIXELS,
+        tilt: tuple[float, float] | None = None,
     ) -> dict[str, Path]:
         """Write ``<stem>_depth.png`` (uint16 millimetres, the input's size),
         ``<stem>_depth_color.png`` (a preview) and ``<stem>.ply`` (coloured point cloud, up axis
         +z): all three or none.
 
-        ``stem`` defaults to the file's. Raises ``FileExistsError`` when an output exists and not
-        ``overwrite``; ``FileNotFoundError`` / ``ValueError`` (naming the file) for inputs that are
-        missing, unreadable, truncated, too large or not panoramas.
+        ``stem`` defaults to the file's; ``tilt`` levels the panorama first (:meth:`depth_map`;
+        :func:`~sphgnn.images.read_gpano_pose` reads a camera's own). Raises ``FileExistsError``
+        when an output exists and not ``overwrite``; ``FileNotFoundError`` / ``ValueError``
+        (naming the file) for inputs that are missing, unreadable, truncated, too large or not
+        panoramas.
         """
         path = Path(path)
         out = output_paths(out_dir, path.stem if stem is None else stem)
@@ -133,7 +159,7 @@ class DepthPredictor:
         if existing and not overwrite:
             raise FileExistsError(f"{', '.join(existing)} exist in {Path(out_dir)} (--overwrite)")
         rgb = read_rgb(path, max_megapixels)
-        depth_map = self.depth_map(rgb, str(path))  # each output is made from this map once
+        depth_map = self.depth_map(rgb, str(path), tilt)  # each output is made from it once
         h, w = rgb.shape[:2]
         depth = self._resized(depth_map, h, w)
         rows = min(h, PREVIEW_HEIGHT)

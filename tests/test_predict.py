@@ -274,3 +274,73 @@ def test_a_folder_predicted_into_itself_leaves_out_its_own_outputs(checkpoint, t
     assert again.returncode == 0 and "1 written, 0 skipped, 0 failed" in again.stdout
     assert f"left out 2 files of {tmp_path}" in again.stderr
     assert not (tmp_path / "pano_depth_depth.png").exists()
+
+
+def _with_gpano_xmp(jpeg: bytes, pitch: float, roll: float) -> bytes:
+    """A JPEG with an APP1 XMP packet stating the camera's GPano pose, as 360 cameras write it."""
+    packet = (
+        '<x:xmpmeta xmlns:x="adobe:ns:meta/"><rdf:RDF><rdf:Description '
+        'xmlns:GPano="http://ns.google.com/photos/1.0/panorama/" '
+        f'GPano:ProjectionType="equirectangular" GPano:PosePitchDegrees="{pitch}" '
+        f'GPano:PoseRollDegrees="{roll}"/></rdf:RDF></x:xmpmeta>'
+    ).encode()
+    body = b"http://ns.adobe.com/xap/1.0/\x00" + packet
+    return jpeg[:2] + b"\xff\xe1" + (len(body) + 2).to_bytes(2, "big") + body + jpeg[2:]
+
+
+def test_levelling_a_tilted_panorama_recovers_the_level_prediction(checkpoint, tmp_path):
+    from sphgnn import sampling
+    from sphgnn.data.transforms import Tilt
+    from sphgnn.images import read_gpano_pose
+    from sphgnn.metrics import depth_metrics
+
+    predictor = DepthPredictor(checkpoint)
+    level_rgb, level_gt = render_panorama(3, 2, 64, 128)
+    pitch, roll = 20.0, -12.0
+    tilted_rgb, tilted_gt = Tilt(pitch=pitch, roll=roll)(level_rgb, level_gt, None)
+    d = predictor.domain
+    # a model that knows where up is: it returns the level scene's depth whatever it sees
+    oracle = sampling.pack_subfaces(
+        sampling.equirect_to_sphere(level_gt, d.mr + d.tr, "nearest")[:, None], d.tr, d.labelling
+    )
+    predictor.forward = lambda x: [torch.from_numpy(oracle).float()[None]]
+    level = depth_metrics(predictor.predict(level_rgb), level_gt, 16.0)["MRE"]
+    blind = depth_metrics(predictor.predict(tilted_rgb), tilted_gt, 16.0)["MRE"]
+    recovered = depth_metrics(predictor.predict(tilted_rgb, tilt=(pitch, roll)), tilted_gt, 16.0)[
+        "MRE"
+    ]
+    assert level < 0.05 and blind > 0.15, (level, blind)
+    assert recovered < level + 0.03, (level, blind, recovered)  # written in the input's frame
+    # a model that reads each pixel's colour alone turns with the panorama: levelling it, then
+    # turning its depth back, is the identity up to resampling
+    predictor.forward = lambda x: [1.0 + 4.0 * x.unflatten(-1, (-1, 3)).mean(-1)]
+    plain, levelled = (
+        predictor.predict(tilted_rgb),
+        predictor.predict(tilted_rgb, tilt=(pitch, roll)),
+    )
+    inside = np.abs(np.linspace(-90, 90, 64)) < 60  # the caps resample most
+    assert np.abs(levelled - plain)[inside].mean() < 0.05 * plain[inside].mean()
+    predictor = DepthPredictor(checkpoint)
+    # the camera's own pose, from its XMP: predict --level gives the same depth
+    jpeg = cv2.imencode(".jpg", tilted_rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 98])[1]
+    (tmp_path / "tilted.jpg").write_bytes(_with_gpano_xmp(jpeg.tobytes(), pitch, roll))
+    assert read_gpano_pose(tmp_path / "tilted.jpg") == (pitch, roll)
+    proc = run(checkpoint, tmp_path / "tilted.jpg", "--out", tmp_path / "out", "--level")
+    assert proc.returncode == 0, proc.stderr
+    assert "levelled: pitch 20, roll -12" in proc.stdout
+    by_flags = run(
+        checkpoint,
+        tmp_path / "tilted.jpg",
+        "--out",
+        tmp_path / "flags",
+        "--pitch",
+        "20",
+        "--roll",
+        "-12",
+    )
+    assert by_flags.returncode == 0 and "levelled: pitch 20, roll -12" in by_flags.stdout
+    a = cv2.imread(str(tmp_path / "out" / "tilted_depth.png"), cv2.IMREAD_UNCHANGED)
+    b = cv2.imread(str(tmp_path / "flags" / "tilted_depth.png"), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(a, b)
+    plain = run(checkpoint, tmp_path / "tilted.jpg", "--out", tmp_path / "plain")
+    assert "levelled" not in plain.stdout  # no --level: the XMP pose is not read

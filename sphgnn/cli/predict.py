@@ -1,6 +1,8 @@
 """Predict depth for equirectangular photos of any size.
 
     python scripts/predict.py pano.jpg more.png folder/ --checkpoint runs/demo/best.pt --out preds/
+    python scripts/predict.py tilted.jpg --checkpoint best.pt --level   # by its GPano XMP pose
+    python scripts/predict.py tilted.jpg --checkpoint best.pt --pitch 8 --roll -3
 
 For each input: <name>_depth.png (uint16, millimetres: metres = value / 1000, at the input's size),
 <name>_depth_color.png (a preview) and <name>.ply (coloured point cloud, up axis +z), written all
@@ -22,7 +24,7 @@ from collections import Counter
 from pathlib import Path
 
 from .._io import check_writable, real_path
-from ..images import MAX_MEGAPIXELS
+from ..images import MAX_MEGAPIXELS, read_gpano_pose
 from ..inference import OUTPUT_UNITS, DepthPredictor, output_paths
 from . import (
     EXIT_USAGE,
@@ -90,6 +92,13 @@ def output_stems(files: list[Path]) -> list[str]:
     return stems
 
 
+def _camera(path: Path, args) -> tuple[float, float]:
+    """The camera's ``(pitch, roll)`` to level ``path`` by: its GPano XMP pose with ``--level``
+    when it states one, else ``--pitch`` / ``--roll``."""
+    pose = read_gpano_pose(path) if args.level else None
+    return pose if pose is not None else (args.pitch, args.roll)
+
+
 @error_boundary
 def main(argv: list[str] | None = None) -> int:
     """``sphgnn-predict``: predict every input; returns the exit code (module docstring)."""
@@ -105,8 +114,28 @@ def main(argv: list[str] | None = None) -> int:
         default=MAX_MEGAPIXELS,
         help=f"refuse larger inputs before decoding them (default {MAX_MEGAPIXELS:g})",
     )
+    parser.add_argument(
+        "--level",
+        action="store_true",
+        help="level each panorama before predicting, by the camera pose its GPano XMP states "
+        "(PosePitchDegrees, PoseRollDegrees), else by --pitch / --roll; depth is written in the "
+        "input's own frame",
+    )
+    parser.add_argument(
+        "--pitch", type=float, default=0.0, metavar="DEG", help="the camera's pitch (degrees)"
+    )
+    parser.add_argument(
+        "--roll", type=float, default=0.0, metavar="DEG", help="the camera's roll (degrees)"
+    )
     add_inference_options(parser, "depth map")
     args = parser.parse_args(argv)
+    for name in ("pitch", "roll"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and abs(value) <= 180):
+            print(
+                f"error: --{name} must be an angle in [-180, 180], got {value:g}", file=sys.stderr
+            )
+            return EXIT_USAGE
     if not (math.isfinite(args.max_megapixels) and args.max_megapixels > 0):
         print(
             f"error: --max-megapixels must be a positive number, got {args.max_megapixels:g}",
@@ -124,8 +153,14 @@ def main(argv: list[str] | None = None) -> int:
     failed = len(problems)
     for path, stem in zip(files, output_stems(files)):
         try:
+            tilt = _camera(path, args)
             out = predictor.predict_file(
-                path, out_dir, stem, overwrite=args.overwrite, max_megapixels=args.max_megapixels
+                path,
+                out_dir,
+                stem,
+                overwrite=args.overwrite,
+                max_megapixels=args.max_megapixels,
+                tilt=tilt,
             )
         except FileExistsError as exc:
             skipped += 1
@@ -135,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"failed {path}: {describe_error(exc)[0]}", file=sys.stderr)
         else:
             written += 1
-            print(f"{path} -> {out['depth']}, {out['preview']}, {out['ply']}")
+            levelled = f" (levelled: pitch {tilt[0]:g}, roll {tilt[1]:g})" if any(tilt) else ""
+            print(f"{path} -> {out['depth']}, {out['preview']}, {out['ply']}{levelled}")
     print(f"{written} written, {skipped} skipped, {failed} failed (outputs in {out_dir})")
     if written:
         print(OUTPUT_UNITS)
