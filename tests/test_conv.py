@@ -462,3 +462,29 @@ def test_blocks_reset_every_layer_they_hold():
                 assert int(module.num_batches_tracked) == 0
             elif isinstance(module, torch.nn.Linear):  # the conv's weights drawn again
                 assert not torch.equal(module.weight, torch.full_like(module.weight, 0.5)), name
+
+
+@pytest.mark.slow
+def test_the_readmes_nbr_call_compiles_and_exports_and_cached_layers_build_once(monkeypatch):
+    import sphgnn.nn.conv.base as base
+
+    torch._dynamo.reset()
+    g = sphere_graph(3)
+    x = torch.randn(g.num_nodes, 8)
+    conv = MeshConv(8, 4)
+    compiled = torch.compile(conv, fullgraph=True)  # fullgraph: a break raises
+    torch.testing.assert_close(compiled(x, nbr=g.nbr), conv(x, nbr=g.nbr))
+    exported = torch.export.export(conv, (x,), {"nbr": g.nbr}).module()
+    torch.testing.assert_close(exported(x, nbr=g.nbr), conv(x, nbr=g.nbr))
+    # an oriented layer reads its class counts once: cached, every later call reuses them
+    oriented = OrientedMeshConv(8, 4, cached=True)
+    first = oriented(x, nbr=g.nbr, orientation=g.orientation)
+    builds = []
+    real = base.build_stencil
+    monkeypatch.setattr(base, "build_stencil", lambda *a, **k: builds.append(1) or real(*a, **k))
+    compiled = torch.compile(oriented, fullgraph=True)
+    torch.testing.assert_close(compiled(x, nbr=g.nbr, orientation=g.orientation), first)
+    assert builds == []
+    oriented.reset_parameters()  # drops the cache with the weights
+    oriented(x, nbr=g.nbr, orientation=g.orientation)
+    assert builds == [1]

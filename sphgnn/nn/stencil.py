@@ -88,11 +88,15 @@ def build_stencil(
 
     With ``orientation`` (int [N], class 0 .. ``num_orientations - 1`` of each node, e.g.
     ``SphereGraph.orientation``) the rows are grouped by class, so that an orientation-aware layer
-    runs one matrix product per class. Reads the class counts once (a host sync on a GPU): build it
-    once per graph, not per call.
+    runs one matrix product per class. Reads the class counts once (a host sync on a GPU, a graph
+    break under ``torch.compile``): build it once per graph, not per call. Without
+    ``orientation`` it reads no values when traced, so ``conv(x, nbr=nbr)`` of a one-weight-set
+    layer compiles without a break.
     """
     index = stencil_index(nbr)
-    if nbr.numel() and (int(nbr.min()) < 0 or int(nbr.max()) >= nbr.size(0)):
+    traced = torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export()
+    # the range check reads values: eager only (traced, an index out of range still fails)
+    if not traced and nbr.numel() and (int(nbr.min()) < 0 or int(nbr.max()) >= nbr.size(0)):
         raise ValueError(
             f"nbr must hold node indices 0..{nbr.size(0) - 1} in every slot (a full neighbour "
             f"table), got {int(nbr.min())}..{int(nbr.max())}: use edge_index / edge_type for "

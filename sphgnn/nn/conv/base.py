@@ -42,6 +42,10 @@ class OrderedNeighbourConv(MessagePassing):
     :class:`Stencil` on the fast path). The weights of class ``o`` are the rows
     ``o * out_channels .. (o + 1) * out_channels - 1`` of ``self.lin``.
 
+    ``cached`` keeps the stencil built from the first ``nbr=`` call and reuses it (PyG's
+    ``cached=True``: for a layer that always sees one graph; :meth:`reset_parameters` drops it), so
+    that later calls, compiled or exported too, build nothing.
+
     ``check_slots`` validates ``edge_type`` on every generic call (slots 0..2, at most one edge per
     slot and node): three reads of tensor values, so host syncs on a GPU and graph breaks under
     ``torch.compile``. Graphs built by :mod:`sphgnn.graph` are valid by construction: pass
@@ -58,6 +62,7 @@ class OrderedNeighbourConv(MessagePassing):
         bias: bool = True,
         num_orientations: int = 1,
         check_slots: bool = True,
+        cached: bool = False,
         **kwargs,
     ):
         if kwargs.setdefault("aggr", "sum") not in ("sum", "add"):
@@ -79,6 +84,8 @@ class OrderedNeighbourConv(MessagePassing):
         self.out_channels = out_channels
         self.num_orientations = num_orientations
         self.check_slots = check_slots
+        self.cached = cached
+        self._cached_stencil: Stencil | None = None
         self._classes_seen = False  # whether the first input's orientation classes were checked
         self.lin = torch.nn.Linear(4 * in_channels, num_orientations * out_channels, bias=bias)
         self.reset_parameters()
@@ -86,6 +93,7 @@ class OrderedNeighbourConv(MessagePassing):
     def reset_parameters(self) -> None:
         """Reinitialise the base class's state and the weights of ``self.lin``."""
         super().reset_parameters()
+        self._cached_stencil = None
         if hasattr(self, "lin"):
             self.lin.reset_parameters()
 
@@ -129,10 +137,14 @@ class OrderedNeighbourConv(MessagePassing):
             )
         if isinstance(stencil, LayoutStencil):
             return self._layout_rows(x, stencil)
-        if stencil is None and nbr is not None:
+        if stencil is None and nbr is not None and self._cached_stencil is not None:
+            stencil = self._cached_stencil
+        elif stencil is None and nbr is not None:
             self._need_orientation(orientation)
             grouped = self.num_orientations > 1
             stencil = build_stencil(nbr, orientation if grouped else None, self.num_orientations)
+            if self.cached:
+                self._cached_stencil = stencil
         if isinstance(stencil, Tensor):
             stencil = Stencil(stencil, (stencil.numel() // 4,))
         if stencil is not None:

@@ -26,6 +26,8 @@ class MeshConv(OrderedNeighbourConv):
             per orientation class; :class:`OrientedMeshConv`) (default: :obj:`1`).
         check_slots (bool, optional): validate ``edge_type`` on every generic call (default:
             :obj:`True`; see :class:`OrderedNeighbourConv`).
+        cached (bool, optional): keep the stencil of the first ``nbr=`` call for every later
+            one, for a layer that sees one graph (default: :obj:`False`).
         **kwargs (optional): additional arguments of
             :class:`torch_geometric.nn.conv.MessagePassing` (``aggr`` must stay ``"sum"``).
 
@@ -76,7 +78,7 @@ class OrientedMeshConv(MeshConv):
         in_channels (int): input features per node.
         out_channels (int): output features per node.
         bias (bool, optional): learn the additive biases (default: :obj:`True`).
-        **kwargs (optional): as :class:`MeshConv` (``check_slots``, and
+        **kwargs (optional): as :class:`MeshConv` (``check_slots``, ``cached``, and
             :class:`torch_geometric.nn.conv.MessagePassing`'s arguments).
 
     Shapes:
