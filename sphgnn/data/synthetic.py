@@ -359,6 +359,24 @@ def render(scene: Scene, height: int, width: int) -> tuple[np.ndarray, np.ndarra
     return rgb8.reshape(height, width, 3), depth.astype(np.float32).reshape(height, width)
 
 
+def render_rays(
+    scene: Scene, origin: np.ndarray, directions: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ray-cast ``scene`` along world directions [N, 3] (Z up) from ``origin`` [3] inside its
+    main room: RGB uint8 [N, 3] and the distance to the first hit along each (unit-length)
+    direction, float32 [N] (0 through a window). What a pinhole or cube-face camera sees; no
+    sensor dropout."""
+    o = np.asarray(origin, dtype=np.float64)
+    d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    hit = _first_hits(scene, o, d)
+    p = o + hit.t[:, None] * d
+    rgb = _albedo(scene, hit, p) * _shading(scene, hit.normal, p)[:, None]
+    depth = hit.t.copy()
+    depth[_windows(scene, hit, p, d, rgb)] = 0.0
+    return np.clip(rgb * 255.0 + 0.5, 0, 255).astype(np.uint8), depth.astype(np.float32)
+
+
 def _camera_rays(scene: Scene, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """The camera's origin [3] and the world direction [H W, 3] of every pixel."""
     cam_dir = pixel_directions(height, width).reshape(-1, 3)
@@ -579,4 +597,5 @@ __all__ = [
     "random_scene",
     "render",
     "render_panorama",
+    "render_rays",
 ]
