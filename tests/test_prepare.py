@@ -102,7 +102,7 @@ def test_a_prepared_matterport_spot_matches_the_panorama_rendered_directly(tmp_p
     # the same scene seen directly from the spot's centre, in the skybox's frame
     direct_rgb, direct_depth = render(dataclasses.replace(scene, yaw=-np.pi / 6), 64, 128)
     colour_error = np.abs(rgb.astype(float) - direct_rgb.astype(float)).mean()
-    assert colour_error < 8.0, colour_error  # of 255: two resamplings of textured walls
+    assert colour_error < 4.0, colour_error  # of 255 (measured 1.7): two resamplings of textures
     valid = depth > 0
     latitude = 90 - (np.arange(64) + 0.5) * 180 / 64
     assert valid[np.abs(latitude) < 60].all()  # the rig sees up to about 66 degrees of latitude
