@@ -100,9 +100,6 @@ PROTOCOLS: dict[str, Protocol] = {
 }
 """Every protocol by name (``evaluate --protocol``)."""
 
-DEFAULT_PROTOCOL = "spheredepth"
-
-
 def check_protocols(names: list[str] | tuple[str, ...]) -> list[str]:
     """``names`` checked against :data:`PROTOCOLS` (each once, in order)."""
     unknown = [n for n in names if n not in PROTOCOLS]
@@ -145,4 +142,4 @@ def protocol_metrics(
     return metric_values(np.clip(p, protocol.floor, cap), g, None if w is None else w[valid])
 
 
-__all__ = ["DEFAULT_PROTOCOL", "PROTOCOLS", "Protocol", "check_protocols", "protocol_metrics"]
+__all__ = ["PROTOCOLS", "Protocol", "check_protocols", "protocol_metrics"]

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import sys
 
-from ..protocols import DEFAULT_PROTOCOL, PROTOCOLS, check_protocols
+from ..protocols import PROTOCOLS, check_protocols
 from ..runtime.evaluation import evaluate_checkpoint, format_table
 from . import EXIT_FAILED, add_inference_options, command_parser, error_boundary, keep_freed_memory
 
@@ -58,18 +58,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--protocol",
-        default=DEFAULT_PROTOCOL,
         metavar="NAME[,NAME...]",
-        help=f"evaluation protocols, one table each: {', '.join(PROTOCOLS)} "
-        "(docs/protocols.md; default %(default)s)",
+        help=f"score under these evaluation protocols too, one table each: {', '.join(PROTOCOLS)} "
+        "(docs/protocols.md; without it: the run's own depth range, the spheredepth protocol "
+        "for the shipped configs)",
     )
     add_inference_options(parser, "equirect map")
     args = parser.parse_args(argv)
-    names = [n.strip() for n in args.protocol.split(",") if n.strip()]
-    try:
-        protocols = check_protocols(names)
-    except ValueError as error:
-        parser.error(f"--protocol: {error}")
+    protocols = []
+    if args.protocol is not None:
+        try:
+            protocols = check_protocols([n.strip() for n in args.protocol.split(",") if n.strip()])
+        except ValueError as error:
+            parser.error(f"--protocol: {error}")
     results = evaluate_checkpoint(
         args.checkpoint,
         args.split,

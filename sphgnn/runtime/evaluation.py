@@ -20,7 +20,7 @@ from ..data.transforms import Tilt
 from ..images import write_rgb_png
 from ..metrics import METRICS, MIN_DEPTH, MetricAverager, depth_metrics, latitude_band, seam_jumps
 from ..pointcloud import equirect_to_points, write_ply
-from ..protocols import DEFAULT_PROTOCOL, PROTOCOLS, check_protocols, protocol_metrics
+from ..protocols import PROTOCOLS, check_protocols, protocol_metrics
 from ..visualize import depth_panel
 from .build import build_dataset, build_to_sphere, resolve_device
 from .config import Config
@@ -191,7 +191,7 @@ def evaluate_checkpoint(
     tilt: float = 0.0,
     pitch: float = 0.0,
     roll: float = 0.0,
-    protocols: tuple[str, ...] = (DEFAULT_PROTOCOL,),
+    protocols: tuple[str, ...] = (),
 ) -> dict:
     """Evaluate a checkpoint (or an exported ``.onnx`` model) on a split of its own config (with
     ``overrides``) and write the results.
@@ -204,12 +204,13 @@ def evaluate_checkpoint(
     ``tilt``, ``pitch`` and ``roll`` (degrees) evaluate a tilted camera
     (:class:`~sphgnn.data.transforms.Tilt`): each panorama and its depth turned by the fixed pitch
     and roll, then by ``tilt`` about a random horizontal axis drawn from the config's seed and the
-    image's index (rows of one seed see the same tilts). ``protocols``: the evaluation rules of
-    :data:`~sphgnn.protocols.PROTOCOLS` to score under, each a table of its own (the
-    ``equirect`` / ``sphere`` results follow the run's ``data.min_depth`` / ``max_depth``).
+    image's index (rows of one seed see the same tilts). ``protocols``: evaluation rules of
+    :data:`~sphgnn.protocols.PROTOCOLS` to score under as well, each a table of its own (the
+    ``equirect`` / ``sphere`` results always follow the run's ``data.min_depth`` /
+    ``max_depth``: the ``spheredepth`` protocol for the shipped configs).
     """
     checkpoint = Path(checkpoint)
-    protocols = tuple(check_protocols(tuple(protocols)))
+    protocols = tuple(check_protocols(tuple(protocols))) if protocols else ()
     check_precision(precision)
     dev = resolve_device(device)
     forward, config = load_for_inference(checkpoint, dev, overrides, precision)
@@ -236,7 +237,9 @@ def evaluate_checkpoint(
         "interpolation": getattr(domain, "interpolation", None),
         "precision": precision,
         "tilt": {"degrees": tilt, "pitch": pitch, "roll": roll},
-        "protocols": {name: PROTOCOLS[name].source for name in protocols},
+        **(
+            {"protocols": {name: PROTOCOLS[name].source for name in protocols}} if protocols else {}
+        ),
         "methods": {},
     }
     common = {
@@ -327,10 +330,10 @@ def write_metrics(out: Path, results: dict) -> None:
 
 
 def format_table(results: dict) -> str:
-    """The paper's Table 5 columns as markdown, one row per method: one table (the equirect grid)
-    for the default protocol alone, else one table per protocol, each under its name."""
+    """The paper's Table 5 columns as markdown, one row per method: the equirect grid's table, or
+    with ``protocols`` one table per protocol, each under its name."""
     protocols = list(results.get("protocols", {}))
-    if protocols in ([], [DEFAULT_PROTOCOL]):
+    if not protocols:
         return _table({m: r["equirect"] for m, r in results["methods"].items()})
     parts = []
     for name in protocols:
