@@ -100,6 +100,7 @@ PROTOCOLS: dict[str, Protocol] = {
 }
 """Every protocol by name (``evaluate --protocol``)."""
 
+
 def check_protocols(names: list[str] | tuple[str, ...]) -> list[str]:
     """``names`` checked against :data:`PROTOCOLS` (each once, in order)."""
     unknown = [n for n in names if n not in PROTOCOLS]
