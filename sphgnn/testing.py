@@ -43,20 +43,22 @@ def reference_conv(
     Eq. (2) from the slot weights :math:`\mathbf{W}^{o}_k` (``conv.weight``), independent of the
     layer's code; for other layers the stencil ``[x_i, x_{n_1(i)}, x_{n_2(i)}, x_{n_3(i)}]`` of
     each node (zeros for an empty slot) through the layer's own ``combine`` and the weights of
-    the node's class. Slow: for graphs of tens to hundreds of nodes.
+    the node's class. Slow (a Python loop per node): for graphs of up to a few thousand nodes.
     """
     classes = conv.num_orientations
     if classes > 1 and orientation is None:
         raise ValueError(
             f"{type(conv).__name__} has {classes} orientation classes: pass orientation"
         )
+    incoming: dict[int, list[tuple[int, int]]] = {}  # node -> (slot, source) of its edges
+    for source, target, slot in zip(*edge_index.tolist(), edge_type.tolist()):
+        incoming.setdefault(target, []).append((slot, source))
     out = torch.zeros(x.size(0), conv.out_channels, dtype=x.dtype)
     for i in range(x.size(0)):
         o = 0 if orientation is None else int(orientation[i])
         stencil = [x[i]] + [torch.zeros_like(x[i]) for _ in range(NUM_SLOTS)]
-        for e in range(edge_index.size(1)):
-            if int(edge_index[1, e]) == i:
-                stencil[1 + int(edge_type[e])] = x[int(edge_index[0, e])]
+        for slot, source in incoming.get(i, []):
+            stencil[1 + slot] = x[source]
         if isinstance(conv, MeshConv):
             weight, bias = conv.weight[o], conv.bias
             value = sum(weight[k] @ stencil[k] for k in range(1 + NUM_SLOTS))
