@@ -97,12 +97,12 @@ def test_a_prepared_matterport_spot_matches_the_panorama_rendered_directly(tmp_p
     out = tmp_path / "m3d"
     args = ["matterport3d", "--root", str(tmp_path / "scans"), "--out", str(out), "--height", "64"]
     assert prepare_main([*args, "--splits", str(tmp_path / "splits")]) == 0
-    rgb = cv2.imread(str(out / "h0" / "pano_color" / "p0.png"))[..., ::-1]
+    rgb = cv2.imread(str(out / "h0" / "pano_skybox_color" / "p0.jpg"))[..., ::-1]
     depth = cv2.imread(str(out / "h0" / "pano_depth" / "p0.png"), cv2.IMREAD_UNCHANGED) / 4000.0
     # the same scene seen directly from the spot's centre, in the skybox's frame
     direct_rgb, direct_depth = render(dataclasses.replace(scene, yaw=-np.pi / 6), 64, 128)
     colour_error = np.abs(rgb.astype(float) - direct_rgb.astype(float)).mean()
-    assert colour_error < 4.0, colour_error  # of 255 (measured 1.7): two resamplings of textures
+    assert colour_error < 4.0, colour_error  # of 255 (measured 2.7): resampling and JPEG
     valid = depth > 0
     latitude = 90 - (np.arange(64) + 0.5) * 180 / 64
     assert valid[np.abs(latitude) < 60].all()  # the rig sees up to about 66 degrees of latitude
@@ -112,7 +112,7 @@ def test_a_prepared_matterport_spot_matches_the_panorama_rendered_directly(tmp_p
     # direct render the one at its centre (measured: median 1.8%, 94% within 5%)
     assert np.median(relative) < 0.03 and np.mean(relative < 0.05) > 0.9, np.median(relative)
     assert (out / "matterport3d_test.txt").read_text() == (
-        "h0/pano_color/p0.png h0/pano_depth/p0.png\n"
+        "h0/pano_skybox_color/p0.jpg h0/pano_depth/p0.png\n"
     )
     # the layout the Matterport3D config reads
     from sphgnn.runtime import build_dataset, load_config

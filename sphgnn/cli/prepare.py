@@ -3,7 +3,7 @@
     python scripts/prepare.py matterport3d --root /data/matterport/v1/scans --out /data/m3d \
         --splits /data/matterport/tasks/benchmark
 
-Matterport3D: each tripod spot's 6 skybox faces become an equirectangular colour PNG and its 18
+Matterport3D: each tripod spot's 6 skybox faces become an equirectangular colour JPEG and its 18
 undistorted depth views (with undistorted_camera_parameters) an equirectangular range PNG
 (uint16, 1/4000 m, 0 where no view sees), in the layout configs/matterport3d.yaml reads, with
 split lists matterport3d_<split>.txt from --splits (a folder with scenes_<split>.txt) and

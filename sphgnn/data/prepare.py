@@ -14,9 +14,10 @@ camera-to-world poses (``undistorted_camera_parameters/<house>.conf``). Here:
   turned into the skybox's frame by :data:`PANORAMA_FROM_WORLD` (UniFuse's alignment). Exact
   reprojection, no single-centre approximation: no "fuzzy" caps.
 
-The layout written is what :class:`~sphgnn.data.Matterport3D` reads:
-``<out>/<house>/pano_color/<pano>.png``, ``<out>/<house>/pano_depth/<pano>.png`` (uint16,
-1/4000 m) and split lists ``<out>/matterport3d_<split>.txt``.
+The layout written is UniFuse's, which :class:`~sphgnn.data.Matterport3D` and the split lists
+most papers publish name: ``<out>/<house>/pano_skybox_color/<pano>.jpg`` (JPEG quality
+:data:`JPEG_QUALITY`), ``<out>/<house>/pano_depth/<pano>.png`` (uint16, 1/4000 m), and split
+lists ``<out>/matterport3d_<split>.txt``.
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ from .._io import atomic_write_bytes
 from ..images import with_png_text
 
 log = logging.getLogger(__name__)
+
+JPEG_QUALITY = 95
+"""The prepared colour panoramas' JPEG quality."""
 
 DEPTH_SCALE = 4000.0
 """Matterport3D's depth unit: 1/4000 m (0.25 mm); 0 = no reading."""
@@ -231,7 +235,7 @@ def prepare_matterport3d(
                 raise ValueError(f"{conf}: depth file {view.depth!r} is not <pano>_d<c>_<y>.png")
             spots.setdefault(match.group(1), []).append(view)
         for pano, spot in sorted(spots.items()):
-            color = out / house.name / "pano_color" / f"{pano}.png"
+            color = out / house.name / "pano_skybox_color" / f"{pano}.jpg"
             depth_path = out / house.name / "pano_depth" / f"{pano}.png"
             faces = [
                 house / "matterport_skybox_images" / f"{pano}_skybox{k}_sami.jpg" for k in range(6)
@@ -255,13 +259,16 @@ def prepare_matterport3d(
                     for v in spot
                 ]
                 depth = views_to_equirect_depth(depths, spot, height)
-                atomic_write_bytes(color, _encode_png(np.ascontiguousarray(rgb[..., ::-1])))
+                jpeg = cv2.imencode(
+                    ".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY]
+                )
+                atomic_write_bytes(color, jpeg[1].tobytes())
                 stored = np.clip(np.round(depth * DEPTH_SCALE), 0, 65535).astype(np.uint16)
                 scale = {"depth_unit": "1/4000 m", "depth_scale": str(1 / DEPTH_SCALE)}
                 atomic_write_bytes(depth_path, _encode_png(stored, scale))
             else:
                 depth = _read(depth_path, cv2.IMREAD_UNCHANGED) / DEPTH_SCALE
-            line = f"{house.name}/pano_color/{pano}.png {house.name}/pano_depth/{pano}.png"
+            line = f"{house.name}/pano_skybox_color/{pano}.jpg {house.name}/pano_depth/{pano}.png"
             lines.setdefault(house.name, []).append(line)
             rows.append({"house": house.name, "panorama": pano, **summary(depth)})
     everything = [line for house in sorted(lines) for line in lines[house]]
@@ -275,6 +282,7 @@ def prepare_matterport3d(
 
 __all__ = [
     "DEPTH_SCALE",
+    "JPEG_QUALITY",
     "PANORAMA_FROM_WORLD",
     "SKYBOX_FACES",
     "View",
