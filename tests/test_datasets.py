@@ -338,3 +338,23 @@ def test_splits_that_share_panoramas_are_warned_once(tmp_path, caplog):
     (tmp_path / "test.txt").write_text(lines[2] + "\n")
     test = Matterport3D(tmp_path, tmp_path / "test.txt", height=H, width=W)
     assert warn_shared(train, test, "test") == [] and not caplog.records
+
+
+def test_stanford_blank_bands_get_no_depth(tmp_path):
+    from sphgnn.data.datasets import blank_bands
+
+    root = tmp_path / "s2d3d"
+    pano = root / "area_1" / "pano"
+    rgb = _rgb(3)
+    rgb[:2] = 0  # the blank bands Stanford2D3D's camera leaves at the top and bottom
+    rgb[-3:] = 1  # near-black counts as blank
+    assert blank_bands(rgb) == (2, 3)
+    rgb_stray = rgb.copy()
+    rgb_stray[-1, 5] = 200  # a row with a lit pixel in 32 (3%) is not blank
+    assert blank_bands(rgb_stray) == (2, 0)
+    _write(pano / "rgb" / CAM.format(k=0, kind="rgb"), rgb[..., ::-1])
+    _write(pano / "depth" / CAM.format(k=0, kind="depth"), np.full((H, W), 1024, np.uint16))
+    gt = Stanford2D3D(root, "train", height=H, width=W, to_sphere=None)[0]["gt"].numpy()
+    assert (gt[:2] == 0).all() and (gt[-3:] == 0).all() and (gt[2:-3] == 2.0).all()
+    kept = Stanford2D3D(root, "train", height=H, width=W, to_sphere=None, blank_bands_invalid=False)
+    assert (kept[0]["gt"].numpy() == 2.0).all()

@@ -352,6 +352,16 @@ class ListedPanoramas(PanoramaDataset):
         )
 
 
+def blank_bands(rgb: np.ndarray, level: int = 2, share: float = 0.99) -> tuple[int, int]:
+    """The numbers of rows at the top and at the bottom of a panorama [H, W, 3] that are blank:
+    at least ``share`` of their pixels at most ``level`` in every channel (Stanford2D3D's
+    panoramas have such bands where the camera saw nothing)."""
+    dark = (rgb.max(axis=2) <= level).mean(axis=1) >= share
+    top = int(np.argmin(dark)) if not dark.all() else len(dark)
+    bottom = int(np.argmin(dark[::-1])) if not dark.all() else 0
+    return top, bottom
+
+
 class Stanford2D3D(ListedPanoramas):
     """Stanford2D3D panoramas (depth / 512 m, 65535 invalid), 512x1024 by default.
 
@@ -359,6 +369,10 @@ class Stanford2D3D(ListedPanoramas):
     by area: ``"test"`` is areas 5a and 5b; ``"val"`` every 20th panorama of the training areas
     (the 20th, 40th, ... sorted by path) and ``"train"`` the others, so that a model is never
     selected on test data.
+
+    The panoramas' blank top and bottom bands (:func:`blank_bands`: no colour was captured there)
+    are made invalid in the depth, so that no model is asked, or scored, for depth it cannot see;
+    ``blank_bands_invalid=False`` keeps their depth.
     """
 
     VAL_EVERY = 20
@@ -378,9 +392,11 @@ class Stanford2D3D(ListedPanoramas):
         split_file: str | Path | None = None,
         height: int = 512,
         width: int = 1024,
+        blank_bands_invalid: bool = True,
         **kwargs,
     ):
         root = Path(root)
+        self.blank_bands_invalid = blank_bands_invalid
         if split_file is not None:
             entries = read_split_file(split_file, root)
         else:
@@ -404,6 +420,16 @@ class Stanford2D3D(ListedPanoramas):
                 held_out = [k % self.VAL_EVERY == self.VAL_EVERY - 1 for k in range(len(entries))]
                 entries = [e for e, out in zip(entries, held_out) if out == (split == "val")]
         super().__init__(entries, height, width, **kwargs)
+
+    def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Panorama ``i``'s colour and depth, the blank bands' depth invalid (0)."""
+        rgb, depth = super().read(i)
+        if self.blank_bands_invalid:
+            top, bottom = blank_bands(rgb)
+            depth = depth.copy()
+            depth[:top] = 0.0
+            depth[depth.shape[0] - bottom :] = 0.0
+        return rgb, depth
 
 
 class Matterport3D(ListedPanoramas):
@@ -483,6 +509,7 @@ __all__ = [
     "SplitEntry",
     "Stanford2D3D",
     "ThreeD60",
+    "blank_bands",
     "read_color",
     "read_depth",
     "read_split_file",
