@@ -488,3 +488,20 @@ def test_the_readmes_nbr_call_compiles_and_exports_and_cached_layers_build_once(
     oriented.reset_parameters()  # drops the cache with the weights
     oriented(x, nbr=g.nbr, orientation=g.orientation)
     assert builds == [1]
+
+
+@pytest.mark.parametrize("cls", [MeshConv, OrientedMeshConv, SubdivNetConv])
+def test_in_channels_minus_one_sizes_the_layer_by_its_first_input(cls):
+    g = sphere_graph(2)
+    x = torch.randn(g.num_nodes, 5)
+    lazy = cls(-1, 3)
+    assert lazy.in_channels == -1
+    out = lazy(x, nbr=g.nbr, orientation=g.orientation)
+    assert lazy.in_channels == 5 and lazy.lin.weight.shape == (lazy.num_orientations * 3, 20)
+    sized = cls(5, 3)
+    sized.load_state_dict(lazy.state_dict())
+    torch.testing.assert_close(sized(x, nbr=g.nbr, orientation=g.orientation), out)
+    with pytest.raises(ValueError, match="must have 5 channels"):
+        lazy(torch.randn(g.num_nodes, 4), nbr=g.nbr, orientation=g.orientation)
+    with pytest.raises(ValueError, match="channels must be positive"):
+        cls(-2, 3)

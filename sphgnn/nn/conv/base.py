@@ -76,7 +76,7 @@ class OrderedNeighbourConv(MessagePassing):
                 f"edge_index[0] -> edge_index[1]), got {kwargs['flow']!r}"
             )
         super().__init__(**kwargs)
-        if in_channels <= 0 or out_channels <= 0:
+        if (in_channels <= 0 and in_channels != -1) or out_channels <= 0:
             raise ValueError(f"channels must be positive, got in={in_channels}, out={out_channels}")
         if num_orientations not in (1, 2):
             raise ValueError(f"num_orientations must be 1 or 2, got {num_orientations!r}")
@@ -87,7 +87,10 @@ class OrderedNeighbourConv(MessagePassing):
         self.cached = cached
         self._cached_stencil: Stencil | None = None
         self._classes_seen = False  # whether the first input's orientation classes were checked
-        self.lin = torch.nn.Linear(4 * in_channels, num_orientations * out_channels, bias=bias)
+        if in_channels == -1:  # lazy, as PyG's layers: sized by the first input
+            self.lin = torch.nn.LazyLinear(num_orientations * out_channels, bias=bias)
+        else:
+            self.lin = torch.nn.Linear(4 * in_channels, num_orientations * out_channels, bias=bias)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -130,6 +133,9 @@ class OrderedNeighbourConv(MessagePassing):
                 f"(x_src, x_dst) input is not supported (a face's slots are faces), "
                 f"got {type(x).__name__}"
             )
+        if self.in_channels == -1:  # the first input sizes a lazy layer
+            self.in_channels = x.size(-1)
+            self.lin.initialize_parameters(x.new_empty(0, 4 * self.in_channels))
         if x.size(-1) != self.in_channels:
             raise ValueError(
                 f"{type(self).__name__}: x must have {self.in_channels} channels in its last dim, "

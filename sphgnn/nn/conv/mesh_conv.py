@@ -19,7 +19,8 @@ class MeshConv(OrderedNeighbourConv):
     graph matters (see :mod:`sphgnn.mesh`).
 
     Args:
-        in_channels (int): input features per node.
+        in_channels (int): input features per node, or ``-1`` to take them from the first input
+            (lazy, as PyG's layers).
         out_channels (int): output features per node.
         bias (bool, optional): learn the additive bias :math:`\mathbf{b}` (default: :obj:`True`).
         num_orientations (int, optional): 1 (the paper: one weight set for every face) or 2 (one
@@ -75,7 +76,7 @@ class OrientedMeshConv(MeshConv):
     class, one matrix product per class).
 
     Args:
-        in_channels (int): input features per node.
+        in_channels (int): input features per node (``-1``: from the first input).
         out_channels (int): output features per node.
         bias (bool, optional): learn the additive biases (default: :obj:`True`).
         **kwargs (optional): as :class:`MeshConv` (``check_slots``, ``cached``, and

@@ -20,7 +20,7 @@ class SubdivNetConv(OrderedNeighbourConv):
     reversing them), so the labelling does not matter.
 
     Args:
-        in_channels (int): input features per node.
+        in_channels (int): input features per node (``-1``: from the first input).
         out_channels (int): output features per node.
         bias (bool, optional): learn the additive bias :math:`\mathbf{b}` (default: :obj:`True`).
         **kwargs (optional): as :class:`MeshConv` (``check_slots``, ``cached``, and
