@@ -181,7 +181,13 @@ class MeshGraph(Data):
         return out
 
 
-def mesh_dual_graph(pos: Tensor, face: Tensor, open_boundary: bool = False) -> MeshGraph:
+DUAL_LABELLINGS = ("native", "north")
+"""Slot labellings of a mesh's dual graph: the file's own vertex order, or north frames."""
+
+
+def mesh_dual_graph(
+    pos: Tensor, face: Tensor, open_boundary: bool = False, labelling: str = "native"
+) -> MeshGraph:
     """The dual graph of a manifold, consistently wound triangle mesh: closed, or with
     ``open_boundary`` a mesh with holes or borders (scans, segmentation sets).
 
@@ -192,12 +198,16 @@ def mesh_dual_graph(pos: Tensor, face: Tensor, open_boundary: bool = False) -> M
         open_boundary: accept boundary edges (on one face only). Their slots stay empty: no edge
             fills them, so the layers' generic path reads zeros there, as for any graph with
             slots; ``nbr`` / ``rev`` (the fast path's full tables) are then absent.
+        labelling: ``"native"`` (default): slot ``k`` is edge ``k`` in the file's vertex order,
+            one orientation class; ``"north"``: each face's slots start where its frame points
+            closest to the local north (:func:`sphgnn.mesh.north_frames`, up ``-z``), so that the
+            slots depend on the geometry, not on which vertex a file lists first, and the faces
+            fall into two orientation classes (apex or edge up), as on the sphere.
 
     Returns:
         A :class:`MeshGraph` with ``pos`` (face centroids), ``edge_index``, ``edge_type``, ``nbr``,
-        ``rev`` (closed meshes only), ``orientation`` (all 0: a plain mesh has one orientation
-        class; a subdivision hierarchy has two), ``normal`` (unit face normals, by the winding)
-        and ``area`` [F].
+        ``rev`` (closed meshes only), ``orientation`` (all 0 with ``"native"``: a plain mesh has
+        one orientation class), ``normal`` (unit face normals, by the winding) and ``area`` [F].
 
     Raises:
         ValueError: for a mesh that is open (unless ``open_boundary``), non-manifold or not
@@ -208,7 +218,16 @@ def mesh_dual_graph(pos: Tensor, face: Tensor, open_boundary: bool = False) -> M
         raise ValueError(f"pos must be a float tensor [V, 3], got {pos.dtype} {list(pos.shape)}")
     if face.dim() != 2 or face.size(0) != 3:
         raise ValueError(f"face must be [3, F] (PyG's layout), got {list(face.shape)}")
+    if labelling not in DUAL_LABELLINGS:
+        raise ValueError(f"labelling must be one of {DUAL_LABELLINGS}, got {labelling!r}")
     faces = face.t().cpu().numpy()
+    orientation = np.zeros(len(faces), dtype=np.int64)
+    if labelling == "north":
+        vertices = pos.detach().cpu().double().numpy()
+        shift, classes = mesh.north_frames(vertices, faces, mesh.face_normals(vertices, faces))
+        faces = np.take_along_axis(faces, (np.arange(3) + shift[:, None]) % 3, axis=1)
+        face = torch.from_numpy(np.ascontiguousarray(faces.T)).to(face.device)
+        orientation = (1 - classes.astype(np.int64)) // 2
     twin, _, _ = mesh.half_edge_twins(faces, pos.size(0), open_boundary=open_boundary)
     num = faces.shape[0]
     twin = torch.from_numpy(twin).view(num, 3).to(pos.device)
@@ -227,7 +246,7 @@ def mesh_dual_graph(pos: Tensor, face: Tensor, open_boundary: bool = False) -> M
         pos=centres,
         **edges,
         **tables,
-        orientation=torch.zeros(num, dtype=torch.long, device=pos.device),
+        orientation=torch.from_numpy(orientation).to(pos.device),
         normal=cross / norm.clamp_min(torch.finfo(pos.dtype).tiny),
         area=0.5 * norm[:, 0],
         geometry_pos=centres.clone(),
@@ -273,7 +292,7 @@ def face_to_vertex(values: Tensor, face: Tensor, area: Tensor, num_vertices: int
 
 class MeshDualGraph(BaseTransform):
     """A PyG transform: ``Data(pos, face)`` of a triangle mesh -> its :class:`MeshGraph` dual graph
-    (``open_boundary``: as :func:`mesh_dual_graph`).
+    (``open_boundary``, ``labelling``: as :func:`mesh_dual_graph`).
 
     The input's other attributes are kept: those with one row per vertex (``x``, ``y`` or any
     ``[V, ...]`` tensor) move to the faces by :func:`vertex_to_face` (floats by the corners' mean,
@@ -284,14 +303,16 @@ class MeshDualGraph(BaseTransform):
     :func:`mesh_dual_graph` for the attributes and errors.
     """
 
-    def __init__(self, open_boundary: bool = False):
-        self.open_boundary = open_boundary
+    def __init__(self, open_boundary: bool = False, labelling: str = "native"):
+        if labelling not in DUAL_LABELLINGS:
+            raise ValueError(f"labelling must be one of {DUAL_LABELLINGS}, got {labelling!r}")
+        self.open_boundary, self.labelling = open_boundary, labelling
 
     def forward(self, data: Data) -> MeshGraph:
         """The dual graph of ``data`` (needs ``data.pos`` [V, 3] and ``data.face`` [3, F])."""
         if getattr(data, "pos", None) is None or getattr(data, "face", None) is None:
             raise ValueError("MeshDualGraph needs data.pos [V, 3] and data.face [3, F]")
-        dual = mesh_dual_graph(data.pos, data.face, self.open_boundary)
+        dual = mesh_dual_graph(data.pos, data.face, self.open_boundary, self.labelling)
         vertices = data.pos.size(0)
         for key, value in data.items():
             if key in ("pos", "face", "num_nodes") or key in dual:
@@ -598,6 +619,7 @@ class SphereHierarchy(MeshHierarchy):
 
 
 __all__ = [
+    "DUAL_LABELLINGS",
     "MeshDualGraph",
     "MeshGraph",
     "MeshHierarchy",

@@ -381,10 +381,13 @@ def frame_up(
     return up / np.linalg.norm(up, axis=1, keepdims=True)
 
 
-def _north_frames(
+def north_frames(
     vertices: np.ndarray, native_faces: np.ndarray, normals: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Shift [F] and orientation [F] (+1 apex up, -1 edge up) of the north-aligned labelling."""
+    """Shift [F] and orientation [F] (+1 apex up, -1 edge up) of the north-aligned labelling of any
+    faces [F, 3] (``normals`` [F, 3]: their planes): face ``f``'s slots start at its vertex
+    ``shift[f]``, so that its frame's up (or its opposite, for class -1) lies closest to the
+    local north (:data:`UP` in the face's plane)."""
     north = local_north(normals)
     cos = np.stack(
         [
@@ -441,7 +444,7 @@ def _label(
     vertices, faces, _, edge_vertices, nbr, rev = native
     orient = _base_orientation(level, num_base_faces)
     if labelling == "north":
-        rot, orient = _north_frames(vertices, faces, normals)
+        rot, orient = north_frames(vertices, faces, normals)
     elif labelling == "canonical":
         rot = canonical_rotation(level, num_base_faces)
     else:
@@ -684,6 +687,7 @@ __all__ = [
     "half_edge_twins",
     "local_north",
     "north_deviation",
+    "north_frames",
     "icosphere",
     "neighbours",
     "num_edges",

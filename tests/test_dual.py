@@ -410,3 +410,28 @@ def test_an_oriented_layer_on_one_orientation_class_warns_once():
         conv(x, g.edge_index, g.edge_type, orientation=g.orientation)  # once per layer
         h = MeshHierarchy(from_trimesh(trimesh.creation.box()), 1).graph(1)  # two classes
         OrientedMeshConv(3, 2)(torch.randn(h.num_nodes, 3), nbr=h.nbr, orientation=h.orientation)
+
+
+def test_north_slots_follow_the_geometry_not_the_files_vertex_order():
+    base = from_trimesh(shapes()["capsule"])
+    rolled = base.clone()
+    shift = torch.randint(0, 3, (base.face.size(1),), generator=torch.Generator().manual_seed(0))
+    order = (torch.arange(3)[:, None] + shift[None]) % 3
+    rolled.face = base.face.gather(0, order)  # each face listed from another vertex
+    native = [mesh_dual_graph(m.pos, m.face) for m in (base, rolled)]
+    north = [mesh_dual_graph(m.pos, m.face, labelling="north") for m in (base, rolled)]
+    assert not torch.equal(native[0].nbr, native[1].nbr)  # the file order decides
+    assert torch.equal(north[0].nbr, north[1].nbr) and torch.equal(north[0].rev, north[1].rev)
+    assert torch.equal(north[0].edge_index, north[1].edge_index)
+    assert set(north[0].orientation.tolist()) == {0, 1}  # apex up, edge up: two classes
+    assert torch.equal(native[0].orientation, torch.zeros_like(native[0].orientation))
+    torch.testing.assert_close(north[0].normal, native[0].normal)  # same faces, same winding
+    x = torch.randn(base.face.size(1), 3)
+    conv = OrientedMeshConv(3, 2)
+    g0, g1 = north
+    torch.testing.assert_close(
+        conv(x, nbr=g0.nbr, orientation=g0.orientation),
+        conv(x, nbr=g1.nbr, orientation=g1.orientation),
+    )
+    with pytest.raises(ValueError, match="labelling must be one of"):
+        MeshDualGraph(labelling="canonical")

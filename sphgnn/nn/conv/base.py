@@ -288,8 +288,8 @@ class OrderedNeighbourConv(MessagePassing):
         if present < 2:
             warnings.warn(
                 f"{type(self).__name__} sees one orientation class only: it trains one weight set "
-                "of its two, as MeshConv would (a plain mesh's dual graph has one class; a "
-                "subdivision hierarchy, MeshHierarchy / SphereHierarchy, has two)",
+                "of its two, as MeshConv would (a plain mesh's dual graph has one class; "
+                "MeshDualGraph(labelling='north') and the hierarchies have two)",
                 stacklevel=3,
             )
 
