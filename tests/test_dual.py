@@ -435,3 +435,28 @@ def test_north_slots_follow_the_geometry_not_the_files_vertex_order():
     )
     with pytest.raises(ValueError, match="labelling must be one of"):
         MeshDualGraph(labelling="canonical")
+
+
+def test_a_star_shaped_mesh_is_coarsened_below_its_own_resolution():
+    from sphgnn.remesh import remesh_error, star_remesh
+
+    capsule = from_trimesh(trimesh.creation.capsule(height=1.0, radius=0.4))  # 4096 faces
+    h = star_remesh(capsule.pos, capsule.face, 4)
+    assert h.num_nodes == 20 * 4**4 and h.graph(0).num_nodes == 20  # pools down to 20 faces
+    errors = [
+        remesh_error(capsule.pos, capsule.face, h, level)["mean_relative"] for level in (2, 3, 4)
+    ]
+    assert errors[0] > errors[1] > errors[2] and errors[2] < 0.005, errors  # finer: closer
+    volume = trimesh.Trimesh(h.pos.double().numpy(), h.face_4.t().numpy()).volume
+    assert volume == pytest.approx(
+        trimesh.creation.capsule(height=1.0, radius=0.4).volume, rel=0.03
+    )
+    x = torch.randn(h.num_nodes, 3)
+    conv, pool = OrientedMeshConv(3, 2), MeshPool("max")
+    for level in range(4, 0, -1):  # a mesh UNet's encoder runs on it
+        g = h.graph(level)
+        x = pool(conv(x, nbr=g.nbr, orientation=g.orientation)).repeat(1, 3)[:, :3]
+    assert x.shape == (20, 3)  # pooled to the 20 faces of level 0
+    torus = from_trimesh(trimesh.creation.torus(major_radius=1.0, minor_radius=0.3))
+    with pytest.raises(ValueError, match="not star-shaped around"):
+        star_remesh(torus.pos, torus.face, 2)

@@ -13,7 +13,7 @@ PACKAGE = Path(sphgnn.__file__).parent
 LAYERS = [
     {"sphgnn", "sphgnn._checks", "sphgnn._io", "sphgnn.backend"},
     {"sphgnn.mesh"},
-    {"sphgnn.graph", "sphgnn.sampling"},
+    {"sphgnn.graph", "sphgnn.sampling", "sphgnn.remesh"},
     {"sphgnn.nn"},
     {"sphgnn.models", "sphgnn.testing"},
     {
