@@ -1,0 +1,173 @@
+"""Per-vertex part labels on procedural meshes, segmented by a mesh UNet of sphgnn layers.
+
+    python scripts/mesh_segmentation.py          # under a minute on 2 CPU cores
+    python scripts/mesh_segmentation.py --epochs 20 --json
+
+Each shape is a trimesh primitive of :mod:`mesh_classification` (cylinder, cone or capsule, random
+proportions), coarsened to subdivision connectivity by :func:`sphgnn.remesh.star_remesh` (the
+icosphere's vertices cast onto its surface), then stretched and rotated at random. Every vertex is
+labelled by its part in the shape's own frame, ``end`` (a cylinder's caps, a cone's base, a
+capsule's hemispheres) or ``side``, and :func:`sphgnn.graph.vertex_to_face` moves the labels to the
+faces by vote. The network sees rotation-invariant face features only and predicts each face's
+part: OrientedMeshConv + BatchNorm + ReLU with MeshPool down two levels, MeshUnpool back up with
+skips, a linear head per face; :func:`sphgnn.graph.face_to_vertex` would carry its scores back to
+the vertices.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import numpy as np
+import torch
+import trimesh
+from mesh_classification import face_features, primitive
+from torch_geometric.loader import DataLoader
+
+from sphgnn.cli import command_parser, error_boundary
+from sphgnn.graph import SphereHierarchy, vertex_to_face
+from sphgnn.nn import MeshPool, MeshUnpool, NodeBatchNorm, OrientedMeshConv
+from sphgnn.remesh import star_remesh
+
+SHAPES = ("cylinder", "cone", "capsule")
+PARTS = ("side", "end")
+
+
+def part_labels(kind: str, vertices: np.ndarray) -> np.ndarray:
+    """The part of each vertex [V] of a remeshed primitive in its own frame (axis ``z``)."""
+    z = vertices[:, 2]
+    if kind == "cylinder":  # the flat caps
+        return (np.abs(z) >= z.max() - 1e-6).astype(np.int64)
+    if kind == "cone":  # the flat base
+        return (z <= z.min() + 1e-6).astype(np.int64)
+    radius = np.hypot(vertices[:, 0], vertices[:, 1]).max()  # capsule: the hemispheres
+    return (np.abs(z) > z.max() - radius + 1e-6).astype(np.int64)
+
+
+def make_dataset(size: int, seed: int, level: int, offset: int = 0) -> list[SphereHierarchy]:
+    """Samples ``offset .. offset + size`` of the shape set ``seed`` (deterministic)."""
+    samples = []
+    for i in range(offset, offset + size):
+        rng = np.random.default_rng([seed, i])
+        kind = SHAPES[i % len(SHAPES)]
+        shape = primitive(kind, rng)
+        data = star_remesh(
+            torch.from_numpy(shape.vertices), torch.from_numpy(shape.faces.T.copy()), level
+        )
+        labels = torch.from_numpy(part_labels(kind, data.pos.double().numpy()))
+        stretch = np.diag(rng.uniform(0.8, 1.25, size=3))
+        rotation = trimesh.transformations.random_rotation_matrix(rng.random(3))[:3, :3]
+        vertices = data.pos.double().numpy() @ (rotation @ stretch).T
+        data.pos = torch.from_numpy(vertices.astype(np.float32))
+        faces = data[f"face_{level}"].t().numpy()
+        data.x = torch.from_numpy(face_features(vertices, faces, data[f"nbr_{level}"].numpy()))
+        data.y = vertex_to_face(labels, data[f"face_{level}"])
+        samples.append(data)
+    return samples
+
+
+def _block(c_in: int, c_out: int) -> torch.nn.ModuleDict:
+    return torch.nn.ModuleDict({"conv": OrientedMeshConv(c_in, c_out), "bn": NodeBatchNorm(c_out)})
+
+
+class MeshSegmenter(torch.nn.Module):
+    """A three-level mesh UNet: a class score per face of the finest level."""
+
+    def __init__(self, in_channels: int, num_classes: int, max_level: int, width: int = 32):
+        super().__init__()
+        self.max_level = max_level
+        self.down = torch.nn.ModuleList(
+            [_block(in_channels, width), _block(width, 2 * width), _block(2 * width, 2 * width)]
+        )
+        self.up = torch.nn.ModuleList([_block(4 * width, width), _block(2 * width, width)])
+        self.pool, self.unpool = MeshPool("max"), MeshUnpool("copy")
+        self.head = torch.nn.Linear(width, num_classes)
+
+    @staticmethod
+    def _apply(block: torch.nn.ModuleDict, x: torch.Tensor, graph) -> torch.Tensor:
+        out = block["conv"](x, nbr=graph.nbr, orientation=graph.orientation)
+        return torch.relu(block["bn"](out))
+
+    def forward(self, data) -> torch.Tensor:
+        """Logits ``[faces of the finest level, num_classes]`` of a batch of hierarchies."""
+        top = self.max_level
+        graphs = {level: data.graph(level) for level in (top, top - 1, top - 2)}
+        skips, x = [], data.x
+        for k, block in enumerate(self.down):
+            x = self._apply(block, x, graphs[top - k])
+            if k < 2:
+                skips.append(x)
+                x = self.pool(x)
+        for k, block in enumerate(self.up):
+            x = torch.cat([self.unpool(x), skips.pop()], dim=1)
+            x = self._apply(block, x, graphs[top - 1 + k])
+        return self.head(x)
+
+
+def run(epochs: int = 8, train: int = 120, test: int = 60, level: int = 3, seed: int = 0) -> dict:
+    """Train on ``train`` shapes, report the per-face accuracy on ``test`` others."""
+    torch.manual_seed(seed)
+    start = time.perf_counter()
+    train_set = make_dataset(train, seed, level)
+    test_set = make_dataset(test, seed, level, offset=train)
+    model = MeshSegmenter(train_set[0].x.size(1), len(PARTS), level)
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, epochs)
+    loader = DataLoader(train_set, batch_size=8, shuffle=True)
+    for _ in range(epochs):
+        model.train()
+        for batch in loader:
+            optimizer.zero_grad()
+            torch.nn.functional.cross_entropy(model(batch), batch.y).backward()
+            optimizer.step()
+        scheduler.step()
+    model.eval()
+    correct = total = ends = 0
+    with torch.no_grad():
+        for batch in DataLoader(test_set, batch_size=16):
+            correct += int((model(batch).argmax(dim=1) == batch.y).sum())
+            total += batch.y.numel()
+            ends += int(batch.y.sum())
+    return {
+        "accuracy": correct / total,
+        "majority": max(ends, total - ends) / total,
+        "train": train,
+        "test": test,
+        "epochs": epochs,
+        "level": level,
+        "seconds": time.perf_counter() - start,
+    }
+
+
+@error_boundary
+def main(argv: list[str] | None = None) -> int:
+    """Parse the arguments, train and test once, and print the result."""
+    parser = command_parser(__doc__)
+    parser.add_argument("--epochs", type=int, default=8)
+    parser.add_argument("--train", type=int, default=120, help="training shapes")
+    parser.add_argument("--test", type=int, default=60, help="test shapes")
+    parser.add_argument("--level", type=int, default=3, help="level of the remeshed shapes")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
+    args = parser.parse_args(argv)
+    for name in ("epochs", "train", "test"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name} must be at least 1")
+    if args.level < 2:
+        parser.error("--level must be at least 2 (the UNet pools twice)")
+    result = run(args.epochs, args.train, args.test, args.level, args.seed)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(
+            f"per-face accuracy {result['accuracy']:.3f} (majority class {result['majority']:.2f}) "
+            f"on {args.test} shapes, {args.epochs} epochs on {args.train}, "
+            f"{result['seconds']:.0f} s"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
