@@ -15,6 +15,7 @@ MeshPool per level, a global mean pool and a linear classifier.
 
 from __future__ import annotations
 
+import inspect
 import json
 import sys
 import time
@@ -130,16 +131,13 @@ class MeshClassifier(torch.nn.Module):
         return self.head(global_mean_pool(x, data.level_batch(0)))
 
 
-def run(epochs: int = 12, train: int = 240, test: int = 80, level: int = 3, seed: int = 0) -> dict:
-    """Train on ``train`` shapes, report accuracy on ``test`` others (chance: 1 / 4)."""
-    torch.manual_seed(seed)
-    start = time.perf_counter()
-    train_set = make_dataset(train, seed, level)
-    test_set = make_dataset(test, seed, level, offset=train)
-    model = MeshClassifier(train_set[0].x.size(1), len(CLASSES), level)
+def fit(model: torch.nn.Module, train_set: list, epochs: int, batch_size: int) -> None:
+    """Adam (learning rate 3e-3, cosine schedule) on the cross-entropy of ``model(batch)`` against
+    ``batch.y``: ``epochs`` passes over ``train_set`` in shuffled batches; leaves it in eval
+    mode."""
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
     scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, epochs)
-    loader = DataLoader(train_set, batch_size=16, shuffle=True)
+    loader = DataLoader(train_set, batch_size=batch_size, shuffle=True)
     for _ in range(epochs):
         model.train()
         for batch in loader:
@@ -148,6 +146,16 @@ def run(epochs: int = 12, train: int = 240, test: int = 80, level: int = 3, seed
             optimizer.step()
         scheduler.step()
     model.eval()
+
+
+def run(epochs: int = 12, train: int = 240, test: int = 80, level: int = 3, seed: int = 0) -> dict:
+    """Train on ``train`` shapes, report accuracy on ``test`` others (chance: 1 / 4)."""
+    torch.manual_seed(seed)
+    start = time.perf_counter()
+    train_set = make_dataset(train, seed, level)
+    test_set = make_dataset(test, seed, level, offset=train)
+    model = MeshClassifier(train_set[0].x.size(1), len(CLASSES), level)
+    fit(model, train_set, epochs, batch_size=16)
     correct = 0
     with torch.no_grad():
         for batch in DataLoader(test_set, batch_size=32):
@@ -163,32 +171,46 @@ def run(epochs: int = 12, train: int = 240, test: int = 80, level: int = 3, seed
     }
 
 
-@error_boundary
-def main(argv: list[str] | None = None) -> int:
-    """Parse the arguments, train and test once, and print the result."""
-    parser = command_parser(__doc__)
-    parser.add_argument("--epochs", type=int, default=12)
-    parser.add_argument("--train", type=int, default=240, help="training shapes")
-    parser.add_argument("--test", type=int, default=80, help="test shapes")
+def example_main(argv, doc: str, run, min_level: int, describe) -> int:
+    """The command line of the shape examples: ``run(epochs, train, test, level, seed)`` once
+    (defaults: ``run``'s own), then ``describe(result)`` and the budget, or one JSON line."""
+    defaults = {k: v.default for k, v in inspect.signature(run).parameters.items()}
+    parser = command_parser(doc)
+    parser.add_argument("--epochs", type=int, default=defaults["epochs"])
+    parser.add_argument("--train", type=int, default=defaults["train"], help="training shapes")
+    parser.add_argument("--test", type=int, default=defaults["test"], help="test shapes")
     parser.add_argument(
-        "--level", type=int, default=3, help="icosphere level of the remeshed shapes"
+        "--level", type=int, default=defaults["level"], help="icosphere level of the shapes"
     )
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=defaults["seed"])
     parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
     args = parser.parse_args(argv)
-    for name in ("epochs", "train", "test", "level"):
+    for name in ("epochs", "train", "test"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be at least 1")
+    if args.level < min_level:
+        parser.error(f"--level must be at least {min_level}")
     result = run(args.epochs, args.train, args.test, args.level, args.seed)
     if args.json:
         print(json.dumps(result))
     else:
         print(
-            f"test accuracy {result['accuracy']:.3f} (chance {result['chance']:.2f}) "
-            f"on {args.test} shapes, {args.epochs} epochs on {args.train}, "
+            f"{describe(result)} on {args.test} shapes, {args.epochs} epochs on {args.train}, "
             f"{result['seconds']:.0f} s"
         )
     return 0
+
+
+@error_boundary
+def main(argv: list[str] | None = None) -> int:
+    """Parse the arguments, train and test once, and print the result."""
+    return example_main(
+        argv,
+        __doc__,
+        run,
+        1,
+        lambda r: f"test accuracy {r['accuracy']:.3f} (chance {r['chance']:.2f})",
+    )
 
 
 if __name__ == "__main__":

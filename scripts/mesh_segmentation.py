@@ -16,17 +16,16 @@ the vertices.
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 
 import numpy as np
 import torch
 import trimesh
-from mesh_classification import face_features, primitive
+from mesh_classification import example_main, face_features, fit, primitive
 from torch_geometric.loader import DataLoader
 
-from sphgnn.cli import command_parser, error_boundary
+from sphgnn.cli import error_boundary
 from sphgnn.graph import SphereHierarchy, vertex_to_face
 from sphgnn.nn import MeshPool, MeshUnpool, NodeBatchNorm, OrientedMeshConv
 from sphgnn.remesh import star_remesh
@@ -113,17 +112,7 @@ def run(epochs: int = 8, train: int = 120, test: int = 60, level: int = 3, seed:
     train_set = make_dataset(train, seed, level)
     test_set = make_dataset(test, seed, level, offset=train)
     model = MeshSegmenter(train_set[0].x.size(1), len(PARTS), level)
-    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, epochs)
-    loader = DataLoader(train_set, batch_size=8, shuffle=True)
-    for _ in range(epochs):
-        model.train()
-        for batch in loader:
-            optimizer.zero_grad()
-            torch.nn.functional.cross_entropy(model(batch), batch.y).backward()
-            optimizer.step()
-        scheduler.step()
-    model.eval()
+    fit(model, train_set, epochs, batch_size=8)
     correct = total = ends = 0
     with torch.no_grad():
         for batch in DataLoader(test_set, batch_size=16):
@@ -143,30 +132,15 @@ def run(epochs: int = 8, train: int = 120, test: int = 60, level: int = 3, seed:
 
 @error_boundary
 def main(argv: list[str] | None = None) -> int:
-    """Parse the arguments, train and test once, and print the result."""
-    parser = command_parser(__doc__)
-    parser.add_argument("--epochs", type=int, default=8)
-    parser.add_argument("--train", type=int, default=120, help="training shapes")
-    parser.add_argument("--test", type=int, default=60, help="test shapes")
-    parser.add_argument("--level", type=int, default=3, help="level of the remeshed shapes")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
-    args = parser.parse_args(argv)
-    for name in ("epochs", "train", "test"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name} must be at least 1")
-    if args.level < 2:
-        parser.error("--level must be at least 2 (the UNet pools twice)")
-    result = run(args.epochs, args.train, args.test, args.level, args.seed)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        print(
-            f"per-face accuracy {result['accuracy']:.3f} (majority class {result['majority']:.2f}) "
-            f"on {args.test} shapes, {args.epochs} epochs on {args.train}, "
-            f"{result['seconds']:.0f} s"
-        )
-    return 0
+    """Parse the arguments, train and test once, and print the result (the UNet pools twice:
+    level 2 at least)."""
+    return example_main(
+        argv,
+        __doc__,
+        run,
+        2,
+        lambda r: f"per-face accuracy {r['accuracy']:.3f} (majority class {r['majority']:.2f})",
+    )
 
 
 if __name__ == "__main__":
