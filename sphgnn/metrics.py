@@ -30,27 +30,41 @@ def depth_metrics(
     min_depth: float = MIN_DEPTH,
     median_scaling: bool = False,
     weights: np.ndarray | None = None,
+    *,
+    floor: float | None = None,
+    keep_beyond_cap: bool = False,
+    clip_gt: bool = False,
 ) -> dict[str, float] | None:
-    """Metrics of one image (any shape, pred and gt alike); ``None`` if it has no valid pixel."""
+    """Metrics of one image (any shape, pred and gt alike); ``None`` if it has no valid pixel.
+
+    Valid pixels: ``min_depth < gt <= max_depth`` (beyond ``max_depth`` too with
+    ``keep_beyond_cap``); the prediction is clamped to ``[floor, max_depth]`` (``floor``: default
+    ``min_depth``), and with ``clip_gt`` the ground truth too: the knobs the peers' protocols turn
+    (:mod:`sphgnn.protocols`)."""
+    floor = min_depth if floor is None else floor
     pred = np.asarray(pred, dtype=np.float64)
     gt = np.asarray(gt, dtype=np.float64)
     if pred.shape != gt.shape:
         raise ValueError(
             f"pred and gt must have one shape, got {list(pred.shape)} and {list(gt.shape)}"
         )
-    valid = np.isfinite(gt) & (gt > min_depth) & (gt <= max_depth)
+    valid = np.isfinite(gt) & (gt > min_depth)
+    if not keep_beyond_cap:
+        valid &= gt <= max_depth
     if not valid.any():
         return None
     p, g = pred[valid], gt[valid]
+    if clip_gt:
+        g = np.clip(g, floor, max_depth)
     w = None if weights is None else np.broadcast_to(np.asarray(weights, np.float64), gt.shape)
     w = None if w is None else w[valid]
-    p = np.nan_to_num(p, nan=min_depth, posinf=max_depth, neginf=min_depth)
+    p = np.nan_to_num(p, nan=floor, posinf=max_depth, neginf=floor)
     if median_scaling:
         p = p * np.median(g) / max(np.median(p), 1e-12)
-    return metric_values(np.clip(p, min_depth, max_depth), g, w)
+    return _metric_values(np.clip(p, floor, max_depth), g, w)
 
 
-def metric_values(pred: np.ndarray, gt: np.ndarray, weights: np.ndarray | None = None) -> dict:
+def _metric_values(pred: np.ndarray, gt: np.ndarray, weights: np.ndarray | None = None) -> dict:
     """The :data:`METRICS` of matched positive depths ``pred`` and ``gt`` (1-D, already selected
     and clamped), each mean weighted by ``weights`` (default equal)."""
     w = np.ones_like(gt) if weights is None else np.asarray(weights, np.float64)
@@ -120,6 +134,5 @@ __all__ = [
     "MetricAverager",
     "depth_metrics",
     "latitude_band",
-    "metric_values",
     "seam_jumps",
 ]

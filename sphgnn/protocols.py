@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .metrics import MIN_DEPTH, metric_values
+from .metrics import MIN_DEPTH, depth_metrics
 
 
 @dataclass(frozen=True)
@@ -121,26 +121,17 @@ def protocol_metrics(
 ) -> dict[str, float] | None:
     """The metrics of one image (pred and gt of one shape) under ``protocol``; ``weights``
     (broadcast to ``gt``) weigh each pixel or sample. ``None`` if no pixel counts."""
-    pred = np.asarray(pred, dtype=np.float64)
-    gt = np.asarray(gt, dtype=np.float64)
-    if pred.shape != gt.shape:
-        raise ValueError(
-            f"pred and gt must have one shape, got {list(pred.shape)} and {list(gt.shape)}"
-        )
-    cap = protocol.cap_for(max_depth)
-    valid = np.isfinite(gt) & (gt > protocol.valid_above)
-    if not protocol.keep_beyond_cap:
-        valid &= gt <= cap
-    if not valid.any():
-        return None
-    g, p = gt[valid], pred[valid]
-    if protocol.clip_gt:
-        g = np.clip(g, protocol.floor, cap)
-    p = np.nan_to_num(p, nan=protocol.floor, posinf=cap, neginf=protocol.floor)
-    if protocol.median:
-        p = p * np.median(g) / max(np.median(p), 1e-12)
-    w = None if weights is None else np.broadcast_to(np.asarray(weights, np.float64), gt.shape)
-    return metric_values(np.clip(p, protocol.floor, cap), g, None if w is None else w[valid])
+    return depth_metrics(
+        pred,
+        gt,
+        protocol.cap_for(max_depth),
+        protocol.valid_above,
+        protocol.median,
+        weights,
+        floor=protocol.floor,
+        keep_beyond_cap=protocol.keep_beyond_cap,
+        clip_gt=protocol.clip_gt,
+    )
 
 
 __all__ = ["PROTOCOLS", "Protocol", "check_protocols", "protocol_metrics"]
