@@ -39,7 +39,7 @@ def encode_rgb_png(rgb: np.ndarray) -> bytes:
         raise ValueError(
             f"expected an RGB uint8 image [H, W, 3], got {rgb.dtype} {list(rgb.shape)}"
         )
-    return _encode(np.ascontiguousarray(rgb[..., ::-1]))
+    return encode_png(np.ascontiguousarray(rgb[..., ::-1]))
 
 
 def encode_depth_png(depth: np.ndarray) -> bytes:
@@ -47,7 +47,7 @@ def encode_depth_png(depth: np.ndarray) -> bytes:
     if depth.ndim != 2:
         raise ValueError(f"expected a depth map [H, W], got shape {list(depth.shape)}")
     mm = np.clip(np.round(np.nan_to_num(depth, nan=0.0) * DEPTH_PNG_SCALE), 0, 65535)
-    return with_png_text(_encode(mm.astype(np.uint16)), DEPTH_PNG_TEXT)
+    return encode_png(mm.astype(np.uint16), DEPTH_PNG_TEXT)
 
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -354,11 +354,13 @@ def _read_regular_file(path: Path, what: str) -> bytes:
     return data
 
 
-def _encode(image: np.ndarray) -> bytes:
+def encode_png(image: np.ndarray, text: dict[str, str] | None = None) -> bytes:
+    """An image as PNG bytes as OpenCV stores it (channels BGR), with ``text`` chunks
+    (:func:`with_png_text`) if given."""
     ok, data = cv2.imencode(".png", image)
     if not ok:
         raise ValueError("could not encode the image as PNG")
-    return data.tobytes()
+    return with_png_text(data.tobytes(), text) if text else data.tobytes()
 
 
 __all__ = [
@@ -372,6 +374,7 @@ __all__ = [
     "ImageHeader",
     "check_panorama",
     "encode_depth_png",
+    "encode_png",
     "encode_rgb_png",
     "gpano_pose",
     "image_header",

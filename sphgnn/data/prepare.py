@@ -32,7 +32,8 @@ import numpy as np
 
 from .. import sampling
 from .._io import atomic_write_bytes
-from ..images import with_png_text
+from ..images import encode_png, read_rgb
+from .datasets import read_depth
 
 log = logging.getLogger(__name__)
 
@@ -175,20 +176,6 @@ def views_to_equirect_depth(
     return best.astype(np.float32).reshape(height, width)
 
 
-def _encode_png(image: np.ndarray, text: dict[str, str] | None = None) -> bytes:
-    ok, data = cv2.imencode(".png", image)
-    if not ok:
-        raise ValueError("could not encode a PNG")
-    return with_png_text(data.tobytes(), text) if text else data.tobytes()
-
-
-def _read(path: Path, flags: int) -> np.ndarray:
-    image = cv2.imread(str(path), flags)
-    if image is None:
-        raise ValueError(f"{path} is missing or not a readable image")
-    return image
-
-
 def summary(depth: np.ndarray) -> dict[str, float]:
     """What a prepared panorama's depth holds: the valid share and the depth range (m)."""
     valid = depth > 0
@@ -250,14 +237,9 @@ def prepare_matterport3d(
                 )
                 continue
             if overwrite or not (color.is_file() and depth_path.is_file()):
-                rgb = skybox_to_equirect(
-                    [_read(f, cv2.IMREAD_COLOR)[..., ::-1] for f in faces], height
-                )
-                depths = [
-                    _read(house / "undistorted_depth_images" / v.depth, cv2.IMREAD_UNCHANGED)
-                    / DEPTH_SCALE
-                    for v in spot
-                ]
+                rgb = skybox_to_equirect([read_rgb(f) for f in faces], height)
+                views = house / "undistorted_depth_images"
+                depths = [read_depth(views / v.depth, str(conf), DEPTH_SCALE) for v in spot]
                 depth = views_to_equirect_depth(depths, spot, height)
                 jpeg = cv2.imencode(
                     ".jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY]
@@ -265,9 +247,9 @@ def prepare_matterport3d(
                 atomic_write_bytes(color, jpeg[1].tobytes())
                 stored = np.clip(np.round(depth * DEPTH_SCALE), 0, 65535).astype(np.uint16)
                 scale = {"depth_unit": "1/4000 m", "depth_scale": str(1 / DEPTH_SCALE)}
-                atomic_write_bytes(depth_path, _encode_png(stored, scale))
+                atomic_write_bytes(depth_path, encode_png(stored, scale))
             else:
-                depth = _read(depth_path, cv2.IMREAD_UNCHANGED) / DEPTH_SCALE
+                depth = read_depth(depth_path, "an earlier sphgnn-prepare", DEPTH_SCALE)
             line = f"{house.name}/pano_skybox_color/{pano}.jpg {house.name}/pano_depth/{pano}.png"
             lines.setdefault(house.name, []).append(line)
             rows.append({"house": house.name, "panorama": pano, **summary(depth)})
