@@ -82,6 +82,8 @@ class DepthPredictor:
         self.forward, self.config = load_for_inference(checkpoint, self.device, precision=precision)
         self.domain = build_domain(self.config, interpolation)
         self.height, self.width = self.config.data.height, self.config.data.width
+        # how the map is resampled (resized, turned back): smoothly for smooth sphere outputs
+        self.smooth = getattr(self.domain, "interpolation", "nearest") == "smooth"
 
     def predict(
         self, rgb: np.ndarray, name: str = "rgb", tilt: tuple[float, float] | None = None
@@ -121,17 +123,15 @@ class DepthPredictor:
         depth = self.domain.equirect(finest, rows, 2 * rows)
         if rotation is None:
             return depth
-        smooth = getattr(self.domain, "interpolation", "nearest") == "smooth"
         back = pixel_directions(rows, 2 * rows) @ rotation.T  # the input's d sees level R d
-        return sample_directions(depth, back, "bilinear" if smooth else "nearest")
+        return sample_directions(depth, back, "bilinear" if self.smooth else "nearest")
 
     def _resized(self, depth_map: np.ndarray, height: int, width: int) -> np.ndarray:
         """``depth_map`` at ``height x width`` (linear for ``smooth`` sphere outputs, else
         nearest)."""
         if depth_map.shape == (height, width):
             return depth_map
-        smooth = getattr(self.domain, "interpolation", "nearest") == "smooth"
-        flag = cv2.INTER_LINEAR if smooth else cv2.INTER_NEAREST
+        flag = cv2.INTER_LINEAR if self.smooth else cv2.INTER_NEAREST
         return cv2.resize(depth_map, (width, height), interpolation=flag)
 
     def predict_file(
