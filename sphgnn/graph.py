@@ -185,6 +185,11 @@ DUAL_LABELLINGS = ("native", "north")
 """Slot labellings of a mesh's dual graph: the file's own vertex order, or north frames."""
 
 
+def _check_dual_labelling(labelling: str) -> None:
+    if labelling not in DUAL_LABELLINGS:
+        raise ValueError(f"labelling must be one of {DUAL_LABELLINGS}, got {labelling!r}")
+
+
 def mesh_dual_graph(
     pos: Tensor, face: Tensor, open_boundary: bool = False, labelling: str = "native"
 ) -> MeshGraph:
@@ -218,8 +223,7 @@ def mesh_dual_graph(
         raise ValueError(f"pos must be a float tensor [V, 3], got {pos.dtype} {list(pos.shape)}")
     if face.dim() != 2 or face.size(0) != 3:
         raise ValueError(f"face must be [3, F] (PyG's layout), got {list(face.shape)}")
-    if labelling not in DUAL_LABELLINGS:
-        raise ValueError(f"labelling must be one of {DUAL_LABELLINGS}, got {labelling!r}")
+    _check_dual_labelling(labelling)
     faces = face.t().cpu().numpy()
     orientation = np.zeros(len(faces), dtype=np.int64)
     if labelling == "north":
@@ -304,8 +308,7 @@ class MeshDualGraph(BaseTransform):
     """
 
     def __init__(self, open_boundary: bool = False, labelling: str = "native"):
-        if labelling not in DUAL_LABELLINGS:
-            raise ValueError(f"labelling must be one of {DUAL_LABELLINGS}, got {labelling!r}")
+        _check_dual_labelling(labelling)
         self.open_boundary, self.labelling = open_boundary, labelling
 
     def forward(self, data: Data) -> MeshGraph:
