@@ -205,6 +205,8 @@ def prepare_matterport3d(
     valid share, depth range); spots without their 18 views or 6 faces are skipped, said so.
     """
     root, out = Path(root), Path(out)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root} is not a folder (the Matterport3D houses, --root)")
     houses = sorted(p for p in root.iterdir() if (p / "undistorted_camera_parameters").is_dir())
     if not houses:
         raise ValueError(
