@@ -72,7 +72,8 @@ def _block(c_in: int, c_out: int) -> torch.nn.ModuleDict:
 
 
 class MeshSegmenter(torch.nn.Module):
-    """A three-level mesh UNet: a class score per face of the finest level."""
+    """A three-level mesh UNet: a class score per face of the finest level, on any
+    :class:`~sphgnn.graph.MeshHierarchy` (closed, or open: empty slots read zeros)."""
 
     def __init__(self, in_channels: int, num_classes: int, max_level: int, width: int = 32):
         super().__init__()
@@ -86,7 +87,14 @@ class MeshSegmenter(torch.nn.Module):
 
     @staticmethod
     def _apply(block: torch.nn.ModuleDict, x: torch.Tensor, graph) -> torch.Tensor:
-        out = block["conv"](x, nbr=graph.nbr, orientation=graph.orientation)
+        # the fast path where the level has full slot tables, the generic one on an open mesh
+        out = block["conv"](
+            x,
+            graph.edge_index,
+            graph.edge_type,
+            nbr=getattr(graph, "nbr", None),
+            orientation=graph.orientation,
+        )
         return torch.relu(block["bn"](out))
 
     def forward(self, data) -> torch.Tensor:

@@ -43,14 +43,24 @@ def _slot_edges(nbr: Tensor) -> dict[str, Tensor]:
     }
 
 
+def _slots(nbr: Tensor, rev: Tensor) -> dict[str, Tensor]:
+    """``edge_index`` / ``edge_type`` of the tables ``nbr`` / ``rev`` [F, 3], and the tables
+    themselves when every slot is filled. An empty slot (``nbr == -1``, a boundary edge of an open
+    mesh) gets no edge, so the layers' generic path reads zeros there; no full table exists then,
+    so the fast path cannot be fed a wrong one."""
+    edges = _slot_edges(nbr)
+    if not bool((nbr < 0).any()):
+        return edges | {"nbr": nbr, "rev": rev}
+    filled = edges["edge_index"][0] >= 0
+    return {key: value[..., filled] for key, value in edges.items()}
+
+
 def _tensors(lv: mesh.Level) -> dict[str, Tensor]:
-    """The graph tensors of one :class:`sphgnn.mesh.Level`."""
-    nbr = torch.from_numpy(np.array(lv.nbr))
+    """The graph tensors of one :class:`sphgnn.mesh.Level` (``nbr`` / ``rev`` only when it is
+    closed: :func:`_slots`)."""
     return {
         "pos": torch.from_numpy(lv.centers.astype(np.float32)),
-        **_slot_edges(nbr),
-        "nbr": nbr,
-        "rev": torch.from_numpy(np.array(lv.rev)),
+        **_slots(torch.from_numpy(np.array(lv.nbr)), torch.from_numpy(np.array(lv.rev))),
         "orientation": torch.from_numpy((1 - np.asarray(lv.orientation, dtype=np.int64)) // 2),
     }
 
@@ -235,21 +245,16 @@ def mesh_dual_graph(
     twin, _, _ = mesh.half_edge_twins(faces, pos.size(0), open_boundary=open_boundary)
     num = faces.shape[0]
     twin = torch.from_numpy(twin).view(num, 3).to(pos.device)
-    nbr, rev = twin.div(3, rounding_mode="floor"), twin.remainder(3)
+    boundary = twin < 0
+    nbr = torch.where(boundary, -1, twin.div(3, rounding_mode="floor"))
+    rev = torch.where(boundary, -1, twin.remainder(3))
     tri = pos[face.t()]  # [F, 3 corners, 3]
     cross = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = cross.norm(dim=1, keepdim=True)
-    edges = _slot_edges(nbr)
-    tables = {"nbr": nbr, "rev": rev}
-    if bool((twin < 0).any()):  # boundary slots: no edge fills them, no full table exists
-        filled = edges["edge_index"][0] >= 0
-        edges = {k: v[..., filled] for k, v in edges.items()}
-        tables = {}
     centres = tri.mean(dim=1)
     return MeshGraph(
         pos=centres,
-        **edges,
-        **tables,
+        **_slots(nbr, rev),
         orientation=torch.from_numpy(orientation).to(pos.device),
         normal=cross / norm.clamp_min(torch.finfo(pos.dtype).tiny),
         area=0.5 * norm[:, 0],
@@ -374,25 +379,34 @@ _GRAPH_KEYS = ("edge_index", "edge_type", "nbr", "rev", "orientation")
 
 
 class MeshHierarchy(Data):
-    """The dual graphs of the subdivision levels ``0 .. max_level`` of a closed triangle mesh and
-    the cluster maps between them: what :class:`sphgnn.nn.MeshPool` / ``MeshUnpool`` pool along.
+    """The dual graphs of the subdivision levels ``0 .. max_level`` of a triangle mesh (closed, or
+    open with ``open_boundary``) and the cluster maps between them: what
+    :class:`sphgnn.nn.MeshPool` / ``MeshUnpool`` pool along.
 
     One geometry for every level: ``pos`` holds the vertices of the finest level (subdivision only
     appends vertices, so level ``l`` uses the first ones), and each level's face centres, normals
     and areas are computed from it when asked for (:meth:`graph`, :meth:`face_centres`). A
     transform that moves ``pos`` (``NormalizeScale``, ``RandomRotate``, ``RandomScale``, ...)
     therefore moves every level, and nothing derived can go stale. A mirror (``RandomFlip``) turns
-    the winding, and with it the slot order, inside out: :meth:`graph` refuses it.
+    the winding, and with it the slot order, inside out: :meth:`graph` refuses it (a closed mesh
+    must enclose a positive volume; an open one must keep the sign of the volume it spans with its
+    centroid, unless it is flat, where a mirror is a rotation).
+
+    On an open mesh each boundary edge is an empty slot at every level (subdivision splits it in
+    two): no edge fills it, so the layers' generic path reads zeros there, and the levels hold no
+    ``nbr`` / ``rev`` (the fast path needs full tables).
 
     Attributes:
         pos: float32 [V, 3], the vertices of the finest level.
         face_l: int64 [3, F_l], the triangles of level ``l`` (into ``pos``), in its slot frames.
         edge_index_l, edge_type_l, nbr_l, rev_l, orientation_l: level ``l``'s dual graph
-            (:class:`MeshGraph`).
+            (:class:`MeshGraph`; ``nbr_l`` / ``rev_l`` only on a closed mesh).
         cluster_l: int64 [F_l] for ``l >= 1``, each face's parent at level ``l - 1``
             (``arange(F_l) // 4``: children of face ``i`` are faces ``4i .. 4i+3``).
         num_levels, labelling, project: ``max_level + 1``, the slot labelling, and whether face
             centres lie on the unit sphere.
+        handedness: the sign of the volume the mesh encloses (closed: ``1``) or spans with its
+            centroid (open; ``0`` when flat), for the mirror check.
 
     ``num_nodes`` is the finest level's face count, so per-face features ``x`` / labels ``y`` of
     the finest level batch as PyG node attributes. Batching offsets every level by its own face
@@ -403,12 +417,14 @@ class MeshHierarchy(Data):
 
     Args:
         base: the level-0 mesh, ``Data(pos [V, 3], face [3, F])`` (e.g.
-            ``torch_geometric.utils.from_trimesh``): closed, manifold, consistently wound.
+            ``torch_geometric.utils.from_trimesh``): manifold, consistently wound, and closed
+            unless ``open_boundary``.
         max_level: finest level, 0..9.
         labelling: ``"canonical"``, ``"native"`` or ``"north"`` slot labelling and orientation
             classes as on the sphere (:func:`sphgnn.mesh.subdivision_levels`; default
             :data:`~sphgnn.mesh.DEFAULT_LABELLING`).
         project: push new vertices to the unit sphere (for a base mesh inscribed in it).
+        open_boundary: accept a mesh with holes or borders (boundary edges on one face only).
     """
 
     def __init__(
@@ -417,6 +433,7 @@ class MeshHierarchy(Data):
         max_level: int | None = None,
         labelling: str = mesh.DEFAULT_LABELLING,
         project: bool = False,
+        open_boundary: bool = False,
         **kwargs: Any,
     ):
         if base is None:  # PyG rebuilds instances (batching, slicing) from keyword tensors
@@ -430,9 +447,12 @@ class MeshHierarchy(Data):
             check_level(max_level, "max_level"),
             labelling,
             project,
+            open_boundary,
         )
         graphs = [_tensors(lv) for lv in levels]
         self._init_levels(levels, graphs, mesh.check_labelling(labelling), project, kwargs)
+        if "nbr_0" not in self:  # open: the reference sign of the mirror check
+            self.handedness = int(torch.sign(self._volumes())[0])
 
     def _init_levels(
         self,
@@ -445,7 +465,7 @@ class MeshHierarchy(Data):
         attrs: dict[str, Any] = {}
         for level, (lv, t) in enumerate(zip(levels, graphs)):
             attrs[f"face_{level}"] = torch.from_numpy(np.ascontiguousarray(lv.faces.T))
-            attrs.update({f"{key}_{level}": t[key] for key in _GRAPH_KEYS})
+            attrs.update({f"{key}_{level}": t[key] for key in _GRAPH_KEYS if key in t})
             if level:
                 attrs[f"cluster_{level}"] = torch.arange(len(lv.faces)) // 4
         Data.__init__(
@@ -455,6 +475,7 @@ class MeshHierarchy(Data):
             num_levels=len(levels),
             labelling=labelling,
             project=bool(project),
+            handedness=1,
             **attrs,
             **kwargs,
         )
@@ -465,8 +486,8 @@ class MeshHierarchy(Data):
             name = match.group(1)
             if name == "face":
                 return self.pos.size(0)
-            if name == "edge_index":
-                return value.size(1) // 3
+            if name == "edge_index":  # the level's face count (open meshes lack slots)
+                return self[f"face_{match.group(2)}"].size(1)
             if name == "nbr":
                 return value.size(0)
             if name == "cluster":
@@ -514,15 +535,35 @@ class MeshHierarchy(Data):
             centres = centres / centres.norm(dim=1, keepdim=True)
         return centres.to(self.pos.dtype)
 
+    def _volumes(self) -> Tensor:
+        """The signed volume of each graph's level-0 faces about their mean centre, float64 [B]:
+        a closed mesh's enclosed volume (wherever the centre lies); 0 where it is below 1e-6 of
+        the cube of the graph's extent (a flat open mesh)."""
+        tri = self.pos.double()[self["face_0"].t()]  # [F_0, 3 corners, 3]
+        graph = self.level_batch(0)
+        count = int(graph.max()) + 1
+        centres = tri.mean(1)
+
+        def per_graph(values: Tensor, reduce: str) -> Tensor:
+            index = graph.view(-1, *[1] * (values.dim() - 1)).expand_as(values)
+            out = torch.zeros(count, *values.shape[1:], dtype=values.dtype)
+            return out.scatter_reduce_(0, index, values, reduce, include_self=False)
+
+        centre = per_graph(centres, "mean")
+        volume = per_graph(torch.linalg.det(tri - centre[graph][:, None]) / 6, "sum")
+        extent = (per_graph(centres, "amax") - per_graph(centres, "amin")).amax(1)
+        return torch.where(volume.abs() < 1e-6 * extent**3, 0.0, volume)
+
     def _check_winding(self) -> None:
-        """Raise if ``pos`` was mirrored: every closed mesh here is wound outward (positive
-        volume), and a mirror turns the winding and the slot order inside out."""
-        tri = self.pos.double()[self["face_0"].t()]
-        volume = torch.linalg.det(tri).sum() / 6  # the batch's volumes add up
-        if volume <= 0:
+        """Raise if ``pos`` was mirrored: a mirror turns the winding and the slot order inside
+        out, so the sign of each graph's volume (:meth:`_volumes`) must stay its
+        ``handedness``."""
+        expected = torch.as_tensor(getattr(self, "handedness", 1)).view(-1)
+        volume = self._volumes()
+        if bool(((expected != 0) & (torch.sign(volume) != expected)).any()):
             raise ValueError(
                 f"{type(self).__name__}: pos was mirrored (e.g. by RandomFlip): its faces now wind "
-                "inward and their slots run the other way; mirror the mesh before building the "
+                "the other way and so do their slots; mirror the mesh before building the "
                 "hierarchy"
             )
 
@@ -535,8 +576,11 @@ class MeshHierarchy(Data):
         check_level(level, "level", max_level=self.max_level)
         self._one("labelling", "labellings")  # a mixed batch is refused before a level is read
         self._check_winding()
-        attrs = {key: self[f"{key}_{level}"] for key in _GRAPH_KEYS}
-        return attrs | {"pos": self.face_centres(level), "num_nodes": len(attrs["nbr"])}
+        attrs = {key: self[f"{key}_{level}"] for key in _GRAPH_KEYS if f"{key}_{level}" in self}
+        return attrs | {
+            "pos": self.face_centres(level),
+            "num_nodes": self[f"face_{level}"].size(1),
+        }
 
     def level_batch(self, level: int) -> Tensor:
         """The graph of each face of ``level`` [F_l] (zeros for one hierarchy): children of face
@@ -544,7 +588,7 @@ class MeshHierarchy(Data):
         check_level(level, "level", max_level=self.max_level)
         batch = getattr(self, "batch", None)
         if batch is None:
-            return torch.zeros(self[f"nbr_{level}"].size(0), dtype=torch.long)
+            return torch.zeros(self[f"face_{level}"].size(1), dtype=torch.long)
         return batch[:: 4 ** (self.max_level - level)]
 
     def cluster(self, level: int) -> Tensor:
@@ -575,11 +619,25 @@ class MeshHierarchy(Data):
             self._check_winding()
             vertices = self.pos.size(0)
             for level in range(max_level + 1):
-                faces, nbr = self[f"face_{level}"], self[f"nbr_{level}"]
-                n = nbr.size(0)
+                faces = self[f"face_{level}"]
+                n = faces.size(-1)
                 if faces.shape != (3, n) or int(faces.min()) < 0 or int(faces.max()) >= vertices:
-                    raise ValueError(f"face_{level} must be [3, {n}] indices into pos")
-                if nbr.shape != (n, 3) or int(nbr.min()) < 0 or int(nbr.max()) >= n:
+                    raise ValueError(f"face_{level} must be [3, F] indices into pos")
+                edges, slots = self[f"edge_index_{level}"], self[f"edge_type_{level}"]
+                if (
+                    edges.dim() != 2
+                    or edges.size(0) != 2
+                    or slots.shape != edges.shape[1:]
+                    or (edges.numel() and (int(edges.min()) < 0 or int(edges.max()) >= n))
+                ):
+                    raise ValueError(
+                        f"edge_index_{level} must be [2, E] face indices of its level, with "
+                        f"edge_type_{level} [E]"
+                    )
+                nbr = self[f"nbr_{level}"] if f"nbr_{level}" in self else None
+                if nbr is not None and (
+                    nbr.shape != (n, 3) or int(nbr.min()) < 0 or int(nbr.max()) >= n
+                ):
                     raise ValueError(f"nbr_{level} must be [{n}, 3] face indices of its level")
                 if level and not torch.equal(self[f"cluster_{level}"], torch.arange(n) // 4):
                     raise ValueError(f"cluster_{level} must be arange({n}) // 4")

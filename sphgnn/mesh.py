@@ -241,8 +241,9 @@ class Level:
         labelling: ``"canonical"``, ``"native"`` or ``"north"``.
         vertices: float64 [V, 3].
         faces: int64 [F, 3], outward winding.
-        nbr: int64 [F, 3], face across edge ``k`` (from vertex ``k`` to ``k + 1``).
-        rev: int64 [F, 3], slot of ``f`` in ``nbr[f, k]``.
+        nbr: int64 [F, 3], face across edge ``k`` (from vertex ``k`` to ``k + 1``); ``-1`` on a
+            boundary edge of an open mesh.
+        rev: int64 [F, 3], slot of ``f`` in ``nbr[f, k]`` (``-1`` on a boundary edge).
         centers: float64 [F, 3], face centres (icosphere: ``normalize(a + b + c)``).
         edge_vertices: int64 [E, 2], the sorted vertex pair of each undirected edge.
         rotation: int64 [F], cyclic shift ``r`` with
@@ -293,13 +294,15 @@ def subdivide(
     ).reshape(-1, 3)
 
 
-def _native_level(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, ...]:
+def _native_level(
+    vertices: np.ndarray, faces: np.ndarray, open_boundary: bool = False
+) -> tuple[np.ndarray, ...]:
     """vertices, faces, edge_id [F, 3], edge_vertices [E, 2], nbr, rev of one native level
-    (read-only)."""
-    twin, edge_id, edge_vertices = half_edge_twins(faces, len(vertices))
+    (read-only); with ``open_boundary`` a boundary slot has ``nbr == rev == -1``."""
+    twin, edge_id, edge_vertices = half_edge_twins(faces, len(vertices), open_boundary)
     edge_id = edge_id.reshape(-1, 3)
-    nbr = (twin // 3).reshape(-1, 3)
-    rev = (twin % 3).reshape(-1, 3)
+    nbr = np.where(twin < 0, -1, twin // 3).reshape(-1, 3)
+    rev = np.where(twin < 0, -1, twin % 3).reshape(-1, 3)
     _readonly(vertices, faces, edge_id, edge_vertices, nbr, rev)
     return vertices, faces, edge_id, edge_vertices, nbr, rev
 
@@ -312,10 +315,14 @@ def _native(level: int) -> tuple[np.ndarray, ...]:
     return _native_child_level(_native(level - 1), project=True)
 
 
-def _native_child_level(native: tuple[np.ndarray, ...], project: bool) -> tuple[np.ndarray, ...]:
+def _native_child_level(
+    native: tuple[np.ndarray, ...], project: bool, open_boundary: bool = False
+) -> tuple[np.ndarray, ...]:
     """The :func:`_native_level` arrays of the subdivision of a native level."""
     vertices, faces, edge_id, edge_vertices = native[:4]
-    return _native_level(*subdivide(vertices, faces, project, edges=(edge_id, edge_vertices)))
+    return _native_level(
+        *subdivide(vertices, faces, project, edges=(edge_id, edge_vertices)), open_boundary
+    )
 
 
 def _child_rotations(rot: np.ndarray, central: int = 1) -> np.ndarray:
@@ -452,7 +459,7 @@ def _label(
     if rot.any():
         shift = (np.arange(3) + rot[:, None]) % 3
         faces, nbr, rev = (np.take_along_axis(a, shift, axis=1) for a in (faces, nbr, rev))
-        rev = (rev - rot[nbr]) % 3
+        rev = np.where(nbr < 0, -1, (rev - rot[nbr]) % 3)  # a boundary slot stays empty
     centers = _unit_centroids(vertices, faces) if centers is None else centers
     _readonly(faces, nbr, rev, centers, rot, orient)
     return Level(level, labelling, vertices, faces, nbr, rev, centers, edge_vertices, rot, orient)
@@ -464,18 +471,22 @@ def subdivision_levels(
     max_level: int,
     labelling: str = DEFAULT_LABELLING,
     project: bool = False,
+    open_boundary: bool = False,
 ) -> list[Level]:
     """Levels ``0 .. max_level`` of 1-to-4 subdivisions of any closed triangle mesh
-    (:func:`subdivide`).
+    (:func:`subdivide`), or with ``open_boundary`` of a mesh with holes or borders.
 
     The layout, labellings and orientation classes are those of the icosphere: children of face
     ``i`` are faces ``4i .. 4i+3``; ``"canonical"`` frames follow each base face, ``"north"``
     frames point their up to ``UP`` (``-z``) in each face's plane (the plane's normal is the face
     normal, or the centre direction with ``project``). ``project`` puts new vertices on the unit
     sphere (the icosphere is ``subdivision_levels(*icosphere(0, "native"), l, project=True)``).
+    On an open mesh a boundary slot holds ``nbr == rev == -1`` at every level: subdivision splits
+    each boundary edge in two, so level ``l`` has ``2**l`` times the boundary slots of level 0.
 
     Raises:
-        ValueError: a mesh that is not closed, manifold and consistently wound, naming the edge.
+        ValueError: a mesh that is not closed (unless ``open_boundary``), manifold and
+            consistently wound, naming the edge.
     """
     check_level(max_level, "max_level")
     labelling = check_labelling(labelling)
@@ -483,10 +494,10 @@ def subdivision_levels(
     if vertices.ndim != 2 or vertices.shape[1] != 3:
         raise ValueError(f"vertices must be [V, 3], got {list(vertices.shape)}")
     faces = np.asarray(faces, dtype=np.int64)
-    levels, native = [], _native_level(vertices.copy(), faces.copy())
+    levels, native = [], _native_level(vertices.copy(), faces.copy(), open_boundary)
     for level in range(max_level + 1):
         if level:
-            native = _native_child_level(native, project)
+            native = _native_child_level(native, project, open_boundary)
         v, f = native[:2]
         normals = _unit_centroids(v, f) if project else face_normals(v, f)
         centers = None if project else v[f].mean(axis=1)

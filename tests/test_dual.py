@@ -247,6 +247,87 @@ def test_batches_of_mixed_depth_or_labelling_are_refused_by_name():
         one.validate()
 
 
+def _open_box(removed: int = 1) -> Data:
+    """A box of 48 triangles with its first ``removed`` cut out: a hole, not flat."""
+    m = trimesh.creation.box(extents=(1.0, 2.0, 3.0)).subdivide()
+    return Data(
+        pos=torch.from_numpy(m.vertices).float(),
+        face=torch.from_numpy(m.faces[removed:].T.copy()),
+    )
+
+
+@pytest.mark.filterwarnings("ignore:OrientedMeshConv sees one orientation class")  # level 0
+@pytest.mark.parametrize("labelling", ["native", "north", "canonical"])
+def test_an_open_hierarchy_keeps_its_boundary_as_empty_slots_at_every_level(labelling):
+    from sphgnn.testing import reference_conv
+
+    base = _open_box()
+    h = MeshHierarchy(base, 2, labelling, open_boundary=True)
+    h.validate()
+    f0 = base.face.size(1)
+    boundary = 3 * f0 - mesh_dual_graph(base.pos, base.face, open_boundary=True).num_edges
+    assert boundary == 3  # one triangle cut out
+    vertices, faces = base.pos.double().numpy(), base.face.t().numpy()
+    for lv in mesh.subdivision_levels(vertices, faces, 2, labelling, open_boundary=True):
+        empty = lv.nbr < 0
+        assert torch.equal(torch.from_numpy(empty), torch.from_numpy(lv.rev < 0)) and empty.any()
+        f, k = np.nonzero(~empty)  # every filled slot points back across the same edge
+        np.testing.assert_array_equal(lv.nbr[lv.nbr[f, k], lv.rev[f, k]], f)
+    for level in range(3):
+        g = h.graph(level)
+        faces = f0 * 4**level
+        assert g.num_nodes == faces and "nbr" not in g and "rev" not in g
+        # subdivision splits each boundary edge in two: 2**l empty slots per edge of level 0
+        assert g.edge_index.size(1) == 3 * faces - boundary * 2**level
+        # the level is the dual graph of its own triangles, which are in its slot frames
+        own = mesh_dual_graph(h.pos, h[f"face_{level}"], open_boundary=True)
+        assert torch.equal(g.edge_index, own.edge_index)
+        assert torch.equal(g.edge_type, own.edge_type)
+        if level:  # a face on the boundary is the child of a face on the boundary
+            short = torch.bincount(g.edge_index[1], minlength=faces) < 3
+            coarse = h.graph(level - 1)
+            coarse_short = torch.bincount(coarse.edge_index[1], minlength=faces // 4) < 3
+            assert short.any() and bool(coarse_short[h.cluster(level)[short]].all())
+        conv = OrientedMeshConv(3, 4).double()
+        x = torch.randn(faces, 3, dtype=torch.float64)
+        torch.testing.assert_close(
+            conv(x, g.edge_index, g.edge_type, orientation=g.orientation),
+            reference_conv(conv, x, g.edge_index, g.edge_type, g.orientation),  # zeros there
+            rtol=0,
+            atol=1e-12,
+        )
+
+
+def test_batches_of_open_hierarchies_offset_each_level_by_its_face_count():
+    a = MeshHierarchy(_open_box(1), 2, open_boundary=True)  # 3 empty slots
+    b = MeshHierarchy(_open_box(4), 2, open_boundary=True)  # more
+    batch = Batch.from_data_list([a, b])
+    batch.validate()
+    for level in range(3):
+        ga, gb, both = a.graph(level), b.graph(level), batch.graph(level)
+        assert torch.equal(
+            both.edge_index, torch.cat([ga.edge_index, gb.edge_index + ga.num_nodes], dim=1)
+        )
+        counts = batch.level_batch(level).bincount()
+        assert counts.tolist() == [ga.num_nodes, gb.num_nodes]
+
+
+def test_an_open_hierarchy_refuses_a_mirror_unless_it_is_flat():
+    import torch_geometric.transforms as T
+
+    h = MeshHierarchy(_open_box(), 1, "north", open_boundary=True)
+    torch.manual_seed(0)
+    moved = T.RandomRotate(90, axis=1)(T.NormalizeScale()(h.clone()))
+    moved.graph(1)  # a rotation and a scaling keep the handedness
+    with pytest.raises(ValueError, match="pos was mirrored"):
+        T.RandomFlip(axis=0, p=1.0)(h.clone()).graph(1)
+    square = torch.tensor([[2.0, 3, 4], [3, 3, 4], [3, 4, 4], [2, 4, 4]])
+    flat = Data(pos=square, face=torch.tensor([[0, 1, 2], [0, 2, 3]]).t())  # two triangles
+    f = MeshHierarchy(flat, 1, open_boundary=True)
+    assert int(f.handedness) == 0  # a mirror of a flat mesh is a rotation: nothing to refuse
+    T.RandomFlip(axis=0, p=1.0)(f).graph(1)
+
+
 def test_mesh_hierarchy_refuses_open_meshes():
     box = trimesh.creation.box()
     open_box = Data(
