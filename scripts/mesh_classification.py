@@ -30,6 +30,7 @@ from sphgnn import mesh
 from sphgnn.cli import command_parser, error_boundary
 from sphgnn.graph import SphereHierarchy
 from sphgnn.nn import MeshPool, NodeBatchNorm, OrientedMeshConv
+from sphgnn.nn.conv import INITS
 
 CLASSES = ("box", "cylinder", "capsule", "cone")
 
@@ -104,12 +105,19 @@ class MeshClassifier(torch.nn.Module):
     """OrientedMeshConv + BatchNorm + ReLU then MeshPool at each level ``max_level .. 1``, a mean
     readout at level 0 and a linear layer. Takes a batch of :class:`SphereHierarchy` samples."""
 
-    def __init__(self, in_channels: int, num_classes: int, max_level: int, width: int = 32):
+    def __init__(
+        self,
+        in_channels: int,
+        num_classes: int,
+        max_level: int,
+        width: int = 32,
+        init: str = "torch",
+    ):
         super().__init__()
         self.max_level = max_level
         channels = [in_channels] + [width * 2 ** min(k, 2) for k in range(max_level + 1)]
         self.convs = torch.nn.ModuleList(
-            OrientedMeshConv(c_in, c_out, check_slots=False)
+            OrientedMeshConv(c_in, c_out, check_slots=False, init=init)
             for c_in, c_out in zip(channels[:-1], channels[1:])
         )
         self.norms = torch.nn.ModuleList(NodeBatchNorm(c) for c in channels[1:])
@@ -148,13 +156,21 @@ def fit(model: torch.nn.Module, train_set: list, epochs: int, batch_size: int) -
     model.eval()
 
 
-def run(epochs: int = 12, train: int = 240, test: int = 80, level: int = 3, seed: int = 0) -> dict:
-    """Train on ``train`` shapes, report accuracy on ``test`` others (chance: 1 / 4)."""
+def run(
+    epochs: int = 12,
+    train: int = 240,
+    test: int = 80,
+    level: int = 3,
+    seed: int = 0,
+    init: str = "torch",
+) -> dict:
+    """Train on ``train`` shapes, report accuracy on ``test`` others (chance: 1 / 4); ``init``:
+    the convolutions' weight initialisation (:data:`sphgnn.nn.conv.INITS`)."""
     torch.manual_seed(seed)
     start = time.perf_counter()
     train_set = make_dataset(train, seed, level)
     test_set = make_dataset(test, seed, level, offset=train)
-    model = MeshClassifier(train_set[0].x.size(1), len(CLASSES), level)
+    model = MeshClassifier(train_set[0].x.size(1), len(CLASSES), level, init=init)
     fit(model, train_set, epochs, batch_size=16)
     correct = 0
     with torch.no_grad():
@@ -167,12 +183,13 @@ def run(epochs: int = 12, train: int = 240, test: int = 80, level: int = 3, seed
         "test": test,
         "epochs": epochs,
         "level": level,
+        "init": init,
         "seconds": time.perf_counter() - start,
     }
 
 
 def example_main(argv, doc: str, run, min_level: int, describe) -> int:
-    """The command line of the shape examples: ``run(epochs, train, test, level, seed)`` once
+    """The command line of the shape examples: ``run(epochs, train, test, level, seed, init)`` once
     (defaults: ``run``'s own), then ``describe(result)`` and the budget, or one JSON line."""
     defaults = {k: v.default for k, v in inspect.signature(run).parameters.items()}
     parser = command_parser(doc)
@@ -183,6 +200,9 @@ def example_main(argv, doc: str, run, min_level: int, describe) -> int:
         "--level", type=int, default=defaults["level"], help="icosphere level of the shapes"
     )
     parser.add_argument("--seed", type=int, default=defaults["seed"])
+    parser.add_argument(
+        "--init", choices=INITS, default=defaults["init"], help="the convolutions' weight init"
+    )
     parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
     args = parser.parse_args(argv)
     for name in ("epochs", "train", "test"):
@@ -190,7 +210,7 @@ def example_main(argv, doc: str, run, min_level: int, describe) -> int:
             parser.error(f"--{name} must be at least 1")
     if args.level < min_level:
         parser.error(f"--level must be at least {min_level}")
-    result = run(args.epochs, args.train, args.test, args.level, args.seed)
+    result = run(args.epochs, args.train, args.test, args.level, args.seed, args.init)
     if args.json:
         print(json.dumps(result))
     else:

@@ -67,21 +67,30 @@ def make_dataset(size: int, seed: int, level: int, offset: int = 0) -> list[Sphe
     return samples
 
 
-def _block(c_in: int, c_out: int) -> torch.nn.ModuleDict:
-    return torch.nn.ModuleDict({"conv": OrientedMeshConv(c_in, c_out), "bn": NodeBatchNorm(c_out)})
+def _block(c_in: int, c_out: int, init: str) -> torch.nn.ModuleDict:
+    return torch.nn.ModuleDict(
+        {"conv": OrientedMeshConv(c_in, c_out, init=init), "bn": NodeBatchNorm(c_out)}
+    )
 
 
 class MeshSegmenter(torch.nn.Module):
     """A three-level mesh UNet: a class score per face of the finest level, on any
     :class:`~sphgnn.graph.MeshHierarchy` (closed, or open: empty slots read zeros)."""
 
-    def __init__(self, in_channels: int, num_classes: int, max_level: int, width: int = 32):
+    def __init__(
+        self,
+        in_channels: int,
+        num_classes: int,
+        max_level: int,
+        width: int = 32,
+        init: str = "torch",
+    ):
         super().__init__()
         self.max_level = max_level
-        self.down = torch.nn.ModuleList(
-            [_block(in_channels, width), _block(width, 2 * width), _block(2 * width, 2 * width)]
-        )
-        self.up = torch.nn.ModuleList([_block(4 * width, width), _block(2 * width, width)])
+        down = [(in_channels, width), (width, 2 * width), (2 * width, 2 * width)]
+        self.down = torch.nn.ModuleList(_block(c_in, c_out, init) for c_in, c_out in down)
+        up = [(4 * width, width), (2 * width, width)]
+        self.up = torch.nn.ModuleList(_block(c_in, c_out, init) for c_in, c_out in up)
         self.pool, self.unpool = MeshPool("max"), MeshUnpool("copy")
         self.head = torch.nn.Linear(width, num_classes)
 
@@ -113,13 +122,21 @@ class MeshSegmenter(torch.nn.Module):
         return self.head(x)
 
 
-def run(epochs: int = 8, train: int = 120, test: int = 60, level: int = 3, seed: int = 0) -> dict:
-    """Train on ``train`` shapes, report the per-face accuracy on ``test`` others."""
+def run(
+    epochs: int = 8,
+    train: int = 120,
+    test: int = 60,
+    level: int = 3,
+    seed: int = 0,
+    init: str = "torch",
+) -> dict:
+    """Train on ``train`` shapes, report the per-face accuracy on ``test`` others; ``init``: the
+    convolutions' weight initialisation (:data:`sphgnn.nn.conv.INITS`)."""
     torch.manual_seed(seed)
     start = time.perf_counter()
     train_set = make_dataset(train, seed, level)
     test_set = make_dataset(test, seed, level, offset=train)
-    model = MeshSegmenter(train_set[0].x.size(1), len(PARTS), level)
+    model = MeshSegmenter(train_set[0].x.size(1), len(PARTS), level, init=init)
     fit(model, train_set, epochs, batch_size=8)
     correct = total = ends = 0
     with torch.no_grad():
@@ -134,6 +151,7 @@ def run(epochs: int = 8, train: int = 120, test: int = 60, level: int = 3, seed:
         "test": test,
         "epochs": epochs,
         "level": level,
+        "init": init,
         "seconds": time.perf_counter() - start,
     }
 

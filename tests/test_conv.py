@@ -1,6 +1,8 @@
 """MeshConv / SubdivNetConv against the formula, invariances, batching, gradients, PyG
 composition."""
 
+import math
+
 import pytest
 import torch
 from torch_geometric.data import Batch, Data
@@ -150,6 +152,39 @@ def test_repr_and_reset_parameters():
     conv.reset_parameters()
     assert not torch.equal(w, conv.lin.weight)
     assert repr(SubdivNetConv(2, 3)) == "SubdivNetConv(2, 3)"
+
+
+@pytest.mark.parametrize("cls", [MeshConv, OrientedMeshConv, SubdivNetConv])
+def test_glorot_init_is_pyg_s_rgcn_init_per_slot_and_zero_bias(cls):
+    from torch_geometric.nn import RGCNConv
+
+    c_in, c_out = 48, 80
+    torch.manual_seed(0)
+    conv = cls(c_in, c_out, init="glorot")
+    bound = math.sqrt(6.0 / (c_in + c_out))  # PyG's glorot of each [C_in, C_out] relation
+    rgcn = RGCNConv(c_in, c_out, num_relations=3)
+    for ours, theirs in ((conv.lin.weight, rgcn.weight), (conv.lin.weight, rgcn.root)):
+        assert float(ours.abs().max()) <= bound and float(theirs.abs().max()) <= bound
+        # uniform on [-bound, bound]: std bound / sqrt(3), as PyG's (within sampling error)
+        assert float(ours.std()) == pytest.approx(bound / math.sqrt(3), rel=0.03)
+        assert float(theirs.std()) == pytest.approx(float(ours.std()), rel=0.05)
+    assert torch.equal(conv.lin.bias, torch.zeros_like(conv.lin.bias))
+    default = cls(c_in, c_out)  # torch's Linear: bound 1 / sqrt(4 C_in), a non-zero bias
+    assert float(default.lin.weight.abs().max()) <= 1 / math.sqrt(4 * c_in) < bound / 2
+    assert bool(default.lin.bias.ne(0).all())
+    with torch.no_grad():
+        conv.lin.weight.fill_(1.0)
+        conv.lin.bias.fill_(1.0)
+    conv.reset_parameters()  # applies the layer's own init again
+    assert float(conv.lin.weight.abs().max()) <= bound and not conv.lin.bias.any()
+    lazy = cls(-1, c_out, init="glorot")  # sized by its first input, then initialised
+    g = sphere_graph(1)
+    lazy(torch.randn(g.num_nodes, c_in), nbr=g.nbr, orientation=g.orientation)
+    assert float(lazy.lin.weight.std()) == pytest.approx(bound / math.sqrt(3), rel=0.03)
+    assert not lazy.lin.bias.any()
+    assert repr(conv).endswith("init='glorot')")
+    with pytest.raises(ValueError, match="init must be one of"):
+        cls(2, 3, init="xavier")
 
 
 def test_bad_input():

@@ -358,3 +358,44 @@ def test_stanford_blank_bands_get_no_depth(tmp_path):
     assert (gt[:2] == 0).all() and (gt[-3:] == 0).all() and (gt[2:-3] == 2.0).all()
     kept = Stanford2D3D(root, "train", height=H, width=W, to_sphere=None, blank_bands_invalid=False)
     assert (kept[0]["gt"].numpy() == 2.0).all()
+
+
+def test_prepare_stanford2d3d_lists_the_fold_and_reports_what_training_reads(tmp_path, capsys):
+    from sphgnn.cli.prepare import main
+
+    root = tmp_path / "s2d3d"
+    for k in range(20):  # area_1: 19 training panoramas and the 20th held out for validation
+        pano = root / "area_1" / "pano"
+        _write(pano / "rgb" / CAM.format(k=k, kind="rgb"), _rgb(k)[..., ::-1])
+        _write(pano / "depth" / CAM.format(k=k, kind="depth"), np.full((H, W), 1024, np.uint16))
+    rgb = _rgb(99)
+    rgb[:2] = 0  # a blank band at the top
+    depth = np.full((H, W), 2048, np.uint16)  # 4 m
+    depth[-1] = 65535  # invalid
+    _write(root / "area_5a" / "pano" / "rgb" / CAM.format(k=99, kind="rgb"), rgb[..., ::-1])
+    _write(root / "area_5a" / "pano" / "depth" / CAM.format(k=99, kind="depth"), depth)
+    out = tmp_path / "lists"
+    assert main(["stanford2d3d", "--root", str(root), "--out", str(out)]) == 0
+    lines = {
+        s: (out / f"stanford2d3d_{s}.txt").read_text().split("\n")[:-1]
+        for s in ("train", "val", "test")
+    }
+    assert [len(lines[s]) for s in ("train", "val", "test")] == [19, 1, 1]
+    for split in lines:  # the lists give the loader the same panoramas
+        by_list = Stanford2D3D(root, split_file=out / f"stanford2d3d_{split}.txt", to_sphere=None)
+        assert [e.rgb for e in by_list.entries] == [
+            e.rgb for e in Stanford2D3D(root, split, to_sphere=None).entries
+        ]
+    assert (
+        "office_9_" in lines["val"][0]
+    )  # the 20th by path and "area_5a/pano/depth/" in lines["test"][0]
+    printed = capsys.readouterr().out.splitlines()
+    test_line = next(line for line in printed if line.startswith("test "))
+    # 2 blank rows and 1 invalid row of 16: 13/16 valid, all at 4 m
+    assert "blank bands 2 + 0 rows, 81.2% valid, 4.00..4.00 m" in test_line, test_line
+    assert printed[-1].startswith("21 panoramas of")
+    assert main(["stanford2d3d", "--root", str(tmp_path / "none"), "--out", str(out)]) == 2
+    assert "is not a folder" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as stop:
+        main(["stanford2d3d", "--root", str(root), "--out", str(out), "--height", "64"])
+    assert stop.value.code == 2 and "are for matterport3d" in capsys.readouterr().err

@@ -108,4 +108,60 @@ def section_layers(repeat: int) -> list[str]:
         lines.append(f"| {level} | {ms(t_reshape)} | {ms(t_scatter)} |")
 
     lines.append("")
+    return lines + _scatter_against_torch(repeat, batch, channels)
+
+
+def _scatter_against_torch(repeat: int, batch: int, channels: int) -> list[str]:
+    """torch_scatter's reductions where sphgnn uses them, against torch's own operations
+    computing the same numbers (the same tie rule for max: :func:`sphgnn.nn.pool.first_max`)."""
+    from torch_scatter import scatter, scatter_max, scatter_mean
+
+    from sphgnn.nn.pool import first_max
+
+    def mean(x, index, size):
+        total = x.new_zeros(size, x.size(1)).index_add_(0, index, x)
+        count = torch.bincount(index, minlength=size).clamp_min(1).to(x.dtype)
+        return total / count[:, None]
+
+    lines = [
+        f"torch_scatter against torch's own operations for the same numbers, batch {batch}, "
+        f"{channels} channels, forward+backward, median of {repeat}: the generic convolution's "
+        "sum of messages into slots (`index_add_`), and MeshPool with a cluster vector (max: "
+        "`first_max`, torch's `scatter_reduce` keeping scatter_max's tie rule; mean: `index_add_` "
+        "over the counts).",
+        "",
+        "| level | operation | torch_scatter (ms) | torch (ms) | torch / torch_scatter |",
+        "|---:|---|---:|---:|---:|",
+    ]
+    for level in (5, 6):
+        g = graph.sphere_graph(level)
+        rows = batch * g.num_nodes
+        messages = torch.randn(3 * rows, channels, requires_grad=True)  # one per edge
+        slot = g.edge_index[1] * 3 + g.edge_type  # each edge fills one slot of the buffer
+        slots = torch.cat([slot + 3 * g.num_nodes * b for b in range(batch)])
+        x = torch.randn(rows, channels, requires_grad=True)
+        cluster = torch.arange(rows) // 4
+        size = rows // 4
+        cases = {
+            "sum into slots (generic conv)": (
+                lambda: scatter(messages, slots, dim=0, dim_size=3 * rows, reduce="sum"),
+                lambda: messages.new_zeros(3 * rows, channels).index_add_(0, slots, messages),
+            ),
+            "max over a cluster (MeshPool)": (
+                lambda: scatter_max(x, cluster, dim=0, dim_size=size)[0],
+                lambda: first_max(x, cluster, size),
+            ),
+            "mean over a cluster (MeshPool)": (
+                lambda: scatter_mean(x, cluster, dim=0, dim_size=size),
+                lambda: mean(x, cluster, size),
+            ),
+        }
+        for name, (theirs, ours) in cases.items():
+            torch.testing.assert_close(ours(), theirs())  # the same numbers
+            t_theirs = median_time(lambda fn=theirs: fn().sum().backward(), repeat)
+            t_ours = median_time(lambda fn=ours: fn().sum().backward(), repeat)
+            lines.append(
+                f"| {level} | {name} | {ms(t_theirs)} | {ms(t_ours)} | {t_ours / t_theirs:.2f} |"
+            )
+    lines.append("")
     return lines

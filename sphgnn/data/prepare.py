@@ -1,5 +1,6 @@
 """Datasets made ready for training, without MATLAB: Matterport3D's skyboxes and undistorted depth
-views stitched into equirectangular panoramas, and the checks and summary of every panorama.
+views stitched into equirectangular panoramas, Stanford2D3D checked and listed, and the summary of
+every panorama.
 
 Matterport3D ships no panoramas: per tripod spot, 6 skybox faces of colour
 (``matterport_skybox_images/<pano>_skybox<k>_sami.jpg``) and 18 perspective depth views
@@ -18,6 +19,12 @@ The layout written is UniFuse's, which :class:`~sphgnn.data.Matterport3D` and th
 most papers publish name: ``<out>/<house>/pano_skybox_color/<pano>.jpg`` (JPEG quality
 :data:`JPEG_QUALITY`), ``<out>/<house>/pano_depth/<pano>.png`` (uint16, 1/4000 m), and split
 lists ``<out>/matterport3d_<split>.txt``.
+
+Stanford2D3D ships equirectangular panoramas, so nothing is copied: its loader
+(:class:`~sphgnn.data.Stanford2D3D`) converts the depth unit (1/512 m, 65535 invalid) and makes
+the blank top and bottom bands invalid when it reads (:func:`~sphgnn.data.datasets.blank_bands`).
+:func:`prepare_stanford2d3d` reads every panorama that way, reports what training will see, and
+writes the official fold's lists with the validation panoramas the loader holds out.
 """
 
 from __future__ import annotations
@@ -33,7 +40,7 @@ import numpy as np
 from .. import sampling
 from .._io import atomic_write_bytes
 from ..images import encode_png, read_rgb
-from .datasets import read_depth
+from .datasets import Stanford2D3D, blank_bands, read_depth
 
 log = logging.getLogger(__name__)
 
@@ -264,6 +271,46 @@ def prepare_matterport3d(
     return rows
 
 
+def prepare_stanford2d3d(root: str | Path, out: str | Path) -> list[dict]:
+    """Read every panorama of Stanford2D3D's official fold 1 under ``root`` as training reads it
+    (depth in metres, blank bands invalid) and write its split lists into ``out``:
+    ``stanford2d3d_<split>.txt`` for ``train``, ``val`` (every 20th panorama of the training
+    areas) and ``test`` (areas 5a and 5b), ``<rgb> <depth>`` paths relative to ``root``, which
+    ``split_file`` / ``data.split_files`` take as they are.
+
+    Returns one summary per panorama: area, panorama, split, the blank bands' rows (top, bottom)
+    and what is left (valid share, depth range in m). A split whose areas are missing is skipped,
+    said so; ``FileNotFoundError`` names the layout expected when ``root`` holds no panorama.
+    """
+    root, out = Path(root), Path(out)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root} is not a folder (Stanford2D3D's areas, --root)")
+    rows: list[dict] = []
+    missing: FileNotFoundError | None = None
+    for split in ("train", "val", "test"):
+        try:
+            data = Stanford2D3D(root, split, to_sphere=None)
+        except FileNotFoundError as error:  # the loader names the layout it expected
+            log.warning("skipped the %s split: %s", split, error)
+            missing = error
+            continue
+        lines = []
+        for i, entry in enumerate(data.entries):
+            rgb, depth = data.read(i)  # at the files' own size: nothing resampled
+            top, bottom = blank_bands(rgb)
+            area = entry.rgb.relative_to(root).parts[0]
+            rows.append(
+                {"area": area, "panorama": data.name(i), "split": split, "top": top}
+                | {"bottom": bottom, **summary(depth)}
+            )
+            lines.append(f"{entry.rgb.relative_to(root)} {entry.depth.relative_to(root)}")
+        text = "\n".join(lines) + "\n" if lines else ""
+        atomic_write_bytes(out / f"stanford2d3d_{split}.txt", text.encode())
+    if not rows and missing is not None:
+        raise missing
+    return rows
+
+
 __all__ = [
     "DEPTH_SCALE",
     "JPEG_QUALITY",
@@ -272,6 +319,7 @@ __all__ = [
     "View",
     "parse_camera_conf",
     "prepare_matterport3d",
+    "prepare_stanford2d3d",
     "skybox_to_equirect",
     "summary",
     "view_points",

@@ -22,8 +22,8 @@ Orientation-aware layers (``num_orientations = 2``, :class:`OrientedMeshConv`) k
 per triangle orientation class and read each node's class from ``orientation`` (or the stencil).
 """
 
-from .base import OrderedNeighbourConv
+from .base import INITS, OrderedNeighbourConv
 from .mesh_conv import MeshConv, OrientedMeshConv
 from .subdivnet_conv import SubdivNetConv
 
-__all__ = ["MeshConv", "OrderedNeighbourConv", "OrientedMeshConv", "SubdivNetConv"]
+__all__ = ["INITS", "MeshConv", "OrderedNeighbourConv", "OrientedMeshConv", "SubdivNetConv"]

@@ -10,6 +10,7 @@ import warnings
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+from torch.nn.parameter import is_lazy
 from torch_geometric.nn import MessagePassing
 from torch_scatter import scatter
 
@@ -33,6 +34,13 @@ def _chunked_inference(x: Tensor, num_rows: int) -> bool:
     )
 
 
+INITS = ("torch", "glorot")
+r"""Weight initialisations of the mesh convolutions: ``"torch"`` (``Linear``'s own: uniform with
+bound :math:`1 / \sqrt{4 C_{in}}`, the bias likewise) or ``"glorot"`` (PyG's, as ``RGCNConv``
+initialises each relation's weights: uniform with bound :math:`\sqrt{6 / (C_{in} + C_{out})}` for
+every slot's matrix, zero bias)."""
+
+
 class OrderedNeighbourConv(MessagePassing):
     """Base class: gathers the ordered stencil ``[..., N, 4, C]``; :meth:`combine` maps it to
     ``4 * in_channels`` features that one ``Linear`` per orientation class turns into the output.
@@ -50,6 +58,9 @@ class OrderedNeighbourConv(MessagePassing):
     slot and node): three reads of tensor values, so host syncs on a GPU and graph breaks under
     ``torch.compile``. Graphs built by :mod:`sphgnn.graph` are valid by construction: pass
     ``check_slots=False`` in hot loops (after :func:`validate_slots` once, for graphs of your own).
+
+    ``init`` picks the weights' initialisation (:data:`INITS`: ``"torch"``, the default, or PyG's
+    ``"glorot"``); :meth:`reset_parameters` applies it.
     """
 
     num_orientations: int = 1
@@ -63,8 +74,11 @@ class OrderedNeighbourConv(MessagePassing):
         num_orientations: int = 1,
         check_slots: bool = True,
         cached: bool = False,
+        init: str = "torch",
         **kwargs,
     ):
+        if init not in INITS:
+            raise ValueError(f"init must be one of {INITS}, got {init!r}")
         if kwargs.setdefault("aggr", "sum") not in ("sum", "add"):
             raise ValueError(
                 f"{type(self).__name__} fills one slot per edge: aggr must be 'sum', got "
@@ -85,6 +99,7 @@ class OrderedNeighbourConv(MessagePassing):
         self.num_orientations = num_orientations
         self.check_slots = check_slots
         self.cached = cached
+        self.init = init
         self._cached_stencil: Stencil | None = None
         self._classes_seen = False  # whether the first input's orientation classes were checked
         if in_channels == -1:  # lazy, as PyG's layers: sized by the first input
@@ -94,11 +109,20 @@ class OrderedNeighbourConv(MessagePassing):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        """Reinitialise the base class's state and the weights of ``self.lin``."""
+        """Reinitialise the base class's state and the weights of ``self.lin`` by ``init``
+        (:data:`INITS`; a lazy layer's when its first input sizes it)."""
         super().reset_parameters()
         self._cached_stencil = None
-        if hasattr(self, "lin"):
+        if not hasattr(self, "lin") or is_lazy(self.lin.weight):
+            return
+        if self.init == "torch":
             self.lin.reset_parameters()
+            return
+        bound = math.sqrt(6.0 / (self.in_channels + self.out_channels))
+        with torch.no_grad():
+            self.lin.weight.uniform_(-bound, bound)
+            if self.lin.bias is not None:
+                self.lin.bias.zero_()
 
     def forward(
         self,
@@ -135,7 +159,9 @@ class OrderedNeighbourConv(MessagePassing):
             )
         if self.in_channels == -1:  # the first input sizes a lazy layer
             self.in_channels = x.size(-1)
-            self.lin.initialize_parameters(x.new_empty(0, 4 * self.in_channels))
+            self.lin.initialize_parameters(x.new_empty(0, 4 * self.in_channels))  # torch's init
+            if self.init != "torch":
+                self.reset_parameters()
         if x.size(-1) != self.in_channels:
             raise ValueError(
                 f"{type(self).__name__}: x must have {self.in_channels} channels in its last dim, "
@@ -367,7 +393,8 @@ class OrderedNeighbourConv(MessagePassing):
 
     def __repr__(self) -> str:
         extra = f", num_orientations={self.num_orientations}" if self.num_orientations > 1 else ""
+        extra += f", init={self.init!r}" if self.init != "torch" else ""
         return f"{type(self).__name__}({self.in_channels}, {self.out_channels}{extra})"
 
 
-__all__ = ["OrderedNeighbourConv"]
+__all__ = ["INITS", "OrderedNeighbourConv"]

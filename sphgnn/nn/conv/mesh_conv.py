@@ -29,6 +29,8 @@ class MeshConv(OrderedNeighbourConv):
             :obj:`True`; see :class:`OrderedNeighbourConv`).
         cached (bool, optional): keep the stencil of the first ``nbr=`` call for every later
             one, for a layer that sees one graph (default: :obj:`False`).
+        init (str, optional): ``"torch"`` (``Linear``'s initialisation) or ``"glorot"`` (PyG's:
+            glorot weights, zero bias; :data:`~sphgnn.nn.conv.INITS`) (default: ``"torch"``).
         **kwargs (optional): additional arguments of
             :class:`torch_geometric.nn.conv.MessagePassing` (``aggr`` must stay ``"sum"``).
 
@@ -79,7 +81,7 @@ class OrientedMeshConv(MeshConv):
         in_channels (int): input features per node (``-1``: from the first input).
         out_channels (int): output features per node.
         bias (bool, optional): learn the additive biases (default: :obj:`True`).
-        **kwargs (optional): as :class:`MeshConv` (``check_slots``, ``cached``, and
+        **kwargs (optional): as :class:`MeshConv` (``check_slots``, ``cached``, ``init``, and
             :class:`torch_geometric.nn.conv.MessagePassing`'s arguments).
 
     Shapes:

@@ -23,7 +23,7 @@ class SubdivNetConv(OrderedNeighbourConv):
         in_channels (int): input features per node (``-1``: from the first input).
         out_channels (int): output features per node.
         bias (bool, optional): learn the additive bias :math:`\mathbf{b}` (default: :obj:`True`).
-        **kwargs (optional): as :class:`MeshConv` (``check_slots``, ``cached``, and
+        **kwargs (optional): as :class:`MeshConv` (``check_slots``, ``cached``, ``init``, and
             :class:`torch_geometric.nn.conv.MessagePassing`'s arguments).
 
     Shapes:
