@@ -38,3 +38,10 @@ def test_the_device_section_runs_its_code_path_on_the_cpu():
     if not torch.cuda.is_available():
         with pytest.raises(SystemExit, match="needs a CUDA GPU"):
             section_device(1, "cuda")
+
+
+def test_the_sections_find_the_configs_they_measure():
+    from benchmarks.common import CONFIGS
+
+    assert (CONFIGS / "synthetic.yaml").is_file() and CONFIGS.parent.joinpath("sphgnn").is_dir()
+    load_config(CONFIGS / "synthetic.yaml")  # what the training and data sections load

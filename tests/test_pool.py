@@ -109,6 +109,10 @@ def test_the_traceable_max_equals_scatter_max_and_gives_each_cluster_one_gradien
     present = torch.bincount(cluster, minlength=7) > 0
     assert torch.equal(per_cluster[present], torch.ones(int(present.sum()), 3))  # one row takes it
     assert set(grad.unique().tolist()) <= {0.0, 1.0}
+    leaf = x.detach().requires_grad_()  # the same winner among ties as scatter_max's
+    (theirs,) = torch.autograd.grad(scatter_max(leaf, cluster, dim=0, dim_size=7)[0].sum(), leaf)
+    assert torch.equal(grad, theirs)
+    torch.testing.assert_close(MeshPool("max")(x, cluster, 7), out)  # what MeshPool runs
 
 
 @pytest.mark.slow

@@ -59,7 +59,7 @@ def model_config(mr: int, tr: int = 2, width: float = 1.0, checkpointing: bool =
     )
 
 
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 MEMORY_LIMIT_GIB = 20.0

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import statistics
 
-from .common import ms, once
+from sphgnn.runtime import load_config
+from studies.profiling import profile_in_subprocess
+
+from .common import CONFIGS, model_config, ms, once
 
 
 def section_data(repeat: int) -> list[str]:
@@ -27,13 +30,25 @@ def section_data(repeat: int) -> list[str]:
         "Full loading pipeline in one process (render or read the cached `.npz`, "
         "random yaw + flip + colour",
         "jitter, sample to the sphere at SR = MR + TR with targets for output stages 0..3), "
-        "samples per second:",
+        "samples per second, beside what the training step asks for: the batch-4 fp32 step of "
+        "the model trained at that size (a fresh process, median of 2 steps) as samples per "
+        "second. At 128x256 that is the study's frontier sphere row ({4,2}, width 0.29); at the "
+        "larger sizes the paper's width 1.0.",
         "",
         "| MR,TR | panorama | render each time | from the on-disk cache "
-        "| with a random 3-D rotation too |",
-        "|---|---|---:|---:|---:|",
+        "| with a random 3-D rotation too | the training step's demand |",
+        "|---|---|---:|---:|---:|---:|",
     ]
-    for (mr, tr), (h, w) in (((5, 2), (256, 512)), ((6, 2), (512, 1024))):
+    frontier = load_config(
+        CONFIGS / "synthetic.yaml",
+        ["data.height=128", "data.width=256", "model.mr=4", "model.tr=2", "model.width=0.29"],
+    )
+    demands = {
+        (4, 2): frontier,
+        (5, 2): model_config(5, 2, 1.0),
+        (6, 2): model_config(6, 2, 1.0),
+    }
+    for (mr, tr), (h, w) in (((4, 2), (128, 256)), ((5, 2), (256, 512)), ((6, 2), (512, 1024))):
         to_sphere = ToSphere(mr, tr, stages=(0, 1, 2, 3), max_depth=16)
         with tempfile.TemporaryDirectory() as cache:
             rates = []
@@ -52,6 +67,10 @@ def section_data(repeat: int) -> list[str]:
                 for i in range(count):
                     ds.read(i)
                 rates.append(count / once(lambda ds=ds: [ds[i] for i in range(count)]))
-        lines.append(f"| {mr},{tr} | {h}x{w} | {rates[0]:.1f} | {rates[1]:.1f} | {rates[2]:.1f} |")
+        step = profile_in_subprocess(demands[mr, tr], batch=4, repeat=2)["train"]
+        lines.append(
+            f"| {mr},{tr} | {h}x{w} | {rates[0]:.1f} | {rates[1]:.1f} | {rates[2]:.1f} "
+            f"| {4 / step:.1f} |"
+        )
     lines.append("")
     return lines

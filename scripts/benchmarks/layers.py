@@ -95,7 +95,7 @@ def section_layers(repeat: int) -> list[str]:
         "",
         "Pooling (max over the 4 children), batch 4, 64 channels, forward+backward:",
         "",
-        "| level | reshape (ms) | torch_scatter with a cluster vector (ms) |",
+        "| level | reshape (ms) | with a cluster vector (ms) |",
         "|---:|---:|---:|",
     ]
     pool = MeshPool("max")

@@ -3,7 +3,9 @@
 On the icosphere the children of face ``i`` are faces ``4i .. 4i+3``, also in a PyG batch of
 spheres (node-major) and in a dense ``[B, F, C]`` tensor: pooling is then a reshape and unpooling
 a ``repeat_interleave``. For any other graph pass the cluster assignment (``cluster[i]`` is the
-parent of node ``i``); pooling then scatters with torch_scatter.
+parent of node ``i``); pooling then scatters: the maximum in torch's own operations
+(:func:`first_max`, 0.7x ``torch_scatter.scatter_max``'s time forward+backward in
+docs/benchmarks.md), the mean with torch_scatter (as fast as torch's ``index_add_``).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from typing import Literal
 
 import torch
 from torch import Tensor
-from torch_scatter import scatter_max, scatter_mean
+from torch_scatter import scatter_mean
 
 from ..mesh import smooth_unpool_stencil
 
@@ -20,10 +22,10 @@ CHILDREN = 4
 
 
 def first_max(x: Tensor, cluster: Tensor, num_clusters: int) -> Tensor:
-    """``torch_scatter.scatter_max(x, cluster, dim=0)[0]`` in torch's own operations, which
-    ``torch.compile`` traces without a break: each ``(cluster, channel)`` takes its first maximal
-    row, so the whole gradient goes to one row, as ``scatter_max``'s does; a cluster with no row
-    reads 0.
+    """``torch_scatter.scatter_max(x, cluster, dim=0)[0]`` in torch's own operations, faster (two
+    ``scatter_reduce`` and a gather) and traced by ``torch.compile`` without a break: each
+    ``(cluster, channel)`` takes its first maximal row, so the whole gradient goes to one row, as
+    ``scatter_max``'s does; a cluster with no row reads 0.
 
     Shapes: ``x`` [N, C], ``cluster`` [N] -> [num_clusters, C].
     """
@@ -57,7 +59,7 @@ class MeshPool(torch.nn.Module):
     Shapes:
         - **input:** ``x`` :math:`(*, N, C)`; optional ``cluster`` :math:`(N)` with ``x``
           :math:`(N, C)` and ``num_clusters`` (default ``cluster.max() + 1``, a host sync; pass
-          it under ``torch.compile``, which then traces :func:`first_max`, break-free).
+          it under ``torch.compile``, which then traces the pooling break-free).
         - **output:** :math:`(*, N / 4, C)`, or ``(num_clusters, C)`` with ``cluster``.
     """
 
@@ -84,10 +86,8 @@ class MeshPool(torch.nn.Module):
                 f"and {list(cluster.shape)}"
             )
         if self.reduce == "max":
-            if torch.compiler.is_compiling():  # scatter_max has no kernel for tracing
-                size = int(cluster.max()) + 1 if num_clusters is None else num_clusters
-                return first_max(x, cluster, size)
-            return scatter_max(x, cluster, dim=0, dim_size=num_clusters)[0]
+            size = int(cluster.max()) + 1 if num_clusters is None else num_clusters
+            return first_max(x, cluster, size)
         return scatter_mean(x, cluster, dim=0, dim_size=num_clusters)
 
     def extra_repr(self) -> str:
