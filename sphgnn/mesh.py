@@ -410,17 +410,27 @@ def north_frames(
     return best % 3, np.where(best < 3, 1, -1).astype(np.int8)
 
 
-def north_deviation(level: int, labelling: str = DEFAULT_LABELLING) -> np.ndarray:
-    """Signed angle (degrees) from each face's up to the local north, float64 [F].
+def frame_deviation(
+    vertices: np.ndarray, faces: np.ndarray, orientation: np.ndarray, normals: np.ndarray
+) -> np.ndarray:
+    """Signed angle (degrees) from each face's up to the local north in its plane, float64 [F],
+    for any faces [F, 3] in their slot frames with ``orientation`` [F] (+1 / -1) and unit
+    ``normals`` [F, 3] (the planes).
 
-    A face's up is :func:`frame_up` for upright faces and its opposite for inverted ones
-    (:func:`orientation`); the angle is positive counter-clockwise seen from outside the sphere.
+    A face's up is :func:`frame_up` for upright faces and its opposite for inverted ones; the
+    angle is positive counter-clockwise seen from the side the normal points to.
     """
-    lv = get_level(level, labelling)
-    up = frame_up(lv.vertices, lv.faces) * lv.orientation[:, None]
-    north = local_north(lv.centers)
-    sin = np.einsum("ij,ij->i", np.cross(up, north), lv.centers)
+    up = frame_up(vertices, faces, normals) * np.asarray(orientation)[:, None]
+    north = local_north(normals)
+    sin = np.einsum("ij,ij->i", np.cross(up, north), normals)
     return np.degrees(np.arctan2(sin, np.einsum("ij,ij->i", up, north)))
+
+
+def north_deviation(level: int, labelling: str = DEFAULT_LABELLING) -> np.ndarray:
+    """:func:`frame_deviation` of the icosphere's faces of ``level`` in ``labelling``
+    (:func:`orientation`), seen from outside the sphere."""
+    lv = get_level(level, labelling)
+    return frame_deviation(lv.vertices, lv.faces, lv.orientation, lv.centers)
 
 
 def get_level(level: int, labelling: str = DEFAULT_LABELLING) -> Level:
@@ -697,6 +707,7 @@ __all__ = [
     "get_level",
     "half_edge_twins",
     "local_north",
+    "frame_deviation",
     "north_deviation",
     "north_frames",
     "icosphere",

@@ -518,6 +518,31 @@ def test_north_slots_follow_the_geometry_not_the_files_vertex_order():
         MeshDualGraph(labelling="canonical")
 
 
+def _north_and_native_deviation(m):
+    v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces)
+    normals = mesh.face_normals(v, f)
+    shift, classes = mesh.north_frames(v, f, normals)
+    rolled = np.take_along_axis(f, (np.arange(3) + shift[:, None]) % 3, axis=1)
+    north = np.abs(mesh.frame_deviation(v, rolled, classes, normals))
+    native = np.abs(mesh.frame_deviation(v, f, np.ones(len(f)), normals))
+    return north, native, np.abs(normals[:, 2]) > 1 - 1e-9  # horizontal: no north there
+
+
+def test_north_frames_on_a_user_mesh_point_north_as_on_the_sphere():
+    # measured as on the sphere (mesh.north_deviation: 32.8 degrees at most at level 5)
+    north, native, _ = _north_and_native_deviation(shapes()["capsule"])
+    assert north.max() < 27 and native.max() > 170  # the file's order points anywhere
+    north, _, horizontal = _north_and_native_deviation(trimesh.creation.cylinder(0.5, 2.0))
+    assert north[~horizontal].max() < 2  # upright side faces: up is north
+    assert horizontal.any()  # the caps have no north: their frames take +x instead
+    np.testing.assert_allclose(  # the sphere's measure is the same function
+        mesh.north_deviation(2, "north"),
+        mesh.frame_deviation(
+            *mesh.icosphere(2, "north"), mesh.orientation(2, "north"), mesh.face_centers(2)
+        ),
+    )
+
+
 def test_a_star_shaped_mesh_is_coarsened_below_its_own_resolution():
     from sphgnn.remesh import remesh_error, star_remesh
 
