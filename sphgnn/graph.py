@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from torch import Tensor
 from torch_geometric.data import Data
+from torch_geometric.data.storage import GlobalStorage
 from torch_geometric.transforms import BaseTransform
 
 from . import mesh
@@ -378,6 +379,30 @@ _LEVEL_KEY = re.compile(r"^(face|edge_index|edge_type|nbr|rev|orientation|cluste
 _GRAPH_KEYS = ("edge_index", "edge_type", "nbr", "rev", "orientation")
 
 
+class MixedHierarchies(KeyError):
+    """A level key one hierarchy of a batch lacks: they differ in depth or boundary. A
+    ``KeyError`` (what PyG's storage raises), with its message printed as it is."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+class _LevelStorage(GlobalStorage):
+    """A hierarchy's attribute storage: reading a level key it lacks, as PyG's batching reads every
+    key of the first sample from each of the others, names the mixed batch."""
+
+    def __getitem__(self, key: str) -> Any:
+        try:
+            return super().__getitem__(key)
+        except KeyError:
+            if isinstance(key, str) and _LEVEL_KEY.match(key):
+                raise MixedHierarchies(
+                    f"a MeshHierarchy holds no {key}: batch hierarchies of one depth, labelling "
+                    "and boundary (open meshes apart from closed ones)"
+                ) from None
+            raise
+
+
 class MeshHierarchy(Data):
     """The dual graphs of the subdivision levels ``0 .. max_level`` of a triangle mesh (closed, or
     open with ``open_boundary``) and the cluster maps between them: what
@@ -437,7 +462,7 @@ class MeshHierarchy(Data):
         **kwargs: Any,
     ):
         if base is None:  # PyG rebuilds instances (batching, slicing) from keyword tensors
-            super().__init__(**kwargs)
+            self._data_init(**kwargs)
             return
         if getattr(base, "pos", None) is None or getattr(base, "face", None) is None:
             raise ValueError("base must be a Data with pos [V, 3] and face [3, F]")
@@ -454,6 +479,11 @@ class MeshHierarchy(Data):
         if "nbr_0" not in self:  # open: the reference sign of the mirror check
             self.handedness = int(torch.sign(self._volumes())[0])
 
+    def _data_init(self, **kwargs: Any) -> None:
+        """``Data.__init__`` with the hierarchy's storage (:class:`_LevelStorage`)."""
+        Data.__init__(self, **kwargs)
+        object.__setattr__(self._store, "__class__", _LevelStorage)  # storages keep attributes
+
     def _init_levels(
         self,
         levels: list[mesh.Level],
@@ -468,8 +498,7 @@ class MeshHierarchy(Data):
             attrs.update({f"{key}_{level}": t[key] for key in _GRAPH_KEYS if key in t})
             if level:
                 attrs[f"cluster_{level}"] = torch.arange(len(lv.faces)) // 4
-        Data.__init__(
-            self,
+        self._data_init(
             pos=torch.from_numpy(levels[-1].vertices.astype(np.float32)),
             num_nodes=len(levels[-1].faces),
             num_levels=len(levels),
@@ -665,7 +694,7 @@ class SphereHierarchy(MeshHierarchy):
         self, max_level: int | None = None, labelling: str = mesh.DEFAULT_LABELLING, **kwargs: Any
     ):
         if max_level is None:
-            Data.__init__(self, **kwargs)
+            self._data_init(**kwargs)
             return
         max_level = check_level(max_level, "max_level")
         labelling = mesh.check_labelling(labelling)

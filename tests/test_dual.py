@@ -235,6 +235,12 @@ def test_batches_of_mixed_depth_or_labelling_are_refused_by_name():
     mixed_depth = Batch.from_data_list([_box_hierarchy(1), _box_hierarchy(2)])
     with pytest.raises(ValueError, match=r"different max_level.*\[2, 3\]"):
         mixed_depth.graph(0)
+    from sphgnn.graph import MixedHierarchies
+
+    with pytest.raises(MixedHierarchies, match="holds no face_2: batch hierarchies of one depth"):
+        Batch.from_data_list([_box_hierarchy(2), _box_hierarchy(1)])  # the deeper one first
+    with pytest.raises(MixedHierarchies, match="holds no nbr_0.*open meshes apart"):
+        Batch.from_data_list([_box_hierarchy(1), MeshHierarchy(_open_box(), 1, open_boundary=True)])
     mixed = Batch.from_data_list([_box_hierarchy(2, "north"), _box_hierarchy(2, "canonical")])
     with pytest.raises(ValueError, match="different labellings"):
         mixed.graph(0)
