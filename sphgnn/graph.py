@@ -413,9 +413,9 @@ class MeshHierarchy(Data):
     and areas are computed from it when asked for (:meth:`graph`, :meth:`face_centres`). A
     transform that moves ``pos`` (``NormalizeScale``, ``RandomRotate``, ``RandomScale``, ...)
     therefore moves every level, and nothing derived can go stale. A mirror (``RandomFlip``) turns
-    the winding, and with it the slot order, inside out: :meth:`graph` refuses it (a closed mesh
-    must enclose a positive volume; an open one must keep the sign of the volume it spans with its
-    centroid, unless it is flat, where a mirror is a rotation).
+    the winding, and with it the slot order, inside out: :meth:`graph` refuses it (the volume the
+    mesh spans with its centroid must keep its sign, that of a closed mesh the volume it encloses;
+    a flat mesh has none, and a mirror of it is a rotation).
 
     On an open mesh each boundary edge is an empty slot at every level (subdivision splits it in
     two): no edge fills it, so the layers' generic path reads zeros there, and the levels hold no
@@ -430,8 +430,8 @@ class MeshHierarchy(Data):
             (``arange(F_l) // 4``: children of face ``i`` are faces ``4i .. 4i+3``).
         num_levels, labelling, project: ``max_level + 1``, the slot labelling, and whether face
             centres lie on the unit sphere.
-        handedness: the sign of the volume the mesh encloses (closed: ``1``) or spans with its
-            centroid (open; ``0`` when flat), for the mirror check.
+        handedness: the sign of the volume the mesh spans with its centroid when built (``1`` for
+            a closed mesh wound outward, ``0`` for a flat one), for the mirror check.
 
     ``num_nodes`` is the finest level's face count, so per-face features ``x`` / labels ``y`` of
     the finest level batch as PyG node attributes. Batching offsets every level by its own face
@@ -476,8 +476,7 @@ class MeshHierarchy(Data):
         )
         graphs = [_tensors(lv) for lv in levels]
         self._init_levels(levels, graphs, mesh.check_labelling(labelling), project, kwargs)
-        if "nbr_0" not in self:  # open: the reference sign of the mirror check
-            self.handedness = int(torch.sign(self._volumes())[0])
+        self.handedness = int(torch.sign(self._volumes())[0])  # what the mirror check keeps
 
     def _data_init(self, **kwargs: Any) -> None:
         """``Data.__init__`` with the hierarchy's storage (:class:`_LevelStorage`)."""

@@ -225,6 +225,12 @@ def test_a_mirrored_hierarchy_and_node_subsets_are_refused_in_one_line():
     h = _box_hierarchy()
     with pytest.raises(ValueError, match="mirrored"):
         T.RandomFlip(axis=0, p=1.0)(h).graph(1)
+    inward = from_trimesh(trimesh.creation.box())
+    inward.face = inward.face.flip(0)  # a closed mesh wound inward is consistent too
+    turned = MeshHierarchy(inward, 1)
+    assert int(turned.handedness) == -1 and turned.graph(1).num_nodes == 48
+    with pytest.raises(ValueError, match="mirrored"):  # its own sign is what a mirror loses
+        T.RandomFlip(axis=0, p=1.0)(turned).graph(1)
     with pytest.raises(ValueError, match="breaks the cluster maps"):
         h.subgraph(torch.randperm(h.num_nodes))
     with pytest.raises(ValueError, match="take graph"):
