@@ -12,6 +12,7 @@ build disjoint unions (graph after graph) that keep each index inside its own gr
 from __future__ import annotations
 
 import re
+import warnings
 from functools import lru_cache
 from typing import Any
 
@@ -21,9 +22,11 @@ from torch import Tensor
 from torch_geometric.data import Data
 from torch_geometric.data.storage import GlobalStorage
 from torch_geometric.transforms import BaseTransform
+from torch_geometric.utils import scatter
 
 from . import mesh
 from ._checks import check_level
+from .nn.stencil import validate_slots
 
 
 @lru_cache(maxsize=None)
@@ -245,10 +248,7 @@ def mesh_dual_graph(
         orientation = (1 - classes.astype(np.int64)) // 2
     twin, _, _ = mesh.half_edge_twins(faces, pos.size(0), open_boundary=open_boundary)
     num = faces.shape[0]
-    twin = torch.from_numpy(twin).view(num, 3).to(pos.device)
-    boundary = twin < 0
-    nbr = torch.where(boundary, -1, twin.div(3, rounding_mode="floor"))
-    rev = torch.where(boundary, -1, twin.remainder(3))
+    nbr, rev = (torch.from_numpy(t).to(pos.device) for t in mesh.slot_tables(twin))
     tri = pos[face.t()]  # [F, 3 corners, 3]
     cross = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     norm = cross.norm(dim=1, keepdim=True)
@@ -379,6 +379,33 @@ _LEVEL_KEY = re.compile(r"^(face|edge_index|edge_type|nbr|rev|orientation|cluste
 _GRAPH_KEYS = ("edge_index", "edge_type", "nbr", "rev", "orientation")
 
 
+def _signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """The volume triangles [F, 3] into ``vertices`` [V, 3] span with their mean centre (a closed
+    mesh's enclosed volume, positive when wound outward)."""
+    tri = vertices[faces] - vertices[faces].mean(axis=(0, 1))
+    return float(np.linalg.det(tri).sum() / 6)
+
+
+def _handedness(vertices: np.ndarray, faces: np.ndarray) -> int:
+    """The sign a mirror would flip: of the volume an open mesh spans with its centroid; 0 for a
+    flat mesh (a mirror of it is a rotation) and, with a warning, for one whose volume vanishes
+    though it is curved (a mirror cannot be told from its geometry)."""
+    used = vertices[np.unique(faces)]
+    spread = np.linalg.svd(used - used.mean(axis=0), compute_uv=False)
+    if spread[-1] <= 1e-6 * spread[0]:
+        return 0
+    volume = _signed_volume(vertices, faces)
+    scale = np.linalg.norm(used - used.mean(axis=0), axis=1).max()  # unchanged by rotations
+    if abs(volume) <= 1e-9 * scale**3:
+        warnings.warn(
+            "MeshHierarchy: this open mesh spans no volume with its centroid, so a mirror of it "
+            "(RandomFlip) cannot be told from its geometry and will not be refused",
+            stacklevel=3,
+        )
+        return 0
+    return 1 if volume > 0 else -1
+
+
 class MixedHierarchies(KeyError):
     """A level key one hierarchy of a batch lacks: they differ in depth or boundary. A
     ``KeyError`` (what PyG's storage raises), with its message printed as it is."""
@@ -397,8 +424,9 @@ class _LevelStorage(GlobalStorage):
         except KeyError:
             if isinstance(key, str) and _LEVEL_KEY.match(key):
                 raise MixedHierarchies(
-                    f"a MeshHierarchy holds no {key}: batch hierarchies of one depth, labelling "
-                    "and boundary (open meshes apart from closed ones)"
+                    f"a MeshHierarchy holds no {key}: it has levels 0..max_level only, and an "
+                    "open one (open_boundary=True) no nbr / rev; a batch must hold hierarchies of "
+                    "one depth and one kind (open or closed)"
                 ) from None
             raise
 
@@ -413,31 +441,35 @@ class MeshHierarchy(Data):
     and areas are computed from it when asked for (:meth:`graph`, :meth:`face_centres`). A
     transform that moves ``pos`` (``NormalizeScale``, ``RandomRotate``, ``RandomScale``, ...)
     therefore moves every level, and nothing derived can go stale. A mirror (``RandomFlip``) turns
-    the winding, and with it the slot order, inside out: :meth:`graph` refuses it (the volume the
-    mesh spans with its centroid must keep its sign, that of a closed mesh the volume it encloses;
-    a flat mesh has none, and a mirror of it is a rotation).
+    the winding, and with it the slot order, inside out: :meth:`graph` refuses it. A closed mesh is
+    wound outward when built (each face's vertex order reversed if it enclosed a negative volume),
+    so a mirror shows as a negative volume; an open mesh keeps its winding and the sign of the
+    volume it spans with its centroid (``handedness``). A flat mesh has no handedness (a mirror of
+    it is a rotation), and neither, said by a warning, has a curved open mesh whose volume vanishes.
 
-    On an open mesh each boundary edge is an empty slot at every level (subdivision splits it in
-    two): no edge fills it, so the layers' generic path reads zeros there, and the levels hold no
-    ``nbr`` / ``rev`` (the fast path needs full tables).
+    With ``open_boundary`` each boundary edge is an empty slot at every level (subdivision splits
+    it in two): no edge fills it, so the layers' generic path reads zeros there, and the levels
+    hold no ``nbr`` / ``rev`` (the fast path needs full tables), whether or not the mesh has a
+    boundary, so that open and closed samples of one dataset store the same keys.
 
     Attributes:
         pos: float32 [V, 3], the vertices of the finest level.
         face_l: int64 [3, F_l], the triangles of level ``l`` (into ``pos``), in its slot frames.
         edge_index_l, edge_type_l, nbr_l, rev_l, orientation_l: level ``l``'s dual graph
-            (:class:`MeshGraph`; ``nbr_l`` / ``rev_l`` only on a closed mesh).
+            (:class:`MeshGraph`; ``nbr_l`` / ``rev_l`` not with ``open_boundary``).
         cluster_l: int64 [F_l] for ``l >= 1``, each face's parent at level ``l - 1``
             (``arange(F_l) // 4``: children of face ``i`` are faces ``4i .. 4i+3``).
-        num_levels, labelling, project: ``max_level + 1``, the slot labelling, and whether face
-            centres lie on the unit sphere.
+        num_levels, labelling, project, open_boundary: ``max_level + 1``, the slot labelling,
+            whether face centres lie on the unit sphere, and whether boundaries were accepted.
         handedness: the sign of the volume the mesh spans with its centroid when built (``1`` for
-            a closed mesh wound outward, ``0`` for a flat one), for the mirror check.
+            a closed mesh, ``0`` when it cannot tell a mirror), for the mirror check.
 
     ``num_nodes`` is the finest level's face count, so per-face features ``x`` / labels ``y`` of
     the finest level batch as PyG node attributes. Batching offsets every level by its own face
     count (faces by the vertex count); a batch of ``B`` hierarchies keeps ``cluster_l ==
     arange(B * F_l) // 4`` and :meth:`level_batch` gives each level's batch vector. A batch of
-    hierarchies of different depths or labellings is refused when it is used. ``subgraph`` and
+    hierarchies of different depths, labellings or kinds (open or closed) is refused by name
+    (:class:`MixedHierarchies` while batching, or ``ValueError`` when it is used). ``subgraph`` and
     ``edge_subgraph`` are refused: a node subset breaks the cluster maps (take ``graph(l)``'s).
 
     Args:
@@ -466,17 +498,20 @@ class MeshHierarchy(Data):
             return
         if getattr(base, "pos", None) is None or getattr(base, "face", None) is None:
             raise ValueError("base must be a Data with pos [V, 3] and face [3, F]")
+        vertices = base.pos.detach().cpu().double().numpy()
+        faces = base.face.t().cpu().numpy()
+        if not open_boundary and _signed_volume(vertices, faces) < 0:
+            faces = faces[:, ::-1]  # wound inward: outward, as every closed mesh here
         levels = mesh.subdivision_levels(
-            base.pos.detach().cpu().double().numpy(),
-            base.face.t().cpu().numpy(),
-            check_level(max_level, "max_level"),
-            labelling,
-            project,
-            open_boundary,
+            vertices, faces, check_level(max_level, "max_level"), labelling, project, open_boundary
         )
         graphs = [_tensors(lv) for lv in levels]
+        if open_boundary:  # the same keys whether or not this mesh has a boundary
+            graphs = [{k: v for k, v in g.items() if k not in ("nbr", "rev")} for g in graphs]
         self._init_levels(levels, graphs, mesh.check_labelling(labelling), project, kwargs)
-        self.handedness = int(torch.sign(self._volumes())[0])  # what the mirror check keeps
+        self.open_boundary = bool(open_boundary)
+        if open_boundary:
+            self.handedness = _handedness(vertices, faces)
 
     def _data_init(self, **kwargs: Any) -> None:
         """``Data.__init__`` with the hierarchy's storage (:class:`_LevelStorage`)."""
@@ -503,6 +538,7 @@ class MeshHierarchy(Data):
             num_levels=len(levels),
             labelling=labelling,
             project=bool(project),
+            open_boundary=False,
             handedness=1,
             **attrs,
             **kwargs,
@@ -564,31 +600,21 @@ class MeshHierarchy(Data):
         return centres.to(self.pos.dtype)
 
     def _volumes(self) -> Tensor:
-        """The signed volume of each graph's level-0 faces about their mean centre, float64 [B]:
-        a closed mesh's enclosed volume (wherever the centre lies); 0 where it is below 1e-6 of
-        the cube of the graph's extent (a flat open mesh)."""
+        """The signed volume of each graph's level-0 faces about their mean centre, float64 [B]
+        (a closed mesh's enclosed volume, wherever the centre lies)."""
         tri = self.pos.double()[self["face_0"].t()]  # [F_0, 3 corners, 3]
         graph = self.level_batch(0)
         count = int(graph.max()) + 1
-        centres = tri.mean(1)
-
-        def per_graph(values: Tensor, reduce: str) -> Tensor:
-            index = graph.view(-1, *[1] * (values.dim() - 1)).expand_as(values)
-            out = torch.zeros(count, *values.shape[1:], dtype=values.dtype)
-            return out.scatter_reduce_(0, index, values, reduce, include_self=False)
-
-        centre = per_graph(centres, "mean")
-        volume = per_graph(torch.linalg.det(tri - centre[graph][:, None]) / 6, "sum")
-        extent = (per_graph(centres, "amax") - per_graph(centres, "amin")).amax(1)
-        return torch.where(volume.abs() < 1e-6 * extent**3, 0.0, volume)
+        centre = scatter(tri.mean(1), graph, 0, dim_size=count, reduce="mean")
+        volume = torch.linalg.det(tri - centre[graph][:, None]) / 6
+        return scatter(volume, graph, 0, dim_size=count, reduce="sum")
 
     def _check_winding(self) -> None:
         """Raise if ``pos`` was mirrored: a mirror turns the winding and the slot order inside
-        out, so the sign of each graph's volume (:meth:`_volumes`) must stay its
-        ``handedness``."""
-        expected = torch.as_tensor(getattr(self, "handedness", 1)).view(-1)
+        out, so each graph's volume (:meth:`_volumes`) turns against its ``handedness``."""
         volume = self._volumes()
-        if bool(((expected != 0) & (torch.sign(volume) != expected)).any()):
+        expected = torch.as_tensor(getattr(self, "handedness", 1), device=volume.device).view(-1)
+        if bool(((expected != 0) & (torch.sign(volume) == -expected)).any()):
             raise ValueError(
                 f"{type(self).__name__}: pos was mirrored (e.g. by RandomFlip): its faces now wind "
                 "the other way and so do their slots; mirror the mesh before building the "
@@ -603,6 +629,8 @@ class MeshHierarchy(Data):
     def _level_attrs(self, level: int) -> dict[str, Any]:
         check_level(level, "level", max_level=self.max_level)
         self._one("labelling", "labellings")  # a mixed batch is refused before a level is read
+        if "open_boundary" in self:
+            self._one("open_boundary", "kinds (open_boundary)")
         self._check_winding()
         attrs = {key: self[f"{key}_{level}"] for key in _GRAPH_KEYS if f"{key}_{level}" in self}
         return attrs | {
@@ -616,7 +644,8 @@ class MeshHierarchy(Data):
         check_level(level, "level", max_level=self.max_level)
         batch = getattr(self, "batch", None)
         if batch is None:
-            return torch.zeros(self[f"face_{level}"].size(1), dtype=torch.long)
+            faces = self[f"face_{level}"]
+            return torch.zeros(faces.size(1), dtype=torch.long, device=faces.device)
         return batch[:: 4 ** (self.max_level - level)]
 
     def cluster(self, level: int) -> Tensor:
@@ -640,10 +669,13 @@ class MeshHierarchy(Data):
 
     def validate(self, raise_on_error: bool = True) -> bool:
         """PyG's checks, and each level's: face / slot / cluster tables of the right shapes and
-        in range, one depth and labelling, outward winding."""
+        in range, slots 0..2 filled once each, every edge inside one graph of a batch, one depth,
+        labelling and kind, and not mirrored."""
         ok = super().validate(raise_on_error=raise_on_error)
         try:
             max_level, _ = self.max_level, self.labelling_name
+            if "open_boundary" in self:
+                self._one("open_boundary", "kinds (open_boundary)")
             self._check_winding()
             vertices = self.pos.size(0)
             for level in range(max_level + 1):
@@ -662,14 +694,20 @@ class MeshHierarchy(Data):
                         f"edge_index_{level} must be [2, E] face indices of its level, with "
                         f"edge_type_{level} [E]"
                     )
+                validate_slots(edges, slots, n)
+                graph = self.level_batch(level)
+                if not torch.equal(graph[edges[0]], graph[edges[1]]):
+                    raise ValueError(f"edge_index_{level} joins faces of different graphs")
                 nbr = self[f"nbr_{level}"] if f"nbr_{level}" in self else None
                 if nbr is not None and (
                     nbr.shape != (n, 3) or int(nbr.min()) < 0 or int(nbr.max()) >= n
                 ):
                     raise ValueError(f"nbr_{level} must be [{n}, 3] face indices of its level")
-                if level and not torch.equal(self[f"cluster_{level}"], torch.arange(n) // 4):
+                if level and not torch.equal(
+                    self[f"cluster_{level}"], torch.arange(n, device=faces.device) // 4
+                ):
                     raise ValueError(f"cluster_{level} must be arange({n}) // 4")
-        except ValueError:
+        except (ValueError, KeyError):  # KeyError: a level key missing (MixedHierarchies)
             if raise_on_error:
                 raise
             return False

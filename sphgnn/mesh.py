@@ -240,7 +240,7 @@ class Level:
         level: subdivision level ``l``.
         labelling: ``"canonical"``, ``"native"`` or ``"north"``.
         vertices: float64 [V, 3].
-        faces: int64 [F, 3], outward winding.
+        faces: int64 [F, 3], outward winding on the icosphere (another mesh's: its own).
         nbr: int64 [F, 3], face across edge ``k`` (from vertex ``k`` to ``k + 1``); ``-1`` on a
             boundary edge of an open mesh.
         rev: int64 [F, 3], slot of ``f`` in ``nbr[f, k]`` (``-1`` on a boundary edge).
@@ -294,6 +294,14 @@ def subdivide(
     ).reshape(-1, 3)
 
 
+def slot_tables(twin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(nbr, rev)`` int64 [F, 3] of the half-edge twins [3F] (:func:`half_edge_twins`): the face
+    across each edge and its slot there, ``-1`` for both on a boundary edge."""
+    twin = np.asarray(twin).reshape(-1, 3)
+    boundary = twin < 0
+    return np.where(boundary, -1, twin // 3), np.where(boundary, -1, twin % 3)
+
+
 def _native_level(
     vertices: np.ndarray, faces: np.ndarray, open_boundary: bool = False
 ) -> tuple[np.ndarray, ...]:
@@ -301,8 +309,7 @@ def _native_level(
     (read-only); with ``open_boundary`` a boundary slot has ``nbr == rev == -1``."""
     twin, edge_id, edge_vertices = half_edge_twins(faces, len(vertices), open_boundary)
     edge_id = edge_id.reshape(-1, 3)
-    nbr = np.where(twin < 0, -1, twin // 3).reshape(-1, 3)
-    rev = np.where(twin < 0, -1, twin % 3).reshape(-1, 3)
+    nbr, rev = slot_tables(twin)
     _readonly(vertices, faces, edge_id, edge_vertices, nbr, rev)
     return vertices, faces, edge_id, edge_vertices, nbr, rev
 
@@ -716,6 +723,7 @@ __all__ = [
     "num_faces",
     "num_vertices",
     "orientation",
+    "slot_tables",
     "smooth_unpool_stencil",
     "subdivide",
     "subdivision_levels",

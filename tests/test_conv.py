@@ -182,6 +182,10 @@ def test_glorot_init_is_pyg_s_rgcn_init_per_slot_and_zero_bias(cls):
     lazy(torch.randn(g.num_nodes, c_in), nbr=g.nbr, orientation=g.orientation)
     assert float(lazy.lin.weight.std()) == pytest.approx(bound / math.sqrt(3), rel=0.03)
     assert not lazy.lin.bias.any()
+    loaded = cls(-1, c_out, init="glorot")  # weights loaded before the first input: kept
+    loaded.load_state_dict(lazy.state_dict())
+    loaded(torch.randn(g.num_nodes, c_in), nbr=g.nbr, orientation=g.orientation)
+    assert torch.equal(loaded.lin.weight, lazy.lin.weight)
     assert repr(conv).endswith("init='glorot')")
     with pytest.raises(ValueError, match="init must be one of"):
         cls(2, 3, init="xavier")

@@ -386,9 +386,8 @@ def test_prepare_stanford2d3d_lists_the_fold_and_reports_what_training_reads(tmp
         assert [e.rgb for e in by_list.entries] == [
             e.rgb for e in Stanford2D3D(root, split, to_sphere=None).entries
         ]
-    assert (
-        "office_9_" in lines["val"][0]
-    )  # the 20th by path and "area_5a/pano/depth/" in lines["test"][0]
+    assert "office_9_" in lines["val"][0]  # the 20th by path
+    assert "area_5a/pano/depth/" in lines["test"][0]
     printed = capsys.readouterr().out.splitlines()
     test_line = next(line for line in printed if line.startswith("test "))
     # 2 blank rows and 1 invalid row of 16: 13/16 valid, all at 4 m
@@ -396,6 +395,20 @@ def test_prepare_stanford2d3d_lists_the_fold_and_reports_what_training_reads(tmp
     assert printed[-1].startswith("21 panoramas of")
     assert main(["stanford2d3d", "--root", str(tmp_path / "none"), "--out", str(out)]) == 2
     assert "is not a folder" in capsys.readouterr().err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["stanford2d3d", "--root", str(empty), "--out", str(out)]) == 2
+    assert "no Stanford2D3D panoramas under" in capsys.readouterr().err
+    assert (out / "stanford2d3d_test.txt").is_file()  # a failed run removes nothing
+    test_depth = root / "area_5a" / "pano" / "depth" / CAM.format(k=99, kind="depth")
+    test_depth.unlink()
+    assert main(["stanford2d3d", "--root", str(root), "--out", str(out)]) == 2
+    assert "1 file(s) missing, first: " in capsys.readouterr().err
+    (root / "area_5a" / "pano" / "rgb" / CAM.format(k=99, kind="rgb")).unlink()
+    assert main(["stanford2d3d", "--root", str(root), "--out", str(out)]) == 0  # no test areas
+    assert not (out / "stanford2d3d_test.txt").exists()  # the earlier test list, removed
+    said = capsys.readouterr()
+    assert "removed" in said.out + said.err and (out / "stanford2d3d_train.txt").is_file()
     with pytest.raises(SystemExit) as stop:
         main(["stanford2d3d", "--root", str(root), "--out", str(out), "--height", "64"])
     assert stop.value.code == 2 and "are for matterport3d" in capsys.readouterr().err

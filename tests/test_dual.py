@@ -226,10 +226,11 @@ def test_a_mirrored_hierarchy_and_node_subsets_are_refused_in_one_line():
     with pytest.raises(ValueError, match="mirrored"):
         T.RandomFlip(axis=0, p=1.0)(h).graph(1)
     inward = from_trimesh(trimesh.creation.box())
-    inward.face = inward.face.flip(0)  # a closed mesh wound inward is consistent too
-    turned = MeshHierarchy(inward, 1)
-    assert int(turned.handedness) == -1 and turned.graph(1).num_nodes == 48
-    with pytest.raises(ValueError, match="mirrored"):  # its own sign is what a mirror loses
+    inward.face = inward.face.flip(0)  # a closed mesh wound inward: wound outward when built
+    turned = MeshHierarchy(inward, 1, "native")
+    assert torch.equal(turned.face_0, inward.face.flip(0))  # each face's order reversed back
+    assert int(turned.handedness) == 1 and turned.graph(1).num_nodes == 48
+    with pytest.raises(ValueError, match="mirrored"):
         T.RandomFlip(axis=0, p=1.0)(turned).graph(1)
     with pytest.raises(ValueError, match="breaks the cluster maps"):
         h.subgraph(torch.randperm(h.num_nodes))
@@ -243,10 +244,18 @@ def test_batches_of_mixed_depth_or_labelling_are_refused_by_name():
         mixed_depth.graph(0)
     from sphgnn.graph import MixedHierarchies
 
-    with pytest.raises(MixedHierarchies, match="holds no face_2: batch hierarchies of one depth"):
+    with pytest.raises(MixedHierarchies, match="holds no face_2: it has levels 0..max_level"):
         Batch.from_data_list([_box_hierarchy(2), _box_hierarchy(1)])  # the deeper one first
-    with pytest.raises(MixedHierarchies, match="holds no nbr_0.*open meshes apart"):
-        Batch.from_data_list([_box_hierarchy(1), MeshHierarchy(_open_box(), 1, open_boundary=True)])
+    scan = MeshHierarchy(_open_box(), 1, open_boundary=True)
+    with pytest.raises(MixedHierarchies, match="holds no nbr_0.*one kind"):
+        Batch.from_data_list([_box_hierarchy(1), scan])
+    open_first = Batch.from_data_list([scan, _box_hierarchy(1)])  # collates: the first's keys
+    with pytest.raises(ValueError, match=r"different kinds \(open_boundary\)"):
+        open_first.graph(0)
+    assert not open_first.validate(raise_on_error=False)
+    closed_scan = MeshHierarchy(from_trimesh(trimesh.creation.box()), 1, open_boundary=True)
+    assert "nbr_0" not in closed_scan  # the keys follow the flag, not the mesh
+    Batch.from_data_list([scan, closed_scan]).graph(1)
     mixed = Batch.from_data_list([_box_hierarchy(2, "north"), _box_hierarchy(2, "canonical")])
     with pytest.raises(ValueError, match="different labellings"):
         mixed.graph(0)
@@ -257,6 +266,18 @@ def test_batches_of_mixed_depth_or_labelling_are_refused_by_name():
     one.nbr_1[0, 0] = 10**6
     with pytest.raises(ValueError, match="nbr_1 must be"):
         one.validate()
+    crossing = Batch.from_data_list([_box_hierarchy(2), _box_hierarchy(2)])
+    crossing.edge_index_1[0, 0] = 60  # a face of the second box feeds one of the first
+    with pytest.raises(ValueError, match="edge_index_1 joins faces of different graphs"):
+        crossing.validate()
+    crossing = Batch.from_data_list([_box_hierarchy(2), _box_hierarchy(2)])
+    crossing.edge_index_2[0, 0] = 10**6
+    with pytest.raises(ValueError, match="edge_index_2 must be"):
+        crossing.validate()
+    crossing = Batch.from_data_list([_box_hierarchy(2), _box_hierarchy(2)])
+    crossing.edge_type_0[0] = crossing.edge_type_0[1]  # two edges into one slot
+    with pytest.raises(ValueError, match="at most one incoming edge per slot"):
+        crossing.validate()
 
 
 def _open_box(removed: int = 1) -> Data:
@@ -324,6 +345,19 @@ def test_batches_of_open_hierarchies_offset_each_level_by_its_face_count():
         assert counts.tolist() == [ga.num_nodes, gb.num_nodes]
 
 
+def test_the_mirror_check_is_per_graph_in_a_batch():
+    a = MeshHierarchy(_open_box(), 1, open_boundary=True)
+    b = MeshHierarchy(_open_box(), 1, open_boundary=True)
+    b.pos = b.pos + torch.tensor([10.0, 0.0, 0.0])  # elsewhere: each graph has its own centre
+    batch = Batch.from_data_list([a, b])
+    batch.graph(1)
+    second = batch.batch.new_zeros(batch.pos.size(0), dtype=torch.bool)
+    second[a.pos.size(0) :] = True
+    batch.pos[second, 1] *= -1  # mirror the second mesh only: the volumes would sum to 0
+    with pytest.raises(ValueError, match="pos was mirrored"):
+        batch.graph(1)
+
+
 def test_an_open_hierarchy_refuses_a_mirror_unless_it_is_flat():
     import torch_geometric.transforms as T
 
@@ -338,6 +372,20 @@ def test_an_open_hierarchy_refuses_a_mirror_unless_it_is_flat():
     f = MeshHierarchy(flat, 1, open_boundary=True)
     assert int(f.handedness) == 0  # a mirror of a flat mesh is a rotation: nothing to refuse
     T.RandomFlip(axis=0, p=1.0)(f).graph(1)
+    sheet = torch.cartesian_prod(torch.arange(6.0), torch.arange(6.0))
+    bumpy = torch.cat([sheet, 1e-3 * (sheet**2).sum(1, keepdim=True)], dim=1)  # nearly flat
+    cells = [(6 * i + j, 6 * i + j + 6, 6 * i + j + 1) for i in range(5) for j in range(5)]
+    cells += [(6 * i + j + 1, 6 * i + j + 6, 6 * i + j + 7) for i in range(5) for j in range(5)]
+    nearly = MeshHierarchy(Data(pos=bumpy, face=torch.tensor(cells).t()), 1, open_boundary=True)
+    assert int(nearly.handedness) != 0
+    T.RandomRotate(45, axis=2)(T.RandomRotate(60, axis=0)(nearly)).graph(1)  # not a mirror
+    box = _open_box()
+    twins = Data(
+        pos=torch.cat([box.pos, -box.pos]), face=torch.cat([box.face, box.face + len(box.pos)], 1)
+    )
+    with pytest.warns(UserWarning, match="cannot be told from its geometry"):
+        balanced = MeshHierarchy(twins, 0, open_boundary=True)  # a box and its point reflection
+    assert int(balanced.handedness) == 0
 
 
 def test_mesh_hierarchy_refuses_open_meshes():
@@ -547,12 +595,17 @@ def test_north_frames_on_a_user_mesh_point_north_as_on_the_sphere():
     north, _, horizontal = _north_and_native_deviation(trimesh.creation.cylinder(0.5, 2.0))
     assert north[~horizontal].max() < 2  # upright side faces: up is north
     assert horizontal.any()  # the caps have no north: their frames take +x instead
-    np.testing.assert_allclose(  # the sphere's measure is the same function
-        mesh.north_deviation(2, "north"),
-        mesh.frame_deviation(
-            *mesh.icosphere(2, "north"), mesh.orientation(2, "north"), mesh.face_centers(2)
-        ),
-    )
+    # the sign: a face whose up is turned by theta counter-clockwise (seen from its normal, +x)
+    # from north (-z) deviates by -theta; an inverted face's up is the opposite
+    for theta in (-50.0, -10.0, 0.0, 20.0, 70.0):
+        t = np.radians(theta)
+        up = np.array([0.0, np.sin(t), -np.cos(t)])  # north turned towards +y
+        side = np.array([0.0, -np.cos(t), -np.sin(t)])  # up turned clockwise: winds to +x
+        triangle = np.stack([-side, side, up])
+        args = (triangle, np.array([[0, 1, 2]]), np.array([1]), np.array([[1.0, 0, 0]]))
+        assert mesh.frame_deviation(*args) == pytest.approx([-theta])
+    inverted = mesh.frame_deviation(triangle, np.array([[0, 1, 2]]), [-1], np.array([[1.0, 0, 0]]))
+    assert inverted == pytest.approx([180 - 70.0])
 
 
 def test_a_star_shaped_mesh_is_coarsened_below_its_own_resolution():

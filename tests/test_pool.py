@@ -113,6 +113,10 @@ def test_the_traceable_max_equals_scatter_max_and_gives_each_cluster_one_gradien
     (theirs,) = torch.autograd.grad(scatter_max(leaf, cluster, dim=0, dim_size=7)[0].sum(), leaf)
     assert torch.equal(grad, theirs)
     torch.testing.assert_close(MeshPool("max")(x, cluster, 7), out)  # what MeshPool runs
+    poisoned = torch.tensor([[1.0], [float("nan")], [2.0], [3.0]])
+    pooled = first_max(poisoned, torch.tensor([0, 0, 1, 1]), 2)
+    assert torch.isnan(pooled[0]).all() and pooled[1].item() == 3.0  # as the reshape path
+    assert torch.isnan(MeshPool("max")(poisoned)[0]).all()
 
 
 @pytest.mark.slow

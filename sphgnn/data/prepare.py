@@ -273,30 +273,48 @@ def prepare_matterport3d(
 
 def prepare_stanford2d3d(root: str | Path, out: str | Path) -> list[dict]:
     """Read every panorama of Stanford2D3D's official fold 1 under ``root`` as training reads it
-    (depth in metres, blank bands invalid) and write its split lists into ``out``:
-    ``stanford2d3d_<split>.txt`` for ``train``, ``val`` (every 20th panorama of the training
-    areas) and ``test`` (areas 5a and 5b), ``<rgb> <depth>`` paths relative to ``root``, which
-    ``split_file`` / ``data.split_files`` take as they are.
+    (depth in metres, blank bands invalid, the loader's checks) and write its split lists into
+    ``out``: ``stanford2d3d_<split>.txt`` for ``train``, ``val`` (every 20th panorama of the
+    training areas) and ``test`` (areas 5a and 5b), ``<rgb> <depth>`` paths relative to ``root``,
+    which ``split_file=`` and ``data.train_split`` / ``val_split`` / ``test_split`` take as they
+    are.
 
     Returns one summary per panorama: area, panorama, split, the blank bands' rows (top, bottom)
-    and what is left (valid share, depth range in m). A split whose areas are missing is skipped,
-    said so; ``FileNotFoundError`` names the layout expected when ``root`` holds no panorama.
+    and what is left (valid share, depth range in m). Missing areas of the fold are named (they
+    change which panoramas validation holds out); a split with none of its areas is skipped and
+    an earlier list of it removed, said so. Raises ``FileNotFoundError`` naming the layout
+    expected when ``root`` holds no panorama, or the depth files that are missing.
     """
     root, out = Path(root), Path(out)
     if not root.is_dir():
         raise FileNotFoundError(f"{root} is not a folder (Stanford2D3D's areas, --root)")
-    rows: list[dict] = []
-    missing: FileNotFoundError | None = None
+    areas = [a for split in Stanford2D3D.FOLD1.values() for a in split]
+    absent = [a for a in areas if not (root / a / "pano" / "rgb").is_dir()]
+    if absent:
+        log.warning("%s holds no %s: the lists leave them out", root, ", ".join(absent))
+    splits: dict[str, Stanford2D3D] = {}
+    skipped: dict[str, FileNotFoundError] = {}
     for split in ("train", "val", "test"):
         try:
-            data = Stanford2D3D(root, split, to_sphere=None)
+            splits[split] = Stanford2D3D(root, split, to_sphere=None)
         except FileNotFoundError as error:  # the loader names the layout it expected
-            log.warning("skipped the %s split: %s", split, error)
-            missing = error
-            continue
+            skipped[split] = error
+    if not splits:
+        raise skipped["train"]
+    lost = [f for data in splits.values() for f in data.missing_files()]
+    if lost:
+        raise FileNotFoundError(f"{len(lost)} file(s) missing, first: {lost[0]}")
+    for split, error in skipped.items():  # only now: a failed run keeps the earlier lists
+        log.warning("skipped the %s split: %s", split, error)
+        stale = out / f"stanford2d3d_{split}.txt"
+        if stale.is_file():
+            stale.unlink()
+            log.warning("removed %s, the list of an earlier run", stale)
+    rows: list[dict] = []
+    for split, data in splits.items():
         lines = []
         for i, entry in enumerate(data.entries):
-            rgb, depth = data.read(i)  # at the files' own size: nothing resampled
+            rgb, depth = data.checked(i)  # at the files' own size: nothing resampled
             top, bottom = blank_bands(rgb)
             area = entry.rgb.relative_to(root).parts[0]
             rows.append(
@@ -306,8 +324,6 @@ def prepare_stanford2d3d(root: str | Path, out: str | Path) -> list[dict]:
             lines.append(f"{entry.rgb.relative_to(root)} {entry.depth.relative_to(root)}")
         text = "\n".join(lines) + "\n" if lines else ""
         atomic_write_bytes(out / f"stanford2d3d_{split}.txt", text.encode())
-    if not rows and missing is not None:
-        raise missing
     return rows
 
 

@@ -4,8 +4,8 @@ On the icosphere the children of face ``i`` are faces ``4i .. 4i+3``, also in a 
 spheres (node-major) and in a dense ``[B, F, C]`` tensor: pooling is then a reshape and unpooling
 a ``repeat_interleave``. For any other graph pass the cluster assignment (``cluster[i]`` is the
 parent of node ``i``); pooling then scatters: the maximum in torch's own operations
-(:func:`first_max`, 0.7x ``torch_scatter.scatter_max``'s time forward+backward in
-docs/benchmarks.md), the mean with torch_scatter (as fast as torch's ``index_add_``).
+(:func:`first_max`, 0.7x ``torch_scatter.scatter_max``'s time forward+backward on the 2-core CPU
+of docs/benchmarks.md), the mean with torch_scatter (as fast as torch's ``index_add_`` there).
 """
 
 from __future__ import annotations
@@ -22,10 +22,11 @@ CHILDREN = 4
 
 
 def first_max(x: Tensor, cluster: Tensor, num_clusters: int) -> Tensor:
-    """``torch_scatter.scatter_max(x, cluster, dim=0)[0]`` in torch's own operations, faster (two
-    ``scatter_reduce`` and a gather) and traced by ``torch.compile`` without a break: each
-    ``(cluster, channel)`` takes its first maximal row, so the whole gradient goes to one row, as
-    ``scatter_max``'s does; a cluster with no row reads 0.
+    """``torch_scatter.scatter_max(x, cluster, dim=0)[0]`` in torch's own operations (two
+    ``scatter_reduce`` and a gather; faster on the CPU measured, and traced by ``torch.compile``
+    without a break): each ``(cluster, channel)`` takes its first maximal row, so the whole
+    gradient goes to one row, as ``scatter_max``'s does on the CPU; a cluster with no row reads 0.
+    A NaN propagates, as in the reshape path and ``torch.max`` (``scatter_max`` skips it).
 
     Shapes: ``x`` [N, C], ``cluster`` [N] -> [num_clusters, C].
     """
@@ -39,7 +40,8 @@ def first_max(x: Tensor, cluster: Tensor, num_clusters: int) -> Tensor:
         first = torch.full_like(best, rows, dtype=torch.long)
         first = first.scatter_reduce(0, index, candidate, "amin", include_self=True)
     picked = x.gather(0, first.clamp_max(rows - 1))
-    return torch.where(first < rows, picked, torch.zeros_like(picked))
+    missing = torch.where(torch.isnan(best), best, torch.zeros_like(best))  # NaN, or no row
+    return torch.where(first < rows, picked, missing)
 
 
 class MeshPool(torch.nn.Module):

@@ -159,8 +159,9 @@ class OrderedNeighbourConv(MessagePassing):
             )
         if self.in_channels == -1:  # the first input sizes a lazy layer
             self.in_channels = x.size(-1)
+            fresh = is_lazy(self.lin.weight)  # not loaded from a state dict meanwhile
             self.lin.initialize_parameters(x.new_empty(0, 4 * self.in_channels))  # torch's init
-            if self.init != "torch":
+            if fresh and self.init != "torch":
                 self.reset_parameters()
         if x.size(-1) != self.in_channels:
             raise ValueError(
