@@ -160,3 +160,18 @@ def test_tiny_study_writes_the_report_and_its_figures(tmp_path, root):
     partial = study(train=False)
     assert "**Incomplete:**" in partial and "canonical (seeds " in partial
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_study_row_resolves_to_its_budget_group_and_row_overrides():
+    from pathlib import Path
+
+    from studies.results import study_row_config
+
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    row = study_row_config(
+        configs, "Frontier at 128x256, about 0.33 GFLOP", "SphereDepth {4,2} (width 0.29)"
+    )
+    assert (row.model.mr, row.model.tr, row.model.width) == (4, 2, 0.29)  # the row's own
+    assert (row.data.height, row.data.width, row.train.epochs) == (128, 256, 10)  # the group's
+    with pytest.raises(ValueError, match="has no row 'nope'"):
+        study_row_config(configs, "Frontier at 128x256, about 0.33 GFLOP", "nope")

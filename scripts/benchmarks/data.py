@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import statistics
 
-from sphgnn.runtime import load_config
 from studies.profiling import profile_in_subprocess
+from studies.results import study_row_config
 
 from .common import CONFIGS, model_config, ms, once
 
@@ -39,9 +39,8 @@ def section_data(repeat: int) -> list[str]:
         "| with a random 3-D rotation too | the training step's demand |",
         "|---|---|---:|---:|---:|---:|",
     ]
-    frontier = load_config(
-        CONFIGS / "synthetic.yaml",
-        ["data.height=128", "data.width=256", "model.mr=4", "model.tr=2", "model.width=0.29"],
+    frontier = study_row_config(
+        CONFIGS, "Frontier at 128x256, about 0.33 GFLOP", "SphereDepth {4,2} (width 0.29)"
     )
     demands = {
         (4, 2): frontier,

@@ -143,6 +143,17 @@ def _overrides(budget: list[str], spec: dict) -> list[str]:
     return [*budget, *spec.get("group_set", []), *spec.get("set", [])]
 
 
+def study_row_config(config_dir: Path, group: str, label: str) -> Config:
+    """The resolved config (seed 0) of row ``label`` of the ablation ``group`` of
+    ``config_dir/results.yaml``: the study's budget, the group's and the row's overrides."""
+    study = yaml.safe_load((config_dir / "results.yaml").read_text())
+    ablation = study.get("ablations", {}).get(group)
+    if ablation is None or label not in ablation["rows"]:
+        raise ValueError(f"configs/results.yaml has no row {label!r} in the group {group!r}")
+    spec = {**ablation["rows"][label], "group_set": ablation.get("set", [])}
+    return _resolve(config_dir, spec["config"], _overrides(list(study["budget"]), spec), 0)
+
+
 def row_profile(
     config_dir: Path, config: str, overrides: list[str], store: Path, fresh: bool = False
 ) -> dict:
@@ -898,6 +909,7 @@ __all__ = [
     "run_config",
     "run_name",
     "run_study",
+    "study_row_config",
     "summary",
     "write_report",
 ]
