@@ -55,6 +55,11 @@ ablations:
     rows:
       "oriented, north (the default)": {config: synthetic.yaml}
       "oriented, canonical": {config: synthetic.yaml, set: [model.labelling=canonical]}
+  "Training precision: bf16 autocast against fp32 (MR 4, TR 1, width 0.3)":
+    seeds: [0, 1, 2]
+    rows:
+      "fp32 (the default)": {config: synthetic.yaml}
+      "bf16 (train.precision=bf16, fp32 weights)": {config: synthetic.yaml, set: [train.precision=bf16]}
   "Fusion: each branch alone, which way the features cross, which branch predicts":
     seeds: [0, 1, 2]
     rows:
@@ -90,11 +95,6 @@ ablations:
       "SphereDepth {5,2} (width 0.28)": {config: synthetic.yaml, set: [model.mr=5, model.tr=2, model.width=0.28]}
       "Fusion {5,2} + grid 4x4 packed (widths 0.15 / 0.25)":
         {config: synthetic_fusion.yaml, set: [model.mr=5, model.tr=2, model.pack=4, model.width=0.25, model.grid_width=0.15]}
-  "Training precision: bf16 autocast against fp32 (MR 4, TR 1, width 0.3)":
-    seeds: [0, 1, 2]
-    rows:
-      "fp32 (the default)": {config: synthetic.yaml}
-      "bf16 (train.precision=bf16, fp32 weights)": {config: synthetic.yaml, set: [train.precision=bf16]}
   "Kernel x slot labelling (MR 3, TR 2, width 0.25)":
     seeds: [0, 1, 2]
     set: [model.mr=3, model.tr=2, model.width=0.25]
