@@ -6,7 +6,9 @@ from sphgnn.runtime import Config, apply_overrides, load_config
 from studies.profiling import (
     paired_switch_times,
     profile_in_subprocess,
+    step_in_subprocess,
 )
+from studies.results import study_row_config
 
 from .common import CONFIGS, model_config, ms
 
@@ -51,6 +53,43 @@ def section_training(repeat: int) -> list[str]:
             f"| {name} | {times['fp32']['parameters']:,} | {ms(fp32)} | {ms(bf16)} "
             f"| {bf16 / fp32:.2f} | {rounds} | {ms(paired['median']['scatter'])} "
             f"| {ms(paired['median']['auto'])} | {paired['ratio']:.3f} |"
+        )
+    lines.append("")
+    return lines + _compiled_step(steps)
+
+
+def _compiled_step(steps: int) -> list[str]:
+    """The training step eager and under ``torch.compile`` (the forward and the loss as one
+    compiled function; backward and Adam as always), each in a fresh process."""
+    frontier = "Frontier at 128x256, about 0.33 GFLOP"
+    rows = [
+        ("synthetic default", load_config(CONFIGS / "synthetic.yaml")),
+        (
+            "frontier sphere {4,2} w0.29, 128x256",
+            study_row_config(CONFIGS, frontier, "SphereDepth {4,2} (width 0.29)"),
+        ),
+        (
+            "frontier equirect 2x2 w0.16, 128x256",
+            study_row_config(CONFIGS, frontier, "Equirect circular, 2x2 packed (width 0.16)"),
+        ),
+    ]
+    lines = [
+        "`torch.compile` of the forward pass and the loss (inductor, default mode; backward and "
+        f"fused Adam as always), batch 4, fp32; each cell a fresh process, median of {steps} "
+        "steps after the first. *First step*: the first call, the compilation included (from "
+        "inductor's on-disk cache where an earlier process compiled the same graph: the "
+        "compiled column's runs after the first of a study).",
+        "",
+        "| model | eager step (ms) | compiled step (ms) | compiled / eager "
+        "| first compiled step (s) |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name, config in rows:
+        eager = step_in_subprocess(config, 4, steps, compiled=False)
+        compiled = step_in_subprocess(config, 4, steps, compiled=True)
+        lines.append(
+            f"| {name} | {ms(eager['train'])} | {ms(compiled['train'])} "
+            f"| {compiled['train'] / eager['train']:.2f} | {compiled['first']:.1f} |"
         )
     lines.append("")
     return lines

@@ -50,8 +50,9 @@ def median_time(fn, repeat: int) -> float:
     return statistics.median(times)
 
 
-def _training_setup(config: Config, batch: int):
-    """The model, an input batch, targets, masks and the optimizer of a training step."""
+def _training_setup(config: Config, batch: int, compiled: bool = False):
+    """The model, an input batch and a training step (forward, loss, backward, Adam) on random
+    targets; with ``compiled`` the forward and the loss run as one ``torch.compile`` function."""
     torch.manual_seed(0)
     model = build_model(config)
     x = example_input(config, batch)
@@ -61,15 +62,30 @@ def _training_setup(config: Config, batch: int):
     masks = [torch.ones_like(t, dtype=torch.bool) for t in targets]
     optimizer = torch.optim.Adam(model.parameters(), lr=4e-4, fused=True)  # as the Trainer
 
+    def forward_loss(inputs):
+        with precision_context("cpu", config.train.precision):
+            preds = model(inputs)
+        return multi_scale_loss([p.float() for p in preds], targets, masks)
+
+    loss_of = torch.compile(forward_loss) if compiled else forward_loss
+
     def train_step():  # as Trainer.train_step, at the config's train.precision
         model.train()
         optimizer.zero_grad(set_to_none=True)
-        with precision_context("cpu", config.train.precision):
-            preds = model(x)
-        multi_scale_loss([p.float() for p in preds], targets, masks).backward()
+        loss_of(x).backward()
         optimizer.step()
 
     return model, x, train_step
+
+
+def step_time(config: Config, batch: int = 4, repeat: int = 3, compiled: bool = False) -> dict:
+    """The training step's time (s, median of ``repeat`` after the first) and its first call's
+    (s: with ``compiled``, the compilation, from inductor's on-disk cache when it has the graph)."""
+    _, _, train_step = _training_setup(config, batch, compiled)
+    start = time.perf_counter()
+    train_step()
+    first = time.perf_counter() - start
+    return {"train": median_time(train_step, repeat), "first": first}
 
 
 def paired_switch_times(
@@ -264,6 +280,13 @@ def profile_in_subprocess(
     return _run_worker({**request, "allocator": allocator})
 
 
+def step_in_subprocess(config: Config, batch: int, repeat: int, compiled: bool) -> dict:
+    """:func:`step_time` in a fresh process (the allocator as the CLIs set it)."""
+    return _run_worker(
+        {"config": config.to_dict(), "batch": batch, "repeat": repeat, "compiled": compiled}
+    )
+
+
 def inference_in_subprocess(
     config: Config, batch: int, repeat: int, variant: str, onnx_path: str | None = None
 ) -> dict:
@@ -295,6 +318,8 @@ __all__ = [
     "profile_in_subprocess",
     "profile_model",
     "sgemm_gflops",
+    "step_in_subprocess",
+    "step_time",
     "training_memory",
 ]
 
@@ -307,6 +332,8 @@ if __name__ == "__main__":
     try:
         if request.get("memory"):
             result = training_memory(config, request["batch"])
+        elif "compiled" in request:
+            result = step_time(config, request["batch"], request["repeat"], request["compiled"])
         elif request.get("inference"):
             args = request["batch"], request["repeat"], request["inference"], request["onnx_path"]
             result = inference_time(config, *args)
