@@ -109,7 +109,9 @@ def test_dataset_splits_cache_and_loader(tmp_path):
         for k, split in enumerate(("train", "val", "test"))
     }
     assert len(set(sum(names.values(), []))) == 7  # disjoint index ranges
-    ds = SyntheticPanoramas("val", sizes=sizes, height=H, width=W, cache_dir=tmp_path)
+    ds = SyntheticPanoramas(
+        "val", sizes=sizes, height=H, width=W, cache_dir=tmp_path, memory_mb=0
+    )  # nothing kept in memory: every read goes to the disk cache
     first = ds[1]
     assert len(list(tmp_path.glob("*.npz"))) == 1
     again = ds[1]
@@ -126,6 +128,28 @@ def test_dataset_splits_cache_and_loader(tmp_path):
         ds[2]
     with pytest.raises(ValueError, match="split must be one of"):
         SyntheticPanoramas("dev")
+
+
+def test_rendered_panoramas_are_kept_in_memory_within_the_budget(monkeypatch):
+    import sphgnn.data.synthetic as synthetic
+
+    renders = []
+    real = synthetic.render_panorama
+    monkeypatch.setattr(synthetic, "render_panorama", lambda *a: renders.append(a[1]) or real(*a))
+    one = H * W * 3 + H * W * 4  # uint8 colour and float32 depth
+    ds = SyntheticPanoramas(
+        "train", sizes=(3, 0, 0), height=H, width=W, memory_mb=2.5 * one / 2**20
+    )
+    first = [ds.read(i) for i in range(3)]
+    again = [ds.read(i) for i in range(3)]
+    assert renders == [0, 1, 2, 2]  # two kept (the budget holds 2.5), the third rendered again
+    for (rgb, depth), (rgb2, depth2) in zip(first, again):
+        assert np.array_equal(rgb, rgb2) and np.array_equal(depth, depth2)
+    assert again[0][0] is first[0][0] and not again[0][1].flags.writeable  # kept: read-only
+    sample = ds[0]  # the whole pipeline reads kept arrays without editing them
+    assert torch.equal(sample["gt"], torch.from_numpy(real(0, 0, H, W)[1]))
+    with pytest.raises(ValueError, match="memory_mb must be a size"):
+        SyntheticPanoramas(memory_mb=-1)
 
 
 def test_dataloader_with_two_workers():

@@ -516,6 +516,12 @@ class SyntheticPanoramas(PanoramaDataset):
     Splits are disjoint index ranges: ``train`` ``[0, n_train)``, then ``val``, then ``test``. Items
     are the samples of :class:`sphgnn.data.datasets.PanoramaDataset`. With ``cache_dir`` every
     rendered panorama is kept as an ``.npz`` file (written atomically) and read back next time.
+
+    Rendered panoramas are also kept in this process's memory, up to ``memory_mb`` MiB (the first
+    ones read; 0 keeps none), so that later epochs skip the ray caster: the data are the same, only
+    faster (at 128x256 rendering is about a third of a small model's training step). The kept
+    arrays are read-only, so a transform that would edit them in place fails instead of changing
+    the next epoch's data.
     """
 
     SPLITS = ("train", "val", "test")
@@ -529,9 +535,12 @@ class SyntheticPanoramas(PanoramaDataset):
         height: int = 256,
         width: int = 512,
         cache_dir: str | Path | None = None,
+        memory_mb: float = 1024.0,
         **kwargs,
     ):
         super().__init__(height, width, **kwargs)
+        if not memory_mb >= 0:
+            raise ValueError(f"memory_mb must be a size in MiB >= 0, got {memory_mb!r}")
         if split not in self.SPLITS:
             raise ValueError(f"split must be one of {self.SPLITS}, got {split!r}")
         if len(sizes) != 3 or any(int(k) < 0 for k in sizes):
@@ -542,6 +551,9 @@ class SyntheticPanoramas(PanoramaDataset):
         k = self.SPLITS.index(split)
         self.offset, self.length = int(sum(sizes[:k])), int(sizes[k])
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
+        self.memory_bytes = int(memory_mb * 2**20)
+        self._kept: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._kept_bytes = 0
 
     def __len__(self) -> int:
         return self.length
@@ -551,7 +563,22 @@ class SyntheticPanoramas(PanoramaDataset):
         return f"synthetic_s{self.seed}_{self.offset + i:06d}"
 
     def read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """Render panorama ``i`` (or read it from ``cache_dir``, where a miss is stored)."""
+        """Panorama ``i``: kept in memory, or rendered (read from ``cache_dir``, where a miss is
+        stored) and kept while ``memory_mb`` allows."""
+        kept = self._kept.get(i)
+        if kept is not None:
+            return kept
+        rgb, depth = self._load(i)
+        size = rgb.nbytes + depth.nbytes
+        if self._kept_bytes + size <= self.memory_bytes:
+            rgb.setflags(write=False)
+            depth.setflags(write=False)
+            self._kept[i] = rgb, depth
+            self._kept_bytes += size
+        return rgb, depth
+
+    def _load(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Render panorama ``i``, or read it from ``cache_dir`` (where a miss is stored)."""
         path = (
             None
             if self.cache_dir is None

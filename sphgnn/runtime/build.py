@@ -89,6 +89,7 @@ def build_dataset(
             seed=d.synthetic_seed,
             sizes=tuple(d.synthetic_sizes),
             cache_dir=d.cache_dir,
+            memory_mb=d.memory_cache_mb,
             **common,
         )
     if name not in DATASETS:

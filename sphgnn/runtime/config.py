@@ -75,6 +75,7 @@ class DataConfig:
     synthetic_seed: int = 0
     synthetic_sizes: list[int] = field(default_factory=lambda: [400, 40, 40])  # train, val, test
     cache_dir: str | None = None  # keep rendered synthetic panoramas here
+    memory_cache_mb: float = 1024.0  # and in memory, up to this many MiB per process (0: none)
     jitter: bool = True
     rotation_degrees: float = 0.0  # random 3-D rotation on top of the paper's yaw + flip
     num_workers: int = 0
@@ -467,6 +468,7 @@ RESUMABLE: frozenset[str] = frozenset(
         "data.val_split",
         "data.test_split",
         "data.cache_dir",
+        "data.memory_cache_mb",
         "data.num_workers",
         "output.dir",  # the run folder moved
         "output.name",
