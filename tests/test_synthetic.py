@@ -145,9 +145,9 @@ def test_rendered_panoramas_are_kept_in_memory_within_the_budget(monkeypatch):
     assert renders == [0, 1, 2, 2]  # two kept (the budget holds 2.5), the third rendered again
     for (rgb, depth), (rgb2, depth2) in zip(first, again):
         assert np.array_equal(rgb, rgb2) and np.array_equal(depth, depth2)
-    assert again[0][0] is first[0][0] and not again[0][1].flags.writeable  # kept: read-only
-    sample = ds[0]  # the whole pipeline reads kept arrays without editing them
-    assert torch.equal(sample["gt"], torch.from_numpy(real(0, 0, H, W)[1]))
+    again[0][1][:] = -1.0  # a sample edited in place: the next read is not
+    assert np.array_equal(ds.read(0)[1], first[0][1]) and renders == [0, 1, 2, 2]
+    assert torch.equal(ds[0]["gt"], torch.from_numpy(real(0, 0, H, W)[1]))
     with pytest.raises(ValueError, match="memory_mb must be a size"):
         SyntheticPanoramas(memory_mb=-1)
 

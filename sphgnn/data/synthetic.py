@@ -519,9 +519,8 @@ class SyntheticPanoramas(PanoramaDataset):
 
     Rendered panoramas are also kept in this process's memory, up to ``memory_mb`` MiB (the first
     ones read; 0 keeps none), so that later epochs skip the ray caster: the data are the same, only
-    faster (at 128x256 rendering is about a third of a small model's training step). The kept
-    arrays are read-only, so a transform that would edit them in place fails instead of changing
-    the next epoch's data.
+    faster (at 128x256 rendering is about a third of a small model's training step). Each read
+    returns copies, so nothing done to a sample reaches the next epoch's.
     """
 
     SPLITS = ("train", "val", "test")
@@ -567,13 +566,11 @@ class SyntheticPanoramas(PanoramaDataset):
         stored) and kept while ``memory_mb`` allows."""
         kept = self._kept.get(i)
         if kept is not None:
-            return kept
+            return kept[0].copy(), kept[1].copy()
         rgb, depth = self._load(i)
         size = rgb.nbytes + depth.nbytes
         if self._kept_bytes + size <= self.memory_bytes:
-            rgb.setflags(write=False)
-            depth.setflags(write=False)
-            self._kept[i] = rgb, depth
+            self._kept[i] = rgb.copy(), depth.copy()
             self._kept_bytes += size
         return rgb, depth
 
