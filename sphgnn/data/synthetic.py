@@ -518,9 +518,9 @@ class SyntheticPanoramas(PanoramaDataset):
     rendered panorama is kept as an ``.npz`` file (written atomically) and read back next time.
 
     Rendered panoramas are also kept in this process's memory, up to ``memory_mb`` MiB (the first
-    ones read; 0 keeps none), so that later epochs skip the ray caster: the data are the same, only
-    faster (at 128x256 rendering is about a third of a small model's training step). Each read
-    returns copies, so nothing done to a sample reaches the next epoch's.
+    ones read; 0 keeps none), so that later epochs skip the ray caster: the same data, sooner
+    (docs/benchmarks.md, Data, has the rates beside a training step's demand). Each read returns
+    copies, so nothing done to a sample reaches the next epoch's.
     """
 
     SPLITS = ("train", "val", "test")
