@@ -26,7 +26,28 @@ from torch_geometric.utils import scatter
 
 from . import mesh
 from ._checks import check_level
-from .nn.stencil import validate_slots
+
+NUM_SLOTS = 3
+"""Neighbour slots per face: a triangle's three edges."""
+
+
+def validate_slots(edge_index: Tensor, edge_type: Tensor, num_nodes: int) -> None:
+    """Raise unless ``edge_type`` [E] holds slots 0..2 with at most one incoming edge per slot and
+    node."""
+    if edge_type.dim() != 1 or edge_type.numel() != edge_index.size(1):
+        raise ValueError(
+            f"edge_type must have shape [E] = [{edge_index.size(1)}], got {list(edge_type.shape)}"
+        )
+    if edge_type.dtype.is_floating_point or edge_type.dtype == torch.bool:
+        raise ValueError(
+            f"edge_type must be an integer tensor of slots 0..2, got {edge_type.dtype}"
+        )
+    if edge_type.numel():
+        if int(edge_type.min()) < 0 or int(edge_type.max()) >= NUM_SLOTS:
+            raise ValueError("edge_type must hold slots 0, 1 or 2")
+        key = edge_index[1] * NUM_SLOTS + edge_type
+        if int(torch.bincount(key, minlength=num_nodes * NUM_SLOTS).max()) > 1:
+            raise ValueError("each node may have at most one incoming edge per slot (edge_type)")
 
 
 @lru_cache(maxsize=None)
@@ -747,14 +768,17 @@ class SphereHierarchy(MeshHierarchy):
 
 __all__ = [
     "DUAL_LABELLINGS",
+    "NUM_SLOTS",
     "MeshDualGraph",
     "MeshGraph",
     "MeshHierarchy",
+    "MixedHierarchies",
     "RefreshGeometry",
     "SphereGraph",
     "SphereHierarchy",
     "face_to_vertex",
     "mesh_dual_graph",
     "sphere_graph",
+    "validate_slots",
     "vertex_to_face",
 ]

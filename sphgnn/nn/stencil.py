@@ -1,7 +1,7 @@
 """The fast paths' topology: a node's stencil ``(i, n1(i), n2(i), n3(i))`` of ordered neighbour
 slots, precomputed once as a gather index, in node order (:class:`Stencil`, :func:`build_stencil`)
-or over a :class:`~sphgnn.nn.GroupedLayout`'s rows (:class:`LayoutStencil`), and the check of the
-slots of a general graph (:func:`validate_slots`)."""
+or over a :class:`~sphgnn.nn.GroupedLayout`'s rows (:class:`LayoutStencil`); the check of the
+slots of a general graph (:func:`validate_slots`) is :mod:`sphgnn.graph`'s, re-exported."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-NUM_SLOTS = 3
+from ..graph import NUM_SLOTS, validate_slots  # the slots' contract, re-exported here
 
 
 def stencil_index(nbr: Tensor) -> Tensor:
@@ -21,25 +21,6 @@ def stencil_index(nbr: Tensor) -> Tensor:
         )
     own = torch.arange(nbr.size(0), device=nbr.device, dtype=nbr.dtype).unsqueeze(1)
     return torch.cat([own, nbr], dim=1).reshape(-1)
-
-
-def validate_slots(edge_index: Tensor, edge_type: Tensor, num_nodes: int) -> None:
-    """Raise unless ``edge_type`` [E] holds slots 0..2 with at most one incoming edge per slot and
-    node."""
-    if edge_type.dim() != 1 or edge_type.numel() != edge_index.size(1):
-        raise ValueError(
-            f"edge_type must have shape [E] = [{edge_index.size(1)}], got {list(edge_type.shape)}"
-        )
-    if edge_type.dtype.is_floating_point or edge_type.dtype == torch.bool:
-        raise ValueError(
-            f"edge_type must be an integer tensor of slots 0..2, got {edge_type.dtype}"
-        )
-    if edge_type.numel():
-        if int(edge_type.min()) < 0 or int(edge_type.max()) >= NUM_SLOTS:
-            raise ValueError("edge_type must hold slots 0, 1 or 2")
-        key = edge_index[1] * NUM_SLOTS + edge_type
-        if int(torch.bincount(key, minlength=num_nodes * NUM_SLOTS).max()) > 1:
-            raise ValueError("each node may have at most one incoming edge per slot (edge_type)")
 
 
 class Stencil(NamedTuple):
