@@ -264,7 +264,7 @@ def mesh_dual_graph(
     if labelling == "north":
         vertices = pos.detach().cpu().double().numpy()
         shift, classes = mesh.north_frames(vertices, faces, mesh.face_normals(vertices, faces))
-        faces = np.take_along_axis(faces, (np.arange(3) + shift[:, None]) % 3, axis=1)
+        faces = mesh.shift_slots(faces, shift)
         face = torch.from_numpy(np.ascontiguousarray(faces.T)).to(face.device)
         orientation = (1 - classes.astype(np.int64)) // 2
     twin, _, _ = mesh.half_edge_twins(faces, pos.size(0), open_boundary=open_boundary)
@@ -400,11 +400,21 @@ _LEVEL_KEY = re.compile(r"^(face|edge_index|edge_type|nbr|rev|orientation|cluste
 _GRAPH_KEYS = ("edge_index", "edge_type", "nbr", "rev", "orientation")
 
 
+def _centred_volumes(tri: Tensor, graph: Tensor) -> Tensor:
+    """The signed volume the triangles ``tri`` [F, 3 corners, 3] of each graph (``graph`` [F],
+    0-based) span with their mean centre, float64 [B]: a closed mesh's enclosed volume (wherever
+    the centre lies), positive when wound outward."""
+    tri = tri.double()
+    count = int(graph.max()) + 1
+    centre = scatter(tri.mean(1), graph, 0, dim_size=count, reduce="mean")
+    volume = torch.linalg.det(tri - centre[graph][:, None]) / 6
+    return scatter(volume, graph, 0, dim_size=count, reduce="sum")
+
+
 def _signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """The volume triangles [F, 3] into ``vertices`` [V, 3] span with their mean centre (a closed
-    mesh's enclosed volume, positive when wound outward)."""
-    tri = vertices[faces] - vertices[faces].mean(axis=(0, 1))
-    return float(np.linalg.det(tri).sum() / 6)
+    """:func:`_centred_volumes` of one mesh: triangles [F, 3] into ``vertices`` [V, 3]."""
+    tri = torch.from_numpy(np.asarray(vertices, dtype=np.float64)[faces])
+    return float(_centred_volumes(tri, torch.zeros(len(faces), dtype=torch.long))[0])
 
 
 def _handedness(vertices: np.ndarray, faces: np.ndarray) -> int:
@@ -412,11 +422,12 @@ def _handedness(vertices: np.ndarray, faces: np.ndarray) -> int:
     flat mesh (a mirror of it is a rotation) and, with a warning, for one whose volume vanishes
     though it is curved (a mirror cannot be told from its geometry)."""
     used = vertices[np.unique(faces)]
-    spread = np.linalg.svd(used - used.mean(axis=0), compute_uv=False)
+    centred = used - used.mean(axis=0)
+    spread = np.linalg.svd(centred, compute_uv=False)
     if spread[-1] <= 1e-6 * spread[0]:
         return 0
     volume = _signed_volume(vertices, faces)
-    scale = np.linalg.norm(used - used.mean(axis=0), axis=1).max()  # unchanged by rotations
+    scale = np.linalg.norm(centred, axis=1).max()  # unchanged by rotations
     if abs(volume) <= 1e-9 * scale**3:
         warnings.warn(
             "MeshHierarchy: this open mesh spans no volume with its centroid, so a mirror of it "
@@ -598,6 +609,13 @@ class MeshHierarchy(Data):
             )
         return values[0]
 
+    def _check_one_kind(self) -> None:
+        """Refuse, by name, a batch of hierarchies of different labellings or kinds (open or
+        closed)."""
+        self._one("labelling", "labellings")
+        if "open_boundary" in self:
+            self._one("open_boundary", "kinds (open_boundary)")
+
     @property
     def max_level(self) -> int:
         """Finest level held (a batch of mixed depths is refused here, by name)."""
@@ -621,14 +639,8 @@ class MeshHierarchy(Data):
         return centres.to(self.pos.dtype)
 
     def _volumes(self) -> Tensor:
-        """The signed volume of each graph's level-0 faces about their mean centre, float64 [B]
-        (a closed mesh's enclosed volume, wherever the centre lies)."""
-        tri = self.pos.double()[self["face_0"].t()]  # [F_0, 3 corners, 3]
-        graph = self.level_batch(0)
-        count = int(graph.max()) + 1
-        centre = scatter(tri.mean(1), graph, 0, dim_size=count, reduce="mean")
-        volume = torch.linalg.det(tri - centre[graph][:, None]) / 6
-        return scatter(volume, graph, 0, dim_size=count, reduce="sum")
+        """:func:`_centred_volumes` of each graph's level-0 faces, float64 [B]."""
+        return _centred_volumes(self.pos[self["face_0"].t()], self.level_batch(0))
 
     def _check_winding(self) -> None:
         """Raise if ``pos`` was mirrored: a mirror turns the winding and the slot order inside
@@ -649,9 +661,7 @@ class MeshHierarchy(Data):
 
     def _level_attrs(self, level: int) -> dict[str, Any]:
         check_level(level, "level", max_level=self.max_level)
-        self._one("labelling", "labellings")  # a mixed batch is refused before a level is read
-        if "open_boundary" in self:
-            self._one("open_boundary", "kinds (open_boundary)")
+        self._check_one_kind()  # a mixed batch is refused before a level is read
         self._check_winding()
         attrs = {key: self[f"{key}_{level}"] for key in _GRAPH_KEYS if f"{key}_{level}" in self}
         return attrs | {
@@ -694,9 +704,8 @@ class MeshHierarchy(Data):
         labelling and kind, and not mirrored."""
         ok = super().validate(raise_on_error=raise_on_error)
         try:
-            max_level, _ = self.max_level, self.labelling_name
-            if "open_boundary" in self:
-                self._one("open_boundary", "kinds (open_boundary)")
+            max_level = self.max_level
+            self._check_one_kind()
             self._check_winding()
             vertices = self.pos.size(0)
             for level in range(max_level + 1):
@@ -708,14 +717,10 @@ class MeshHierarchy(Data):
                 if (
                     edges.dim() != 2
                     or edges.size(0) != 2
-                    or slots.shape != edges.shape[1:]
                     or (edges.numel() and (int(edges.min()) < 0 or int(edges.max()) >= n))
                 ):
-                    raise ValueError(
-                        f"edge_index_{level} must be [2, E] face indices of its level, with "
-                        f"edge_type_{level} [E]"
-                    )
-                validate_slots(edges, slots, n)
+                    raise ValueError(f"edge_index_{level} must be [2, E] face indices of its level")
+                validate_slots(edges, slots, n)  # edge_type_l: [E], slots 0..2, one edge each
                 graph = self.level_batch(level)
                 if not torch.equal(graph[edges[0]], graph[edges[1]]):
                     raise ValueError(f"edge_index_{level} joins faces of different graphs")

@@ -302,6 +302,12 @@ def slot_tables(twin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.where(boundary, -1, twin // 3), np.where(boundary, -1, twin % 3)
 
 
+def shift_slots(table: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """Each row ``f`` of ``table`` [F, 3] (a face's vertices, or anything per slot) started at
+    its column ``shift[f]`` (0..2), the cyclic order kept."""
+    return np.take_along_axis(table, (np.arange(3) + np.asarray(shift)[:, None]) % 3, axis=1)
+
+
 def _native_level(
     vertices: np.ndarray, faces: np.ndarray, open_boundary: bool = False
 ) -> tuple[np.ndarray, ...]:
@@ -474,8 +480,7 @@ def _label(
     else:
         rot = np.zeros(len(faces), dtype=np.int64)
     if rot.any():
-        shift = (np.arange(3) + rot[:, None]) % 3
-        faces, nbr, rev = (np.take_along_axis(a, shift, axis=1) for a in (faces, nbr, rev))
+        faces, nbr, rev = (shift_slots(a, rot) for a in (faces, nbr, rev))
         rev = np.where(nbr < 0, -1, (rev - rot[nbr]) % 3)  # a boundary slot stays empty
     centers = _unit_centroids(vertices, faces) if centers is None else centers
     _readonly(faces, nbr, rev, centers, rot, orient)
@@ -723,6 +728,7 @@ __all__ = [
     "num_faces",
     "num_vertices",
     "orientation",
+    "shift_slots",
     "slot_tables",
     "smooth_unpool_stencil",
     "subdivide",

@@ -316,12 +316,12 @@ def prepare_stanford2d3d(root: str | Path, out: str | Path) -> list[dict]:
         for i, entry in enumerate(data.entries):
             rgb, depth = data.checked(i)  # at the files' own size: nothing resampled
             top, bottom = blank_bands(rgb)
-            area = entry.rgb.relative_to(root).parts[0]
+            colour = entry.rgb.relative_to(root)
             rows.append(
-                {"area": area, "panorama": data.name(i), "split": split, "top": top}
+                {"area": colour.parts[0], "panorama": data.name(i), "split": split, "top": top}
                 | {"bottom": bottom, **summary(depth)}
             )
-            lines.append(f"{entry.rgb.relative_to(root)} {entry.depth.relative_to(root)}")
+            lines.append(f"{colour} {entry.depth.relative_to(root)}")
         text = "\n".join(lines) + "\n" if lines else ""
         atomic_write_bytes(out / f"stanford2d3d_{split}.txt", text.encode())
     return rows
