@@ -179,18 +179,14 @@ def run(
     return {
         "accuracy": correct / test,
         "chance": 1 / len(CLASSES),
-        "train": train,
-        "test": test,
-        "epochs": epochs,
-        "level": level,
-        "init": init,
         "seconds": time.perf_counter() - start,
     }
 
 
 def example_main(argv, doc: str, run, min_level: int, describe) -> int:
     """The command line of the shape examples: ``run(epochs, train, test, level, seed, init)`` once
-    (defaults: ``run``'s own), then ``describe(result)`` and the budget, or one JSON line."""
+    (defaults: ``run``'s own), then ``describe(result)`` and the budget, or one JSON line of the
+    result and the budget."""
     defaults = {k: v.default for k, v in inspect.signature(run).parameters.items()}
     parser = command_parser(doc)
     parser.add_argument("--epochs", type=int, default=defaults["epochs"])
@@ -211,8 +207,9 @@ def example_main(argv, doc: str, run, min_level: int, describe) -> int:
     if args.level < min_level:
         parser.error(f"--level must be at least {min_level}")
     result = run(args.epochs, args.train, args.test, args.level, args.seed, args.init)
+    budget = {key: getattr(args, key) for key in ("train", "test", "epochs", "level", "init")}
     if args.json:
-        print(json.dumps(result))
+        print(json.dumps(result | budget))
     else:
         print(
             f"{describe(result)} on {args.test} shapes, {args.epochs} epochs on {args.train}, "

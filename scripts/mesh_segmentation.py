@@ -147,11 +147,6 @@ def run(
     return {
         "accuracy": correct / total,
         "majority": max(ends, total - ends) / total,
-        "train": train,
-        "test": test,
-        "epochs": epochs,
-        "level": level,
-        "init": init,
         "seconds": time.perf_counter() - start,
     }
 

@@ -42,6 +42,7 @@ def test_it_learns_well_above_chance_in_about_a_minute():
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["accuracy"] >= 0.75 > 3 * result["chance"] - 0.01  # chance is 0.25
+    assert (result["train"], result["epochs"], result["init"]) == (240, 12, "torch")  # the budget
     bad = subprocess.run(
         [sys.executable, str(SCRIPT), "--epochs", "0"], capture_output=True, text=True
     )

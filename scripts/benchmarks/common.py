@@ -13,6 +13,7 @@ from sphgnn.runtime import Config, load_config
 from studies.profiling import (
     median_time,
 )
+from studies.results import study_row_config
 
 
 def once(fn: Callable[[], object]) -> float:
@@ -60,6 +61,14 @@ def model_config(mr: int, tr: int = 2, width: float = 1.0, checkpointing: bool =
 
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+FRONTIER = "Frontier at 128x256, about 0.33 GFLOP"
+"""The study's group (configs/results.yaml) whose rows the training and data sections time."""
+
+
+def frontier_row(label: str) -> Config:
+    """The resolved config of the study's frontier row ``label`` (:data:`FRONTIER`)."""
+    return study_row_config(CONFIGS, FRONTIER, label)
 
 
 MEMORY_LIMIT_GIB = 20.0

@@ -5,9 +5,8 @@ from __future__ import annotations
 import statistics
 
 from studies.profiling import profile_in_subprocess
-from studies.results import study_row_config
 
-from .common import CONFIGS, model_config, ms, once
+from .common import frontier_row, model_config, ms, once
 
 
 def section_data(repeat: int) -> list[str]:
@@ -41,11 +40,8 @@ def section_data(repeat: int) -> list[str]:
         "| kept, with a random 3-D rotation too | the training step's demand |",
         "|---|---|---:|---:|---:|---:|---:|",
     ]
-    frontier = study_row_config(
-        CONFIGS, "Frontier at 128x256, about 0.33 GFLOP", "SphereDepth {4,2} (width 0.29)"
-    )
     demands = {
-        (4, 2): frontier,
+        (4, 2): frontier_row("SphereDepth {4,2} (width 0.29)"),
         (5, 2): model_config(5, 2, 1.0),
         (6, 2): model_config(6, 2, 1.0),
     }

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 from torch_geometric.data import Batch
+from torch_scatter import scatter, scatter_max, scatter_mean
 
 from sphgnn import graph, mesh
 from sphgnn.nn import (
@@ -14,6 +15,7 @@ from sphgnn.nn import (
     build_stencil,
     stencil_index,
 )
+from sphgnn.nn.pool import first_max
 from studies.profiling import (
     median_time,
     sgemm_gflops,
@@ -114,9 +116,6 @@ def section_layers(repeat: int) -> list[str]:
 def _scatter_against_torch(repeat: int, batch: int, channels: int) -> list[str]:
     """torch_scatter's reductions where sphgnn uses them, against torch's own operations
     computing the same numbers (the same tie rule for max: :func:`sphgnn.nn.pool.first_max`)."""
-    from torch_scatter import scatter, scatter_max, scatter_mean
-
-    from sphgnn.nn.pool import first_max
 
     def mean(x, index, size):
         total = x.new_zeros(size, x.size(1)).index_add_(0, index, x)

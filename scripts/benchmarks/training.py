@@ -8,9 +8,8 @@ from studies.profiling import (
     profile_in_subprocess,
     step_in_subprocess,
 )
-from studies.results import study_row_config
 
-from .common import CONFIGS, model_config, ms
+from .common import CONFIGS, frontier_row, model_config, ms
 
 
 def section_training(repeat: int) -> list[str]:
@@ -61,16 +60,12 @@ def section_training(repeat: int) -> list[str]:
 def _compiled_step(steps: int) -> list[str]:
     """The training step eager and under ``torch.compile`` (the forward and the loss as one
     compiled function; backward and Adam as always), each in a fresh process."""
-    frontier = "Frontier at 128x256, about 0.33 GFLOP"
     rows = [
         ("synthetic default", load_config(CONFIGS / "synthetic.yaml")),
-        (
-            "frontier sphere {4,2} w0.29, 128x256",
-            study_row_config(CONFIGS, frontier, "SphereDepth {4,2} (width 0.29)"),
-        ),
+        ("frontier sphere {4,2} w0.29, 128x256", frontier_row("SphereDepth {4,2} (width 0.29)")),
         (
             "frontier equirect 2x2 w0.16, 128x256",
-            study_row_config(CONFIGS, frontier, "Equirect circular, 2x2 packed (width 0.16)"),
+            frontier_row("Equirect circular, 2x2 packed (width 0.16)"),
         ),
     ]
     lines = [
