@@ -47,6 +47,7 @@ def test_attribute_access_and_a_plain_dict_round_trip():
         ("train.max_steps=0", r"'train.max_steps' must be null \(no limit\) or >= 1"),
         ("data.min_depth=20", r"data.min_depth \(20\) must be below data.max_depth \(16\)"),
         ("data.max_depth=-1", r"'data.max_depth' must be a positive number"),
+        ("data.memory_cache_mb=-1", r"'data.memory_cache_mb' must be >= 0, got -1"),
         ("data.width=100", r"data.width must be 2 x data.height"),
         (
             "model.tr=2",

@@ -212,6 +212,7 @@ class Config:
                 raise ConfigError(f"config key {key!r} must be a positive number, got {value!r}")
         non_negative = {
             "data.num_workers": d.num_workers,
+            "data.memory_cache_mb": d.memory_cache_mb,
             "train.weight_decay": t.weight_decay,
             "train.panels": t.panels,
             "data.rotation_degrees": d.rotation_degrees,
