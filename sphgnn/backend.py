@@ -32,17 +32,38 @@ gather_backward_max_channels: int = 64
 
 GATHER_BACKWARDS = ("auto", "gather", "scatter")
 
+batch_norm: str = "auto"
+"""How :class:`~sphgnn.nn.NodeBatchNorm` normalises with batch statistics (training):
+``"fused"``: :func:`~sphgnn.nn.functional.batch_norm_act`, BatchNorm, residual and ReLU in one
+autograd node over folded rows; ``"native"``: ``torch.nn.BatchNorm1d`` then the add and
+``relu`` (the reference); ``"auto"``: fused on the CPU below :data:`batch_norm_max_channels`
+channels, where it is faster (docs/benchmarks.md), native elsewhere. Traced code
+(``torch.compile``, exports) and running statistics (eval) always take the native path."""
+
+batch_norm_max_channels: int = 64
+"""The widest features that ``batch_norm = "auto"`` normalises by the fused path."""
+
+BATCH_NORMS = ("auto", "fused", "native")
+
+_SWITCHES = {
+    "chunk_rows": None,
+    "gather_backward": GATHER_BACKWARDS,
+    "gather_backward_max_channels": None,
+    "batch_norm": BATCH_NORMS,
+    "batch_norm_max_channels": None,
+}
+
 
 @contextlib.contextmanager
 def switches(**values: object) -> Iterator[None]:
     """Set switches of this module for the block, then restore them."""
-    unknown = sorted(
-        set(values) - {"chunk_rows", "gather_backward", "gather_backward_max_channels"}
-    )
+    unknown = sorted(set(values) - set(_SWITCHES))
     if unknown:
         raise ValueError(f"unknown sphgnn.backend switch(es) {unknown}")
-    if values.get("gather_backward", gather_backward) not in GATHER_BACKWARDS:
-        raise ValueError(f"gather_backward must be one of {GATHER_BACKWARDS}")
+    for name, value in values.items():
+        choices = _SWITCHES[name]
+        if choices is not None and value not in choices:
+            raise ValueError(f"{name} must be one of {choices}, got {value!r}")
     saved = {name: globals()[name] for name in values}
     globals().update(values)
     try:
@@ -52,7 +73,10 @@ def switches(**values: object) -> Iterator[None]:
 
 
 __all__ = [
+    "BATCH_NORMS",
     "GATHER_BACKWARDS",
+    "batch_norm",
+    "batch_norm_max_channels",
     "chunk_rows",
     "gather_backward",
     "gather_backward_max_channels",

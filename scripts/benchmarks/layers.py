@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import statistics
+
 import torch
 from torch_geometric.data import Batch
 from torch_scatter import scatter, scatter_max, scatter_mean
 
-from sphgnn import graph, mesh
+from sphgnn import backend, graph, mesh
 from sphgnn.nn import (
     GroupedLayout,
     MeshConv,
     MeshPool,
+    NodeBatchNorm,
     OrientedMeshConv,
     build_stencil,
     stencil_index,
@@ -110,7 +113,7 @@ def section_layers(repeat: int) -> list[str]:
         lines.append(f"| {level} | {ms(t_reshape)} | {ms(t_scatter)} |")
 
     lines.append("")
-    return lines + _scatter_against_torch(repeat, batch, channels)
+    return lines + _scatter_against_torch(repeat, batch, channels) + _batch_norm(repeat)
 
 
 def _scatter_against_torch(repeat: int, batch: int, channels: int) -> list[str]:
@@ -162,5 +165,41 @@ def _scatter_against_torch(repeat: int, batch: int, channels: int) -> list[str]:
             lines.append(
                 f"| {level} | {name} | {ms(t_theirs)} | {ms(t_ours)} | {t_ours / t_theirs:.2f} |"
             )
+    lines.append("")
+    return lines
+
+
+def _batch_norm(repeat: int) -> list[str]:
+    """NodeBatchNorm and ReLU in training mode, forward+backward: the native path against the
+    fused one (``sphgnn.backend.batch_norm``), alternating round by round at the study's row
+    counts and widths."""
+    lines = [
+        "NodeBatchNorm then ReLU (and with the block's residual added before it), training "
+        f"mode, forward+backward, at the rows and widths of the study's models: "
+        "`torch.nn.BatchNorm1d`, the add and `relu` (`sphgnn.backend.batch_norm = 'native'`) "
+        "against `batch_norm_act` (`'fused'`: one autograd node over rows folded to a few hundred "
+        f"values); alternating, {repeat} rounds of 3 calls, the median. 'auto' (the default) "
+        f"takes the fused path on the CPU below {backend.batch_norm_max_channels} channels.",
+        "",
+        "| rows | channels | residual | native (ms) | fused (ms) | fused / native |",
+        "|---:|---:|---|---:|---:|---:|",
+    ]
+    shapes = [(81920, 19, False), (20480, 19, False), (20480, 19, True), (20480, 38, False)]
+    shapes += [(5120, 38, False), (5120, 77, False), (1280, 154, False)]
+    for rows, channels, residual in shapes:
+        bn = NodeBatchNorm(channels)
+        x = torch.randn(rows, channels, requires_grad=True)
+        r = torch.randn(rows, channels, requires_grad=True) if residual else None
+        grad = torch.randn(rows, channels)
+        times: dict[str, list[float]] = {"native": [], "fused": []}
+        for _ in range(repeat):
+            for mode in times:
+                with backend.switches(batch_norm=mode):
+                    times[mode].append(median_time(lambda: bn(x, r, relu=True).backward(grad), 3))
+        native, fused = (statistics.median(times[m]) for m in ("native", "fused"))
+        lines.append(
+            f"| {rows:,} | {channels} | {'yes' if residual else 'no'} | {ms(native)} "
+            f"| {ms(fused)} | {fused / native:.2f} |"
+        )
     lines.append("")
     return lines

@@ -13,8 +13,9 @@ from .common import CONFIGS, frontier_row, model_config, ms
 
 
 def section_training(repeat: int) -> list[str]:
-    """The training step at fp32 and at ``train.precision: bf16`` (autocast, fp32 weights), and
-    the layout gathers' backward against autograd's scatter: the synthetic default that
+    """The training step at fp32 and at ``train.precision: bf16`` (autocast, fp32 weights), the
+    layout gathers' backward against autograd's scatter and the fused BatchNorm against the native
+    one: the synthetic default that
     ``make demo`` and the study train, and the paper's width at {5,2}."""
     rows = [
         ("synthetic default", load_config(CONFIGS / "synthetic.yaml"), max(4, repeat)),
@@ -22,7 +23,7 @@ def section_training(repeat: int) -> list[str]:
     ]
     steps = max(3, repeat // 2)
     lines = [
-        "## Training step: fp32 and bf16, the gathers' backward",
+        "## Training step: fp32 and bf16, the gathers' backward, BatchNorm",
         "",
         "Forward (at `train.precision`), multi-scale log loss in fp32, backward, fused Adam on "
         f"fp32 weights, batch 4. fp32 and bf16: each in a fresh process, median of {steps} steps "
@@ -33,11 +34,15 @@ def section_training(repeat: int) -> list[str]:
         "autograd's `index_add_` everywhere (`'scatter'`, the reference), alternating in one "
         "process (the rounds "
         "given, two steps each): the median of the rounds' ratios, since a few percent is below "
-        "the drift between processes.",
+        "the drift between processes. BatchNorm: NodeBatchNorm's native path "
+        "(`sphgnn.backend.batch_norm = 'native'`: `BatchNorm1d`, the add and `relu`) against the "
+        "default (`'auto'`: below 64 channels BatchNorm, residual and ReLU fused in one autograd "
+        "node), paired the same way.",
         "",
         "| model | parameters | fp32 step (ms) | bf16 step (ms) | bf16 / fp32 | rounds "
-        "| scatter backward (ms) | default backward (ms) | default / scatter |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| scatter backward (ms) | default backward (ms) | default / scatter "
+        "| native BN (ms) | default BN (ms) | default / native |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for name, config, rounds in rows:
         times = {}
@@ -47,11 +52,14 @@ def section_training(repeat: int) -> list[str]:
             )
             times[precision] = profile_in_subprocess(run, batch=4, repeat=steps)
         paired = paired_switch_times(config, "gather_backward", ("scatter", "auto"), rounds)
+        norm = paired_switch_times(config, "batch_norm", ("native", "auto"), rounds)
         fp32, bf16 = times["fp32"]["train"], times["bf16"]["train"]
         lines.append(
             f"| {name} | {times['fp32']['parameters']:,} | {ms(fp32)} | {ms(bf16)} "
             f"| {bf16 / fp32:.2f} | {rounds} | {ms(paired['median']['scatter'])} "
-            f"| {ms(paired['median']['auto'])} | {paired['ratio']:.3f} |"
+            f"| {ms(paired['median']['auto'])} | {paired['ratio']:.3f} "
+            f"| {ms(norm['median']['native'])} | {ms(norm['median']['auto'])} "
+            f"| {norm['ratio']:.3f} |"
         )
     lines.append("")
     return lines + _compiled_step(steps)

@@ -14,7 +14,9 @@ from contextvars import ContextVar
 import torch
 from torch import Tensor
 
+from .. import backend
 from .conv import MeshConv, OrderedNeighbourConv, OrientedMeshConv, SubdivNetConv
+from .functional import batch_norm_act
 from .stencil import LayoutStencil, Stencil, build_stencil
 
 KERNELS: dict[str, type[OrderedNeighbourConv]] = {
@@ -51,15 +53,58 @@ def recomputation() -> Iterator[None]:
 
 class NodeBatchNorm(torch.nn.BatchNorm1d):
     """BatchNorm over the channel (last) dim of ``[..., N, C]``: statistics over all nodes of all
-    graphs."""
+    graphs; optionally a residual added and a ReLU after it, fused with the normalisation on the
+    CPU (``sphgnn.backend.batch_norm``)."""
 
-    def forward(self, x: Tensor) -> Tensor:
-        """Normalise ``x`` ``[..., N, C]`` per channel; returns the same shape."""
+    def forward(self, x: Tensor, residual: Tensor | None = None, relu: bool = False) -> Tensor:
+        """``ReLU(BN(x) + residual)`` per channel (the add and the ReLU where asked):
+        ``[..., N, C]`` -> the same shape."""
         flat = x.reshape(-1, x.size(-1))
+        res = None if residual is None else residual.reshape(flat.shape)
+        batch_stats = self.training or self.running_mean is None
+        if batch_stats and self._fused(flat):
+            return self._fused_forward(flat, res, relu).view_as(x)
+        out = self._native(flat)
+        if res is not None:
+            out = out + res
+        return (torch.relu(out) if relu else out).view_as(x)
+
+    def _fused(self, flat: Tensor) -> bool:
+        mode = backend.batch_norm
+        if mode == "native" or torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
+            return False
+        if flat.size(0) < 2 or flat.dtype not in (torch.float32, torch.bfloat16):
+            return False  # native's own error for one row; other dtypes natively
+        return mode == "fused" or (
+            flat.device.type == "cpu" and flat.size(1) < backend.batch_norm_max_channels
+        )
+
+    def _fused_forward(self, flat: Tensor, residual: Tensor | None, relu: bool) -> Tensor:
+        """:func:`~sphgnn.nn.functional.batch_norm_act`, and the running statistics updated as
+        ``BatchNorm1d`` updates them (not during a checkpoint's recomputation)."""
+        out, mean, var = batch_norm_act(flat, self.weight, self.bias, self.eps, residual, relu)
+        recomputing = _RECOMPUTING.get()
+        if self.track_running_stats and self.running_mean is not None and not recomputing:
+            with torch.no_grad():
+                self.num_batches_tracked.add_(1)
+                factor = (
+                    1.0 / float(self.num_batches_tracked)
+                    if self.momentum is None
+                    else self.momentum
+                )
+                rows = flat.size(0)
+                self.running_mean.lerp_(mean.to(self.running_mean.dtype), factor)
+                unbiased = var * (rows / (rows - 1))
+                self.running_var.lerp_(unbiased.to(self.running_var.dtype), factor)
+        return out
+
+    def _native(self, flat: Tensor) -> Tensor:
+        """``BatchNorm1d`` itself (a checkpoint's recomputation leaves the running statistics as
+        the first pass left them)."""
         # under torch.compile the recomputation is the compiler's, which updates nothing twice
         recomputing = not torch.compiler.is_compiling() and _RECOMPUTING.get()
         if not (self.training and self.track_running_stats and recomputing):
-            return super().forward(flat).view_as(x)
+            return super().forward(flat)
         # the same kernel as the first pass (checkpointing compares what it saves),
         # then undo its update
         saved = [t.clone() for t in (self.running_mean, self.running_var, self.num_batches_tracked)]
@@ -69,26 +114,27 @@ class NodeBatchNorm(torch.nn.BatchNorm1d):
                 (self.running_mean, self.running_var, self.num_batches_tracked), saved
             ):
                 buffer.copy_(value)
-        return out.view_as(x)
+        return out
 
 
 class ConvBNReLU(torch.nn.Module):
     r"""One mesh convolution, BatchNorm over all nodes, then ReLU: the paper's ``dconv`` and the
-    layers of ``convb``.
+    layers of ``convb`` (whose last adds the block's residual :math:`\mathbf{r}` before the ReLU).
 
     .. math::
-        \mathbf{y} = \mathrm{ReLU}(\mathrm{BN}(\mathrm{conv}(\mathbf{x})))
+        \mathbf{y} = \mathrm{ReLU}(\mathrm{BN}(\mathrm{conv}(\mathbf{x})) + \mathbf{r})
 
     Args:
         in_channels: input features per node.
         out_channels: output features per node.
         kernel: a name of :data:`KERNELS` (``"mesh"``, ``"oriented"``, ``"subdivnet"``); the conv
             has no bias (BatchNorm follows).
-        relu: apply the ReLU (``False`` for the last layer of a residual block).
+        relu: apply the ReLU.
 
     Shapes:
         - **input:** ``x`` :math:`(*, N, C_{in})` and the graph as the convolutions take it
-          (``edge_index``, ``edge_type`` [, ``orientation``]; or ``nbr`` / ``stencil``).
+          (``edge_index``, ``edge_type`` [, ``orientation``]; or ``nbr`` / ``stencil``);
+          ``residual`` :math:`(*, N, C_{out})` or ``None``.
         - **output:** :math:`(*, N, C_{out})`.
     """
 
@@ -113,12 +159,12 @@ class ConvBNReLU(torch.nn.Module):
         nbr: Tensor | None = None,
         stencil: Stencil | LayoutStencil | Tensor | None = None,
         orientation: Tensor | None = None,
+        residual: Tensor | None = None,
     ) -> Tensor:
-        """Convolve, normalise and (with ``relu``) rectify: ``[*, N, C_in] -> [*, N, C_out]``."""
-        x = self.bn(
-            self.conv(x, edge_index, edge_type, nbr=nbr, stencil=stencil, orientation=orientation)
-        )
-        return torch.relu(x) if self.relu else x
+        """Convolve, normalise, add ``residual`` and (with ``relu``) rectify:
+        ``[*, N, C_in] -> [*, N, C_out]``."""
+        h = self.conv(x, edge_index, edge_type, nbr=nbr, stencil=stencil, orientation=orientation)
+        return self.bn(h, residual, self.relu)
 
 
 class MeshConvBlock(torch.nn.Module):
@@ -143,7 +189,7 @@ class MeshConvBlock(torch.nn.Module):
         super().__init__()
         self.conv1 = ConvBNReLU(in_channels, out_channels, kernel)
         self.conv2 = ConvBNReLU(out_channels, out_channels, kernel)
-        self.conv3 = ConvBNReLU(out_channels, out_channels, kernel, relu=False)
+        self.conv3 = ConvBNReLU(out_channels, out_channels, kernel)  # after the residual
 
     def reset_parameters(self) -> None:
         """Reinitialise the three layers (:meth:`ConvBNReLU.reset_parameters`)."""
@@ -165,7 +211,7 @@ class MeshConvBlock(torch.nn.Module):
             stencil = build_stencil(nbr, orientation if oriented else None)
         graph = (edge_index, edge_type, None, stencil, orientation)
         h1 = self.conv1(x, *graph)
-        return torch.relu(self.conv3(self.conv2(h1, *graph), *graph) + h1)
+        return self.conv3(self.conv2(h1, *graph), *graph, residual=h1)
 
 
 __all__ = [

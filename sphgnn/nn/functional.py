@@ -1,7 +1,7 @@
-"""Functions the layers are made of: products per orientation class and gathers whose backward
-pass is a gather as well.
+"""Functions the layers are made of: products per orientation class, gathers whose backward
+pass is a gather as well, and BatchNorm (with its residual and ReLU) over narrow node features.
 
-Both are autograd functions with hand-written backward passes that keep every operand in the
+Each is an autograd function with a hand-written backward pass that keeps every operand in the
 layout it is stored in; each is tested against the plain PyTorch expression it replaces.
 """
 
@@ -134,4 +134,109 @@ def gather_rows(x: Tensor, index: Tensor, inverse: Tensor | None = None) -> Tens
     return _GatherRows.apply(x, index, inverse)
 
 
-__all__ = ["class_linear", "gather_inverse", "gather_rows"]
+def _fold(rows: int, channels: int) -> int:
+    """How many consecutive rows of ``[rows, channels]`` features one row of the elementwise
+    passes holds: a power of two dividing ``rows``, up to 256 values a row. PyTorch's elementwise
+    kernels and column sums run along the last dim; over rows of 19 or 38 floats their loops
+    barely vectorise, over the folded rows (the per-channel vectors tiled to match) they do."""
+    fold = 1
+    while fold * channels < 256 and rows % (2 * fold) == 0:
+        fold *= 2
+    return fold
+
+
+def _column_sums(x: Tensor, fold: int) -> Tensor:
+    """Per-channel sums of folded rows ``[rows / fold, fold C]`` -> ``[C]``."""
+    return x.sum(0).view(fold, -1).sum(0)
+
+
+class _BatchNormAct(torch.autograd.Function):
+    """BatchNorm with batch statistics, then ``+ residual``, then ReLU, over folded rows
+    (:func:`_fold`): forward 5 passes over the features, backward 5, in fp32 at least."""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias, residual, eps: float, relu: bool):
+        rows, channels = x.shape
+        fold = _fold(rows, channels)
+        dtype = x.dtype
+        compute = torch.promote_types(dtype, torch.float32)
+        xf = x.to(compute).view(rows // fold, fold * channels)
+        mean = _column_sums(xf, fold) / rows
+        centred = xf - mean.repeat(fold)
+        var = _column_sums(centred.square_(), fold) / rows  # biased: the normalisation's
+        invstd = torch.rsqrt(var + eps)
+        scale = invstd if weight is None else weight.to(compute) * invstd
+        shift = -mean * scale if bias is None else bias.to(compute) - mean * scale
+        tiled = torch.stack([shift, scale]).repeat(1, fold)
+        y = torch.addcmul(tiled[0], xf, tiled[1])
+        if residual is not None:
+            y.add_(residual.reshape(y.shape))
+        if relu:
+            y.clamp_min_(0)
+        ctx.save_for_backward(xf, y if relu else None, mean, invstd, scale)
+        ctx.fold, ctx.relu = fold, relu
+        ctx.dtypes = [dtype] + [None if t is None else t.dtype for t in (weight, bias, residual)]
+        ctx.mark_non_differentiable(mean, var)
+        return y.view(rows, channels).to(dtype), mean, var
+
+    @staticmethod
+    def backward(ctx, grad, _mean, _var):
+        xf, y, mean, invstd, scale = ctx.saved_tensors
+        fold = ctx.fold
+        g = grad.to(xf.dtype).reshape(xf.shape)
+        if ctx.relu:
+            g = torch.ops.aten.threshold_backward(g, y, 0)
+        rows = xf.size(0) * fold
+        grad_bias = _column_sums(g, fold)
+        grad_weight = (_column_sums(g * xf, fold) - mean * grad_bias) * invstd
+        # dx = scale (g - mean(g) - xhat mean(g xhat)) = scale g + a x + c, per channel
+        a = -scale * invstd * grad_weight / rows
+        tiled = torch.stack([-scale * grad_bias / rows - a * mean, a, scale]).repeat(1, fold)
+        grad_x = torch.addcmul(tiled[0], xf, tiled[1]).addcmul_(g, tiled[2])
+        grad_x = grad_x.view(-1, mean.numel())
+        grads = [grad_x, grad_weight, grad_bias, g.view_as(grad_x)]
+        grads = [None if d is None else t.to(d) for t, d in zip(grads, ctx.dtypes)]
+        return *grads, None, None
+
+
+def batch_norm_act(
+    x: Tensor,
+    weight: Tensor | None,
+    bias: Tensor | None,
+    eps: float,
+    residual: Tensor | None = None,
+    relu: bool = False,
+) -> tuple[Tensor, Tensor, Tensor]:
+    r"""BatchNorm with the batch's statistics, a residual and a ReLU in one autograd node:
+
+    .. math::
+        \mathbf{y} = \mathrm{ReLU}\Big(\gamma \odot \frac{\mathbf{x} - \mu}
+        {\sqrt{\sigma^2 + \epsilon}} + \beta + \mathbf{r}\Big)
+
+    with :math:`\mu, \sigma^2` each channel's mean and biased variance over the rows. Computed in
+    fp32 (or ``x``'s wider dtype) over rows folded to a few hundred values (:func:`_fold`): at
+    19 to 38 channels 1.5 to 3 times faster than ``F.batch_norm`` and ``relu`` on the CPU
+    (docs/benchmarks.md).
+
+    Args:
+        x: ``[R, C]``.
+        weight, bias: ``[C]`` (``None``: 1 and 0).
+        eps: added to the variance.
+        residual: ``[R, C]`` added before the ReLU, or ``None``.
+        relu: rectify the sum.
+
+    Returns:
+        ``y`` ``[R, C]`` (``x``'s dtype), and the batch mean and biased variance ``[C]`` (at
+        least fp32, not differentiable) for the running statistics.
+    """
+    if x.dim() != 2 or (residual is not None and residual.shape != x.shape):
+        raise ValueError(
+            f"batch_norm_act: x must be [R, C] and residual the same shape, got x "
+            f"{list(x.shape)}" + ("" if residual is None else f", residual {list(residual.shape)}")
+        )
+    if x.size(0) < 2:
+        raise ValueError(f"batch_norm_act: batch statistics need 2 rows or more, got {x.size(0)}")
+    return _BatchNormAct.apply(x.contiguous(), weight, bias, residual, eps, relu)
+
+
+__all__ = ["batch_norm_act", "class_linear", "gather_inverse", "gather_rows"]
