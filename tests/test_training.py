@@ -52,9 +52,14 @@ def test_resume_after_an_interruption_gives_the_same_weights(tmp_path, tiny_conf
     interrupted.fit()
     state = load_checkpoint(tmp_path / "b" / "run" / "last.pt")
     assert (state["epoch"], state["batch_in_epoch"], state["step"]) == (0, 3, 3)
+    first_part = state["train_seconds"]
+    assert 0 < first_part <= interrupted.train_seconds
     resumed = Trainer(tiny_config(tmp_path / "b"), resume=tmp_path / "b" / "run")
+    assert resumed.train_seconds == first_part  # carried over, nothing counted before fit
     resumed.fit()
     assert resumed.step == full.step == 8 and resumed.history == full.history
+    # the training time counts both processes' share: the second alone trained 5 of 8 steps
+    assert resumed.train_seconds > first_part + 0.2 * full.train_seconds
     for (name, a), b in zip(full.model.state_dict().items(), resumed.model.state_dict().values()):
         assert torch.equal(a, b), name
     for f in ("config.yaml", "last.pt", "best.pt", "val_metrics.json", "history.json"):

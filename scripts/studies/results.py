@@ -95,11 +95,10 @@ def run(
     if done.is_file():
         return json.loads(done.read_text())
     cfg = run_config(config_dir, out_root, config, overrides, seed)
-    start = time.perf_counter()
     last = out_root / name / "last.pt"  # a run killed before it finished continues
     trainer = Trainer(cfg, resume=last if last.is_file() else None, progress=False)
     trainer.fit()
-    train_seconds = time.perf_counter() - start
+    train_seconds = trainer.train_seconds  # every process's share of a resumed run
     best = out_root / name / "best.pt"
     evaluation = evaluate_checkpoint(best, "test", out_dir=out_root / name / "eval", baseline=True)
     interpolations = {}

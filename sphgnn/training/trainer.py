@@ -28,6 +28,7 @@ import os
 import random
 import signal
 import threading
+import time
 import weakref
 from pathlib import Path
 
@@ -201,6 +202,7 @@ class Trainer:
         self.pending_validation = False
         self.best: float | None = None
         self.history: list[dict] = []  # one entry per validation, also in history.json
+        self._seconds_before, self._fit_start = 0.0, None  # see train_seconds
         self._loss_sum, self._loss_count = 0.0, 0
         self.writer = None
         self._stop, self._stop_signal = False, signal.SIGINT
@@ -301,6 +303,7 @@ class Trainer:
             "pending_validation": self.pending_validation,
             "best": self.best,
             "history": self.history,
+            "train_seconds": self.train_seconds,
             "loss_since_validation": (float(self._loss_sum), self._loss_count),
             "config": self.config.to_dict(),
             "sphere": sphere_record(self.config),
@@ -323,6 +326,7 @@ class Trainer:
         self.batch_in_epoch, self.best = state["batch_in_epoch"], state["best"]
         self.pending_validation = bool(state.get("pending_validation", False))
         self.history = state["history"]
+        self._seconds_before = float(state.get("train_seconds", 0.0))  # older checkpoints: 0
         self._loss_sum, self._loss_count = state["loss_since_validation"]
         rng = state["rng"]
         torch.set_rng_state(rng["torch"].cpu())
@@ -392,12 +396,20 @@ class Trainer:
             return torch.autocast(self.device.type)
         return precision_context(self.device, self.config.train.precision)
 
+    @property
+    def train_seconds(self) -> float:
+        """Wall seconds spent in :meth:`fit` by this run, over every process that resumed it (kept
+        in ``last.pt``; what a ``kill -9`` loses since the last save is not counted)."""
+        running = 0.0 if self._fit_start is None else time.perf_counter() - self._fit_start
+        return self._seconds_before + running
+
     def fit(self) -> dict:
         """Train until ``train.epochs`` (or ``train.max_steps`` in this call); returns the last
         validation. Ctrl-C saves the state between steps and raises :class:`TrainingInterrupted`
         (a second Ctrl-C stops at once, without saving)."""
         t = self.config.train
         steps_this_call, result = 0, {}
+        self._fit_start = time.perf_counter()
         if self.main and not self.folder.lock.held:  # a second fit() of this trainer
             self.folder.lock.acquire()
         restore = self._catch_interrupts()
@@ -455,6 +467,7 @@ class Trainer:
         except _Interrupt:
             raise TrainingInterrupted(self.save(), self.run_dir, self._stop_signal) from None
         finally:
+            self._seconds_before, self._fit_start = self.train_seconds, None
             restore()
             self.close()
         return result
