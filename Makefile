@@ -58,8 +58,18 @@ demo: $(VENV)/.sphgnn
 # The study of configs/results.yaml: docs/results.md and docs/figures/ (many CPU hours on 2 cores; every
 # finished run is kept in docs/results/runs/, so it resumes across sessions; `python scripts/results.py
 # --report-only` writes the report from what is stored).
+# STUDY_PROCESSES training processes share the runs, STUDY_THREADS torch threads each (two of one
+# thread train the study's small models 1.3-1.4x as fast as one of two on 2 cores,
+# docs/benchmarks.md); the report is written once they are all done, so no timing is taken beside
+# a training process. Ctrl-C stops them all, each keeping its run's last.pt.
+STUDY_PROCESSES ?= 2
+STUDY_THREADS   ?= 1
+
 results: $(VENV)/.sphgnn-results
-	$(PY) scripts/results.py
+	@pids=""; for i in $$(seq $(STUDY_PROCESSES)); do \
+		$(PY) scripts/results.py --train-only --threads $(STUDY_THREADS) & pids="$$pids $$!"; \
+	done; status=0; for p in $$pids; do wait $$p || status=$$?; done; exit $$status
+	$(PY) scripts/results.py --report-only
 
 $(VENV)/.sphgnn-results: $(VENV)/.sphgnn
 	$(PIP) install -e ".[test,results]"

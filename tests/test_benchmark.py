@@ -45,3 +45,16 @@ def test_the_sections_find_the_configs_they_measure():
 
     assert (CONFIGS / "synthetic.yaml").is_file() and CONFIGS.parent.joinpath("sphgnn").is_dir()
     load_config(CONFIGS / "synthetic.yaml")  # what the training and data sections load
+
+
+@pytest.mark.slow
+def test_concurrent_steps_times_one_step_per_process_with_its_threads():
+    from studies.profiling import concurrent_steps
+
+    config = load_config(
+        None,
+        ["model.mr=3", "model.tr=1", "model.width=0.0625", "model.num_pools=2"]
+        + ["data.height=32", "data.width=64"],
+    )
+    times = concurrent_steps(config, 2, 1, batch=2, repeat=1)
+    assert len(times) == 2 and all(0 < t < 60 for t in times)

@@ -381,3 +381,22 @@ def test_a_model_too_wide_for_the_memory_is_refused_before_a_run_folder(
     assert "lower model.width" in err and not any(tmp_path.iterdir())
     monkeypatch.setattr(build, "free_memory", lambda device: None)  # unknown: no refusal
     assert train_main(["--set", *TINY, "train.max_steps=1", f"output.dir={tmp_path}"]) == 0
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--train-only", "--report-only"], "--train-only writes no report"),
+        (["--threads", "0"], "--threads must be at least 1"),
+    ],
+)
+def test_the_study_refuses_contradicting_flags_in_one_line(root, args, message):
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, str(root / "scripts" / "results.py"), *args],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr

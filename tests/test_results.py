@@ -160,6 +160,19 @@ def test_tiny_study_writes_the_report_and_its_figures(tmp_path, root):
     partial = study(train=False)
     assert "**Incomplete:**" in partial and "canonical (seeds " in partial
     assert not (tmp_path / "runs").exists()
+    # a run another study process holds is skipped; --train-only writes no report
+    from sphgnn.training.lock import RunLock
+
+    name = canonical.stem
+    claim = RunLock(tmp_path / "runs" / ".claims" / name)
+    claim.acquire()
+    report.unlink()
+    assert study(write=False).startswith("missing: canonical (seeds ")
+    assert not canonical.exists() and not (tmp_path / "runs" / name).exists()
+    claim.release()
+    assert study(write=False) == "every run is stored"
+    assert json.loads(canonical.read_text())["threads"] >= 1
+    assert not report.exists()  # no report written
 
 
 def test_a_study_row_resolves_to_its_budget_group_and_row_overrides():

@@ -14,13 +14,14 @@ from .memory import section_memory
 from .model import section_model
 from .peers import section_peers
 from .predict import section_predict
-from .training import section_training
+from .training import section_throughput, section_training
 
 SECTIONS: dict[str, Callable[[int], list[str]]] = {
     "geometry": section_geometry,
     "layers": section_layers,
     "model": section_model,
     "training": section_training,
+    "throughput": section_throughput,
     "memory": section_memory,
     "peers": section_peers,
     "inference": section_inference,

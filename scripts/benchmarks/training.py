@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import torch
+
 from sphgnn.runtime import Config, apply_overrides, load_config
 from studies.profiling import (
+    concurrent_steps,
     paired_switch_times,
     profile_in_subprocess,
     step_in_subprocess,
@@ -65,10 +68,9 @@ def section_training(repeat: int) -> list[str]:
     return lines + _compiled_step(steps)
 
 
-def _compiled_step(steps: int) -> list[str]:
-    """The training step eager and under ``torch.compile`` (the forward and the loss as one
-    compiled function; backward and Adam as always), each in a fresh process."""
-    rows = [
+def _study_rows() -> list[tuple[str, Config]]:
+    """The synthetic default and the 0.33 GFLOP frontier's sphere and best 2-D rows."""
+    return [
         ("synthetic default", load_config(CONFIGS / "synthetic.yaml")),
         ("frontier sphere {4,2} w0.29, 128x256", frontier_row("SphereDepth {4,2} (width 0.29)")),
         (
@@ -76,6 +78,43 @@ def _compiled_step(steps: int) -> list[str]:
             frontier_row("Equirect circular, 2x2 packed (width 0.16)"),
         ),
     ]
+
+
+def section_throughput(repeat: int) -> list[str]:
+    """One training process on every core against one per core started together on one thread
+    each (as ``results.py --train-only --threads 1`` processes share the study)."""
+    steps = max(3, repeat // 2)
+    cores = torch.get_num_threads()
+    lines = [
+        "## Training throughput: processes sharing the machine",
+        "",
+        f"Training throughput of the study's models, batch 4, fp32: one process on {cores} threads "
+        f"against {cores} processes started together on one thread each (`scripts/results.py "
+        f"--train-only --threads 1`, {cores} times), and one process on one thread alone; "
+        f"median of {steps} steps after the first. Throughput: steps per second of all the "
+        "processes together, relative to the one process on every thread.",
+        "",
+        f"| model | {cores} threads (ms) | 1 thread alone (ms) | {cores} x 1 thread, each (ms) "
+        "| throughput |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name, config in _study_rows():
+        whole = step_in_subprocess(config, 4, steps, False)["train"]
+        alone = step_in_subprocess(config, 4, steps, False, threads=1)["train"]
+        shared = concurrent_steps(config, cores, 1, 4, steps)
+        rate = sum(1 / t for t in shared) * whole
+        lines.append(
+            f"| {name} | {ms(whole)} | {ms(alone)} | {' / '.join(ms(t) for t in shared)} "
+            f"| {rate:.2f}x |"
+        )
+    lines.append("")
+    return lines
+
+
+def _compiled_step(steps: int) -> list[str]:
+    """The training step eager and under ``torch.compile`` (the forward and the loss as one
+    compiled function; backward and Adam as always), each in a fresh process."""
+    rows = _study_rows()
     lines = [
         "`torch.compile` of the forward pass and the loss (inductor, default mode; backward and "
         f"fused Adam as always), batch 4, fp32; each cell a fresh process, median of {steps} "

@@ -8,6 +8,7 @@ the CLIs set it unless asked otherwise.
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import os
 import platform
@@ -280,11 +281,25 @@ def profile_in_subprocess(
     return _run_worker({**request, "allocator": allocator})
 
 
-def step_in_subprocess(config: Config, batch: int, repeat: int, compiled: bool) -> dict:
-    """:func:`step_time` in a fresh process (the allocator as the CLIs set it)."""
-    return _run_worker(
-        {"config": config.to_dict(), "batch": batch, "repeat": repeat, "compiled": compiled}
-    )
+def step_in_subprocess(
+    config: Config, batch: int, repeat: int, compiled: bool, threads: int | None = None
+) -> dict:
+    """:func:`step_time` in a fresh process (the allocator as the CLIs set it; ``threads``:
+    its torch threads, else torch's default)."""
+    request = {"config": config.to_dict(), "batch": batch, "repeat": repeat, "compiled": compiled}
+    return _run_worker({**request, "threads": threads})
+
+
+def concurrent_steps(config: Config, processes: int, threads: int, batch: int, repeat: int):
+    """:func:`step_time` in ``processes`` fresh processes started together, ``threads`` torch
+    threads each: their training-step times (s), as study processes sharing the machine see
+    them."""
+    with concurrent.futures.ThreadPoolExecutor(processes) as pool:
+        jobs = [
+            pool.submit(step_in_subprocess, config, batch, repeat, False, threads)
+            for _ in range(processes)
+        ]
+        return [job.result()["train"] for job in jobs]
 
 
 def inference_in_subprocess(
@@ -307,6 +322,7 @@ def memory_in_subprocess(
 _OUT_OF_MEMORY = "OUT_OF_MEMORY"
 
 __all__ = [
+    "concurrent_steps",
     "machine_description",
     "paired_switch_times",
     "median_time",
@@ -328,6 +344,8 @@ if __name__ == "__main__":
     request = json.loads(sys.argv[1])
     if request.get("allocator", "keep") == "keep":
         keep_freed_memory()
+    if request.get("threads"):
+        torch.set_num_threads(request["threads"])
     config = Config.from_dict(request["config"])
     try:
         if request.get("memory"):

@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 import yaml
 
 from sphgnn import mesh
@@ -39,6 +40,7 @@ from sphgnn.runtime.config import config_changes
 from sphgnn.runtime.evaluation import CONSTANT
 from sphgnn.runtime.precision import PRECISIONS
 from sphgnn.training import Trainer
+from sphgnn.training.lock import RunLock, RunLockedError
 from sphgnn.visualize import depth_panel
 
 from .paired import MIN_SEEDS, RULE, paired
@@ -89,16 +91,45 @@ def run(
     tilts: list[float] = (),
 ) -> dict:
     """Train and evaluate one run (with the constant baseline, and tilted by each of ``tilts``),
-    or read its stored results (``store/<run>.json``)."""
+    or read its stored results (``store/<run>.json``); ``None`` while another study process
+    (sharing ``out_root``) trains or evaluates it: it holds the run's claim,
+    ``out_root/.claims/<run>/.lock``, from the start of training to the stored results."""
     name = run_name(config_dir, config, overrides, seed)
     done = store / f"{name}.json"
     if done.is_file():
         return json.loads(done.read_text())
+    claim = RunLock(out_root / ".claims" / name)
+    try:
+        claim.acquire()
+    except RunLockedError:
+        return None  # the other process stores it; this one's report names it pending
+    try:
+        if done.is_file():  # stored by the other process just before the claim
+            return json.loads(done.read_text())
+        return _train_and_evaluate(
+            name, config_dir, out_root, config, overrides, seed, store, tilts
+        )
+    finally:
+        claim.release()
+
+
+def _train_and_evaluate(
+    name: str,
+    config_dir: Path,
+    out_root: Path,
+    config: str,
+    overrides: list[str],
+    seed: int,
+    store: Path,
+    tilts: list[float],
+) -> dict:
+    """:func:`run`'s work once run ``name`` is claimed: train (or resume), evaluate, store."""
     cfg = run_config(config_dir, out_root, config, overrides, seed)
     last = out_root / name / "last.pt"  # a run killed before it finished continues
     trainer = Trainer(cfg, resume=last if last.is_file() else None, progress=False)
     trainer.fit()
     train_seconds = trainer.train_seconds  # every process's share of a resumed run
+    threads = torch.get_num_threads()
     best = out_root / name / "best.pt"
     evaluation = evaluate_checkpoint(best, "test", out_dir=out_root / name / "eval", baseline=True)
     interpolations = {}
@@ -128,12 +159,13 @@ def run(
         "overrides": overrides,
         "seed": seed,
         "train_seconds": train_seconds,
+        "threads": threads,
         "evaluation": evaluation,
         "interpolations": interpolations,
         "tilts": tilted,
         "history": trainer.history,
     }
-    atomic_write_bytes(done, json.dumps(result, indent=1).encode())
+    atomic_write_bytes(store / f"{name}.json", json.dumps(result, indent=1).encode())
     return result
 
 
@@ -624,9 +656,15 @@ def write_report(
         f"{data.min_depth:g} < gt <= {data.max_depth:g} m).",
         "",
         f"CPU budget: {sum(r['train_seconds'] for r in every) / 60:.0f} minutes of training in all "
-        f"({len(every)} runs; a run shared between tables is trained once). The raw results of "
-        "every run are in `docs/results/runs/` (the study's store: a stored run is not trained "
-        "again).",
+        f"({len(every)} runs; a run shared between tables is trained once"
+        + (
+            f"; {single} of them in a process of one thread, as `make results` trains them two "
+            "side by side: the minutes are each process's wall time"
+            if (single := sum(1 for r in every if r.get("threads") == 1))
+            else ""
+        )
+        + "). The raw results of every run are in `docs/results/runs/` (the study's store: a "
+        "stored run is not trained again).",
         "",
     ]
     if pending:
@@ -824,11 +862,14 @@ def run_study(
     store: Path | None = None,
     train: bool = True,
     reprofile: bool = False,
+    write: bool = True,
 ) -> str:
     """Train (or read back from ``store``) every run of ``config_dir/results.yaml``, seed by seed,
     profile every row, and write ``report`` and its figures. With ``train=False`` nothing is
     trained: the report covers the stored runs and names the missing ones; ``reprofile`` measures
-    every row again."""
+    every row again. With ``write=False`` only the training: no profile, no report (for several
+    study processes sharing ``out_root`` and ``store``, each skipping the runs another holds;
+    profile and report once they are done); returns what is still missing."""
     study = yaml.safe_load((config_dir / "results.yaml").read_text())
     study["config_dir"] = str(config_dir)
     if seeds is not None:
@@ -851,6 +892,8 @@ def run_study(
     profiled: dict[str, dict] = {}  # a row shared by two tables is measured once
 
     def with_profiles(specs: dict, found: dict[str, list[dict]]) -> dict[str, list[dict]]:
+        if not write:  # timing now would measure beside the other study processes
+            return found
         for label, rs in found.items():
             spec = specs[label]
             key = run_name(config_dir, spec["config"], _overrides(budget, spec), 0)
@@ -895,6 +938,8 @@ def run_study(
         for group, spec in study.get("ablations", {}).items()
         if (found := rows(groups[group], spec.get("seeds", study["seeds"][:1])))
     }
+    if not write:
+        return "missing: " + "; ".join(pending) if pending else "every run is stored"
     if not main:
         raise ValueError(f"no run of the study is stored in {store}: run it without --report-only")
     figures = make_figures(main, ablations, out_root, report.parent / "figures", config_dir)
