@@ -19,9 +19,11 @@ missing.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -98,75 +100,75 @@ def run(
     done = store / f"{name}.json"
     if done.is_file():
         return json.loads(done.read_text())
-    claim = RunLock(out_root / ".claims" / name)
-    try:
-        claim.acquire()
-    except RunLockedError:
-        return None  # the other process stores it; this one's report names it pending
-    try:
+    with _claim(out_root / ".claims" / name) as mine:
+        if not mine:
+            return None  # the other process stores it; this one's report names it pending
         if done.is_file():  # stored by the other process just before the claim
             return json.loads(done.read_text())
-        return _train_and_evaluate(
-            name, config_dir, out_root, config, overrides, seed, store, tilts
+        cfg = run_config(config_dir, out_root, config, overrides, seed)
+        last = out_root / name / "last.pt"  # a run killed before it finished continues
+        trainer = Trainer(cfg, resume=last if last.is_file() else None, progress=False)
+        trainer.fit()
+        train_seconds = trainer.train_seconds  # every process's share of a resumed run
+        threads = torch.get_num_threads()
+        best = out_root / name / "best.pt"
+        evaluation = evaluate_checkpoint(
+            best, "test", out_dir=out_root / name / "eval", baseline=True
         )
-    finally:
-        claim.release()
-
-
-def _train_and_evaluate(
-    name: str,
-    config_dir: Path,
-    out_root: Path,
-    config: str,
-    overrides: list[str],
-    seed: int,
-    store: Path,
-    tilts: list[float],
-) -> dict:
-    """:func:`run`'s work once run ``name`` is claimed: train (or resume), evaluate, store."""
-    cfg = run_config(config_dir, out_root, config, overrides, seed)
-    last = out_root / name / "last.pt"  # a run killed before it finished continues
-    trainer = Trainer(cfg, resume=last if last.is_file() else None, progress=False)
-    trainer.fit()
-    train_seconds = trainer.train_seconds  # every process's share of a resumed run
-    threads = torch.get_num_threads()
-    best = out_root / name / "best.pt"
-    evaluation = evaluate_checkpoint(best, "test", out_dir=out_root / name / "eval", baseline=True)
-    interpolations = {}
-    # the run's own interpolation was just evaluated; add the other
-    if _sphere_head(cfg):
-        for mode in INTERPOLATIONS:
-            interpolations[mode] = (
-                _method(evaluation)
-                if mode == cfg.model.interpolation
-                else _method(
-                    evaluate_checkpoint(
-                        best, "test", out_dir=out_root / name / f"eval_{mode}", interpolation=mode
+        interpolations = {}
+        # the run's own interpolation was just evaluated; add the other
+        if _sphere_head(cfg):
+            for mode in INTERPOLATIONS:
+                interpolations[mode] = (
+                    _method(evaluation)
+                    if mode == cfg.model.interpolation
+                    else _method(
+                        evaluate_checkpoint(
+                            best,
+                            "test",
+                            out_dir=out_root / name / f"eval_{mode}",
+                            interpolation=mode,
+                        )
                     )
                 )
+        tilted = {
+            f"{deg:g}": _method(
+                evaluate_checkpoint(
+                    best, "test", out_dir=out_root / name / f"eval_tilt{deg:g}", tilt=deg
+                )
             )
-    tilted = {
-        f"{deg:g}": _method(
-            evaluate_checkpoint(
-                best, "test", out_dir=out_root / name / f"eval_tilt{deg:g}", tilt=deg
-            )
-        )
-        for deg in tilts
-    }
-    result = {
-        "name": name,
-        "config": config,
-        "overrides": overrides,
-        "seed": seed,
-        "train_seconds": train_seconds,
-        "threads": threads,
-        "evaluation": evaluation,
-        "interpolations": interpolations,
-        "tilts": tilted,
-        "history": trainer.history,
-    }
-    atomic_write_bytes(store / f"{name}.json", json.dumps(result, indent=1).encode())
-    return result
+            for deg in tilts
+        }
+        result = {
+            "name": name,
+            "config": config,
+            "overrides": overrides,
+            "seed": seed,
+            "train_seconds": train_seconds,
+            "threads": threads,
+            "evaluation": evaluation,
+            "interpolations": interpolations,
+            "tilts": tilted,
+            "history": trainer.history,
+        }
+        atomic_write_bytes(done, json.dumps(result, indent=1).encode())
+        return result
+
+
+@contextlib.contextmanager
+def _claim(path: Path) -> Iterator[bool]:
+    """Hold the lock ``path/.lock`` for the block (``True``), or ``False`` when another live
+    process holds it."""
+    lock = RunLock(path)
+    try:
+        lock.acquire()
+    except RunLockedError:
+        yield False
+        return
+    try:
+        yield True
+    finally:
+        lock.release()
 
 
 def _overrides(budget: list[str], spec: dict) -> list[str]:
