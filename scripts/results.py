@@ -11,8 +11,8 @@ docs/results.md.
 Finished runs are kept in the store (docs/results/runs/, committed) and never trained again; a
 run killed midway continues from its last.pt in --out: an interrupted study resumes, also in a
 later session. Study processes sharing --out and --store split the runs: each skips a run that
-another holds (a claim in --out/.claims/). On 2 cores the study's small models train 1.3 to 1.4
-times as fast as two single-thread processes as one on both threads (docs/benchmarks.md);
+another holds (a claim in --out/.claims/). On 2 cores two single-thread processes train the
+study's small models 1.3 to 1.4 times as fast as one process on both threads (docs/benchmarks.md);
 --train-only then leaves the profiling and the report to one --report-only once both are done,
 so that no timing is taken beside a training process.
 """

@@ -152,7 +152,7 @@ def _column_sums(x: Tensor, fold: int) -> Tensor:
 
 class _BatchNormAct(torch.autograd.Function):
     """BatchNorm with batch statistics, then ``+ residual``, then ReLU, over folded rows
-    (:func:`_fold`): forward 5 passes over the features, backward 5, in fp32 at least."""
+    (:func:`_fold`): 5 to 7 passes over the features forward, 6 backward, in fp32 at least."""
 
     @staticmethod
     def forward(ctx, x, weight, bias, residual, eps: float, relu: bool):
