@@ -75,7 +75,7 @@ def class_linear(h: Tensor, weight: Tensor, bias: Tensor | None, classes: int) -
 class _GatherRows(torch.autograd.Function):
     """``x.index_select(0, index)`` whose backward reads, for each row of ``x``, the ``k``
     positions of ``index`` that read it (``inverse``, :func:`gather_inverse`) and sums them: one
-    gather and ``k - 1`` contiguous adds instead of ``index_add_``'s scattered ones."""
+    gather and one sum of ``k`` contiguous blocks instead of ``index_add_``'s scattered ones."""
 
     @staticmethod
     def forward(ctx, x: Tensor, index: Tensor, inverse: Tensor) -> Tensor:
@@ -90,13 +90,9 @@ class _GatherRows(torch.autograd.Function):
         g = grad.index_select(0, inverse)
         if reads == 1:
             return g, None, None
-        # the k reads of a row are k blocks apart: add the blocks in turn, in the order of the
-        # positions, as index_add_ adds them (so the sum is the same to the last bit)
-        blocks = g.view(reads, ctx.rows, *grad.shape[1:])
-        total = blocks[0].clone()
-        for block in blocks[1:]:
-            total.add_(block)
-        return total, None, None
+        # the k reads of a row are k blocks apart: one sum over the blocks, which adds them in
+        # turn, in the order of the positions, as index_add_ adds them (the same to the last bit)
+        return g.view(reads, ctx.rows, *grad.shape[1:]).sum(0), None, None
 
 
 def gather_inverse(index: Tensor, rows: int) -> Tensor | None:
