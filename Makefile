@@ -58,9 +58,9 @@ demo: $(VENV)/.sphgnn
 # The study of configs/results.yaml: docs/results.md and docs/figures/ (many CPU hours on 2 cores; every
 # finished run is kept in docs/results/runs/, so it resumes across sessions; `python scripts/results.py
 # --report-only` writes the report from what is stored).
-# STUDY_PROCESSES training processes share the runs, STUDY_THREADS torch threads each (two of one
-# thread train the study's small models 1.3-1.4x as fast as one of two on 2 cores,
-# docs/benchmarks.md); the report is written once they are all done, so no timing is taken beside
+# STUDY_PROCESSES training processes share the runs, STUDY_THREADS torch threads each (two
+# single-thread processes train the study's small models 1.3-1.4x as fast as one process on both
+# threads of 2 cores, docs/benchmarks.md); the report is written once they are all done, so no timing is taken beside
 # a training process. Ctrl-C stops them all, each keeping its run's last.pt.
 STUDY_PROCESSES ?= 2
 STUDY_THREADS   ?= 1
