@@ -160,8 +160,11 @@ def test_tiny_study_writes_the_report_and_its_figures(tmp_path, root):
     partial = study(train=False)
     assert "**Incomplete:**" in partial and "canonical (seeds " in partial
     assert not (tmp_path / "runs").exists()
-    # a run another study process holds is skipped; --train-only writes no report
+    # a run another study process holds is skipped; --train-only writes no report and times
+    # nothing, not even a bf16 study's precisions
     from sphgnn.training.lock import RunLock
+
+    (configs / "results.yaml").write_text(TINY_STUDY + "bf16: true\n")
 
     name = canonical.stem
     claim = RunLock(tmp_path / "runs" / ".claims" / name)
@@ -172,6 +175,7 @@ def test_tiny_study_writes_the_report_and_its_figures(tmp_path, root):
     claim.release()
     assert study(write=False) == "every run is stored"
     assert json.loads(canonical.read_text())["threads"] >= 1
+    assert not any("precisions" in json.loads(p.read_text()) for p in store.glob("*.json"))
     assert not report.exists()  # no report written
 
 

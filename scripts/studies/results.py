@@ -869,9 +869,10 @@ def run_study(
     """Train (or read back from ``store``) every run of ``config_dir/results.yaml``, seed by seed,
     profile every row, and write ``report`` and its figures. With ``train=False`` nothing is
     trained: the report covers the stored runs and names the missing ones; ``reprofile`` measures
-    every row again. With ``write=False`` only the training: no profile, no report (for several
-    study processes sharing ``out_root`` and ``store``, each skipping the runs another holds;
-    profile and report once they are done); returns what is still missing."""
+    every row again. With ``write=False`` only the training: no profile (nor the bf16 timing of a
+    study with ``bf16: true``) and no report, for several study processes sharing ``out_root``
+    and ``store``, each skipping the runs another holds (profile and report once they are done);
+    returns what is still missing."""
     study = yaml.safe_load((config_dir / "results.yaml").read_text())
     study["config_dir"] = str(config_dir)
     if seeds is not None:
@@ -924,7 +925,7 @@ def run_study(
 
     pending: list[str] = []
     main = with_profiles(study["main"], rows(study["main"], study["seeds"]))
-    if study.get("bf16", False):  # sphere models: also evaluated and timed in bf16
+    if write and study.get("bf16", False):  # sphere models: also evaluated and timed in bf16
         main = {
             label: [add_precisions(out_root, r, store) if r["interpolations"] else r for r in rs]
             for label, rs in main.items()
