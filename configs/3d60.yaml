@@ -6,6 +6,7 @@ data:
   height: 256
   width: 512
   max_depth: 10.0
+  rotation_degrees: 0   # level training, as the paper (yaw and flip only): the datasets are level
 model:
   mr: 5
   tr: 2

@@ -7,7 +7,9 @@
 # with the camera turned by each angle about a random horizontal axis. ablations: groups trained in
 # the order listed (what the verdicts need first), on their own seeds, each row compared pairwise
 # with the group's first.
-budget: [train.epochs=12]
+# The budget trains level (data.rotation_degrees=0) unless a row says otherwise: the default,
+# rotation-augmented since the study found it serves tilted cameras best, has its own group below.
+budget: [train.epochs=12, data.rotation_degrees=0]
 title: "Results: does learning on the sphere pay off?"
 seeds: [0, 1, 2, 3, 4]
 tilts: [10, 20]
@@ -24,6 +26,17 @@ main:
     {config: synthetic_equirect.yaml, role: baseline}
   "Packed 2-D control, 2x2 pixel_unshuffle, circular (width 0.32)":
     {config: synthetic_equirect.yaml, set: [model.pack=2, model.width=0.32, model.padding=circular], role: baseline}
+# The report's claim beyond the main table: in each of these groups every sphere and fusion row
+# against the group's best 2-D row; and the default against the main table's best 2-D baseline.
+claim:
+  groups:
+    - "Frontier at 128x256, about 0.33 GFLOP"
+    - "Frontier at 128x256, about 1.25 GFLOP"
+    - "At 256x512 ({5,2}, the paper's 3D60 setting), about 1.25 GFLOP"
+    - "The default (trained with rotations up to 20 degrees) against the 2-D models trained the same way"
+  default:
+    group: "The default (trained with rotations up to 20 degrees) against the 2-D models trained the same way"
+    row: "SphereDepth, rotation-augmented (the default)"
 ablations:
   # The frontier at the resolutions users run (data.height 128 and 256; 300 training panoramas,
   # 10 epochs): every family at two budgets, widths matched within 10% of the budget's FLOPs
@@ -53,12 +66,12 @@ ablations:
   "Slot frames under tilt (MR 4, TR 1, width 0.3)":
     seeds: [0, 1, 2]
     rows:
-      "oriented, north (the default)": {config: synthetic.yaml}
+      "oriented, north (the default's frames)": {config: synthetic.yaml}
       "oriented, canonical": {config: synthetic.yaml, set: [model.labelling=canonical]}
   "Training precision: bf16 autocast against fp32 (MR 4, TR 1, width 0.3)":
     seeds: [0, 1, 2]
     rows:
-      "fp32 (the default)": {config: synthetic.yaml}
+      "fp32 (the default's precision)": {config: synthetic.yaml}
       "bf16 (train.precision=bf16, fp32 weights)": {config: synthetic.yaml, set: [train.precision=bf16]}
   "Fusion: each branch alone, which way the features cross, which branch predicts":
     seeds: [0, 1, 2]
@@ -95,6 +108,14 @@ ablations:
       "SphereDepth {5,2} (width 0.28)": {config: synthetic.yaml, set: [model.mr=5, model.tr=2, model.width=0.28]}
       "Fusion {5,2} + grid 4x4 packed (widths 0.15 / 0.25)":
         {config: synthetic_fusion.yaml, set: [model.mr=5, model.tr=2, model.pack=4, model.width=0.25, model.grid_width=0.15]}
+  "The default (trained with rotations up to 20 degrees) against the 2-D models trained the same way":
+    seeds: [0, 1, 2]
+    rows:
+      "SphereDepth, rotation-augmented (the default)": {config: synthetic.yaml, set: [data.rotation_degrees=20]}
+      "Equirect circular, rotation-augmented": {config: synthetic_equirect.yaml, set: [model.padding=circular, data.rotation_degrees=20]}
+      "Packed 2-D control (2x2, circular), rotation-augmented":
+        {config: synthetic_equirect.yaml, set: [model.pack=2, model.width=0.32, model.padding=circular, data.rotation_degrees=20]}
+      "Fusion, rotation-augmented": {config: synthetic_fusion.yaml, set: [data.rotation_degrees=20]}
   "Kernel x slot labelling (MR 3, TR 2, width 0.25)":
     seeds: [0, 1, 2]
     set: [model.mr=3, model.tr=2, model.width=0.25]

@@ -5,7 +5,16 @@ import shutil
 
 import pytest
 
-from studies.results import compare, run_name, run_study, summary
+from sphgnn.runtime import load_config
+from studies.results import (
+    NAME_REFERENCE,
+    claim_lines,
+    compare,
+    run_name,
+    run_study,
+    study_run_names,
+    summary,
+)
 
 
 def test_run_names_follow_the_whole_resolved_config(root, tmp_path):
@@ -27,6 +36,24 @@ def test_run_names_follow_the_whole_resolved_config(root, tmp_path):
     edited = tmp_path / "synthetic.yaml"
     edited.write_text((configs / "synthetic.yaml").read_text().replace("width: 0.3", "width: 0.4"))
     assert run_name(tmp_path, "synthetic.yaml", [], 0) != run_name(configs, "synthetic.yaml", [], 0)
+
+
+def test_a_changed_default_renames_no_stored_run(root):
+    # the default trains with rotations now: names are drawn against the defaults as
+    # NAME_REFERENCE keeps them, so the study's level runs (its budget pins the old value) keep
+    # the names they were stored under, and every stored run is still one of the study's
+    configs = root / "configs"
+    old = NAME_REFERENCE["data"]["rotation_degrees"]
+    assert load_config(configs / "synthetic.yaml").data.rotation_degrees != old
+    level = run_name(configs, "synthetic.yaml", [f"data.rotation_degrees={old}"], 0)
+    assert level != run_name(configs, "synthetic.yaml", [], 0)
+    assert run_name(configs, "synthetic.yaml", [], 0) == run_name(
+        configs, "synthetic.yaml", ["data.rotation_degrees=20"], 0
+    )
+    names = study_run_names(configs)
+    stored = {p.stem for p in (root / "docs" / "results" / "runs").glob("*.json")}
+    assert stored and stored <= set(names)
+    assert names["synthetic_bf21a9e8_seed0"][0] == "main"  # the level sphere row, stored first
 
 
 def _runs(values, metric="MRE"):
@@ -93,6 +120,43 @@ def test_the_summary_says_where_ours_wins_ties_and_loses_against_the_best_baseli
     assert "ties delta1 (overall), delta1 (polar caps), MRE at 10° tilt" in text
     assert "loses seam jump ratio" in text
     assert "paired improvement +0.0100 ± 0.0000" in text and "1.00x the FLOPs" in text
+
+
+def test_the_claim_pits_each_groups_sphere_rows_against_its_best_2d_row(root):
+    def rows(config, mre, delta1):
+        runs = _full_runs(mre, delta1, [1.0] * 3, mre)
+        return [{**r, "config": config, "overrides": []} for r in runs]
+
+    group = {
+        "weak grid": rows("synthetic_equirect.yaml", [0.30, 0.31, 0.32], [0.6] * 3),
+        "sphere": rows("synthetic.yaml", [0.10, 0.11, 0.12], [0.95, 0.93, 0.94]),
+        "best grid": rows("synthetic_equirect.yaml", [0.12, 0.13, 0.14], [0.90, 0.88, 0.89]),
+        "fusion": rows("synthetic_fusion.yaml", [0.14, 0.15, 0.16], [0.80, 0.79, 0.81]),
+    }
+    main = {
+        "level sphere": group["sphere"],
+        "level grid": rows("synthetic_equirect.yaml", [0.05, 0.06, 0.07], [0.99] * 3),
+    }
+    roles = {"level sphere": "ours", "level grid": "baseline"}
+    claim = {"groups": ["G", "not trained yet"], "default": {"group": "G", "row": "sphere"}}
+    lines = claim_lines(claim, main, roles, {"G": group}, [10], root / "configs")
+    assert lines[0] == "**Beyond the main table.**" and len(lines) == 5  # head, 2 lines, blanks
+    # the group's best 2-D row by mean MRE, not the sphere row (lower still) nor the weak grid
+    assert lines[2].startswith("- G: against its best 2-D row, best grid: sphere (")
+    assert (
+        "sphere (1.00x the FLOPs), paired over 3 seeds: wins MRE (overall), delta1 (overall)"
+        in (lines[2])
+    )
+    assert "fusion (1.00x the FLOPs), paired over 3 seeds: loses MRE (overall), delta1" in lines[2]
+    assert "weak grid (" not in lines[2] and "MRE (polar caps)" not in lines[2]
+    # the default against the main table's best baseline, on every measure
+    assert lines[3].startswith("- The default, sphere, against the main table's best 2-D baseline")
+    assert "loses MRE (overall), delta1 (overall)" in lines[3] and "polar caps" in lines[3]
+    with pytest.raises(ValueError, match="claim group 'G' needs 2-D and other rows"):
+        claim_lines(
+            {"groups": ["G"]}, main, roles, {"G": {"g": group["best grid"]}}, [], root / "configs"
+        )
+    assert claim_lines({}, main, roles, {"G": group}, [10], root / "configs") == []
 
 
 TINY_STUDY = """

@@ -48,13 +48,20 @@ from sphgnn.visualize import depth_panel
 from .paired import MIN_SEEDS, RULE, paired
 from .profiling import profile_in_subprocess
 
+NAME_REFERENCE = {"data": {"rotation_degrees": 0.0}}
+"""The defaults changed since the study's first runs, at their values then: run names are drawn
+against :class:`~sphgnn.runtime.Config`'s defaults with these, so that a new default renames no
+stored run (the study's budget pins the old value where its rows need it)."""
+
 
 def run_name(config_dir: Path, config: str, overrides: list[str], seed: int) -> str:
     """The folder of one run: the config's stem, a digest of every resolved value that differs
-    from :class:`~sphgnn.runtime.Config`'s defaults (so that editing a config file, not only the
-    overrides, makes a new run, while a new config key whose default keeps the old behaviour
-    keeps every stored run's name), the seed."""
-    changes = config_changes(Config(), _resolve(config_dir, config, overrides, seed))
+    from :class:`~sphgnn.runtime.Config`'s defaults as :data:`NAME_REFERENCE` keeps them (so that
+    editing a config file, not only the overrides, makes a new run, while a new config key whose
+    default keeps the old behaviour, or a changed default, keeps every stored run's name), the
+    seed."""
+    reference = Config.from_dict(NAME_REFERENCE)
+    changes = config_changes(reference, _resolve(config_dir, config, overrides, seed))
     changed = {k: new for k, (_, new) in changes.items() if not k.startswith("output.")}
     digest = hashlib.sha1(json.dumps(changed, sort_keys=True).encode()).hexdigest()[:8]
     return f"{Path(config).stem}_{digest}_seed{seed}"
@@ -174,6 +181,25 @@ def _claim(path: Path) -> Iterator[bool]:
 def _overrides(budget: list[str], spec: dict) -> list[str]:
     """A row's overrides: the study's budget, its group's ``set``, its own ``set``."""
     return [*budget, *spec.get("group_set", []), *spec.get("set", [])]
+
+
+def study_run_names(config_dir: Path) -> dict[str, tuple[str, str, int]]:
+    """Every run of ``config_dir/results.yaml``: its name -> ``(group, row, seed)`` (group
+    ``"main"`` for the main table; a run shared by two rows is listed once)."""
+    study = yaml.safe_load((config_dir / "results.yaml").read_text())
+    budget, names = list(study["budget"]), {}
+    tables = [("main", study["main"], [], study["seeds"])] + [
+        (group, spec["rows"], spec.get("set", []), spec.get("seeds", study["seeds"][:1]))
+        for group, spec in study.get("ablations", {}).items()
+    ]
+    for group, rows, group_set, seeds in tables:
+        for label, row in rows.items():
+            overrides = _overrides(budget, {**row, "group_set": group_set})
+            for seed in seeds:
+                names.setdefault(
+                    run_name(config_dir, row["config"], overrides, seed), (group, label, seed)
+                )
+    return names
 
 
 def study_row_config(config_dir: Path, group: str, label: str) -> Config:
@@ -356,7 +382,7 @@ def _main_section(
 
     verdicts = []
     baselines = [label for label, role in roles.items() if role == "baseline"]
-    best = min(baselines, key=lambda label: np.mean(_values(main[label], "equirect", "MRE")))
+    best = _best(main, baselines)
     for ours_label in (label for label, role in roles.items() if role == "ours"):
         ours, beaten = main[ours_label], []
         flops = _flops(ours[0])
@@ -394,43 +420,96 @@ def _main_section(
     return lines, [headline, "", *verdicts]
 
 
+def _against(
+    label: str,
+    ours: list[dict],
+    theirs: list[dict],
+    tilts: list[float],
+    measures: tuple[tuple[str, str], ...] = MEASURES,
+) -> str:
+    """One sentence: what row ``label`` wins, ties and loses against ``theirs`` (paired by seed)
+    on ``measures`` and on MRE at each tilt both evaluated, its FLOPs ratio and paired MRE."""
+    checks = [(_measure_name(g, m), *compare(ours, theirs, g, m)) for g, m in measures]
+    keys = [f"{t:g}" for t in tilts if all(f"{t:g}" in r.get("tilts", {}) for r in ours + theirs)]
+    checks += [(f"MRE at {k}° tilt", *compare(ours, theirs, "equirect", "MRE", k)) for k in keys]
+    by = {v: [] for v in ("wins", "tie", "loses", "too few seeds")}
+    for what, verdict, _ in checks:
+        by[verdict].append(what)
+    n = len({r["seed"] for r in ours} & {r["seed"] for r in theirs})
+    mre = paired(
+        {r["seed"]: _value(r, "equirect", "MRE") for r in ours},
+        {r["seed"]: _value(r, "equirect", "MRE") for r in theirs},
+        higher_is_better=False,
+    )
+    flops = _flops(ours[0]) / _flops(theirs[0])
+    said = "; ".join(
+        f"{word} {', '.join(items)}"
+        for word, items in (("wins", by["wins"]), ("ties", by["tie"]), ("loses", by["loses"]))
+        if items
+    )
+    return (
+        f"{label} ({flops:.2f}x the FLOPs), paired over {n} seeds: "
+        f"{said or f'no verdict yet ({MIN_SEEDS} seeds needed)'}"
+        f" (overall MRE {np.mean(mre.ours):.4f} against {np.mean(mre.theirs):.4f}, paired "
+        f"improvement {mre.mean:+.4f} ± {mre.std:.4f})."
+    )
+
+
+def _best(rows: dict[str, list[dict]], labels: list[str]) -> str:
+    """The row of ``labels`` with the lowest mean MRE."""
+    return min(labels, key=lambda label: np.mean(_values(rows[label], "equirect", "MRE")))
+
+
 def summary(main: dict[str, list[dict]], roles: dict[str, str], tilts: list[float]) -> str:
     """One paragraph: where each ``ours`` row beats the best 2-D baseline (by mean MRE), by how
     much, and where it does not, on every measure, level and tilted (the paired rule)."""
-    baselines = [label for label, role in roles.items() if role == "baseline"]
-    best = min(baselines, key=lambda b: np.mean(_values(main[b], "equirect", "MRE")))
-    parts = []
-    for ours_label in (label for label, role in roles.items() if role == "ours"):
-        ours, theirs = main[ours_label], main[best]
-        checks = [(_measure_name(g, m), *compare(ours, theirs, g, m)) for g, m in MEASURES]
-        keys = [
-            f"{t:g}" for t in tilts if all(f"{t:g}" in r.get("tilts", {}) for r in ours + theirs)
-        ]
-        checks += [
-            (f"MRE at {k}° tilt", *compare(ours, theirs, "equirect", "MRE", k)) for k in keys
-        ]
-        by = {v: [] for v in ("wins", "tie", "loses", "too few seeds")}
-        for what, verdict, _ in checks:
-            by[verdict].append(what)
-        n = len({r["seed"] for r in ours} & {r["seed"] for r in theirs})
-        mre = paired(
-            {r["seed"]: _value(r, "equirect", "MRE") for r in ours},
-            {r["seed"]: _value(r, "equirect", "MRE") for r in theirs},
-            higher_is_better=False,
-        )
-        flops = _flops(ours[0]) / _flops(theirs[0])
-        said = "; ".join(
-            f"{word} {', '.join(items)}"
-            for word, items in (("wins", by["wins"]), ("ties", by["tie"]), ("loses", by["loses"]))
-            if items
-        )
-        parts.append(
-            f"{ours_label} ({flops:.2f}x the FLOPs), paired over {n} seeds: "
-            f"{said or f'no verdict yet ({MIN_SEEDS} seeds needed)'}"
-            f" (overall MRE {np.mean(mre.ours):.4f} against {np.mean(mre.theirs):.4f}, paired "
-            f"improvement {mre.mean:+.4f} ± {mre.std:.4f})."
-        )
+    best = _best(main, [label for label, role in roles.items() if role == "baseline"])
+    parts = [
+        _against(label, main[label], main[best], tilts)
+        for label, role in roles.items()
+        if role == "ours"
+    ]
     return f"**In one paragraph.** Against the best 2-D baseline, {best}: " + " ".join(parts)
+
+
+def claim_lines(
+    claim: dict,
+    main: dict[str, list[dict]],
+    roles: dict[str, str],
+    ablations: dict[str, dict[str, list[dict]]],
+    tilts: list[float],
+    config_dir: Path,
+) -> list[str]:
+    """The claim beyond the main table (``results.yaml``'s ``claim``): in each of its ``groups``,
+    every sphere and fusion row against the group's best 2-D row (by mean MRE) on MRE and delta1,
+    level and tilted; and the ``default`` row (``{group, row}``) against the main table's best
+    2-D baseline on every measure."""
+    lines = []
+    for group in claim.get("groups", []):
+        rows = ablations.get(group)
+        if not rows:
+            continue
+        family = {label: _family(config_dir, rs[0]) for label, rs in rows.items()}
+        grids = [label for label in rows if family[label] == "grid"]
+        if not grids or len(grids) == len(rows):
+            raise ValueError(
+                f"configs/results.yaml: claim group {group!r} needs 2-D and other rows"
+            )
+        best = _best(rows, grids)
+        parts = [
+            _against(label, rs, rows[best], tilts, MEASURES[:2])
+            for label, rs in rows.items()
+            if family[label] != "grid"
+        ]
+        lines.append(f"- {group}: against its best 2-D row, {best}: " + " ".join(parts))
+    default = claim.get("default")
+    if default and (rs := ablations.get(default["group"], {}).get(default["row"])):
+        best = _best(main, [label for label, role in roles.items() if role == "baseline"])
+        lines.append(
+            f"- The default, {default['row']}, against the main table's best 2-D baseline, "
+            f"{best} (trained level): " + _against(default["row"], rs, main[best], tilts)
+        )
+    return ["**Beyond the main table.**", "", *lines, ""] if lines else []
 
 
 def _tilt_section(
@@ -689,6 +768,9 @@ def write_report(
         "",
         summary(main, roles, tilts),
         "",
+        *claim_lines(
+            study.get("claim", {}), main, roles, ablations, tilts, Path(study["config_dir"])
+        ),
         *verdicts,
         *ablation_verdicts,
         "",
@@ -950,6 +1032,8 @@ def run_study(
 
 
 __all__ = [
+    "NAME_REFERENCE",
+    "claim_lines",
     "compare",
     "row_profile",
     "run",
@@ -957,6 +1041,7 @@ __all__ = [
     "run_name",
     "run_study",
     "study_row_config",
+    "study_run_names",
     "summary",
     "write_report",
 ]

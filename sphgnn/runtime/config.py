@@ -77,7 +77,10 @@ class DataConfig:
     cache_dir: str | None = None  # keep rendered synthetic panoramas here
     memory_cache_mb: float = 1024.0  # and in memory, up to this many MiB per process (0: none)
     jitter: bool = True
-    rotation_degrees: float = 0.0  # random 3-D rotation on top of the paper's yaw + flip
+    # random 3-D rotation up to this angle on top of the paper's yaw + flip: tilted cameras
+    # (docs/results.md: it keeps level accuracy within the paired spread and wins 10 and 20 degree
+    # tilts); 0 trains level, as the paper (configs/3d60.yaml)
+    rotation_degrees: float = 20.0
     num_workers: int = 0
 
 
