@@ -8,8 +8,10 @@ import pytest
 from sphgnn.runtime import load_config
 from studies.results import (
     NAME_REFERENCE,
+    _rotated,
     claim_lines,
     compare,
+    pareto_front,
     run_name,
     run_study,
     study_run_names,
@@ -157,6 +159,19 @@ def test_the_claim_pits_each_groups_sphere_rows_against_its_best_2d_row(root):
             {"groups": ["G"]}, main, roles, {"G": {"g": group["best grid"]}}, [], root / "configs"
         )
     assert claim_lines({}, main, roles, {"G": group}, [10], root / "configs") == []
+
+
+def test_the_frontier_curve_keeps_the_rows_no_cheaper_row_beats():
+    points = [(3.0, 0.20), (1.0, 0.30), (2.0, 0.35), (2.0, 0.25), (4.0, 0.22), (5.0, 0.10)]
+    assert pareto_front(points) == [(1.0, 0.30), (2.0, 0.25), (3.0, 0.20), (5.0, 0.10)]
+    assert pareto_front([]) == []
+
+
+def test_rotation_is_read_from_a_runs_last_override():
+    assert not _rotated({"overrides": ["train.epochs=12"]})  # stored before the default moved
+    assert not _rotated({"overrides": ["train.epochs=12", "data.rotation_degrees=0"]})
+    assert _rotated({"overrides": ["data.rotation_degrees=0", "data.rotation_degrees=20"]})
+    assert not _rotated({"overrides": ["data.rotation_degrees=20", "data.rotation_degrees=0.0"]})
 
 
 TINY_STUDY = """

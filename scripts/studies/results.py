@@ -790,6 +790,26 @@ def _family(config_dir: Path, result: dict) -> str:
     return {"spheredepth": "sphere", "equirect_unet": "grid"}.get(name, name)
 
 
+def pareto_front(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The ``(cost, error)`` points that no cheaper (or equally cheap) point beats on error, by
+    cost: the frontier curve of one family."""
+    front: list[tuple[float, float]] = []
+    for cost, error in sorted(points):
+        if not front or error < front[-1][1]:
+            front.append((cost, error))
+    return front
+
+
+def _rotated(result: dict) -> bool:
+    """Whether a run trained with random 3-D rotations: its last ``data.rotation_degrees``
+    override is not 0 (the budget pins 0, and runs stored before the default turned to rotations
+    trained level unless an override said otherwise)."""
+    values = [
+        o.split("=", 1)[1] for o in result["overrides"] if o.startswith("data.rotation_degrees=")
+    ]
+    return bool(values) and float(values[-1]) != 0
+
+
 def _height(config_dir: Path, result: dict) -> int:
     """The panorama height a run trained at."""
     return load_config(config_dir / result["config"], result["overrides"]).data.height
@@ -836,17 +856,17 @@ def make_figures(
     every = {
         tuple(r["name"] for r in rs): rs for g in [main, *ablations.values()] for rs in g.values()
     }
-    level = [
-        rs for rs in every.values() if not any("rotation_degrees" in o for o in rs[0]["overrides"])
-    ]
+    level = [rs for rs in every.values() if not _rotated(rs[0])]
     heights = sorted({_height(config_dir, rs[0]) for rs in level})
     fig, axes = plt.subplots(len(heights), 2, figsize=(11, 3.6 * len(heights)), squeeze=False)
     colours = {"sphere": "C0", "fusion": "C2", "grid": "C3"}
     for row, height in zip(axes, heights):
+        points = {(ax_i, family): [] for ax_i in range(2) for family in colours}
         for rs in (rs for rs in level if _height(config_dir, rs[0]) == height):
             mre = [_value(r, "equirect", "MRE") for r in rs]
             x = (_flops(rs[0]) / 1e9, rs[0]["profile"]["train"] * 1e3)
-            for ax, xv in zip(row, x):
+            for ax_i, (ax, xv) in enumerate(zip(row, x)):
+                points[ax_i, _family(config_dir, rs[0])].append((xv, float(np.mean(mre))))
                 ax.errorbar(
                     xv,
                     np.mean(mre),
@@ -855,6 +875,9 @@ def make_figures(
                     color=colours[_family(config_dir, rs[0])],
                     capsize=3,
                 )
+        for (ax_i, family), xy in points.items():  # each family's curve: its Pareto front
+            if xy:
+                row[ax_i].plot(*zip(*pareto_front(xy)), "-", color=colours[family], alpha=0.6)
         for ax, xlabel in zip(row, ("GFLOP / forward (batch 1)", "training step (ms, batch 4)")):
             ax.set(xlabel=xlabel, ylabel="test MRE (mean ± std)", title=f"{height}x{2 * height}")
             for family, colour in colours.items():
@@ -866,7 +889,8 @@ def make_figures(
     figures.append(
         (
             "Test MRE against matrix-product GFLOP and against the measured training step, one "
-            "point per level-trained row (sphere, fusion, grid), one pair of plots per resolution",
+            "point per level-trained row (sphere, fusion, grid), one pair of plots per resolution; "
+            "each family's curve joins its rows that no cheaper row of the family beats",
             "figures/frontier.png",
         )
     )
@@ -1035,6 +1059,7 @@ __all__ = [
     "NAME_REFERENCE",
     "claim_lines",
     "compare",
+    "pareto_front",
     "row_profile",
     "run",
     "run_config",
