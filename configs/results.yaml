@@ -37,6 +37,12 @@ claim:
   default:
     group: "The default (trained with rotations up to 20 degrees) against the 2-D models trained the same way"
     row: "SphereDepth, rotation-augmented (the default)"
+  next:
+    - "Real panoramas. The paper's claim was made on 3D60, Stanford2D3D and Matterport3D; none can be downloaded here. `scripts/prepare.py` and configs/3d60.yaml, stanford2d3d.yaml and matterport3d.yaml are ready for them."
+    - "Longer training. Every run here is 10 or 12 epochs on 300 or 400 panoramas, so a model that converges faster is favoured."
+    - "A wider stencil on the sphere. The mesh kernel reads 4 faces where a 3x3 kernel reads 9 pixels. A two-ring stencil (the 12 faces around a face, or its 3 vertices' fans) would give a mesh layer the grid's receptive field, made narrower to keep the FLOPs."
+    - "The sphere-head fusion (grid -> sphere only) at 256x512. Only the grid-head fusion was run there."
+    - "More seeds at 256x512. The 4x4-packed UNet's spread over 3 seeds (±0.019 MRE) is what leaves that comparison a tie."
 ablations:
   # The frontier at the resolutions users run (data.height 128 and 256; 300 training panoramas,
   # 10 epochs): every family at two budgets, widths matched within 10% of the budget's FLOPs
@@ -99,6 +105,10 @@ ablations:
       "SphereDepth {5,1} (width 0.3)": {config: synthetic.yaml, set: [model.mr=5, model.tr=1, model.width=0.3]}
       "Fusion {4,2} + grid 2x2 packed (widths 0.24 / 0.4)":
         {config: synthetic_fusion.yaml, set: [model.mr=4, model.tr=2, model.pack=2, model.width=0.4, model.grid_width=0.24]}
+      # the fusion that helped at 64x128 (grid -> sphere only, the sphere's decoder predicts), its
+      # widths in the same proportion to the grid-head row's as there
+      "Fusion {4,2} + grid 2x2 packed, grid -> sphere only, sphere head (widths 0.16 / 0.5)":
+        {config: synthetic_fusion.yaml, set: [model.mr=4, model.tr=2, model.pack=2, model.head=sphere, model.exchange=to_sphere, model.width=0.5, model.grid_width=0.16]}
   "At 256x512 ({5,2}, the paper's 3D60 setting), about 1.25 GFLOP":
     seeds: [0, 1, 2]
     set: [data.height=256, data.width=512, "data.synthetic_sizes=[300,40,40]", train.epochs=10]

@@ -159,6 +159,9 @@ def test_the_claim_pits_each_groups_sphere_rows_against_its_best_2d_row(root):
             {"groups": ["G"]}, main, roles, {"G": {"g": group["best grid"]}}, [], root / "configs"
         )
     assert claim_lines({}, main, roles, {"G": group}, [10], root / "configs") == []
+    claim["next"] = ["A wider kernel."]
+    lines = claim_lines(claim, main, roles, {"G": group}, [10], root / "configs")
+    assert lines[-4:] == ["**Not tried yet.**", "", "- A wider kernel.", ""]
 
 
 def test_the_frontier_curve_keeps_the_rows_no_cheaper_row_beats():

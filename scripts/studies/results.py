@@ -482,8 +482,8 @@ def claim_lines(
 ) -> list[str]:
     """The claim beyond the main table (``results.yaml``'s ``claim``): in each of its ``groups``,
     every sphere and fusion row against the group's best 2-D row (by mean MRE) on MRE and delta1,
-    level and tilted; and the ``default`` row (``{group, row}``) against the main table's best
-    2-D baseline on every measure."""
+    level and tilted; the ``default`` row (``{group, row}``) against the main table's best 2-D
+    baseline on every measure; and what would be tried next (``next``, a list of sentences)."""
     lines = []
     for group in claim.get("groups", []):
         rows = ablations.get(group)
@@ -509,7 +509,16 @@ def claim_lines(
             f"- The default, {default['row']}, against the main table's best 2-D baseline, "
             f"{best} (trained level): " + _against(default["row"], rs, main[best], tilts)
         )
-    return ["**Beyond the main table.**", "", *lines, ""] if lines else []
+    if not lines:
+        return []
+    untried = [f"- {item}" for item in claim.get("next", [])]
+    return [
+        "**Beyond the main table.**",
+        "",
+        *lines,
+        "",
+        *(["**Not tried yet.**", "", *untried, ""] if untried else []),
+    ]
 
 
 def _tilt_section(
