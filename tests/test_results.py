@@ -194,6 +194,19 @@ ablations:
 """
 
 
+def test_a_claim_naming_no_group_of_the_study_is_refused(tmp_path, root):
+    configs = tmp_path / "configs"
+    shutil.copytree(root / "configs", configs)
+    study = TINY_STUDY + 'claim: {groups: ["A group", "A grup"]}\n'
+    (configs / "results.yaml").write_text(study)
+    with pytest.raises(ValueError, match="claim names the group 'A grup', which is not one of"):
+        run_study(configs, tmp_path / "runs", tmp_path / "r.md", "t", "m", train=False)
+    bad_row = TINY_STUDY + 'claim: {default: {group: "A group", row: "nope"}}\n'
+    (configs / "results.yaml").write_text(bad_row)
+    with pytest.raises(ValueError, match="claim.default names the row 'nope'"):
+        run_study(configs, tmp_path / "runs", tmp_path / "r.md", "t", "m", train=False)
+
+
 @pytest.mark.slow
 def test_tiny_study_writes_the_report_and_its_figures(tmp_path, root):
     configs = tmp_path / "configs"

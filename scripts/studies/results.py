@@ -472,6 +472,26 @@ def summary(main: dict[str, list[dict]], roles: dict[str, str], tilts: list[floa
     return f"**In one paragraph.** Against the best 2-D baseline, {best}: " + " ".join(parts)
 
 
+def _check_claim(claim: dict, ablations: dict) -> None:
+    """Every group and row ``claim`` names is one of the study's (a misspelt name would drop its
+    line from the report without a word)."""
+    named = [*claim.get("groups", [])]
+    default = claim.get("default")
+    if default:
+        named.append(default.get("group"))
+    for group in named:
+        if group not in ablations:
+            raise ValueError(
+                f"configs/results.yaml: claim names the group {group!r}, which is not one of the "
+                f"ablations ({', '.join(map(repr, ablations))})"
+            )
+    if default and default.get("row") not in ablations[default["group"]]["rows"]:
+        raise ValueError(
+            f"configs/results.yaml: claim.default names the row {default.get('row')!r}, which is "
+            f"not in the group {default['group']!r}"
+        )
+
+
 def claim_lines(
     claim: dict,
     main: dict[str, list[dict]],
@@ -997,6 +1017,7 @@ def run_study(
     roles = [spec.get("role") for spec in study["main"].values()]
     if "ours" not in roles or "baseline" not in roles:
         raise ValueError("configs/results.yaml: main needs a role: ours row and a baseline row")
+    _check_claim(study.get("claim", {}), study.get("ablations", {}))
     store = store if store is not None else report.parent / "results" / "runs"
     budget, tilts = list(study["budget"]), list(study.get("tilts", []))
 
