@@ -79,7 +79,7 @@ ablations:
     rows:
       "fp32 (the default's precision)": {config: synthetic.yaml}
       "bf16 (train.precision=bf16, fp32 weights)": {config: synthetic.yaml, set: [train.precision=bf16]}
-  "Fusion: each branch alone, which way the features cross, which branch predicts":
+  "Fusion: each branch alone, which way the features cross, which branch predicts, at which stages":
     seeds: [0, 1, 2]
     rows:
       "exchange both ways, grid head (the fusion row)": {config: synthetic_fusion.yaml}
@@ -91,6 +91,10 @@ ablations:
       "the grid branch alone (equirect UNet, circular, width 0.12)":
         {config: synthetic_equirect.yaml, set: [model.padding=circular, model.width=0.12]}
       "the mesh branch alone (SphereDepth, width 0.2)": {config: synthetic.yaml, set: [model.width=0.2]}
+      "exchange after the finest stage only (stage 0), grid head":
+        {config: synthetic_fusion.yaml, set: ["model.exchange_stages=[0]"]}
+      "exchange after the coarsest stage only (stage 3), grid head":
+        {config: synthetic_fusion.yaml, set: ["model.exchange_stages=[3]"]}
   "Frontier at 128x256, about 1.25 GFLOP":
     seeds: [0, 1, 2]
     set: [data.height=128, data.width=256, "data.synthetic_sizes=[300,40,40]", train.epochs=10]

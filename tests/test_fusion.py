@@ -3,6 +3,7 @@ the exchange switched off it is its predicting branch alone), each exchange reac
 and it trains, evaluates and predicts through the one loop."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -53,6 +54,42 @@ def test_with_zero_projections_it_is_its_predicting_branch_alone():
         for a, b in zip(model(x), alone):
             torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
         assert not torch.allclose(fused[0], alone[0])  # the exchange does change the output
+
+
+def test_features_cross_only_after_the_exchange_stages():
+    # grid head, mesh -> grid only after stage 0: the mesh encoder's later stages reach no output
+    x = torch.rand(2, 3, 32, 64)
+    model = _model("equirect", "to_grid", exchange_stages=[0])
+    assert list(model.to_grid) == ["0"] and not model.to_mesh
+    assert "exchange_stages=[0]" in repr(model) and "exchange_stages" not in repr(_model())
+    before = model(x)
+    with torch.no_grad():
+        for p in model.sphere.encoder[1:].parameters():
+            p.add_(1.0)
+    for a, b in zip(model(x), before):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    with torch.no_grad():  # ... while its first stage still does
+        for p in model.sphere.encoder[0].parameters():
+            p.add_(1.0)
+    assert not torch.allclose(model(x)[0], before[0])
+    # every stage, listed or by default, is the same model
+    full = _model("equirect", "to_grid", exchange_stages=[3, 2, 0, 1, 1])
+    assert full.exchange_stages == (0, 1, 2, 3)
+    assert full.state_dict().keys() == _model("equirect", "to_grid").state_dict().keys()
+    for bad in ([], [4], [-1], [True]):
+        with pytest.raises(ValueError, match="exchange_stages must be stages in 0..num_pools = 3"):
+            _model(exchange_stages=bad)
+
+
+def test_the_config_checks_the_exchange_stages(tmp_path):
+    from sphgnn.runtime import load_config
+
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    config = load_config(configs / "synthetic_fusion.yaml", ["model.exchange_stages=[0, 3]"])
+    assert build_model(config).exchange_stages == (0, 3)
+    for bad in ("[4]", "[]"):
+        with pytest.raises(ConfigError, match="stages in 0..model.num_pools = 3"):
+            load_config(configs / "synthetic_fusion.yaml", [f"model.exchange_stages={bad}"])
 
 
 @pytest.mark.parametrize(

@@ -3,6 +3,8 @@ features at every stage through the exact grid <-> sphere maps (:mod:`sphgnn.nn.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import Tensor
 
@@ -41,7 +43,8 @@ class FusionUNet(torch.nn.Module):
     (:class:`~sphgnn.nn.exchange.SphereToGrid`) gives each pixel the mean of the faces inside it,
     and :math:`W_s, V_s` are learned linear maps (additive fusion: concatenation followed by a
     linear layer whose own-branch block is the identity; PyTorch's default initialisation).
-    ``exchange`` keeps one direction, the one into the predicting branch. Both branches see the
+    ``exchange`` keeps one direction, the one into the predicting branch, and
+    ``exchange_stages`` a subset of the stages. Both branches see the
     same image: the mesh branch's input is the image sampled at the centres of level
     :math:`MR + TR` and packed, as :class:`~sphgnn.data.ToSphere` does. The skips of the
     predicting branch carry the fused features into its decoder.
@@ -59,6 +62,8 @@ class FusionUNet(torch.nn.Module):
         padding (str, optional): the grid branch's padding (default ``"circular"``).
         pack (int, optional): the grid branch's ``pixel_unshuffle`` factor (default ``1``).
         exchange (str, optional): one of :data:`EXCHANGES` (default ``"both"``).
+        exchange_stages (sequence of int, optional): the encoder stages after which features
+            cross (``0 .. num_pools``; default ``None``: every stage).
         head (str, optional): one of :data:`HEADS` (default ``"equirect"``).
         depth_floor (float, optional): added to the heads' softplus (default ``1e-3``).
 
@@ -83,6 +88,7 @@ class FusionUNet(torch.nn.Module):
         exchange: str = "both",
         head: str = "equirect",
         depth_floor: float = 1e-3,
+        exchange_stages: Sequence[int] | None = None,
     ):
         super().__init__()
         if exchange not in EXCHANGES:
@@ -102,7 +108,16 @@ class FusionUNet(torch.nn.Module):
                 f"height must be a multiple of pack * 2**num_pools = {step}, got {height}"
             )
         self.height, self.width, self.num_pools = height, 2 * height, num_pools
-        self.exchange, self.head = exchange, head
+        every = range(num_pools + 1)
+        stages = tuple(every) if exchange_stages is None else tuple(sorted(set(exchange_stages)))
+        if not stages or any(
+            isinstance(s, bool) or not isinstance(s, int) or s not in every for s in stages
+        ):
+            raise ValueError(
+                f"exchange_stages must be stages in 0..num_pools = {num_pools} (at least one), "
+                f"got {exchange_stages!r}"
+            )
+        self.exchange, self.head, self.exchange_stages = exchange, head, stages
         self.labelling = labelling
         self.sphere = SphereDepthUNet(
             mr,
@@ -125,7 +140,7 @@ class FusionUNet(torch.nn.Module):
         self.to_sphere = GridToSphere(mr, height, tr=tr, labelling=labelling)
         self.to_mesh = torch.nn.ModuleDict()  # grid -> mesh branch, per stage
         self.to_grid = torch.nn.ModuleDict()
-        for stage in range(num_pools + 1):
+        for stage in stages:
             rows, level = height // (pack * 2**stage), mr - stage
             cs, cg = self.sphere.stage_channels[stage], self.grid.stage_channels[stage]
             if exchange in ("both", "to_sphere"):
@@ -172,6 +187,11 @@ class FusionUNet(torch.nn.Module):
         return (
             f"mr={self.mr}, tr={self.tr}, image={self.height}x{self.width}, "
             f"faces={mesh.num_faces(self.mr)}, exchange={self.exchange!r}, head={self.head!r}"
+            + (
+                f", exchange_stages={list(self.exchange_stages)}"
+                if len(self.exchange_stages) <= self.num_pools
+                else ""
+            )
         )
 
 

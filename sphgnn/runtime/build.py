@@ -33,6 +33,7 @@ def build_model(config: Config) -> torch.nn.Module:
             pack=m.pack,
             exchange=m.exchange,
             head=m.head,
+            exchange_stages=m.exchange_stages,
         )
     if m.name != "spheredepth":
         raise ConfigError(f"model.name must be one of {tuple(MODELS)}, got {m.name!r}")

@@ -105,6 +105,7 @@ class ModelConfig:
     grid_width: float = 0.12  # fusion only: the grid branch's width (model.width: the mesh's)
     exchange: Literal[EXCHANGES] = "both"  # fusion only
     head: Literal[HEADS] = "equirect"  # fusion only: the branch that predicts
+    exchange_stages: list[int] | None = None  # fusion only: stages that exchange (None: all)
     activation_checkpointing: bool = False  # recompute blocks in the backward pass (saves memory)
 
 
@@ -259,6 +260,13 @@ class Config:
             raise ConfigError(
                 f"model.num_pools must be in 1..model.mr = {m.mr} (each pool halves the level), "
                 f"got {m.num_pools}"
+            )
+        if m.exchange_stages is not None and (
+            not m.exchange_stages or any(not 0 <= s <= m.num_pools for s in m.exchange_stages)
+        ):
+            raise ConfigError(
+                f"model.exchange_stages must list stages in 0..model.num_pools = {m.num_pools} "
+                f"(at least one), got {m.exchange_stages}"
             )
         if m.name == "fusion" and m.exchange not in EXCHANGES_OF_HEAD[m.head]:
             raise ConfigError(
