@@ -12,7 +12,7 @@ import torch
 from sphgnn.data import ToSphere
 from sphgnn.inference import DepthPredictor
 from sphgnn.models import EquirectUNet, FusionUNet, SphereDepthUNet
-from sphgnn.runtime import ConfigError, build_model, evaluate_checkpoint, load_model
+from sphgnn.runtime import ConfigError, build_model, evaluate_checkpoint, load_config, load_model
 from sphgnn.runtime.domains import EquirectDomain, ImageToSphereDomain, build_domain
 from sphgnn.runtime.onnx import export_onnx
 from sphgnn.training import Trainer
@@ -81,9 +81,7 @@ def test_features_cross_only_after_the_exchange_stages():
             _model(exchange_stages=bad)
 
 
-def test_the_config_checks_the_exchange_stages(tmp_path):
-    from sphgnn.runtime import load_config
-
+def test_the_config_checks_the_exchange_stages():
     configs = Path(__file__).resolve().parents[1] / "configs"
     config = load_config(configs / "synthetic_fusion.yaml", ["model.exchange_stages=[0, 3]"])
     assert build_model(config).exchange_stages == (0, 3)

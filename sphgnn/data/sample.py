@@ -2,8 +2,8 @@
 
 The input is sampled at spherical resolution ``SR = MR + TR`` and packed into the paper's
 ``(MR, TR)`` layout; the depth target of output stage ``s`` lives at level ``MR - s + TR``, packed
-the same way, where each face holds the masked mean of its valid descendants at SR (a face with
-no valid descendant is invalid).
+the same way, pooled from SR one level at a time: each face holds the mean of its valid children
+(a face with no valid child is invalid), so a child counts once whatever its own valid count.
 """
 
 from __future__ import annotations
