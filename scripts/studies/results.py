@@ -183,21 +183,34 @@ def _overrides(budget: list[str], spec: dict) -> list[str]:
     return [*budget, *spec.get("group_set", []), *spec.get("set", [])]
 
 
+def _groups(study: dict) -> dict[str, tuple[dict[str, dict], list[int]]]:
+    """Each ablation group of ``study``: its rows' specs, each carrying the group's own ``set`` as
+    ``group_set`` (after the budget, before the row's own: :func:`_overrides`), and its seeds (the
+    study's first unless the group names its own)."""
+    return {
+        group: (
+            {
+                label: {**row, "group_set": spec.get("set", [])}
+                for label, row in spec["rows"].items()
+            },
+            spec.get("seeds", study["seeds"][:1]),
+        )
+        for group, spec in study.get("ablations", {}).items()
+    }
+
+
 def study_run_names(config_dir: Path) -> dict[str, tuple[str, str, int]]:
     """Every run of ``config_dir/results.yaml``: its name -> ``(group, row, seed)`` (group
     ``"main"`` for the main table; a run shared by two rows is listed once)."""
     study = yaml.safe_load((config_dir / "results.yaml").read_text())
     budget, names = list(study["budget"]), {}
-    tables = [("main", study["main"], [], study["seeds"])] + [
-        (group, spec["rows"], spec.get("set", []), spec.get("seeds", study["seeds"][:1]))
-        for group, spec in study.get("ablations", {}).items()
-    ]
-    for group, rows, group_set, seeds in tables:
-        for label, row in rows.items():
-            overrides = _overrides(budget, {**row, "group_set": group_set})
+    tables = {"main": (study["main"], study["seeds"]), **_groups(study)}
+    for group, (specs, seeds) in tables.items():
+        for label, spec in specs.items():
+            overrides = _overrides(budget, spec)
             for seed in seeds:
                 names.setdefault(
-                    run_name(config_dir, row["config"], overrides, seed), (group, label, seed)
+                    run_name(config_dir, spec["config"], overrides, seed), (group, label, seed)
                 )
     return names
 
@@ -206,10 +219,10 @@ def study_row_config(config_dir: Path, group: str, label: str) -> Config:
     """The resolved config (seed 0) of row ``label`` of the ablation ``group`` of
     ``config_dir/results.yaml``: the study's budget, the group's and the row's overrides."""
     study = yaml.safe_load((config_dir / "results.yaml").read_text())
-    ablation = study.get("ablations", {}).get(group)
-    if ablation is None or label not in ablation["rows"]:
+    specs, _ = _groups(study).get(group, ({}, []))
+    if label not in specs:
         raise ValueError(f"configs/results.yaml has no row {label!r} in the group {group!r}")
-    spec = {**ablation["rows"][label], "group_set": ablation.get("set", [])}
+    spec = specs[label]
     return _resolve(config_dir, spec["config"], _overrides(list(study["budget"]), spec), 0)
 
 
@@ -382,7 +395,7 @@ def _main_section(
 
     verdicts = []
     baselines = [label for label, role in roles.items() if role == "baseline"]
-    best = _best(main, baselines)
+    best = _best_baseline(main, roles)
     for ours_label in (label for label, role in roles.items() if role == "ours"):
         ours, beaten = main[ours_label], []
         flops = _flops(ours[0])
@@ -460,10 +473,15 @@ def _best(rows: dict[str, list[dict]], labels: list[str]) -> str:
     return min(labels, key=lambda label: np.mean(_values(rows[label], "equirect", "MRE")))
 
 
+def _best_baseline(main: dict[str, list[dict]], roles: dict[str, str]) -> str:
+    """The main table's best 2-D baseline: its ``role: baseline`` row of lowest mean MRE."""
+    return _best(main, [label for label, role in roles.items() if role == "baseline"])
+
+
 def summary(main: dict[str, list[dict]], roles: dict[str, str], tilts: list[float]) -> str:
     """One paragraph: where each ``ours`` row beats the best 2-D baseline (by mean MRE), by how
     much, and where it does not, on every measure, level and tilted (the paired rule)."""
-    best = _best(main, [label for label, role in roles.items() if role == "baseline"])
+    best = _best_baseline(main, roles)
     parts = [
         _against(label, main[label], main[best], tilts)
         for label, role in roles.items()
@@ -524,7 +542,7 @@ def claim_lines(
         lines.append(f"- {group}: against its best 2-D row, {best}: " + " ".join(parts))
     default = claim.get("default")
     if default and (rs := ablations.get(default["group"], {}).get(default["row"])):
-        best = _best(main, [label for label, role in roles.items() if role == "baseline"])
+        best = _best_baseline(main, roles)
         lines.append(
             f"- The default, {default['row']}, against the main table's best 2-D baseline, "
             f"{best} (trained level): " + _against(default["row"], rs, main[best], tilts)
@@ -894,14 +912,15 @@ def make_figures(
         for rs in (rs for rs in level if _height(config_dir, rs[0]) == height):
             mre = [_value(r, "equirect", "MRE") for r in rs]
             x = (_flops(rs[0]) / 1e9, rs[0]["profile"]["train"] * 1e3)
+            family = _family(config_dir, rs[0])
             for ax_i, (ax, xv) in enumerate(zip(row, x)):
-                points[ax_i, _family(config_dir, rs[0])].append((xv, float(np.mean(mre))))
+                points[ax_i, family].append((xv, float(np.mean(mre))))
                 ax.errorbar(
                     xv,
                     np.mean(mre),
                     yerr=np.std(mre, ddof=1) if len(mre) > 1 else 0,
                     fmt="o",
-                    color=colours[_family(config_dir, rs[0])],
+                    color=colours[family],
                     capsize=3,
                 )
         for (ax_i, family), xy in points.items():  # each family's curve: its Pareto front
@@ -1066,16 +1085,10 @@ def run_study(
             label: [add_precisions(out_root, r, store) if r["interpolations"] else r for r in rs]
             for label, rs in main.items()
         }
-    groups = {  # a group's own overrides come after the budget, before each row's
-        group: {
-            label: {**row, "group_set": spec.get("set", [])} for label, row in spec["rows"].items()
-        }
-        for group, spec in study.get("ablations", {}).items()
-    }
     ablations = {
-        group: with_profiles(groups[group], found)
-        for group, spec in study.get("ablations", {}).items()
-        if (found := rows(groups[group], spec.get("seeds", study["seeds"][:1])))
+        group: with_profiles(specs, found)
+        for group, (specs, group_seeds) in _groups(study).items()
+        if (found := rows(specs, group_seeds))
     }
     if not write:
         return "missing: " + "; ".join(pending) if pending else "every run is stored"
