@@ -24,11 +24,16 @@ pooling, unpooling and packing gathers) sums the gradient of the rows read more 
 is read equally often: one gather and contiguous adds, no scattered ones; on the CPU the same
 sums in the same order, equal to the last bit); ``"scatter"``:
 autograd's ``index_select`` backward (``index_add_``), the reference; ``"auto"``: the gather up
-to :data:`gather_backward_max_channels` channels, where it is faster (docs/benchmarks.md), the
-scatter above."""
+to :data:`gather_backward_max_channels` channels (:data:`kernel_gather_backward_max_channels`
+where the C++ kernel sums the reads, :data:`kernels`), where it is faster (docs/benchmarks.md),
+the scatter above."""
 
 gather_backward_max_channels: int = 64
-"""The widest features whose gathers ``gather_backward = "auto"`` differentiates by a gather."""
+"""The widest features whose gathers ``gather_backward = "auto"`` differentiates by a gather of
+PyTorch operations (an ``index_select`` and a sum)."""
+
+kernel_gather_backward_max_channels: int = 256
+"""The same with the C++ kernel's one-pass sum (:func:`sphgnn.nn.kernels.gather_sum`)."""
 
 GATHER_BACKWARDS = ("auto", "gather", "scatter")
 
@@ -45,12 +50,23 @@ batch_norm_max_channels: int = 64
 
 BATCH_NORMS = ("auto", "fused", "native")
 
+kernels: str = "auto"
+"""Whether the fused paths use sphgnn's C++ CPU kernels (:mod:`sphgnn.nn.kernels`): the gather
+backward's sum of each row's readers and the fused BatchNorm, each one pass over the features
+instead of several PyTorch operations. ``"auto"``: built on first use and used on the CPU (where
+the build fails, a warning and the PyTorch compositions); ``"cpp"``: the kernels, an error where
+they cannot be built; ``"torch"``: the PyTorch compositions, the reference."""
+
+KERNELS = ("auto", "cpp", "torch")
+
 _SWITCHES = {
     "chunk_rows": None,
     "gather_backward": GATHER_BACKWARDS,
     "gather_backward_max_channels": None,
+    "kernel_gather_backward_max_channels": None,
     "batch_norm": BATCH_NORMS,
     "batch_norm_max_channels": None,
+    "kernels": KERNELS,
 }
 
 
@@ -75,10 +91,13 @@ def switches(**values: object) -> Iterator[None]:
 __all__ = [
     "BATCH_NORMS",
     "GATHER_BACKWARDS",
+    "KERNELS",
     "batch_norm",
     "batch_norm_max_channels",
     "chunk_rows",
     "gather_backward",
     "gather_backward_max_channels",
+    "kernel_gather_backward_max_channels",
+    "kernels",
     "switches",
 ]

@@ -5,9 +5,18 @@ import torch
 import torch.nn.functional as F
 
 from sphgnn import backend
-from sphgnn.nn import NodeBatchNorm, functional
+from sphgnn.nn import NodeBatchNorm, functional, kernels
 from sphgnn.nn.blocks import recomputation
 from sphgnn.nn.functional import batch_norm_act
+
+
+@pytest.fixture(params=["torch", "cpp"])
+def path(request):
+    """Each test below on both paths: the PyTorch composition and the C++ kernel."""
+    if request.param == "cpp" and kernels.ops() is None:
+        pytest.skip("the C++ kernels could not be built here")
+    with backend.switches(kernels=request.param):
+        yield request.param
 
 
 def _reference(x, weight, bias, residual, relu, eps=1e-5):
@@ -26,7 +35,7 @@ def test_fold_keeps_rows_whole_and_widens_narrow_features():
 
 @pytest.mark.parametrize("rows", [37, 96, 20480])  # fold 1, 8 and 16
 @pytest.mark.parametrize(("residual", "relu"), [(False, True), (True, True), (True, False)])
-def test_batch_norm_act_equals_batch_norm_residual_and_relu(rows, residual, relu):
+def test_batch_norm_act_equals_batch_norm_residual_and_relu(rows, residual, relu, path):
     torch.manual_seed(0)
     channels = 19
     x = (torch.randn(rows, channels) * 3 + 2).requires_grad_()
@@ -50,7 +59,7 @@ def test_batch_norm_act_equals_batch_norm_residual_and_relu(rows, residual, relu
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4 * float(b.abs().max()))
 
 
-def test_batch_norm_act_gradients_are_exact_in_double():
+def test_batch_norm_act_gradients_are_exact_in_double(path):
     torch.manual_seed(2)
     x = torch.randn(24, 5, dtype=torch.double, requires_grad=True)  # fold 4
     weight = torch.rand(5, dtype=torch.double).add_(0.5).requires_grad_()
@@ -68,7 +77,7 @@ def test_batch_norm_act_gradients_are_exact_in_double():
     assert torch.autograd.gradcheck(lambda t: batch_norm_act(t, None, None, 1e-5)[0], (x,))
 
 
-def test_bf16_features_are_normalised_in_fp32():
+def test_bf16_features_are_normalised_in_fp32(path):
     torch.manual_seed(3)
     x = (torch.randn(256, 19) * 4 + 3).bfloat16().requires_grad_()
     weight = torch.rand(19).add_(0.5).requires_grad_()

@@ -168,8 +168,8 @@ def test_the_gather_backward_equals_autograds_scatter_and_runs_instead_of_it(gro
     for a, b in zip(fast, reference):  # the same sums in the same order: equal to the last bit
         assert torch.equal(a, b)
     calls.clear()
-    with backend.switches(gather_backward_max_channels=0):
-        gradients("auto")  # every feature wider than the limit: autograd's scatter
+    with backend.switches(gather_backward_max_channels=0, kernel_gather_backward_max_channels=0):
+        gradients("auto")  # every feature wider than the limits: autograd's scatter
     assert not calls
     gradients("auto")  # the tiny model's features are all narrower than the default limit
     assert calls

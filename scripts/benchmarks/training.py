@@ -7,12 +7,16 @@ import torch
 from sphgnn.runtime import Config, apply_overrides, load_config
 from studies.profiling import (
     concurrent_steps,
+    paired_settings_times,
     paired_switch_times,
     profile_in_subprocess,
     step_in_subprocess,
 )
 
 from .common import CONFIGS, frontier_row, model_config, ms
+
+REFERENCE_SWITCHES = {"kernels": "torch", "gather_backward": "scatter", "batch_norm": "native"}
+"""Every :mod:`sphgnn.backend` switch of the training step at its reference path."""
 
 
 def section_training(repeat: int) -> list[str]:
@@ -40,12 +44,26 @@ def section_training(repeat: int) -> list[str]:
         "the drift between processes. BatchNorm: NodeBatchNorm's native path "
         "(`sphgnn.backend.batch_norm = 'native'`: `BatchNorm1d`, the add and `relu`) against the "
         "default (`'auto'`: below 64 channels BatchNorm, residual and ReLU fused in one autograd "
-        "node), paired the same way.",
+        "node), paired the same way. C++ kernels: the fused paths' sums in sphgnn's CPU kernels "
+        "(`sphgnn.backend.kernels = 'auto'`, the default: the gather backward's sum of each "
+        "row's readers, BatchNorm with its residual and ReLU, forward and backward) against the "
+        "same paths in PyTorch operations (`'torch'`), paired the same way.",
         "",
         "| model | parameters | fp32 step (ms) | bf16 step (ms) | bf16 / fp32 | rounds "
         "| scatter backward (ms) | default backward (ms) | default / scatter "
-        "| native BN (ms) | default BN (ms) | default / native |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| native BN (ms) | default BN (ms) | default / native "
+        "| PyTorch sums (ms) | C++ kernels (ms) | kernels / PyTorch |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    levers = [
+        "Every lever against its reference, paired the same way: the defaults against "
+        + ", ".join(f"`{k} = '{v}'`" for k, v in REFERENCE_SWITCHES.items())
+        + " (what the step ran before the fused paths). The changes without a switch (the "
+        "class products' hand-written backward, the CLIs' allocator) stay in both columns, so "
+        "the speed-up is a lower bound of the one since the step was 159 ms (issue 19).",
+        "",
+        "| model | rounds | every switch at its reference (ms) | the defaults (ms) | speed-up |",
+        "|---|---:|---:|---:|---:|",
     ]
     for name, config, rounds in rows:
         times = {}
@@ -56,15 +74,24 @@ def section_training(repeat: int) -> list[str]:
             times[precision] = profile_in_subprocess(run, batch=4, repeat=steps)
         paired = paired_switch_times(config, "gather_backward", ("scatter", "auto"), rounds)
         norm = paired_switch_times(config, "batch_norm", ("native", "auto"), rounds)
+        cpp = paired_switch_times(config, "kernels", ("torch", "auto"), rounds)
+        every = paired_settings_times(
+            config, {"reference": REFERENCE_SWITCHES, "default": {}}, rounds
+        )
         fp32, bf16 = times["fp32"]["train"], times["bf16"]["train"]
         lines.append(
             f"| {name} | {times['fp32']['parameters']:,} | {ms(fp32)} | {ms(bf16)} "
             f"| {bf16 / fp32:.2f} | {rounds} | {ms(paired['median']['scatter'])} "
             f"| {ms(paired['median']['auto'])} | {paired['ratio']:.3f} "
             f"| {ms(norm['median']['native'])} | {ms(norm['median']['auto'])} "
-            f"| {norm['ratio']:.3f} |"
+            f"| {norm['ratio']:.3f} | {ms(cpp['median']['torch'])} "
+            f"| {ms(cpp['median']['auto'])} | {cpp['ratio']:.3f} |"
         )
-    lines.append("")
+        levers.append(
+            f"| {name} | {rounds} | {ms(every['median']['reference'])} "
+            f"| {ms(every['median']['default'])} | {1 / every['ratio']:.2f}x |"
+        )
+    lines += ["", *levers, ""]
     return lines + _compiled_step(steps)
 
 

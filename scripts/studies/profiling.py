@@ -96,20 +96,29 @@ def paired_switch_times(
     switch ``switch``, alternating in one process (round by round, two steps each after one):
     ``{"median": {value: s}, "ratio": median over rounds of values[1] / values[0]}``. Pairing
     the rounds keeps a few-percent effect above the drift between processes."""
+    return paired_settings_times(config, {v: {switch: v} for v in values}, rounds, batch)
+
+
+def paired_settings_times(
+    config: Config, settings: dict[str, dict], rounds: int = 8, batch: int = 4
+) -> dict:
+    """As :func:`paired_switch_times`, for named sets of :mod:`sphgnn.backend` switches
+    (``{label: {switch: value}}``; the ratio is of the second label's time to the first's)."""
     _, _, train_step = _training_setup(config, batch)
     train_step()
-    times: dict = {v: [] for v in values}
+    times: dict = {label: [] for label in settings}
     for _ in range(rounds):
-        for value in values:
-            with backend.switches(**{switch: value}):
+        for label, values in settings.items():
+            with backend.switches(**values):
                 train_step()
                 start = time.perf_counter()
                 train_step()
                 train_step()
-                times[value].append((time.perf_counter() - start) / 2)
-    ratios = [b / a for a, b in zip(times[values[0]], times[values[1]])]
+                times[label].append((time.perf_counter() - start) / 2)
+    first, second = list(settings)[:2]
+    ratios = [b / a for a, b in zip(times[first], times[second])]
     return {
-        "median": {v: statistics.median(t) for v, t in times.items()},
+        "median": {label: statistics.median(t) for label, t in times.items()},
         "ratio": statistics.median(ratios),
     }
 
@@ -324,6 +333,7 @@ _OUT_OF_MEMORY = "OUT_OF_MEMORY"
 __all__ = [
     "concurrent_steps",
     "machine_description",
+    "paired_settings_times",
     "paired_switch_times",
     "median_time",
     "INFERENCE_VARIANTS",

@@ -11,6 +11,7 @@ import torch
 from torch import Tensor
 
 from .. import backend
+from . import kernels
 
 
 class _ClassLinear(torch.autograd.Function):
@@ -87,12 +88,11 @@ class _GatherRows(torch.autograd.Function):
     def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:
         (inverse,) = ctx.saved_tensors
         reads = inverse.numel() // ctx.rows
-        g = grad.index_select(0, inverse)
         if reads == 1:
-            return g, None, None
+            return grad.index_select(0, inverse), None, None
         # the k reads of a row are k blocks apart: one sum over the blocks, which adds them in
         # turn, in the order of the positions, as index_add_ adds them (the same to the last bit)
-        return g.view(reads, ctx.rows, *grad.shape[1:]).sum(0), None, None
+        return kernels.gather_sum(grad, inverse, reads), None, None
 
 
 def gather_inverse(index: Tensor, rows: int) -> Tensor | None:
@@ -118,7 +118,10 @@ def gather_rows(x: Tensor, index: Tensor, inverse: Tensor | None = None) -> Tens
     """
     mode = backend.gather_backward
     if mode == "auto":
-        narrow = x.dim() == 2 and x.size(1) <= backend.gather_backward_max_channels
+        widest = backend.gather_backward_max_channels
+        if kernels.available(x) is not None:
+            widest = backend.kernel_gather_backward_max_channels
+        narrow = x.dim() == 2 and x.size(1) <= widest
         mode = "gather" if narrow else "scatter"
     if (
         inverse is None
@@ -147,11 +150,22 @@ def _column_sums(x: Tensor, fold: int) -> Tensor:
 
 
 class _BatchNormAct(torch.autograd.Function):
-    """BatchNorm with batch statistics, then ``+ residual``, then ReLU, over folded rows
-    (:func:`_fold`): 5 to 7 passes over the features forward, 6 backward, in fp32 at least."""
+    """BatchNorm with batch statistics, then ``+ residual``, then ReLU: with the C++ kernels
+    (:mod:`sphgnn.nn.kernels`) three passes over the features forward and two backward; else, the
+    reference, PyTorch operations over folded rows (:func:`_fold`): 5 to 7 passes forward, 6
+    backward; in fp32 at least."""
 
     @staticmethod
     def forward(ctx, x, weight, bias, residual, eps: float, relu: bool):
+        ctx.dtypes = [x.dtype] + [None if t is None else t.dtype for t in (weight, bias, residual)]
+        ctx.relu = relu
+        same = residual is None or residual.dtype == x.dtype
+        ctx.kernels = kernels.available(x) if same else None
+        if ctx.kernels is not None:  # one C++ pass for the statistics' sums and one for y
+            y, mean, var, invstd = ctx.kernels.batch_norm_act(x, weight, bias, residual, eps, relu)
+            ctx.save_for_backward(x, y if relu else None, mean, invstd, weight)
+            ctx.mark_non_differentiable(mean, var)
+            return y, mean, var
         rows, channels = x.shape
         fold = _fold(rows, channels)
         dtype = x.dtype
@@ -170,13 +184,20 @@ class _BatchNormAct(torch.autograd.Function):
         if relu:
             y.clamp_min_(0)
         ctx.save_for_backward(xf, y if relu else None, mean, invstd, scale)
-        ctx.fold, ctx.relu = fold, relu
-        ctx.dtypes = [dtype] + [None if t is None else t.dtype for t in (weight, bias, residual)]
+        ctx.fold = fold
         ctx.mark_non_differentiable(mean, var)
         return y.view(rows, channels).to(dtype), mean, var
 
     @staticmethod
     def backward(ctx, grad, _mean, _var):
+        if ctx.kernels is not None:
+            x, y, mean, invstd, weight = ctx.saved_tensors
+            residual = ctx.dtypes[3] is not None
+            grads = ctx.kernels.batch_norm_act_backward(
+                grad, x, y, mean, invstd, weight, ctx.relu, residual
+            )
+            grads = [None if d is None else t.to(d) for t, d in zip(grads, ctx.dtypes)]
+            return *grads, None, None
         xf, y, mean, invstd, scale = ctx.saved_tensors
         fold = ctx.fold
         g = grad.to(xf.dtype).reshape(xf.shape)

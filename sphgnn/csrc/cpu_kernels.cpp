@@ -1,0 +1,298 @@
+// CPU kernels of sphgnn's narrow-feature passes (sphgnn/nn/kernels.py builds and loads them; the
+// PyTorch compositions of sphgnn/nn/functional.py are their reference and their tests' oracle).
+//
+//   sphgnn::gather_sum(src [M, C], index [k R], k) -> [R, C]
+//       row r = src[index[r]] + src[index[R + r]] + ... + src[index[(k - 1) R + r]], added in
+//       that order (the backward pass of a gather that reads every source row k times).
+//   sphgnn::batch_norm_act(x [R, C], weight?, bias?, residual?, eps, relu)
+//       -> (y, mean, var, invstd): y = max(0, (x - mean) invstd weight + bias + residual) (the max
+//       where relu), with each channel's batch mean and biased variance.
+//   sphgnn::batch_norm_act_backward(grad, x, y?, mean, invstd, weight?, relu, residual)
+//       -> (grad_x, grad_weight, grad_bias, grad_residual) (grad_residual empty without residual).
+//
+// The statistics are sums over blocks of kBlock rows, each block in the compute type, the blocks
+// then added in order in double: the result does not depend on the number of threads.
+
+#include <ATen/ATen.h>
+#include <ATen/OpMathType.h>
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+
+#include <tuple>
+#include <type_traits>
+#include <vector>
+
+namespace {
+
+constexpr int64_t kBlock = 256;  // rows per partial sum
+constexpr int64_t kGrain = 4;    // blocks per task of at::parallel_for
+
+void check_rows(const at::Tensor& t, const char* name) {
+  TORCH_CHECK(t.device().is_cpu(), "sphgnn: ", name, " must be a CPU tensor");
+  TORCH_CHECK(t.dim() == 2 && t.is_contiguous(), "sphgnn: ", name,
+              " must be a contiguous [rows, channels] tensor, got ", t.sizes());
+}
+
+void check_index(const at::Tensor& index) {
+  TORCH_CHECK(index.dim() == 1 && index.scalar_type() == at::kLong && index.is_contiguous(),
+              "sphgnn: index must be a contiguous int64 vector");
+}
+
+// out[r] = src[index[r]] + src[index[R + r]] + ... + src[index[(reads - 1) R + r]], in order.
+at::Tensor gather_sum(const at::Tensor& src, const at::Tensor& index, int64_t reads) {
+  check_rows(src, "src");
+  check_index(index);
+  TORCH_CHECK(reads > 0 && index.numel() % reads == 0,
+              "sphgnn: the index length must be a multiple of reads");
+  const int64_t rows = index.numel() / reads, channels = src.size(1), sources = src.size(0);
+  auto out = at::empty({rows, channels}, src.options());
+  const int64_t* idx = index.data_ptr<int64_t>();
+  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, src.scalar_type(), "gather_sum", [&] {
+    using opmath_t = at::opmath_type<scalar_t>;
+    const scalar_t* in = src.data_ptr<scalar_t>();
+    scalar_t* o = out.data_ptr<scalar_t>();
+    at::parallel_for(0, rows, 256, [=](int64_t begin, int64_t end) {
+      std::vector<opmath_t> buffer(channels);
+      opmath_t* __restrict__ acc = buffer.data();
+      for (int64_t r = begin; r < end; ++r) {
+        for (int64_t c = 0; c < channels; ++c) acc[c] = opmath_t(0);
+        for (int64_t j = 0; j < reads; ++j) {
+          const int64_t m = idx[j * rows + r];
+          TORCH_CHECK(m >= 0 && m < sources, "sphgnn: gather_sum index out of range");
+          const scalar_t* __restrict__ row = in + m * channels;
+          for (int64_t c = 0; c < channels; ++c) acc[c] += opmath_t(row[c]);
+        }
+        scalar_t* __restrict__ dst = o + r * channels;
+        for (int64_t c = 0; c < channels; ++c) dst[c] = scalar_t(acc[c]);
+      }
+    });
+  });
+  return out;
+}
+
+// Per-channel sums of f(row r, channel c) over all rows: block partials in opmath_t, then the
+// blocks added in order in double.
+template <typename opmath_t, typename F>
+std::vector<double> channel_sums(int64_t rows, int64_t channels, const F& f) {
+  const int64_t blocks = (rows + kBlock - 1) / kBlock;
+  std::vector<opmath_t> partial(blocks * channels, opmath_t(0));
+  at::parallel_for(0, blocks, kGrain, [&](int64_t begin, int64_t end) {
+    for (int64_t b = begin; b < end; ++b) {
+      opmath_t* acc = partial.data() + b * channels;
+      const int64_t last = std::min(rows, (b + 1) * kBlock);
+      for (int64_t r = b * kBlock; r < last; ++r) f(r, acc);
+    }
+  });
+  std::vector<double> total(channels, 0.0);
+  for (int64_t b = 0; b < blocks; ++b)
+    for (int64_t c = 0; c < channels; ++c) total[c] += double(partial[b * channels + c]);
+  return total;
+}
+
+at::ScalarType compute_type(const at::Tensor& x) {
+  return x.scalar_type() == at::kDouble ? at::kDouble : at::kFloat;
+}
+
+// The forward pass of batch_norm_act over rows of scalar_t (kRelu, kResidual: no branches in
+// the inner loops).
+template <typename scalar_t, bool kRelu, bool kResidual>
+void batch_norm_act_rows(const scalar_t* in, const scalar_t* add, const at::Tensor& w,
+                         const at::Tensor& b, double eps, int64_t rows, int64_t channels,
+                         scalar_t* out, at::Tensor& mean, at::Tensor& var, at::Tensor& invstd) {
+  using opmath_t = at::opmath_type<scalar_t>;
+  auto sums = channel_sums<opmath_t>(rows, channels, [=](int64_t r, opmath_t* __restrict__ acc) {
+    const scalar_t* __restrict__ xr = in + r * channels;
+    for (int64_t c = 0; c < channels; ++c) acc[c] += opmath_t(xr[c]);
+  });
+  opmath_t* m = mean.data_ptr<opmath_t>();
+  for (int64_t c = 0; c < channels; ++c) m[c] = opmath_t(sums[c] / double(rows));
+  const opmath_t* mu = m;
+  auto squares = channel_sums<opmath_t>(rows, channels, [=](int64_t r, opmath_t* __restrict__ acc) {
+    const scalar_t* __restrict__ xr = in + r * channels;
+    for (int64_t c = 0; c < channels; ++c) {
+      const opmath_t d = opmath_t(xr[c]) - mu[c];
+      acc[c] += d * d;
+    }
+  });
+  opmath_t* v = var.data_ptr<opmath_t>();
+  opmath_t* is = invstd.data_ptr<opmath_t>();
+  std::vector<opmath_t> scale(channels), shift(channels);
+  for (int64_t c = 0; c < channels; ++c) {
+    v[c] = opmath_t(squares[c] / double(rows));
+    is[c] = opmath_t(1) / std::sqrt(v[c] + opmath_t(eps));
+    scale[c] = w.defined() ? w.data_ptr<opmath_t>()[c] * is[c] : is[c];
+    shift[c] = (b.defined() ? b.data_ptr<opmath_t>()[c] : opmath_t(0)) - mu[c] * scale[c];
+  }
+  const opmath_t* sc = scale.data();
+  const opmath_t* sh = shift.data();
+  at::parallel_for(0, rows, kBlock, [=](int64_t begin, int64_t end) {
+    for (int64_t r = begin; r < end; ++r) {
+      const int64_t first = r * channels;
+      const scalar_t* __restrict__ xr = in + first;
+      const scalar_t* __restrict__ rr = kResidual ? add + first : nullptr;
+      scalar_t* __restrict__ yr = out + first;
+      for (int64_t c = 0; c < channels; ++c) {
+        opmath_t t = opmath_t(xr[c]) * sc[c] + sh[c];
+        if constexpr (kResidual) t += opmath_t(rr[c]);
+        if constexpr (kRelu) t = t > opmath_t(0) ? t : opmath_t(0);
+        yr[c] = scalar_t(t);
+      }
+    }
+  });
+}
+
+// Calls f(std::bool_constant<a>{}, std::bool_constant<b>{}): two runtime flags as template ones.
+template <typename F>
+void with_flags(bool a, bool b, const F& f) {
+  using yes = std::true_type;
+  using no = std::false_type;
+  if (a && b) f(yes{}, yes{});
+  else if (a) f(yes{}, no{});
+  else if (b) f(no{}, yes{});
+  else f(no{}, no{});
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> batch_norm_act(
+    const at::Tensor& x, const std::optional<at::Tensor>& weight,
+    const std::optional<at::Tensor>& bias, const std::optional<at::Tensor>& residual, double eps,
+    bool relu) {
+  check_rows(x, "x");
+  const int64_t rows = x.size(0), channels = x.size(1);
+  TORCH_CHECK(rows >= 2, "sphgnn: batch statistics need 2 rows or more");
+  const auto stats = x.options().dtype(compute_type(x));
+  auto mean = at::empty({channels}, stats), var = at::empty({channels}, stats);
+  auto invstd = at::empty({channels}, stats);
+  auto y = at::empty_like(x);
+  at::Tensor w, b, res;
+  if (weight) w = weight->to(compute_type(x)).contiguous();
+  if (bias) b = bias->to(compute_type(x)).contiguous();
+  if (residual) {
+    res = residual->contiguous();
+    TORCH_CHECK(res.sizes() == x.sizes() && res.scalar_type() == x.scalar_type(),
+                "sphgnn: residual must match x");
+  }
+  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, x.scalar_type(), "batch_norm_act", [&] {
+    const scalar_t* add = res.defined() ? res.data_ptr<scalar_t>() : nullptr;
+    with_flags(relu, res.defined(), [&](auto relu_tag, auto residual_tag) {
+      batch_norm_act_rows<scalar_t, decltype(relu_tag)::value, decltype(residual_tag)::value>(
+          x.data_ptr<scalar_t>(), add, w, b, eps, rows, channels, y.data_ptr<scalar_t>(), mean,
+          var, invstd);
+    });
+  });
+  return {y, mean, var, invstd};
+}
+
+// The backward pass of batch_norm_act over rows of scalar_t; kRelu and kResidual are template
+// parameters so that the inner loops carry no branches (a ReLU's mask is half zeros at random).
+template <typename scalar_t, bool kRelu, bool kResidual>
+void batch_norm_act_backward_rows(const scalar_t* in, const scalar_t* g, const scalar_t* out,
+                                  const at::Tensor& mean, const at::Tensor& invstd,
+                                  const at::Tensor& w, int64_t rows, int64_t channels,
+                                  scalar_t* dx, scalar_t* dr, at::Tensor& grad_weight,
+                                  at::Tensor& grad_bias) {
+  using opmath_t = at::opmath_type<scalar_t>;
+  const opmath_t* mu = mean.data_ptr<opmath_t>();
+  const opmath_t* is = invstd.data_ptr<opmath_t>();
+  // the gradient through the ReLU: g where y > 0, else 0 (both loaded, then selected: no branch)
+  auto through = [](const scalar_t* __restrict__ gr, const scalar_t* __restrict__ yr,
+                    int64_t c) {
+    const opmath_t gc = opmath_t(gr[c]);
+    if constexpr (kRelu) {
+      const opmath_t yc = opmath_t(yr[c]);
+      return yc > opmath_t(0) ? gc : opmath_t(0);
+    } else {
+      return gc;
+    }
+  };
+  // its sums, and its sums against the centred input
+  auto sums = channel_sums<opmath_t>(rows, 2 * channels, [=](int64_t r, opmath_t* acc) {
+    const int64_t first = r * channels;
+    const scalar_t* __restrict__ xr = in + first;
+    const scalar_t* __restrict__ gr = g + first;
+    const scalar_t* __restrict__ yr = kRelu ? out + first : nullptr;
+    opmath_t* __restrict__ sum_g = acc;
+    opmath_t* __restrict__ sum_gx = acc + channels;
+    for (int64_t c = 0; c < channels; ++c) {
+      const opmath_t gc = through(gr, yr, c);
+      sum_g[c] += gc;
+      sum_gx[c] += gc * (opmath_t(xr[c]) - mu[c]);
+    }
+  });
+  opmath_t* gw = grad_weight.data_ptr<opmath_t>();
+  opmath_t* gb = grad_bias.data_ptr<opmath_t>();
+  // dx = scale (g - mean(g)) + a (x - mean), a = -scale invstd grad_weight / rows
+  std::vector<opmath_t> scale(channels), a(channels), shift(channels);
+  for (int64_t c = 0; c < channels; ++c) {
+    gb[c] = opmath_t(sums[c]);
+    gw[c] = opmath_t(sums[channels + c]) * is[c];
+    scale[c] = w.defined() ? w.data_ptr<opmath_t>()[c] * is[c] : is[c];
+    a[c] = -scale[c] * is[c] * gw[c] / opmath_t(rows);
+    shift[c] = -scale[c] * opmath_t(sums[c] / double(rows)) - a[c] * mu[c];
+  }
+  const opmath_t* sc = scale.data();
+  const opmath_t* ac = a.data();
+  const opmath_t* sh = shift.data();
+  at::parallel_for(0, rows, kBlock, [=](int64_t begin, int64_t end) {
+    for (int64_t r = begin; r < end; ++r) {
+      const int64_t first = r * channels;
+      const scalar_t* __restrict__ xr = in + first;
+      const scalar_t* __restrict__ gr = g + first;
+      const scalar_t* __restrict__ yr = kRelu ? out + first : nullptr;
+      scalar_t* __restrict__ dxr = dx + first;
+      scalar_t* __restrict__ drr = kResidual ? dr + first : nullptr;
+      for (int64_t c = 0; c < channels; ++c) {
+        const opmath_t gc = through(gr, yr, c);
+        dxr[c] = scalar_t(sc[c] * gc + ac[c] * opmath_t(xr[c]) + sh[c]);
+        if constexpr (kResidual) drr[c] = scalar_t(gc);
+      }
+    }
+  });
+}
+
+std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> batch_norm_act_backward(
+    const at::Tensor& grad_in, const at::Tensor& x, const std::optional<at::Tensor>& y,
+    const at::Tensor& mean, const at::Tensor& invstd, const std::optional<at::Tensor>& weight,
+    bool relu, bool residual) {
+  check_rows(x, "x");
+  const auto grad = grad_in.to(x.scalar_type()).contiguous();
+  TORCH_CHECK(grad.sizes() == x.sizes(), "sphgnn: grad must match x");
+  TORCH_CHECK(!relu || (y && y->sizes() == x.sizes() && y->is_contiguous()),
+              "sphgnn: the ReLU's backward needs the forward's output y");
+  const int64_t rows = x.size(0), channels = x.size(1);
+  const auto stats = x.options().dtype(compute_type(x));
+  auto grad_weight = at::empty({channels}, stats), grad_bias = at::empty({channels}, stats);
+  auto grad_x = at::empty_like(x);
+  auto grad_res = residual ? at::empty_like(x) : at::empty({0}, x.options());
+  at::Tensor w = weight ? weight->to(compute_type(x)).contiguous() : at::Tensor();
+  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, x.scalar_type(), "batch_norm_act_backward", [&] {
+    const scalar_t* in = x.data_ptr<scalar_t>();
+    const scalar_t* g = grad.data_ptr<scalar_t>();
+    const scalar_t* out = relu ? y->data_ptr<scalar_t>() : nullptr;
+    scalar_t* dx = grad_x.data_ptr<scalar_t>();
+    scalar_t* dr = residual ? grad_res.data_ptr<scalar_t>() : nullptr;
+    with_flags(relu, residual, [&](auto relu_tag, auto residual_tag) {
+      batch_norm_act_backward_rows<scalar_t, decltype(relu_tag)::value,
+                                   decltype(residual_tag)::value>(
+          in, g, out, mean, invstd, w, rows, channels, dx, dr, grad_weight, grad_bias);
+    });
+  });
+  return {grad_x, grad_weight, grad_bias, grad_res};
+}
+
+}  // namespace
+
+TORCH_LIBRARY(sphgnn, m) {
+  m.def("gather_sum(Tensor src, Tensor index, int reads) -> Tensor");
+  m.def(
+      "batch_norm_act(Tensor x, Tensor? weight, Tensor? bias, Tensor? residual, float eps, "
+      "bool relu) -> (Tensor, Tensor, Tensor, Tensor)");
+  m.def(
+      "batch_norm_act_backward(Tensor grad, Tensor x, Tensor? y, Tensor mean, Tensor invstd, "
+      "Tensor? weight, bool relu, bool residual) -> (Tensor, Tensor, Tensor, Tensor)");
+}
+
+TORCH_LIBRARY_IMPL(sphgnn, CPU, m) {
+  m.impl("gather_sum", &gather_sum);
+  m.impl("batch_norm_act", &batch_norm_act);
+  m.impl("batch_norm_act_backward", &batch_norm_act_backward);
+}

@@ -1,0 +1,117 @@
+"""sphgnn's CPU kernels (``sphgnn/csrc/cpu_kernels.cpp``): built once per machine, just in time,
+with torch's C++ extension tooling (a C++ compiler and ninja), then loaded as ``torch.ops.sphgnn``.
+
+They do in one pass over narrow node features what :mod:`sphgnn.nn.functional` otherwise composes
+from several PyTorch operations: the backward pass of a gather that reads each row ``k`` times
+(:func:`gather_sum`), and BatchNorm with its residual and ReLU, forward and backward. The PyTorch
+compositions stay the reference: ``sphgnn.backend.kernels = "torch"`` selects them, and the tests
+check each kernel against its reference.
+
+The build takes about 15 s on 2 cores and is kept in ``$TORCH_EXTENSIONS_DIR`` (torch's default:
+``~/.cache/torch_extensions``), in a folder named by a hash of the source, the flags and the torch
+version, so a change to any of them builds anew and processes sharing the folder wait for one build.
+Where it cannot be built (no compiler), ``kernels = "auto"`` warns once and uses the reference;
+``kernels = "cpp"`` raises.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import sys
+import warnings
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from .. import backend
+
+SOURCE = Path(__file__).resolve().parent.parent / "csrc" / "cpu_kernels.cpp"
+FLAGS = ("-O3",)
+DTYPES = (torch.float32, torch.float64, torch.bfloat16)
+
+log = logging.getLogger(__name__)
+_state: dict[str, object] = {}  # "ops": the loaded namespace, or "error": why it failed
+
+
+def build_directory() -> Path:
+    """Where the kernels are built: a folder of ``$TORCH_EXTENSIONS_DIR`` (torch's default root)
+    named by a hash of the source, the flags, torch's version and the Python ABI."""
+    from torch.utils.cpp_extension import get_default_build_root
+
+    key = hashlib.sha256()
+    for part in (SOURCE.read_bytes(), " ".join(FLAGS).encode(), torch.__version__.encode()):
+        key.update(part)
+    key.update(f"{sys.version_info[:2]}{sys.abiflags}".encode())
+    root = os.environ.get("TORCH_EXTENSIONS_DIR") or get_default_build_root()
+    return Path(root) / f"sphgnn_cpu_{key.hexdigest()[:16]}"
+
+
+def _load() -> object:
+    """Build (once per machine) and load the kernels: ``torch.ops.sphgnn``."""
+    from torch.utils.cpp_extension import load
+
+    folder = build_directory()
+    folder.mkdir(parents=True, exist_ok=True)
+    if not (folder / "sphgnn_cpu.so").exists():
+        log.warning("building sphgnn's CPU kernels once (~15 s) in %s", folder)
+    load(
+        name="sphgnn_cpu",
+        sources=[str(SOURCE)],
+        extra_cflags=[*FLAGS, "-fopenmp"],
+        extra_ldflags=["-fopenmp"],
+        build_directory=str(folder),
+        is_python_module=False,
+        verbose=False,
+    )
+    return torch.ops.sphgnn
+
+
+def ops() -> object | None:
+    """``torch.ops.sphgnn`` when ``sphgnn.backend.kernels`` allows the kernels and they are
+    built (building them on the first call); ``None`` for the reference path."""
+    mode = backend.kernels
+    if mode == "torch":
+        return None
+    if "ops" not in _state and "error" not in _state:
+        try:
+            _state["ops"] = _load()
+        except Exception as error:  # no compiler, no ninja, a failed build: the reference path
+            _state["error"] = f"{type(error).__name__}: {str(error).strip().splitlines()[-1]}"
+            if mode == "auto":
+                warnings.warn(
+                    "sphgnn: the CPU kernels could not be built, so the PyTorch reference "
+                    f"paths run instead (slower, the same results): {_state['error']}. "
+                    "Set sphgnn.backend.kernels = 'torch' to skip the build.",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+    if "ops" in _state:
+        return _state["ops"]
+    if mode == "cpp":
+        raise RuntimeError(f"sphgnn.backend.kernels = 'cpp': the build failed: {_state['error']}")
+    return None
+
+
+def available(*tensors: Tensor) -> object | None:
+    """The kernels' namespace when every tensor is a CPU tensor of a dtype they take and the
+    backend allows them; else ``None``."""
+    if any(t.device.type != "cpu" or t.dtype not in DTYPES for t in tensors):
+        return None
+    return ops()
+
+
+def gather_sum(src: Tensor, index: Tensor, reads: int) -> Tensor:
+    """``src.index_select(0, index).view(reads, -1, C).sum(0)`` in one pass: ``[R, C]`` from
+    ``src`` ``[M, C]`` and ``index`` ``[reads R]``; the kernel where :func:`available`, else that
+    expression."""
+    kernels = available(src)
+    if kernels is None or src.dim() != 2:
+        g = src.index_select(0, index)
+        return g.view(reads, -1, *src.shape[1:]).sum(0)
+    return kernels.gather_sum(src.contiguous(), index, reads)
+
+
+__all__ = ["DTYPES", "SOURCE", "available", "build_directory", "gather_sum", "ops"]

@@ -1,0 +1,155 @@
+"""sphgnn's C++ CPU kernels (sphgnn.nn.kernels) against the PyTorch compositions they replace, and
+the switch that chooses between them."""
+
+import pytest
+import torch
+
+from sphgnn import backend
+from sphgnn.nn import NodeBatchNorm, functional, kernels
+
+
+@pytest.fixture
+def ops():
+    namespace = kernels.ops()
+    if namespace is None:
+        pytest.skip("the C++ kernels could not be built here")
+    return namespace
+
+
+def _readers(rows, reads, generator):
+    """An index that reads every one of ``rows`` rows ``reads`` times, in random order, and its
+    inverse (the positions reading each row)."""
+    index = torch.randperm(rows * reads, generator=generator) % rows
+    return index, functional.gather_inverse(index, rows)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.bfloat16])
+@pytest.mark.parametrize(("rows", "channels", "reads"), [(300, 19, 4), (64, 77, 2), (5, 3, 1)])
+def test_gather_sum_is_the_gather_and_sum_to_the_last_bit(ops, dtype, rows, channels, reads):
+    g = torch.Generator().manual_seed(rows)
+    index, inverse = _readers(rows, reads, g)
+    src = torch.randn(reads * rows, channels, generator=g).to(dtype)
+    got = ops.gather_sum(src, inverse, reads)
+    want = src.index_select(0, inverse).view(reads, rows, channels).sum(0)
+    assert got.dtype == dtype and torch.equal(got, want)
+    # and it is the adjoint of the gather: each row receives exactly what its readers hold
+    scatter = torch.zeros(rows, channels, dtype=torch.float64).index_add_(0, index, src.double())
+    torch.testing.assert_close(
+        got.double(),
+        scatter,
+        rtol=1e-2 if dtype == torch.bfloat16 else 1e-6,
+        atol=1e-2 if dtype == torch.bfloat16 else 1e-6,
+    )
+
+
+def test_gather_sum_refuses_an_index_out_of_range(ops):
+    src = torch.randn(8, 3)
+    with pytest.raises(RuntimeError, match="out of range"):
+        ops.gather_sum(src, torch.tensor([0, 1, 8, 2]), 2)
+    with pytest.raises(RuntimeError, match="multiple of reads"):
+        ops.gather_sum(src, torch.tensor([0, 1, 2]), 2)
+
+
+def test_the_gather_backward_runs_the_kernel_and_matches_the_reference(ops, monkeypatch):
+    g = torch.Generator().manual_seed(0)
+    index, inverse = _readers(50, 4, g)
+    x = torch.randn(50, 19, generator=g, requires_grad=True)
+    y = torch.randn(200, 19, generator=g)
+    calls = []
+    monkeypatch.setattr(kernels, "gather_sum", lambda *a: calls.append(1) or ops.gather_sum(*a))
+    grads = {}
+    for mode in ("cpp", "torch"):
+        with backend.switches(kernels=mode, gather_backward="gather"):
+            (grads[mode],) = torch.autograd.grad(
+                (functional.gather_rows(x, index, inverse) * y).sum(), x
+            )
+    assert calls
+    assert torch.equal(grads["cpp"], grads["torch"])
+
+
+@pytest.mark.parametrize(("relu", "residual"), [(True, True), (True, False), (False, False)])
+def test_batch_norm_kernel_does_not_depend_on_the_thread_count(ops, relu, residual):
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(5000, 19, generator=g) * 3 + 1
+    w, b = torch.rand(19, generator=g) + 0.5, torch.randn(19, generator=g)
+    r = torch.randn(5000, 19, generator=g) if residual else None
+    grad = torch.randn(5000, 19, generator=g)
+    threads = torch.get_num_threads()
+    results = []
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            y, mean, var, invstd = ops.batch_norm_act(x, w, b, r, 1e-5, relu)
+            back = ops.batch_norm_act_backward(grad, x, y, mean, invstd, w, relu, residual)
+            results.append([y, mean, var, *back])
+    finally:
+        torch.set_num_threads(threads)
+    for a, b in zip(*results):
+        assert torch.equal(a, b)
+    # the residual's gradient is the gradient through the ReLU; none without a residual
+    assert results[0][-1].numel() == (5000 * 19 if residual else 0)
+
+
+def test_the_torch_switch_never_loads_the_kernels(monkeypatch):
+    monkeypatch.setattr(kernels, "_state", {})
+    monkeypatch.setattr(kernels, "_load", lambda: pytest.fail("the kernels were loaded"))
+    with backend.switches(kernels="torch"):
+        assert kernels.ops() is None and kernels.available(torch.zeros(2, 2)) is None
+        x = torch.randn(30, 4, requires_grad=True)
+        functional.batch_norm_act(x, None, None, 1e-5, relu=True)[0].sum().backward()
+
+
+def test_a_failed_build_warns_once_under_auto_and_raises_under_cpp(monkeypatch):
+    def broken():
+        raise OSError("no C++ compiler\nc++: command not found")
+
+    monkeypatch.setattr(kernels, "_state", {})
+    monkeypatch.setattr(kernels, "_load", broken)
+    with pytest.warns(RuntimeWarning, match="could not be built.*command not found"):
+        assert kernels.ops() is None
+    with backend.switches(kernels="auto"):
+        assert kernels.ops() is None  # no second build, no second warning (filterwarnings: error)
+    with backend.switches(kernels="cpp"), pytest.raises(RuntimeError, match="command not found"):
+        kernels.ops()
+    # the reference path still trains
+    x = torch.randn(30, 4, requires_grad=True)
+    functional.batch_norm_act(x, None, None, 1e-5, relu=True)[0].sum().backward()
+    assert x.grad is not None
+
+
+def test_the_kernels_take_only_cpu_tensors_of_their_dtypes():
+    assert kernels.available(torch.zeros(2, 2, dtype=torch.float16)) is None
+    assert kernels.available(torch.zeros(2, 2, dtype=torch.int64)) is None
+    assert kernels.available(torch.zeros(2, 2, device="meta")) is None
+
+
+def test_the_build_folder_follows_the_source(monkeypatch, tmp_path):
+    monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
+    first = kernels.build_directory()
+    assert first.parent == tmp_path and first.name.startswith("sphgnn_cpu_")
+    changed = tmp_path / "changed.cpp"
+    changed.write_text(kernels.SOURCE.read_text() + "\n// changed\n")
+    monkeypatch.setattr(kernels, "SOURCE", changed)
+    assert kernels.build_directory() != first
+
+
+class _Recording:
+    """The kernels' namespace, recording the names of the kernels called."""
+
+    def __init__(self, namespace, calls):
+        self.namespace, self.calls = namespace, calls
+
+    def __getattr__(self, name):
+        self.calls.append(name)
+        return getattr(self.namespace, name)
+
+
+def test_node_batch_norm_trains_through_the_kernels(ops, monkeypatch):
+    calls = []
+    available = kernels.available
+    monkeypatch.setattr(kernels, "available", lambda *t: _Recording(available(*t), calls))
+    bn = NodeBatchNorm(19)
+    x = torch.randn(2, 40, 19, requires_grad=True)
+    bn(x, residual=torch.randn(2, 40, 19), relu=True).sum().backward()
+    assert calls == ["batch_norm_act", "batch_norm_act_backward"]
+    assert x.grad is not None and bn.weight.grad is not None
