@@ -10,6 +10,7 @@ the reference it replaces. Set them as module attributes, or for a block with :f
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Iterator
 
 chunk_rows: int = 1024
@@ -42,20 +43,26 @@ batch_norm: str = "auto"
 ``"fused"``: :func:`~sphgnn.nn.functional.batch_norm_act`, BatchNorm, residual and ReLU in one
 autograd node over folded rows; ``"native"``: ``torch.nn.BatchNorm1d`` then the add and
 ``relu`` (the reference); ``"auto"``: fused on the CPU below :data:`batch_norm_max_channels`
-channels, where it is faster (docs/benchmarks.md), native elsewhere. Traced code
+channels (:data:`kernel_batch_norm_max_channels` with the C++ kernels), where it is faster
+(docs/benchmarks.md), native elsewhere. Traced code
 (``torch.compile``, exports) and running statistics (eval) always take the native path."""
 
 batch_norm_max_channels: int = 64
-"""The widest features that ``batch_norm = "auto"`` normalises by the fused path."""
+"""The widest features that ``batch_norm = "auto"`` normalises by the fused path of PyTorch
+operations."""
+
+kernel_batch_norm_max_channels: int = 512
+"""The same for the fused path in the C++ kernels (:data:`kernels`)."""
 
 BATCH_NORMS = ("auto", "fused", "native")
 
-kernels: str = "auto"
+kernels: str = os.environ.get("SPHGNN_KERNELS", "auto")
 """Whether the fused paths use sphgnn's C++ CPU kernels (:mod:`sphgnn.nn.kernels`): the gather
-backward's sum of each row's readers and the fused BatchNorm, each one pass over the features
-instead of several PyTorch operations. ``"auto"``: built on first use and used on the CPU (where
-the build fails, a warning and the PyTorch compositions); ``"cpp"``: the kernels, an error where
-they cannot be built; ``"torch"``: the PyTorch compositions, the reference."""
+backward's sum of each row's readers, the fused BatchNorm and the max pooling, each one pass over
+the features instead of several PyTorch operations. ``"auto"``: built on first use and used on
+the CPU (where the build fails, a warning and the PyTorch compositions); ``"cpp"``: the kernels,
+an error where they cannot be built; ``"torch"``: the PyTorch compositions, the reference. The
+environment variable ``SPHGNN_KERNELS`` sets it for a whole process (the command lines)."""
 
 KERNELS = ("auto", "cpp", "torch")
 
@@ -66,6 +73,7 @@ _SWITCHES = {
     "kernel_gather_backward_max_channels": None,
     "batch_norm": BATCH_NORMS,
     "batch_norm_max_channels": None,
+    "kernel_batch_norm_max_channels": None,
     "kernels": KERNELS,
 }
 
@@ -97,6 +105,7 @@ __all__ = [
     "chunk_rows",
     "gather_backward",
     "gather_backward_max_channels",
+    "kernel_batch_norm_max_channels",
     "kernel_gather_backward_max_channels",
     "kernels",
     "switches",

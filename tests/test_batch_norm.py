@@ -134,9 +134,15 @@ def test_node_batch_norm_fused_equals_native_and_runs_on_narrow_cpu_features(opt
 
     assert "_BatchNormActBackward" in nodes(y_fused)
     assert "_BatchNormActBackward" not in nodes(y_native)
-    # auto keeps native BatchNorm for wide features
-    _, wide = _module_run("auto", channels=backend.batch_norm_max_channels)
-    assert "_BatchNormActBackward" not in nodes(wide)
+    # auto keeps native BatchNorm for wide features: the limit of the path that runs
+    with backend.switches(kernels="torch"):
+        _, wide = _module_run("auto", channels=backend.batch_norm_max_channels)
+        assert "_BatchNormActBackward" not in nodes(wide)
+    if kernels.ops() is not None:
+        _, kernel_wide = _module_run("auto", channels=backend.batch_norm_max_channels)
+        assert "_BatchNormActBackward" in nodes(kernel_wide)  # the kernels' limit is wider
+        _, wider = _module_run("auto", channels=backend.kernel_batch_norm_max_channels)
+        assert "_BatchNormActBackward" not in nodes(wider)
 
 
 def test_a_recomputation_leaves_the_running_statistics_alone():

@@ -153,3 +153,49 @@ def test_node_batch_norm_trains_through_the_kernels(ops, monkeypatch):
     bn(x, residual=torch.randn(2, 40, 19), relu=True).sum().backward()
     assert calls == ["batch_norm_act", "batch_norm_act_backward"]
     assert x.grad is not None and bn.weight.grad is not None
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.bfloat16])
+def test_max_of_children_is_torch_max_with_its_gradient(ops, dtype):
+    g = torch.Generator().manual_seed(4)
+    x = torch.randn(3, 40, 19, generator=g).relu().to(dtype)  # ties: children all zero
+    x[0, 5, 2] = float("nan")
+    x.requires_grad_()
+    grad = torch.randn(3, 10, 19, generator=g).to(dtype)
+    results = {}
+    for mode in ("cpp", "torch"):
+        with backend.switches(kernels=mode):
+            y = functional.max_of_children(x)
+            results[mode] = (y, *torch.autograd.grad(y, x, grad))
+    for a, b in zip(results["cpp"], results["torch"]):
+        assert torch.equal(a.nan_to_num(7.0), b.nan_to_num(7.0))
+    assert torch.isnan(results["cpp"][0][0, 1, 2])  # the NaN propagates
+    # one child of each parent takes the whole gradient
+    taken = results["cpp"][1].unflatten(1, (10, 4)).ne(0).sum(2)
+    assert int(taken.max()) <= 1
+
+
+def test_mesh_pool_runs_the_kernel(ops, monkeypatch):
+    from sphgnn.nn import MeshPool
+
+    calls = []
+    available = kernels.available
+    monkeypatch.setattr(kernels, "available", lambda *t: _Recording(available(*t), calls))
+    x = torch.randn(2, 80, 5, requires_grad=True)
+    MeshPool("max")(x).sum().backward()
+    assert calls == ["max_children", "max_children_backward"]
+    assert x.grad.ne(0).sum() == 2 * 20 * 5  # one child per parent and channel
+
+
+def test_the_environment_chooses_the_kernels_and_a_misspelt_choice_is_named(tmp_path):
+    import subprocess
+    import sys
+
+    code = "from sphgnn import backend; print(backend.kernels)"
+    env = {"SPHGNN_KERNELS": "torch", "PATH": "/usr/bin:/bin"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.strip() == "torch"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(backend, "kernels", "c++")
+        with pytest.raises(ValueError, match="SPHGNN_KERNELS.*'c\\+\\+'"):
+            kernels.ops()

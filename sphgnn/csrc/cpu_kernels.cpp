@@ -4,6 +4,8 @@
 //   sphgnn::gather_sum(src [M, C], index [k R], k) -> [R, C]
 //       row r = src[index[r]] + src[index[R + r]] + ... + src[index[(k - 1) R + r]], added in
 //       that order (the backward pass of a gather that reads every source row k times).
+//   sphgnn::max_children(x [4P, C]) -> (values [P, C], which uint8 [P, C]): the maximum of each
+//       4 consecutive rows and the first row that holds it; max_children_backward(grad, which).
 //   sphgnn::batch_norm_act(x [R, C], weight?, bias?, residual?, eps, relu)
 //       -> (y, mean, var, invstd): y = max(0, (x - mean) invstd weight + bias + residual) (the max
 //       where relu), with each channel's batch mean and biased variance.
@@ -68,6 +70,68 @@ at::Tensor gather_sum(const at::Tensor& src, const at::Tensor& index, int64_t re
     });
   });
   return out;
+}
+
+// Max pooling over each 4 consecutive rows (a face's children): values [P, C] and which child
+// (0..3) gave each, the first of tied ones; a NaN wins, as in torch.max.
+std::tuple<at::Tensor, at::Tensor> max_children(const at::Tensor& x) {
+  check_rows(x, "x");
+  TORCH_CHECK(x.size(0) % 4 == 0, "sphgnn: max_children needs a multiple of 4 rows");
+  const int64_t parents = x.size(0) / 4, channels = x.size(1);
+  auto values = at::empty({parents, channels}, x.options());
+  auto which = at::empty({parents, channels}, x.options().dtype(at::kByte));
+  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, x.scalar_type(), "max_children", [&] {
+    const scalar_t* in = x.data_ptr<scalar_t>();
+    scalar_t* out = values.data_ptr<scalar_t>();
+    uint8_t* arg = which.data_ptr<uint8_t>();
+    at::parallel_for(0, parents, 256, [=](int64_t begin, int64_t end) {
+      for (int64_t p = begin; p < end; ++p) {
+        const scalar_t* __restrict__ first = in + 4 * p * channels;
+        scalar_t* __restrict__ o = out + p * channels;
+        uint8_t* __restrict__ a = arg + p * channels;
+        for (int64_t c = 0; c < channels; ++c) {
+          scalar_t best = first[c];
+          uint8_t j_best = 0;
+          for (int64_t j = 1; j < 4; ++j) {
+            const scalar_t v = first[j * channels + c];
+            const bool take = !(v <= best) && !(best != best);  // greater, or a first NaN
+            best = take ? v : best;
+            j_best = take ? uint8_t(j) : j_best;
+          }
+          o[c] = best;
+          a[c] = j_best;
+        }
+      }
+    });
+  });
+  return {values, which};
+}
+
+// Its backward: each parent's gradient to the child that gave its maximum, 0 to the others.
+at::Tensor max_children_backward(const at::Tensor& grad_in, const at::Tensor& which) {
+  const auto grad = grad_in.contiguous();
+  check_rows(grad, "grad");
+  TORCH_CHECK(which.sizes() == grad.sizes() && which.scalar_type() == at::kByte &&
+                  which.is_contiguous(),
+              "sphgnn: which must be the forward's uint8 [P, C]");
+  const int64_t parents = grad.size(0), channels = grad.size(1);
+  auto grad_x = at::empty({4 * parents, channels}, grad.options());
+  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, grad.scalar_type(), "max_children_backward", [&] {
+    const scalar_t* g = grad.data_ptr<scalar_t>();
+    const uint8_t* arg = which.data_ptr<uint8_t>();
+    scalar_t* dx = grad_x.data_ptr<scalar_t>();
+    at::parallel_for(0, parents, 256, [=](int64_t begin, int64_t end) {
+      for (int64_t p = begin; p < end; ++p) {
+        const scalar_t* __restrict__ gp = g + p * channels;
+        const uint8_t* __restrict__ a = arg + p * channels;
+        for (int64_t j = 0; j < 4; ++j) {
+          scalar_t* __restrict__ d = dx + (4 * p + j) * channels;
+          for (int64_t c = 0; c < channels; ++c) d[c] = a[c] == j ? gp[c] : scalar_t(0);
+        }
+      }
+    });
+  });
+  return grad_x;
 }
 
 // Per-channel sums of f(row r, channel c) over all rows: block partials in opmath_t, then the
@@ -283,6 +347,8 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> batch_norm_act_backwa
 
 TORCH_LIBRARY(sphgnn, m) {
   m.def("gather_sum(Tensor src, Tensor index, int reads) -> Tensor");
+  m.def("max_children(Tensor x) -> (Tensor, Tensor)");
+  m.def("max_children_backward(Tensor grad, Tensor which) -> Tensor");
   m.def(
       "batch_norm_act(Tensor x, Tensor? weight, Tensor? bias, Tensor? residual, float eps, "
       "bool relu) -> (Tensor, Tensor, Tensor, Tensor)");
@@ -293,6 +359,8 @@ TORCH_LIBRARY(sphgnn, m) {
 
 TORCH_LIBRARY_IMPL(sphgnn, CPU, m) {
   m.impl("gather_sum", &gather_sum);
+  m.impl("max_children", &max_children);
+  m.impl("max_children_backward", &max_children_backward);
   m.impl("batch_norm_act", &batch_norm_act);
   m.impl("batch_norm_act_backward", &batch_norm_act_backward);
 }

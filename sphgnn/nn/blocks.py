@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 from .. import backend
+from . import kernels
 from .conv import MeshConv, OrderedNeighbourConv, OrientedMeshConv, SubdivNetConv
 from .functional import batch_norm_act
 from .stencil import LayoutStencil, Stencil, build_stencil
@@ -75,9 +76,12 @@ class NodeBatchNorm(torch.nn.BatchNorm1d):
             return False
         if flat.size(0) < 2 or flat.dtype not in (torch.float32, torch.bfloat16):
             return False  # native's own error for one row; other dtypes natively
-        return mode == "fused" or (
-            flat.device.type == "cpu" and flat.size(1) < backend.batch_norm_max_channels
-        )
+        if mode == "fused":
+            return True
+        widest = backend.batch_norm_max_channels
+        if kernels.available(flat) is not None:
+            widest = backend.kernel_batch_norm_max_channels
+        return flat.device.type == "cpu" and flat.size(1) < widest
 
     def _fused_forward(self, flat: Tensor, residual: Tensor | None, relu: bool) -> Tensor:
         """:func:`~sphgnn.nn.functional.batch_norm_act`, and the running statistics updated as

@@ -133,6 +133,37 @@ def gather_rows(x: Tensor, index: Tensor, inverse: Tensor | None = None) -> Tens
     return _GatherRows.apply(x, index, inverse)
 
 
+class _MaxOfChildren(torch.autograd.Function):
+    """The maximum of each 4 consecutive rows by the C++ kernel, which keeps the child that gave
+    each maximum (one byte) for the backward pass."""
+
+    @staticmethod
+    def forward(ctx, x: Tensor, ops: object) -> Tensor:
+        values, which = ops.max_children(x)
+        ctx.save_for_backward(which)
+        ctx.ops = ops
+        return values
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:
+        (which,) = ctx.saved_tensors
+        return ctx.ops.max_children_backward(grad, which), None
+
+
+def max_of_children(x: Tensor, children: int = 4) -> Tensor:
+    """The maximum over each ``children`` consecutive rows of the node dim: ``[..., N, C]`` ->
+    ``[..., N / children, C]``, as ``x.unflatten(-2, (-1, children)).max(-2).values`` (the first
+    of tied rows takes the whole gradient; a NaN propagates). Four children on the CPU: the C++
+    kernel (:mod:`sphgnn.nn.kernels`), else that expression."""
+    traced = torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export()
+    ops = None if traced or children != 4 or x.dim() < 2 else kernels.available(x)
+    if ops is None:
+        return x.unflatten(-2, (x.size(-2) // children, children)).max(dim=-2).values
+    flat = x.contiguous().view(-1, x.size(-1))
+    out = _MaxOfChildren.apply(flat, ops)
+    return out.view(*x.shape[:-2], x.size(-2) // children, x.size(-1))
+
+
 def _fold(rows: int, channels: int) -> int:
     """How many consecutive rows of ``[rows, channels]`` features one row of the elementwise
     passes holds: a power of two dividing ``rows``, up to 256 values a row. PyTorch's elementwise
@@ -256,4 +287,10 @@ def batch_norm_act(
     return _BatchNormAct.apply(x.contiguous(), weight, bias, residual, eps, relu)
 
 
-__all__ = ["batch_norm_act", "class_linear", "gather_inverse", "gather_rows"]
+__all__ = [
+    "batch_norm_act",
+    "class_linear",
+    "gather_inverse",
+    "gather_rows",
+    "max_of_children",
+]

@@ -1,9 +1,10 @@
 """sphgnn's CPU kernels (``sphgnn/csrc/cpu_kernels.cpp``): built once per machine, just in time,
 with torch's C++ extension tooling (a C++ compiler and ninja), then loaded as ``torch.ops.sphgnn``.
 
-They do in one pass over narrow node features what :mod:`sphgnn.nn.functional` otherwise composes
-from several PyTorch operations: the backward pass of a gather that reads each row ``k`` times
-(:func:`gather_sum`), and BatchNorm with its residual and ReLU, forward and backward. The PyTorch
+They do in one pass over node features what :mod:`sphgnn.nn.functional` otherwise composes from
+several PyTorch operations: the backward pass of a gather that reads each row ``k`` times
+(:func:`gather_sum`), BatchNorm with its residual and ReLU, and the maximum of a face's children
+(max pooling), each forward and backward. The PyTorch
 compositions stay the reference: ``sphgnn.backend.kernels = "torch"`` selects them, and the tests
 check each kernel against its reference.
 
@@ -11,7 +12,7 @@ The build takes about 15 s on 2 cores and is kept in ``$TORCH_EXTENSIONS_DIR`` (
 ``~/.cache/torch_extensions``), in a folder named by a hash of the source, the flags and the torch
 version, so a change to any of them builds anew and processes sharing the folder wait for one build.
 Where it cannot be built (no compiler), ``kernels = "auto"`` warns once and uses the reference;
-``kernels = "cpp"`` raises.
+``kernels = "cpp"`` raises; ``SPHGNN_KERNELS=torch`` in the environment never builds them.
 """
 
 from __future__ import annotations
@@ -73,6 +74,11 @@ def ops() -> object | None:
     """``torch.ops.sphgnn`` when ``sphgnn.backend.kernels`` allows the kernels and they are
     built (building them on the first call); ``None`` for the reference path."""
     mode = backend.kernels
+    if mode not in backend.KERNELS:
+        raise ValueError(
+            f"sphgnn.backend.kernels (or SPHGNN_KERNELS) must be one of {backend.KERNELS}, "
+            f"got {mode!r}"
+        )
     if mode == "torch":
         return None
     if "ops" not in _state and "error" not in _state:

@@ -17,6 +17,7 @@ from torch import Tensor
 from torch_scatter import scatter_mean
 
 from ..mesh import smooth_unpool_stencil
+from .functional import max_of_children
 
 CHILDREN = 4
 
@@ -80,8 +81,9 @@ class MeshPool(torch.nn.Module):
                 raise ValueError(
                     f"x must be [..., N, C] with N divisible by 4, got {list(x.shape)}"
                 )
-            children = x.unflatten(-2, (x.size(-2) // CHILDREN, CHILDREN))
-            return children.max(dim=-2).values if self.reduce == "max" else children.mean(dim=-2)
+            if self.reduce == "max":
+                return max_of_children(x, CHILDREN)
+            return x.unflatten(-2, (x.size(-2) // CHILDREN, CHILDREN)).mean(dim=-2)
         if x.dim() != 2 or cluster.shape != x.shape[:1]:
             raise ValueError(
                 f"with cluster, x must be [N, C] and cluster [N]; got {list(x.shape)} "
