@@ -100,8 +100,9 @@ def section_layers(repeat: int) -> list[str]:
         "",
         "Pooling (max over the 4 children), batch 4, 64 channels, forward+backward:",
         "",
-        "| level | reshape (ms) | with a cluster vector (ms) |",
-        "|---:|---:|---:|",
+        "| level | reshape, C++ kernel (ms) | reshape, `torch.max` (ms) "
+        "| with a cluster vector (ms) |",
+        "|---:|---:|---:|---:|",
     ]
     pool = MeshPool("max")
     for level in (5, 6):
@@ -109,8 +110,10 @@ def section_layers(repeat: int) -> list[str]:
         x = torch.randn(batch * num, channels, requires_grad=True)
         cluster = torch.arange(batch * num) // 4
         t_reshape = median_time(lambda: pool(x).sum().backward(), repeat)
+        with backend.switches(kernels="torch"):
+            t_torch = median_time(lambda: pool(x).sum().backward(), repeat)
         t_scatter = median_time(lambda: pool(x, cluster, batch * num // 4).sum().backward(), repeat)
-        lines.append(f"| {level} | {ms(t_reshape)} | {ms(t_scatter)} |")
+        lines.append(f"| {level} | {ms(t_reshape)} | {ms(t_torch)} | {ms(t_scatter)} |")
 
     lines.append("")
     return lines + _scatter_against_torch(repeat, batch, channels) + _batch_norm(repeat)
@@ -177,29 +180,39 @@ def _batch_norm(repeat: int) -> list[str]:
         "NodeBatchNorm then ReLU (and with the block's residual added before it), training "
         f"mode, forward+backward, at the rows and widths of the study's models: "
         "`torch.nn.BatchNorm1d`, the add and `relu` (`sphgnn.backend.batch_norm = 'native'`) "
-        "against `batch_norm_act` (`'fused'`: one autograd node over rows folded to a few hundred "
-        f"values); alternating, {repeat} rounds of 3 calls, the median. 'auto' (the default) "
-        f"takes the fused path on the CPU below {backend.batch_norm_max_channels} channels.",
+        "against `batch_norm_act` (`'fused'`: one autograd node), its sums in PyTorch "
+        "operations over rows folded to a few hundred values (`sphgnn.backend.kernels = "
+        "'torch'`) and in the C++ kernels (`'auto'`, the default); alternating, "
+        f"{repeat} rounds of 3 calls, the median. 'auto' takes the fused path on the CPU below "
+        f"{backend.kernel_batch_norm_max_channels} channels with the kernels "
+        f"({backend.batch_norm_max_channels} without).",
         "",
-        "| rows | channels | residual | native (ms) | fused (ms) | fused / native |",
-        "|---:|---:|---|---:|---:|---:|",
+        "| rows | channels | residual | native (ms) | fused, PyTorch (ms) | fused, C++ (ms) "
+        "| PyTorch / native | C++ / native |",
+        "|---:|---:|---|---:|---:|---:|---:|---:|",
     ]
     shapes = [(81920, 19, False), (20480, 19, False), (20480, 19, True), (20480, 38, False)]
-    shapes += [(5120, 38, False), (5120, 77, False), (1280, 154, False)]
+    shapes += [(5120, 38, False), (5120, 77, False), (1280, 154, False), (1280, 231, False)]
+    shapes += [(20480, 64, False), (1280, 512, False)]
+    paths = {
+        "native": {"batch_norm": "native"},
+        "torch": {"batch_norm": "fused", "kernels": "torch"},
+        "cpp": {"batch_norm": "fused", "kernels": "auto"},
+    }
     for rows, channels, residual in shapes:
         bn = NodeBatchNorm(channels)
         x = torch.randn(rows, channels, requires_grad=True)
         r = torch.randn(rows, channels, requires_grad=True) if residual else None
         grad = torch.randn(rows, channels)
-        times: dict[str, list[float]] = {"native": [], "fused": []}
+        times: dict[str, list[float]] = {path: [] for path in paths}
         for _ in range(repeat):
-            for mode in times:
-                with backend.switches(batch_norm=mode):
-                    times[mode].append(median_time(lambda: bn(x, r, relu=True).backward(grad), 3))
-        native, fused = (statistics.median(times[m]) for m in ("native", "fused"))
+            for path, switches in paths.items():
+                with backend.switches(**switches):
+                    times[path].append(median_time(lambda: bn(x, r, relu=True).backward(grad), 3))
+        native, torch_ops, cpp = (statistics.median(times[m]) for m in paths)
         lines.append(
             f"| {rows:,} | {channels} | {'yes' if residual else 'no'} | {ms(native)} "
-            f"| {ms(fused)} | {fused / native:.2f} |"
+            f"| {ms(torch_ops)} | {ms(cpp)} | {torch_ops / native:.2f} | {cpp / native:.2f} |"
         )
     lines.append("")
     return lines
