@@ -57,9 +57,9 @@ kernel_batch_norm_max_channels: int = 512
 BATCH_NORMS = ("auto", "fused", "native")
 
 kernels: str = os.environ.get("SPHGNN_KERNELS", "auto")
-"""Whether the fused paths use sphgnn's C++ CPU kernels (:mod:`sphgnn.nn.kernels`): the gather
-backward's sum of each row's readers, the fused BatchNorm and the max pooling, each one pass over
-the features instead of several PyTorch operations. ``"auto"``: built on first use and used on
+"""Whether sphgnn's C++ CPU kernels run (:mod:`sphgnn.nn.kernels`): the gather backward's sum of
+each row's readers, the fused BatchNorm and the max pooling of a face's children, each one pass
+over the features instead of several PyTorch operations. ``"auto"``: built on first use and used on
 the CPU (where the build fails, a warning and the PyTorch compositions); ``"cpp"``: the kernels,
 an error where they cannot be built; ``"torch"``: the PyTorch compositions, the reference. The
 environment variable ``SPHGNN_KERNELS`` sets it for a whole process (the command lines)."""

@@ -1,4 +1,4 @@
-// CPU kernels of sphgnn's narrow-feature passes (sphgnn/nn/kernels.py builds and loads them; the
+// CPU kernels of sphgnn's node-feature passes (sphgnn/nn/kernels.py builds and loads them; the
 // PyTorch compositions of sphgnn/nn/functional.py are their reference and their tests' oracle).
 //
 //   sphgnn::gather_sum(src [M, C], index [k R], k) -> [R, C]
@@ -20,6 +20,8 @@
 #include <ATen/Parallel.h>
 #include <torch/library.h>
 
+#include <algorithm>
+#include <cmath>
 #include <tuple>
 #include <type_traits>
 #include <vector>

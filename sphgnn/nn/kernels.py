@@ -1,5 +1,6 @@
 """sphgnn's CPU kernels (``sphgnn/csrc/cpu_kernels.cpp``): built once per machine, just in time,
-with torch's C++ extension tooling (a C++ compiler and ninja), then loaded as ``torch.ops.sphgnn``.
+with torch's C++ extension tooling (a C++ compiler, and ninja: a dependency of sphgnn), then
+loaded as ``torch.ops.sphgnn``.
 
 They do in one pass over node features what :mod:`sphgnn.nn.functional` otherwise composes from
 several PyTorch operations: the backward pass of a gather that reads each row ``k`` times
@@ -58,15 +59,24 @@ def _load() -> object:
     folder.mkdir(parents=True, exist_ok=True)
     if not (folder / "sphgnn_cpu.so").exists():
         log.warning("building sphgnn's CPU kernels once (~15 s) in %s", folder)
-    load(
-        name="sphgnn_cpu",
-        sources=[str(SOURCE)],
-        extra_cflags=[*FLAGS, "-fopenmp"],
-        extra_ldflags=["-fopenmp"],
-        build_directory=str(folder),
-        is_python_module=False,
-        verbose=False,
-    )
+    # torch runs `ninja` from PATH: the Python environment's own (pip's ninja) where none is there
+    path = os.environ.get("PATH")
+    os.environ["PATH"] = os.pathsep.join([path or os.defpath, str(Path(sys.executable).parent)])
+    try:
+        load(
+            name="sphgnn_cpu",
+            sources=[str(SOURCE)],
+            extra_cflags=[*FLAGS, "-fopenmp"],
+            extra_ldflags=["-fopenmp"],
+            build_directory=str(folder),
+            is_python_module=False,
+            verbose=False,
+        )
+    finally:
+        if path is None:
+            os.environ.pop("PATH", None)
+        else:
+            os.environ["PATH"] = path
     return torch.ops.sphgnn
 
 
