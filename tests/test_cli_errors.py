@@ -92,6 +92,14 @@ def test_train_refuses_to_replace_or_redirect_a_run(tmp_path, capsys):
     assert train_main([*args, "--overwrite"]) == 0
 
 
+def test_every_set_flag_applies(tmp_path, capsys):
+    # a second --set adds its keys; it used to replace the first (argparse's default "store")
+    args = ["--set", *TINY, f"output.dir={tmp_path}", "--set", "output.name=two", "seed=3"]
+    assert train_main([*args, "train.max_steps=1"]) == 0
+    config = json.loads(json.dumps(load_checkpoint(tmp_path / "two" / "last.pt")["config"]))
+    assert config["seed"] == 3 and config["model"]["width"] == 0.125
+
+
 def test_resume_trains_into_the_folder_it_names(tmp_path, capsys):
     args = ["--set", *TINY, f"output.dir={tmp_path}", "output.name=r", "train.max_steps=1"]
     assert train_main(args) == 0

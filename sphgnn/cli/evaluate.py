@@ -25,7 +25,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", required=True)
     parser.add_argument("--split", default="test", choices=("train", "val", "test"))
     parser.add_argument(
-        "--set", nargs="+", default=[], metavar="KEY=VALUE", help="override the run's config"
+        "--set",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override the run's config (repeatable)",
     )
     parser.add_argument("--out", help="output folder (default: <run>/eval_<split>)")
     parser.add_argument(

@@ -30,7 +30,12 @@ def main(argv: list[str] | None = None) -> int:
         "configs/synthetic.yaml, or the resumed run's own config)",
     )
     parser.add_argument(
-        "--set", nargs="+", default=[], metavar="KEY=VALUE", help="override config keys"
+        "--set",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override config keys (repeatable)",
     )
     parser.add_argument("--resume", help="a run folder or checkpoint to continue")
     parser.add_argument(

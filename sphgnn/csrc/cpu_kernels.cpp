@@ -87,21 +87,41 @@ std::tuple<at::Tensor, at::Tensor> max_children(const at::Tensor& x) {
     scalar_t* out = values.data_ptr<scalar_t>();
     uint8_t* arg = which.data_ptr<uint8_t>();
     at::parallel_for(0, parents, 256, [=](int64_t begin, int64_t end) {
+      // per channel: the child of the maximum and a count of NaNs, as float lanes (no branch)
+      std::vector<float> buffer(2 * channels);
+      float* __restrict__ jc = buffer.data();
+      float* __restrict__ nans = jc + channels;
       for (int64_t p = begin; p < end; ++p) {
         const scalar_t* __restrict__ first = in + 4 * p * channels;
         scalar_t* __restrict__ o = out + p * channels;
-        uint8_t* __restrict__ a = arg + p * channels;
         for (int64_t c = 0; c < channels; ++c) {
-          scalar_t best = first[c];
-          uint8_t j_best = 0;
-          for (int64_t j = 1; j < 4; ++j) {
-            const scalar_t v = first[j * channels + c];
-            const bool take = !(v <= best) && !(best != best);  // greater, or a first NaN
-            best = take ? v : best;
-            j_best = take ? uint8_t(j) : j_best;
+          const float v = float(first[c]);
+          o[c] = first[c];
+          jc[c] = 0.f;
+          nans[c] = float(v != v);
+        }
+        for (int64_t j = 1; j < 4; ++j) {  // child by child, channels innermost: vectorised
+          const scalar_t* __restrict__ row = first + j * channels;
+          for (int64_t c = 0; c < channels; ++c) {
+            const scalar_t v = row[c], best = o[c];
+            const float greater = float(v > best);
+            o[c] = v > best ? v : best;
+            jc[c] += greater * (float(j) - jc[c]);
+            nans[c] += float(v != v);
           }
-          o[c] = best;
-          a[c] = j_best;
+        }
+        uint8_t* __restrict__ a = arg + p * channels;
+        for (int64_t c = 0; c < channels; ++c) a[c] = uint8_t(jc[c]);
+        for (int64_t c = 0; c < channels; ++c) {
+          if (nans[c] == 0.f) continue;
+          for (int64_t j = 0; j < 4; ++j) {  // a NaN wins, the first of them, as in torch.max
+            const scalar_t v = first[j * channels + c];
+            if (v != v) {
+              o[c] = v;
+              a[c] = uint8_t(j);
+              break;
+            }
+          }
         }
       }
     });
@@ -123,13 +143,13 @@ at::Tensor max_children_backward(const at::Tensor& grad_in, const at::Tensor& wh
     const uint8_t* arg = which.data_ptr<uint8_t>();
     scalar_t* dx = grad_x.data_ptr<scalar_t>();
     at::parallel_for(0, parents, 256, [=](int64_t begin, int64_t end) {
+      // zeros, then each gradient to its child's row: no compare, no branch per value
+      std::fill(dx + 4 * begin * channels, dx + 4 * end * channels, scalar_t(0));
       for (int64_t p = begin; p < end; ++p) {
         const scalar_t* __restrict__ gp = g + p * channels;
         const uint8_t* __restrict__ a = arg + p * channels;
-        for (int64_t j = 0; j < 4; ++j) {
-          scalar_t* __restrict__ d = dx + (4 * p + j) * channels;
-          for (int64_t c = 0; c < channels; ++c) d[c] = a[c] == j ? gp[c] : scalar_t(0);
-        }
+        scalar_t* __restrict__ d = dx + 4 * p * channels;
+        for (int64_t c = 0; c < channels; ++c) d[int64_t(a[c]) * channels + c] = gp[c];
       }
     });
   });
