@@ -59,7 +59,7 @@ demo: $(VENV)/.sphgnn
 # finished run is kept in docs/results/runs/, so it resumes across sessions; `python scripts/results.py
 # --report-only` writes the report from what is stored).
 # STUDY_PROCESSES training processes share the runs, STUDY_THREADS torch threads each (two
-# single-thread processes train the study's small models 1.3-1.4x as fast as one process on both
+# single-thread processes train the study's small models 1.1-1.3x as fast as one process on both
 # threads of 2 cores, docs/benchmarks.md); the report is written once they are all done, so no timing is taken beside
 # a training process. Ctrl-C stops them all, each keeping its run's last.pt.
 STUDY_PROCESSES ?= 2
