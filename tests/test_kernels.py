@@ -55,16 +55,18 @@ def test_the_gather_backward_runs_the_kernel_and_matches_the_reference(ops, monk
     index, inverse = _readers(50, 4, g)
     x = torch.randn(50, 19, generator=g, requires_grad=True)
     y = torch.randn(200, 19, generator=g)
-    calls = []
-    monkeypatch.setattr(kernels, "gather_sum", lambda *a: calls.append(1) or ops.gather_sum(*a))
+    calls, original = [], kernels.gather_sum
+    monkeypatch.setattr(
+        kernels, "gather_sum", lambda *a: calls.append(backend.kernels) or original(*a)
+    )
     grads = {}
     for mode in ("cpp", "torch"):
         with backend.switches(kernels=mode, gather_backward="gather"):
             (grads[mode],) = torch.autograd.grad(
                 (functional.gather_rows(x, index, inverse) * y).sum(), x
             )
-    assert calls
-    assert torch.equal(grads["cpp"], grads["torch"])
+    assert calls == ["cpp", "torch"]  # the backward went through the sum on each path
+    assert torch.equal(grads["cpp"], grads["torch"])  # the kernel against the composition
 
 
 @pytest.mark.parametrize(("relu", "residual"), [(True, True), (True, False), (False, False)])
