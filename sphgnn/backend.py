@@ -56,10 +56,28 @@ kernel_batch_norm_max_channels: int = 512
 
 BATCH_NORMS = ("auto", "fused", "native")
 
+stencil_linear: str = "auto"
+"""How a :class:`~sphgnn.nn.GroupedLayout`'s mesh convolution
+(:class:`~sphgnn.nn.MeshConv`, :class:`~sphgnn.nn.OrientedMeshConv`) gathers its stencils and
+multiplies them by each class's weights: ``"fused"``: the C++ kernel
+(:func:`~sphgnn.nn.functional.stencil_linear`: each input value read from its row straight into
+the product, forward and backward; no ``[R, 4 C]`` stencil tensor), wherever it runs (float32 on
+a CPU with AVX-512F, the :data:`kernels` allowed, not traced, no autocast); ``"composed"``: the
+gather, then the batched product (the reference); ``"auto"``: fused up to
+:data:`kernel_stencil_linear_max_channels` channels in and out, where it is faster
+(docs/benchmarks.md)."""
+
+kernel_stencil_linear_max_channels: int = 128
+"""The widest input or output features that ``stencil_linear = "auto"`` fuses (wider, the
+library's product on the gathered stencils is faster: its tiles reuse each weight more)."""
+
+STENCIL_LINEARS = ("auto", "fused", "composed")
+
 kernels: str = os.environ.get("SPHGNN_KERNELS", "auto")
 """Whether sphgnn's C++ CPU kernels run (:mod:`sphgnn.nn.kernels`): the gather backward's sum of
-each row's readers, the fused BatchNorm and the max pooling of a face's children, each one pass
-over the features instead of several PyTorch operations. ``"auto"``: built on first use and used on
+each row's readers, the fused BatchNorm, the max pooling of a face's children and the fused
+stencil product (:data:`stencil_linear`), each one pass over the features instead of several
+PyTorch operations. ``"auto"``: built on first use and used on
 the CPU (where the build fails, a warning and the PyTorch compositions); ``"cpp"``: the kernels,
 an error where they cannot be built; ``"torch"``: the PyTorch compositions, the reference. The
 environment variable ``SPHGNN_KERNELS`` sets it for a whole process (the command lines)."""
@@ -74,6 +92,8 @@ _SWITCHES = {
     "batch_norm": BATCH_NORMS,
     "batch_norm_max_channels": None,
     "kernel_batch_norm_max_channels": None,
+    "stencil_linear": STENCIL_LINEARS,
+    "kernel_stencil_linear_max_channels": None,
     "kernels": KERNELS,
 }
 
@@ -100,6 +120,7 @@ __all__ = [
     "BATCH_NORMS",
     "GATHER_BACKWARDS",
     "KERNELS",
+    "STENCIL_LINEARS",
     "batch_norm",
     "batch_norm_max_channels",
     "chunk_rows",
@@ -107,6 +128,8 @@ __all__ = [
     "gather_backward_max_channels",
     "kernel_batch_norm_max_channels",
     "kernel_gather_backward_max_channels",
+    "kernel_stencil_linear_max_channels",
     "kernels",
+    "stencil_linear",
     "switches",
 ]

@@ -129,10 +129,16 @@ def test_the_build_folder_follows_the_source(monkeypatch, tmp_path):
     monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
     first = kernels.build_directory()
     assert first.parent == tmp_path and first.name.startswith("sphgnn_cpu_")
-    changed = tmp_path / "changed.cpp"
-    changed.write_text(kernels.SOURCE.read_text() + "\n// changed\n")
-    monkeypatch.setattr(kernels, "SOURCE", changed)
-    assert kernels.build_directory() != first
+    assert len(kernels.SOURCES) == 2  # cpu_kernels.cpp and stencil_linear.cpp, both hashed
+    for i, source in enumerate(kernels.SOURCES):
+        changed = tmp_path / f"changed{i}.cpp"
+        changed.write_text(source.read_text() + "\n// changed\n")
+        sources = list(kernels.SOURCES)
+        sources[i] = changed
+        monkeypatch.setattr(kernels, "SOURCES", tuple(sources))
+        assert kernels.build_directory() != first
+        monkeypatch.undo()
+        monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
 
 
 class _Recording:

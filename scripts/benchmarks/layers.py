@@ -27,6 +27,17 @@ from studies.profiling import (
 from .common import ms
 
 
+def composed(fn):
+    """``fn`` with the mesh convolutions' stencils gathered, then multiplied (the reference of
+    the fused kernel, ``sphgnn.backend.stencil_linear``)."""
+
+    def run():
+        with backend.switches(stencil_linear="composed"):
+            return fn()
+
+    return run
+
+
 def section_layers(repeat: int) -> list[str]:
     """Markdown lines of the layers section: convolutions, pooling and the whole SphereDepthUNet."""
     torch.manual_seed(0)
@@ -74,8 +85,12 @@ def section_layers(repeat: int) -> list[str]:
             ),
             "MeshConv fast (nbr)": (lambda: conv(x, stencil=gi), x),
             "OrientedMeshConv fast (grouped stencil)": (lambda: oriented(x, stencil=grouped), x),
-            "OrientedMeshConv on a GroupedLayout": (
+            "OrientedMeshConv on a GroupedLayout (fused stencils)": (
                 lambda: oriented(rows, stencil=layout_stencil),
+                rows,
+            ),
+            "OrientedMeshConv on a GroupedLayout (composed: gather, then product)": (
+                composed(lambda: oriented(rows, stencil=layout_stencil)),
                 rows,
             ),
             "MeshConv generic (edge_index)": (

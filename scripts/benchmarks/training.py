@@ -15,7 +15,12 @@ from studies.profiling import (
 
 from .common import CONFIGS, frontier_row, model_config, ms
 
-REFERENCE_SWITCHES = {"kernels": "torch", "gather_backward": "scatter", "batch_norm": "native"}
+REFERENCE_SWITCHES = {
+    "kernels": "torch",
+    "stencil_linear": "composed",
+    "gather_backward": "scatter",
+    "batch_norm": "native",
+}
 """Every :mod:`sphgnn.backend` switch of the training step at its reference path."""
 
 
@@ -44,16 +49,21 @@ def section_training(repeat: int) -> list[str]:
         "the drift between processes. BatchNorm: NodeBatchNorm's native path "
         "(`sphgnn.backend.batch_norm = 'native'`: `BatchNorm1d`, the add and `relu`) against the "
         "default (`'auto'`: below 64 channels BatchNorm, residual and ReLU fused in one autograd "
-        "node), paired the same way. C++ kernels: the fused paths' sums in sphgnn's CPU kernels "
+        "node), paired the same way. C++ kernels: sphgnn's CPU kernels "
         "(`sphgnn.backend.kernels = 'auto'`, the default: the gather backward's sum of each "
-        "row's readers, BatchNorm with its residual and ReLU, forward and backward) against the "
-        "same paths in PyTorch operations (`'torch'`), paired the same way.",
+        "row's readers, BatchNorm with its residual and ReLU, max pooling, and the fused stencil "
+        "product, forward and backward) against PyTorch operations everywhere (`'torch'`), "
+        "paired the same way. Stencils: the mesh convolutions' gather and per-class product in "
+        "the one C++ kernel that never makes the `[R, 4 C]` stencil tensor "
+        "(`sphgnn.backend.stencil_linear = 'auto'`: up to 128 channels, AVX-512, fp32) against "
+        "the gather then the batched product (`'composed'`), the other kernels on in both.",
         "",
         "| model | parameters | fp32 step (ms) | bf16 step (ms) | bf16 / fp32 | rounds "
         "| scatter backward (ms) | default backward (ms) | default / scatter "
         "| native BN (ms) | default BN (ms) | default / native "
-        "| PyTorch sums (ms) | C++ kernels (ms) | kernels / PyTorch |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| PyTorch paths (ms) | C++ kernels (ms) | kernels / PyTorch "
+        "| composed stencils (ms) | fused stencils (ms) | fused / composed |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     levers = [
         "Every lever against its reference, paired the same way: the defaults against "
@@ -75,6 +85,7 @@ def section_training(repeat: int) -> list[str]:
         paired = paired_switch_times(config, "gather_backward", ("scatter", "auto"), rounds)
         norm = paired_switch_times(config, "batch_norm", ("native", "auto"), rounds)
         cpp = paired_switch_times(config, "kernels", ("torch", "auto"), rounds)
+        fused = paired_switch_times(config, "stencil_linear", ("composed", "auto"), rounds)
         every = paired_settings_times(
             config, {"reference": REFERENCE_SWITCHES, "default": {}}, rounds
         )
@@ -85,7 +96,9 @@ def section_training(repeat: int) -> list[str]:
             f"| {ms(paired['median']['auto'])} | {paired['ratio']:.3f} "
             f"| {ms(norm['median']['native'])} | {ms(norm['median']['auto'])} "
             f"| {norm['ratio']:.3f} | {ms(cpp['median']['torch'])} "
-            f"| {ms(cpp['median']['auto'])} | {cpp['ratio']:.3f} |"
+            f"| {ms(cpp['median']['auto'])} | {cpp['ratio']:.3f} "
+            f"| {ms(fused['median']['composed'])} | {ms(fused['median']['auto'])} "
+            f"| {fused['ratio']:.3f} |"
         )
         levers.append(
             f"| {name} | {rounds} | {ms(every['median']['reference'])} "

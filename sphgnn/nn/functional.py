@@ -1,5 +1,6 @@
 """Functions the layers are made of: products per orientation class, gathers whose backward
-pass is a gather as well, and BatchNorm (with its residual and ReLU) over narrow node features.
+pass is a gather as well, the two fused into the stencil product of a mesh convolution, and
+BatchNorm (with its residual and ReLU) over narrow node features.
 
 Each is an autograd function with a hand-written backward pass that keeps every operand in the
 layout it is stored in; each is tested against the plain PyTorch expression it replaces.
@@ -8,7 +9,9 @@ layout it is stored in; each is tested against the plain PyTorch expression it r
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 
 from .. import backend
 from . import kernels
@@ -131,6 +134,107 @@ def gather_rows(x: Tensor, index: Tensor, inverse: Tensor | None = None) -> Tens
     ):
         return x.index_select(0, index)
     return _GatherRows.apply(x, index, inverse)
+
+
+class _StencilLinear(torch.autograd.Function):
+    """:func:`stencil_linear` by the C++ kernels: the forward saves ``x``, not its ``[R, 4 C]``
+    stencils; the backward reads each row's readers from the gather's inverse (input) and the
+    stencils from ``x`` again (weights)."""
+
+    @staticmethod
+    def forward(ctx, x, index, inverse, weight, bias, classes: int, ops: object) -> Tensor:
+        ctx.save_for_backward(x, index, inverse, weight)
+        ctx.classes, ctx.ops, ctx.with_bias = classes, ops, bias is not None
+        return ops.stencil_linear(x, index, weight, bias, classes)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:
+        x, index, inverse, weight = ctx.saved_tensors
+        ops, classes = ctx.ops, ctx.classes
+        grad = grad.contiguous()
+        grad_x = grad_w = grad_b = None
+        if ctx.needs_input_grad[0]:
+            grad_x = ops.stencil_linear_backward_input(grad, inverse, weight, classes, x.size(0))
+        if ctx.needs_input_grad[3]:
+            grad_w = ops.stencil_linear_backward_weight(grad, x, index, classes)
+        if ctx.with_bias and ctx.needs_input_grad[4]:
+            grad_b = grad.view(classes, -1, grad.size(1)).sum(1).view(-1)
+        return grad_x, None, None, grad_w, grad_b, None, None
+
+
+def fuses_stencil_linear(
+    x: Tensor, weight: Tensor, bias: Tensor | None, inverse: Tensor | None, classes: int
+) -> bool:
+    """Whether :func:`stencil_linear` runs the C++ kernel for these operands (``classes`` weight
+    sets): ``sphgnn.backend.stencil_linear`` (``"auto"``: up to
+    ``kernel_stencil_linear_max_channels`` channels in and out), float32 CPU tensors on a CPU the
+    kernel runs on, not traced, no autocast, and the gather's inverse where ``x`` needs a
+    gradient."""
+    mode = backend.stencil_linear
+    if mode not in backend.STENCIL_LINEARS:
+        raise ValueError(
+            f"sphgnn.backend.stencil_linear must be one of {backend.STENCIL_LINEARS}, got {mode!r}"
+        )
+    if mode == "composed" or torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
+        return False
+    if x.dim() != 2 or weight.dim() != 2 or torch.is_autocast_enabled(x.device.type):
+        return False
+    if inverse is None and torch.is_grad_enabled() and x.requires_grad:
+        return False
+    widest = max(x.size(1), weight.size(0) // classes)
+    if mode == "auto" and widest > backend.kernel_stencil_linear_max_channels:
+        return False
+    tensors = (x, weight) if bias is None else (x, weight, bias)
+    return kernels.stencil_linear_ops(*tensors) is not None
+
+
+def stencil_linear(
+    x: Tensor,
+    index: Tensor,
+    inverse: Tensor | None,
+    weight: Tensor,
+    bias: Tensor | None,
+    classes: int,
+) -> Tensor:
+    r"""The stencil gather and the product per orientation class of a mesh convolution:
+
+    .. math::
+        \mathbf{y}_r = \mathbf{W}^{o(r)} \big[\mathbf{x}_{i_{4r}} \,\|\, \mathbf{x}_{i_{4r+1}}
+            \,\|\, \mathbf{x}_{i_{4r+2}} \,\|\, \mathbf{x}_{i_{4r+3}}\big] + \mathbf{b}^{o(r)},
+
+    the rows in ``classes`` equal blocks, block :math:`o` with its own weights. Where
+    :func:`fuses_stencil_linear` holds, the C++ kernel (no ``[R, 4 C]`` stencil tensor is made,
+    forward or backward); else the reference, :func:`gather_rows` then :func:`class_linear`
+    (``F.linear`` with one class).
+
+    Args:
+        x: ``[M, C]`` rows (a :class:`~sphgnn.nn.GroupedLayout`'s).
+        index: ``[4 R]`` the stencil rows (a :class:`~sphgnn.nn.LayoutStencil`'s ``index``).
+        inverse: the gather's inverse (:func:`gather_inverse`, the stencil's ``inverse``) or
+            ``None``.
+        weight: ``[G C_out, 4 C]`` (``Linear.weight``, block ``o`` at rows ``o C_out ..``).
+        bias: ``[G C_out]`` or ``None``.
+        classes: the number of blocks ``G``.
+
+    Returns:
+        ``[R, C_out]``.
+    """
+    rows = index.numel() // 4
+    if index.numel() % (4 * classes) or weight.size(0) % classes or weight.size(1) != 4 * x.size(1):
+        raise ValueError(
+            f"stencil_linear: index must hold 4 rows a stencil for {classes} equal class blocks "
+            f"and weight must be [G C_out, 4 C], got index {list(index.shape)}, x "
+            f"{list(x.shape)} and weight {list(weight.shape)}"
+        )
+    if fuses_stencil_linear(x, weight, bias, inverse, classes):
+        ops = kernels.stencil_linear_ops(x)
+        operands = x.contiguous(), index.contiguous(), inverse, weight.contiguous()
+        return _StencilLinear.apply(*operands, bias, classes, ops)
+    h = gather_rows(x, index, inverse).view(rows, -1)
+    if classes == 1:
+        return F.linear(h, weight, bias)
+    return class_linear(h, weight, bias, classes)
 
 
 class _MaxOfChildren(torch.autograd.Function):
@@ -290,7 +394,9 @@ def batch_norm_act(
 __all__ = [
     "batch_norm_act",
     "class_linear",
+    "fuses_stencil_linear",
     "gather_inverse",
     "gather_rows",
     "max_of_children",
+    "stencil_linear",
 ]

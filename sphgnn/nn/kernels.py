@@ -1,11 +1,13 @@
-"""sphgnn's CPU kernels (``sphgnn/csrc/cpu_kernels.cpp``): built once per machine, just in time,
+"""sphgnn's CPU kernels (``sphgnn/csrc/*.cpp``): built once per machine, just in time,
 with torch's C++ extension tooling (a C++ compiler, and ninja: a dependency of sphgnn), then
 loaded as ``torch.ops.sphgnn``.
 
 They do in one pass over node features what :mod:`sphgnn.nn.functional` otherwise composes from
 several PyTorch operations: the backward pass of a gather that reads each row ``k`` times
-(:func:`gather_sum`), BatchNorm with its residual and ReLU, and the maximum of a face's children
-(max pooling), each forward and backward. The PyTorch
+(:func:`gather_sum`), BatchNorm with its residual and ReLU, the maximum of a face's children
+(max pooling), and the stencil gather with the product per orientation class of a mesh
+convolution (``stencil_linear.cpp``: AVX-512, float32; no stencil tensor is made), each forward
+and backward. The PyTorch
 compositions stay the reference: ``sphgnn.backend.kernels = "torch"`` selects them, and the tests
 check each kernel against its reference.
 
@@ -30,7 +32,7 @@ from torch import Tensor
 
 from .. import backend
 
-SOURCE = Path(__file__).resolve().parent.parent / "csrc" / "cpu_kernels.cpp"
+SOURCES = tuple(sorted((Path(__file__).resolve().parent.parent / "csrc").glob("*.cpp")))
 FLAGS = ("-O3",)
 DTYPES = (torch.float32, torch.float64, torch.bfloat16)
 
@@ -44,7 +46,9 @@ def build_directory() -> Path:
     from torch.utils.cpp_extension import get_default_build_root
 
     key = hashlib.sha256()
-    for part in (SOURCE.read_bytes(), " ".join(FLAGS).encode(), torch.__version__.encode()):
+    for source in SOURCES:
+        key.update(source.read_bytes())
+    for part in (" ".join(FLAGS).encode(), torch.__version__.encode()):
         key.update(part)
     key.update(f"{sys.version_info[:2]}{sys.abiflags}".encode())
     root = os.environ.get("TORCH_EXTENSIONS_DIR") or get_default_build_root()
@@ -65,7 +69,7 @@ def _load() -> object:
     try:
         load(
             name="sphgnn_cpu",
-            sources=[str(SOURCE)],
+            sources=[str(s) for s in SOURCES],
             extra_cflags=[*FLAGS, "-fopenmp"],
             extra_ldflags=["-fopenmp"],
             build_directory=str(folder),
@@ -119,6 +123,20 @@ def available(*tensors: Tensor) -> object | None:
     return ops()
 
 
+def stencil_linear_ops(*tensors: Tensor) -> object | None:
+    """The kernels' namespace when their fused stencil product
+    (:func:`sphgnn.nn.functional.stencil_linear`) runs on these tensors: float32 CPU tensors,
+    the kernels allowed and built, and a CPU with AVX-512F; else ``None``."""
+    if any(t.device.type != "cpu" or t.dtype != torch.float32 for t in tensors):
+        return None
+    namespace = ops()
+    if namespace is None:
+        return None
+    if "avx512" not in _state:
+        _state["avx512"] = bool(namespace.stencil_linear_supported())
+    return namespace if _state["avx512"] else None
+
+
 def gather_sum(src: Tensor, index: Tensor, reads: int) -> Tensor:
     """``src.index_select(0, index).view(reads, -1, C).sum(0)`` in one pass: ``[R, C]`` from
     ``src`` ``[M, C]`` and ``index`` ``[reads R]``; the kernel where :func:`available`, else that
@@ -130,4 +148,12 @@ def gather_sum(src: Tensor, index: Tensor, reads: int) -> Tensor:
     return kernels.gather_sum(src.contiguous(), index, reads)
 
 
-__all__ = ["DTYPES", "SOURCE", "available", "build_directory", "gather_sum", "ops"]
+__all__ = [
+    "DTYPES",
+    "SOURCES",
+    "available",
+    "build_directory",
+    "gather_sum",
+    "ops",
+    "stencil_linear_ops",
+]

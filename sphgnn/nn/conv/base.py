@@ -15,7 +15,7 @@ from torch_geometric.nn import MessagePassing
 from torch_scatter import scatter
 
 from ... import backend
-from ..functional import class_linear, gather_rows
+from ..functional import class_linear, fuses_stencil_linear, gather_rows, stencil_linear
 from ..stencil import NUM_SLOTS, LayoutStencil, Stencil, build_stencil, validate_slots
 
 
@@ -232,7 +232,8 @@ class OrderedNeighbourConv(MessagePassing):
         return out.gather(0, orientation.view(1, -1, 1).expand(1, -1, self.out_channels)).squeeze(0)
 
     def _layout_rows(self, x: Tensor, stencil: LayoutStencil) -> Tensor:
-        """A :class:`GroupedLayout`'s rows: one gather (its backward a gather too, with the
+        """A :class:`GroupedLayout`'s rows: the fused C++ kernel where it runs
+        (``sphgnn.backend.stencil_linear``); else one gather (its backward a gather too, with the
         stencil's inverse), one product per class block; chunked without autograd."""
         if x.dim() != 2 or stencil.index.numel() != 4 * x.size(0):
             raise ValueError(
@@ -243,10 +244,32 @@ class OrderedNeighbourConv(MessagePassing):
         self._warn_one_class(stencil.sizes)
         batch = stencil.index.numel() // (4 * sum(stencil.sizes))
         blocks = tuple(batch * size for size in stencil.sizes)
+        if self._fusable(stencil) and fuses_stencil_linear(
+            x, self.lin.weight, self.lin.bias, stencil.inverse, self.num_orientations
+        ):
+            return self._fused(x, stencil)
         if _chunked_inference(x, stencil.index.numel() // 4):
             return self._chunked(x, stencil.index, blocks)
         rows = gather_rows(x, stencil.index, stencil.inverse)
         return self._per_class(self.combine(rows.view(-1, 4, x.size(1))), blocks, stencil.sizes)
+
+    def _fusable(self, stencil: LayoutStencil) -> bool:
+        """Whether the layout path may fuse the gather with the product: :meth:`combine`
+        concatenates the four rows (marked ``combine.concatenates``; a subclass that overrides it
+        is not), and the classes are equal blocks, one per weight set (or the weights shared)."""
+        if not getattr(type(self).combine, "concatenates", False):
+            return False
+        return self.num_orientations == 1 or (
+            len(stencil.sizes) == self.num_orientations and len(set(stencil.sizes)) == 1
+        )
+
+    def _fused(self, x: Tensor, stencil: LayoutStencil) -> Tensor:
+        """The layout path in one C++ kernel (:func:`~sphgnn.nn.functional.stencil_linear`):
+        the stencils are never gathered into a tensor, forward or backward."""
+        classes = self.num_orientations
+        return stencil_linear(
+            x, stencil.index, stencil.inverse, self.lin.weight, self.lin.bias, classes
+        )
 
     def _node_order(self, x: Tensor, stencil: Stencil) -> Tensor:
         """Node-order features ``[..., N, C]`` and a :class:`Stencil`: one gather of the whole

@@ -61,6 +61,8 @@ class MeshConv(OrderedNeighbourConv):
         """Concatenate the four stencil rows: ``[..., N, 4, C] -> [..., N, 4 * C]``."""
         return stencil.flatten(-2)
 
+    combine.concatenates = True  # the layout path may fuse gather and product (base._fusable)
+
 
 class OrientedMeshConv(MeshConv):
     r"""The orientation-aware mesh convolution: :class:`MeshConv` with one weight set per triangle

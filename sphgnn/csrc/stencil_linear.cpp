@@ -1,0 +1,448 @@
+// The stencil gather and the product per orientation class of an ordered-neighbour convolution
+// in one pass (AVX-512, fp32): no [R, 4 C] stencil tensor is made, forward or backward.
+//
+//   sphgnn::stencil_linear(x [M, C], index [4 R], weight [G N, 4 C], bias? [G N], classes G)
+//       -> [R, N]: row r = W^{o(r)} [x[index[4 r]], .., x[index[4 r + 3]]] + b^{o(r)}, where
+//       o(r) = r / (R / G): the rows in G equal class blocks, each with its own weights (the rows
+//       o N .. o N + N - 1 of weight, as Linear.weight holds them).
+//   sphgnn::stencil_linear_backward_input(grad [R, N], inverse [k M], weight, classes) -> [M, C]:
+//       row m = sum over the k positions p reading it (inverse[j M + m], j = 0 .. k - 1: row
+//       p / 4, slot p % 4) of W_{slot}^{o(p / 4)}^T grad[p / 4].
+//   sphgnn::stencil_linear_backward_weight(grad [R, N], x, index, classes) -> [G N, 4 C]: class
+//       o's block is the sum over its rows of grad[r]^T [x[index[4 r]], .., x[index[4 r + 3]]];
+//       partial sums over fixed blocks of rows, added in order (the result does not depend on
+//       the number of threads).
+//   sphgnn::stencil_linear_supported() -> bool: whether this CPU runs them (AVX-512F).
+//
+// The micro-kernels keep a tile of outputs in registers: 16 channels a vector, each input value
+// broadcast from the row it is read from (the gather costs no instruction of its own).
+
+#include <ATen/ATen.h>
+#include <ATen/Parallel.h>
+#include <torch/library.h>
+
+#include <algorithm>
+#include <cstdint>
+#include <vector>
+
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+#define SPHGNN_AVX512 1
+#include <immintrin.h>
+#define AVX512_FN __attribute__((target("avx512f")))
+#define UNROLL _Pragma("GCC unroll 32")
+#else
+#define SPHGNN_AVX512 0
+#endif
+
+namespace {
+
+constexpr int64_t kSlots = 4;       // a face and its three neighbours
+constexpr int64_t kLanes = 16;      // floats per vector
+constexpr int64_t kMaxVectors = 4;  // widest register tile: 64 channels
+constexpr int64_t kRowTask = 192;   // output rows per task of the forward
+
+bool supported() {
+#if SPHGNN_AVX512
+  return __builtin_cpu_supports("avx512f");
+#else
+  return false;
+#endif
+}
+
+void check_operands(const at::Tensor& x, const at::Tensor& weight, int64_t classes) {
+  TORCH_CHECK(supported(), "sphgnn: stencil_linear needs a CPU with AVX-512F");
+  TORCH_CHECK(x.device().is_cpu() && x.scalar_type() == at::kFloat && x.dim() == 2 &&
+                  x.is_contiguous(),
+              "sphgnn: x must be a contiguous float32 CPU tensor [M, C], got ", x.sizes());
+  TORCH_CHECK(weight.scalar_type() == at::kFloat && weight.dim() == 2 && weight.is_contiguous() &&
+                  classes > 0 && weight.size(0) % classes == 0 &&
+                  weight.size(1) == kSlots * x.size(1),
+              "sphgnn: weight must be a contiguous float32 [G N, 4 C], got ", weight.sizes());
+  TORCH_CHECK(x.numel() < (int64_t(1) << 31), "sphgnn: stencil_linear takes < 2^31 values");
+}
+
+int64_t vectors(int64_t channels) { return (channels + kLanes - 1) / kLanes; }
+
+#if SPHGNN_AVX512
+
+AVX512_FN inline __mmask16 tail_mask(int64_t channels) {
+  const int64_t rest = channels - kLanes * (vectors(channels) - 1);
+  return __mmask16((1u << rest) - 1u);
+}
+
+// ---------------------------------------------------------------------------------- forward
+// MR rows x NV vectors of outputs; wt: the class's weights packed [4 C][ld] (zero beyond N).
+template <int MR, int NV>
+AVX512_FN void forward_tile(const float* x, const int64_t* index, int64_t C, const float* wt,
+                            int64_t ld, const float* bias, float* out, int64_t N, int rows,
+                            __mmask16 last) {
+  __m512 acc[MR][NV];
+  UNROLL
+  for (int v = 0; v < NV; ++v) {
+    const __m512 b = bias ? _mm512_loadu_ps(bias + kLanes * v) : _mm512_setzero_ps();
+    UNROLL
+    for (int i = 0; i < MR; ++i) acc[i][v] = b;
+  }
+  for (int64_t s = 0; s < kSlots; ++s) {
+    const float* src[MR];
+    UNROLL
+    for (int i = 0; i < MR; ++i) src[i] = x + index[(i < rows ? i : 0) * kSlots + s] * C;
+    const float* w = wt + s * C * ld;
+    for (int64_t c = 0; c < C; ++c) {
+      __m512 wv[NV];
+      UNROLL
+      for (int v = 0; v < NV; ++v) wv[v] = _mm512_load_ps(w + c * ld + kLanes * v);
+      UNROLL
+      for (int i = 0; i < MR; ++i) {
+        const __m512 h = _mm512_set1_ps(src[i][c]);
+        UNROLL
+        for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_fmadd_ps(h, wv[v], acc[i][v]);
+      }
+    }
+  }
+  UNROLL
+  for (int i = 0; i < MR; ++i) {  // a compile-time loop: acc stays in registers
+    if (i >= rows) break;
+    UNROLL
+    for (int v = 0; v < NV - 1; ++v) _mm512_storeu_ps(out + i * N + kLanes * v, acc[i][v]);
+    _mm512_mask_storeu_ps(out + i * N + kLanes * (NV - 1), last, acc[i][NV - 1]);
+  }
+}
+
+template <int NV>
+constexpr int forward_rows() {  // rows per tile: MR x NV accumulators, at most 24 registers
+  return NV == 1 ? 12 : NV == 2 ? 8 : NV == 3 ? 6 : 4;
+}
+
+template <int NV>
+AVX512_FN void forward_rows_of(const float* x, const int64_t* index, int64_t C, const float* wt,
+                               int64_t ld, const float* bias, float* out, int64_t N,
+                               int64_t width, int64_t begin, int64_t end) {
+  constexpr int MR = forward_rows<NV>();
+  const __mmask16 last = tail_mask(width);
+  for (int64_t r = begin; r < end; r += MR) {
+    const int rows = int(std::min<int64_t>(MR, end - r));
+    forward_tile<MR, NV>(x, index + r * kSlots, C, wt, ld, bias, out + r * N, N, rows, last);
+  }
+}
+
+// --------------------------------------------------------------------------- backward input
+// MR source rows at a time, NV vectors of input channels; wb packed [G][4][N][ld] (zero beyond
+// the chunk's channels), each row's readers from `inverse`.
+template <int MR, int NV>
+AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sources,
+                          int64_t reads, int64_t m0, int rows, const float* wb, int64_t ld,
+                          int64_t N, int64_t per, int64_t positions, float* out, int64_t C,
+                          __mmask16 last) {
+  __m512 acc[MR][NV];
+  UNROLL
+  for (int i = 0; i < MR; ++i)
+    UNROLL
+    for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_setzero_ps();
+  for (int64_t j = 0; j < reads; ++j) {
+    const float* g[MR];
+    const float* w[MR];
+    UNROLL
+    for (int i = 0; i < MR; ++i) {
+      const int64_t p = inverse[j * sources + m0 + (i < rows ? i : 0)];
+      TORCH_CHECK(p >= 0 && p < positions, "sphgnn: stencil_linear inverse out of range");
+      const int64_t r = p / kSlots, s = p % kSlots;
+      g[i] = grad + r * N;
+      w[i] = wb + ((r / per) * kSlots + s) * N * ld;
+    }
+    for (int64_t n = 0; n < N; ++n) {
+      UNROLL
+      for (int i = 0; i < MR; ++i) {
+        const __m512 h = _mm512_set1_ps(g[i][n]);
+        UNROLL
+        for (int v = 0; v < NV; ++v)
+          acc[i][v] = _mm512_fmadd_ps(h, _mm512_load_ps(w[i] + n * ld + kLanes * v), acc[i][v]);
+      }
+    }
+  }
+  UNROLL
+  for (int i = 0; i < MR; ++i) {
+    if (i >= rows) break;
+    float* o = out + (m0 + i) * C;
+    UNROLL
+    for (int v = 0; v < NV - 1; ++v) _mm512_storeu_ps(o + kLanes * v, acc[i][v]);
+    _mm512_mask_storeu_ps(o + kLanes * (NV - 1), last, acc[i][NV - 1]);
+  }
+}
+
+// -------------------------------------------------------------------------- backward weight
+// Inputs k0 .. k0 + count - 1 (count <= KT) x NV vectors of output channels, summed over the
+// `rows` stencil rows h [rows][K] (gathered into cache) and added to part [K][ld] (the weight
+// gradient, transposed).
+template <int KT, int NV>
+AVX512_FN void weight_tile(const float* grad, int64_t N, const float* h, int64_t K, int64_t k0,
+                           int64_t count, int64_t rows, __mmask16 last, float* part, int64_t ld) {
+  __m512 acc[KT][NV];
+  UNROLL
+  for (int k = 0; k < KT; ++k) {
+    const float* p = part + (k0 + (k < count ? k : 0)) * ld;
+    UNROLL
+    for (int v = 0; v < NV; ++v) acc[k][v] = _mm512_load_ps(p + kLanes * v);
+  }
+  for (int64_t r = 0; r < rows; ++r) {
+    __m512 gv[NV];
+    const float* g = grad + r * N;
+    UNROLL
+    for (int v = 0; v < NV - 1; ++v) gv[v] = _mm512_loadu_ps(g + kLanes * v);
+    gv[NV - 1] = _mm512_maskz_loadu_ps(last, g + kLanes * (NV - 1));
+    const float* hr = h + r * K + k0;
+    UNROLL
+    for (int k = 0; k < KT; ++k) {
+      const __m512 hv = _mm512_set1_ps(hr[k < count ? k : 0]);
+      UNROLL
+      for (int v = 0; v < NV; ++v) acc[k][v] = _mm512_fmadd_ps(hv, gv[v], acc[k][v]);
+    }
+  }
+  UNROLL
+  for (int k = 0; k < KT; ++k) {
+    if (k >= count) break;
+    UNROLL
+    for (int v = 0; v < NV; ++v) _mm512_store_ps(part + (k0 + k) * ld + kLanes * v, acc[k][v]);
+  }
+}
+
+template <int NV>
+constexpr int weight_channels() {  // KT x NV accumulators, at most 24 registers
+  return NV == 1 ? 24 : NV == 2 ? 12 : NV == 3 ? 8 : 6;
+}
+
+constexpr int64_t kGatherRows = 128;  // stencil rows gathered into cache at a time
+
+// The rows [begin, end) of one class, kGatherRows at a time: their stencils gathered into h,
+// then every tile of the 4 C inputs (balanced, at most KT each) summed into part.
+template <int NV>
+AVX512_FN void weight_rows_of(const float* grad, const float* x, const int64_t* index, int64_t C,
+                              int64_t N, int64_t width, int64_t begin, int64_t end, float* part,
+                              int64_t ld, float* h) {
+  constexpr int KT = weight_channels<NV>();
+  const __mmask16 last = tail_mask(width);
+  const int64_t K = kSlots * C, tiles = (K + KT - 1) / KT;
+  for (int64_t first = begin; first < end; first += kGatherRows) {
+    const int64_t rows = std::min(kGatherRows, end - first);
+    for (int64_t r = 0; r < rows; ++r)
+      for (int64_t s = 0; s < kSlots; ++s)
+        std::copy_n(x + index[(first + r) * kSlots + s] * C, C, h + r * K + s * C);
+    for (int64_t t = 0; t < tiles; ++t) {
+      const int64_t k0 = t * K / tiles, k1 = (t + 1) * K / tiles;
+      weight_tile<KT, NV>(grad + first * N, N, h, K, k0, k1 - k0, rows, last, part, ld);
+    }
+  }
+}
+
+#endif  // SPHGNN_AVX512
+
+// A float buffer of `size` values (zeroed) and its first 64-byte aligned element.
+struct Aligned {
+  std::vector<float> buffer;
+  float* data;
+  explicit Aligned(int64_t size) : buffer(size + kLanes, 0.f) {
+    const auto offset = reinterpret_cast<uintptr_t>(buffer.data()) / sizeof(float) % kLanes;
+    data = buffer.data() + (kLanes - offset) % kLanes;
+  }
+};
+
+// Equal slices of `total` channels, each at most kMaxVectors vectors wide: the slice `i` of
+// `count` is [first, first + width).
+struct Slice {
+  int64_t first, width, vectors, ld;
+  Slice(int64_t total, int64_t i, int64_t count)
+      : first(i * total / count), width((i + 1) * total / count - first),
+        vectors((width + kLanes - 1) / kLanes), ld(vectors * kLanes) {}
+};
+
+int64_t slices_of(int64_t total) {
+  return std::max<int64_t>(1, (total + kLanes * kMaxVectors - 1) / (kLanes * kMaxVectors));
+}
+
+void check_index(const at::Tensor& index, int64_t classes, int64_t sources) {
+  TORCH_CHECK(index.dim() == 1 && index.scalar_type() == at::kLong && index.is_contiguous() &&
+                  index.numel() % (kSlots * classes) == 0,
+              "sphgnn: index must be a contiguous int64 [4 R] with R divisible by the classes");
+  const int64_t* idx = index.data_ptr<int64_t>();
+  bool inside = true;
+  for (int64_t p = 0; p < index.numel(); ++p) inside &= idx[p] >= 0 && idx[p] < sources;
+  TORCH_CHECK(inside, "sphgnn: stencil_linear index out of range");
+}
+
+at::Tensor stencil_linear(const at::Tensor& x, const at::Tensor& index, const at::Tensor& weight,
+                          const std::optional<at::Tensor>& bias, int64_t classes) {
+  check_operands(x, weight, classes);
+  check_index(index, classes, x.size(0));
+  const int64_t C = x.size(1), K = kSlots * C, R = index.numel() / kSlots;
+  const int64_t N = weight.size(0) / classes, per = R / classes;
+  TORCH_CHECK(!bias || (bias->numel() == classes * N && bias->scalar_type() == at::kFloat),
+              "sphgnn: bias must be float32 [G N]");
+  auto out = at::empty({R, N}, x.options());
+#if SPHGNN_AVX512
+  const auto b = bias ? bias->contiguous() : at::Tensor();
+  const float* w = weight.data_ptr<float>();
+  const int64_t* idx = index.data_ptr<int64_t>();
+  const float* xp = x.data_ptr<float>();
+  const int64_t count = slices_of(N), tasks = (per + kRowTask - 1) / kRowTask;
+  for (int64_t i = 0; i < count; ++i) {
+    const Slice n(N, i, count);
+    Aligned packed(classes * K * n.ld), shift(classes * n.ld);  // [G][K][ld], [G][ld]
+    for (int64_t o = 0; o < classes; ++o)
+      for (int64_t j = 0; j < n.width; ++j) {
+        for (int64_t k = 0; k < K; ++k)
+          packed.data[(o * K + k) * n.ld + j] = w[(o * N + n.first + j) * K + k];
+        if (bias) shift.data[o * n.ld + j] = b.data_ptr<float>()[o * N + n.first + j];
+      }
+    float* op = out.data_ptr<float>() + n.first;
+    at::parallel_for(0, classes * tasks, 1, [&](int64_t first, int64_t last) {
+      for (int64_t t = first; t < last; ++t) {
+        const int64_t o = t / tasks, begin = o * per + (t % tasks) * kRowTask;
+        const int64_t end = std::min(begin + kRowTask, (o + 1) * per);
+        const float* wt = packed.data + o * K * n.ld;
+        const float* bo = bias ? shift.data + o * n.ld : nullptr;
+        switch (n.vectors) {
+          case 1: forward_rows_of<1>(xp, idx, C, wt, n.ld, bo, op, N, n.width, begin, end); break;
+          case 2: forward_rows_of<2>(xp, idx, C, wt, n.ld, bo, op, N, n.width, begin, end); break;
+          case 3: forward_rows_of<3>(xp, idx, C, wt, n.ld, bo, op, N, n.width, begin, end); break;
+          default: forward_rows_of<4>(xp, idx, C, wt, n.ld, bo, op, N, n.width, begin, end);
+        }
+      }
+    });
+  }
+#endif
+  return out;
+}
+
+at::Tensor stencil_linear_backward_input(const at::Tensor& grad_in, const at::Tensor& inverse,
+                                         const at::Tensor& weight, int64_t classes,
+                                         int64_t sources) {
+  const auto grad = grad_in.contiguous();
+  TORCH_CHECK(supported(), "sphgnn: stencil_linear needs a CPU with AVX-512F");
+  TORCH_CHECK(grad.scalar_type() == at::kFloat && grad.dim() == 2 &&
+                  weight.scalar_type() == at::kFloat && weight.dim() == 2 &&
+                  weight.is_contiguous() && weight.size(0) == classes * grad.size(1) &&
+                  weight.size(1) % kSlots == 0 && grad.size(0) % classes == 0,
+              "sphgnn: grad [R, N] and weight [G N, 4 C] of stencil_linear expected");
+  const int64_t R = grad.size(0), N = grad.size(1), K = weight.size(1), C = K / kSlots;
+  const int64_t positions = kSlots * R, per = R / classes;
+  TORCH_CHECK(inverse.dim() == 1 && inverse.scalar_type() == at::kLong &&
+                  inverse.is_contiguous() && inverse.numel() > 0,
+              "sphgnn: inverse must be a contiguous int64 [k M]");
+  // the inverse of a gather that reads each of the M source rows k times: 4 R = k M positions
+  TORCH_CHECK(sources > 0 && inverse.numel() == positions && positions % sources == 0,
+              "sphgnn: inverse must hold the 4 R stencil positions, k for each source row");
+  const int64_t M = sources, reads = positions / sources;
+  auto out = at::empty({M, C}, grad.options());
+#if SPHGNN_AVX512
+  const float* w = weight.data_ptr<float>();
+  const float* g = grad.data_ptr<float>();
+  const int64_t* inv = inverse.data_ptr<int64_t>();
+  const int64_t count = slices_of(C);
+  for (int64_t i = 0; i < count; ++i) {
+    const Slice c(C, i, count);
+    Aligned packed(classes * kSlots * N * c.ld);  // [G][slot][N][ld]: W_slot^o, channels last
+    for (int64_t o = 0; o < classes; ++o)
+      for (int64_t s = 0; s < kSlots; ++s)
+        for (int64_t n = 0; n < N; ++n)
+          for (int64_t j = 0; j < c.width; ++j)
+            packed.data[((o * kSlots + s) * N + n) * c.ld + j] =
+                w[(o * N + n) * K + s * C + c.first + j];
+    float* op = out.data_ptr<float>() + c.first;
+    constexpr int MR = 4;
+    at::parallel_for(0, (M + MR - 1) / MR, 64, [&](int64_t first, int64_t last) {
+      for (int64_t t = first; t < last; ++t) {
+        const int64_t m0 = t * MR;
+        const int rows = int(std::min<int64_t>(MR, M - m0));
+        const __mmask16 tail = tail_mask(c.width);
+        switch (c.vectors) {
+          case 1: input_tile<MR, 1>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
+                                    positions, op, C, tail); break;
+          case 2: input_tile<MR, 2>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
+                                    positions, op, C, tail); break;
+          case 3: input_tile<MR, 3>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
+                                    positions, op, C, tail); break;
+          default: input_tile<MR, 4>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
+                                     positions, op, C, tail);
+        }
+      }
+    });
+  }
+#endif
+  return out;
+}
+
+at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::Tensor& x,
+                                          const at::Tensor& index, int64_t classes) {
+  const auto grad = grad_in.contiguous();
+  TORCH_CHECK(supported(), "sphgnn: stencil_linear needs a CPU with AVX-512F");
+  TORCH_CHECK(x.scalar_type() == at::kFloat && x.dim() == 2 && x.is_contiguous() &&
+                  grad.scalar_type() == at::kFloat && grad.dim() == 2 &&
+                  index.numel() == kSlots * grad.size(0) && grad.size(0) % classes == 0,
+              "sphgnn: grad [R, N], x [M, C] and index [4 R] of stencil_linear expected");
+  check_index(index, classes, x.size(0));
+  const int64_t R = grad.size(0), N = grad.size(1), C = x.size(1), K = kSlots * C;
+  const int64_t per = R / classes;
+  // fixed blocks of rows (at most 32 a class), summed in order: independent of the threads
+  const int64_t block = std::max<int64_t>(256, (per + 31) / 32);
+  const int64_t blocks = std::max<int64_t>(1, (per + block - 1) / block);
+  auto out = at::zeros({classes * N, K}, grad.options());
+#if SPHGNN_AVX512
+  const float* g = grad.data_ptr<float>();
+  const float* xp = x.data_ptr<float>();
+  const int64_t* idx = index.data_ptr<int64_t>();
+  float* op = out.data_ptr<float>();
+  const int64_t count = slices_of(N);
+  for (int64_t i = 0; i < count; ++i) {
+    const Slice n(N, i, count);
+    Aligned parts(classes * blocks * K * n.ld);  // [G][block][K][ld]
+    at::parallel_for(0, classes * blocks, 1, [&](int64_t first, int64_t last) {
+      std::vector<float> stencils(kGatherRows * K);
+      for (int64_t t = first; t < last; ++t) {
+        const int64_t o = t / blocks, begin = o * per + (t % blocks) * block;
+        const int64_t end = std::min(begin + block, (o + 1) * per);
+        float* part = parts.data + t * K * n.ld;
+        const float* gs = g + n.first;
+        float* h = stencils.data();
+        switch (n.vectors) {
+          case 1: weight_rows_of<1>(gs, xp, idx, C, N, n.width, begin, end, part, n.ld, h); break;
+          case 2: weight_rows_of<2>(gs, xp, idx, C, N, n.width, begin, end, part, n.ld, h); break;
+          case 3: weight_rows_of<3>(gs, xp, idx, C, N, n.width, begin, end, part, n.ld, h); break;
+          default: weight_rows_of<4>(gs, xp, idx, C, N, n.width, begin, end, part, n.ld, h);
+        }
+      }
+    });
+    at::parallel_for(0, classes * K, 16, [&](int64_t first, int64_t last) {
+      for (int64_t ok = first; ok < last; ++ok) {
+        const int64_t o = ok / K, k = ok % K;
+        for (int64_t j = 0; j < n.width; ++j) {
+          float sum = 0.f;
+          for (int64_t bl = 0; bl < blocks; ++bl)
+            sum += parts.data[((o * blocks + bl) * K + k) * n.ld + j];
+          op[(o * N + n.first + j) * K + k] = sum;
+        }
+      }
+    });
+  }
+#endif
+  return out;
+}
+
+}  // namespace
+
+TORCH_LIBRARY_FRAGMENT(sphgnn, m) {
+  m.def("stencil_linear_supported() -> bool", &supported);
+  m.def(
+      "stencil_linear(Tensor x, Tensor index, Tensor weight, Tensor? bias, int classes) -> "
+      "Tensor");
+  m.def(
+      "stencil_linear_backward_input(Tensor grad, Tensor inverse, Tensor weight, int classes, "
+      "int sources) -> Tensor");
+  m.def(
+      "stencil_linear_backward_weight(Tensor grad, Tensor x, Tensor index, int classes) -> Tensor");
+}
+
+TORCH_LIBRARY_IMPL(sphgnn, CPU, m) {
+  m.impl("stencil_linear", &stencil_linear);
+  m.impl("stencil_linear_backward_input", &stencil_linear_backward_input);
+  m.impl("stencil_linear_backward_weight", &stencil_linear_backward_weight);
+}

@@ -1,0 +1,230 @@
+"""The fused stencil product (sphgnn.nn.functional.stencil_linear, the C++ kernel of
+sphgnn/csrc/stencil_linear.cpp) against its reference, the gather then the product per class:
+values and gradients, the adjoint identity, thread-count independence, and the conditions under
+which a mesh convolution takes it."""
+
+import pytest
+import torch
+
+from sphgnn import backend
+from sphgnn.graph import sphere_graph
+from sphgnn.nn import GroupedLayout, MeshConv, OrientedMeshConv, SubdivNetConv, functional, kernels
+
+
+@pytest.fixture
+def ops():
+    namespace = kernels.stencil_linear_ops(torch.zeros(1))
+    if namespace is None:
+        pytest.skip("the fused stencil kernel does not run here (no build or no AVX-512F)")
+    return namespace
+
+
+def _stencil(rows, sources, generator):
+    """An index of ``rows`` stencils (a row's own source first when ``rows == sources``) that
+    reads each of ``sources`` rows equally often, and its inverse."""
+    own = torch.arange(rows) % sources
+    others = torch.randperm(3 * rows, generator=generator) % sources
+    index = torch.cat([own.view(-1, 1), others.view(rows, 3)], 1).reshape(-1)
+    return index, functional.gather_inverse(index, sources)
+
+
+def _reference(x, index, weight, bias, classes):
+    """The product in float64: gather, then each class block by its weights."""
+    h = x.double().index_select(0, index).view(classes, -1, weight.size(1))
+    w = weight.double().view(classes, -1, weight.size(1))
+    out = torch.bmm(h, w.transpose(1, 2))
+    if bias is not None:
+        out = out + bias.double().view(classes, 1, -1)
+    return out.reshape(-1, w.size(1))
+
+
+# (rows, sources, in channels, out channels, classes): register tiles of 1 to 4 vectors, slices
+# beyond 64 channels in and out, tails of every tile, one class and two, sources read 4 or 8 times
+SHAPES = [
+    (96, 96, 19, 19, 2),
+    (50, 50, 3, 5, 1),
+    (64, 64, 38, 77, 2),
+    (40, 40, 70, 33, 2),
+    (30, 30, 17, 64, 1),
+    (52, 26, 12, 10, 2),
+]
+
+
+@pytest.mark.parametrize("bias", [True, False])
+@pytest.mark.parametrize(("rows", "sources", "cin", "cout", "classes"), SHAPES)
+def test_the_kernel_is_the_gather_and_product(ops, rows, sources, cin, cout, classes, bias):
+    g = torch.Generator().manual_seed(rows + cin)
+    index, inverse = _stencil(rows, sources, g)
+    x = torch.randn(sources, cin, generator=g, requires_grad=True)
+    weight = torch.randn(classes * cout, 4 * cin, generator=g, requires_grad=True)
+    b = torch.randn(classes * cout, generator=g, requires_grad=True) if bias else None
+    grad = torch.randn(rows, cout, generator=g)
+    with backend.switches(stencil_linear="fused"):
+        assert functional.fuses_stencil_linear(x, weight, b, inverse, rows)
+        y = functional.stencil_linear(x, index, inverse, weight, b, classes)
+    inputs = [x, weight] + ([b] if bias else [])
+    got = torch.autograd.grad(y, inputs, grad)
+    want_y = _reference(x, index, weight, b, classes)
+    want = torch.autograd.grad(want_y, inputs, grad.double())
+    scale = want_y.abs().max()
+    torch.testing.assert_close(y.double() / scale, want_y / scale, rtol=0, atol=1e-6)
+    for a, r in zip(got, want):  # the reference's gradients: float64 sums, stored in float32
+        a, r = a.double(), r.double()
+        torch.testing.assert_close(a / r.abs().max(), r / r.abs().max(), rtol=0, atol=1e-6)
+
+
+def test_the_input_gradient_is_the_adjoint_of_the_product(ops):
+    # y = A x is linear in x: <A x, g> = <x, A^T g> for the kernel's forward and backward
+    g = torch.Generator().manual_seed(1)
+    index, inverse = _stencil(200, 200, g)
+    x, grad = torch.randn(200, 24, generator=g), torch.randn(200, 40, generator=g)
+    weight = torch.randn(80, 96, generator=g)
+    lhs = (ops.stencil_linear(x, index, weight, None, 2).double() * grad.double()).sum()
+    back = ops.stencil_linear_backward_input(grad, inverse, weight, 2, 200)
+    rhs = (x.double() * back.double()).sum()
+    assert abs(float(lhs - rhs)) <= 1e-5 * float(lhs.abs() + rhs.abs())
+    # and the weight gradient is the adjoint in the weights: <W h, g> = <W, g^T h>
+    gw = ops.stencil_linear_backward_weight(grad, x, index, 2)
+    assert abs(float(lhs - (weight.double() * gw.double()).sum())) <= 1e-5 * float(lhs.abs())
+
+
+def test_the_kernel_does_not_depend_on_the_thread_count(ops):
+    g = torch.Generator().manual_seed(2)
+    index, inverse = _stencil(3000, 3000, g)
+    x, grad = torch.randn(3000, 19, generator=g), torch.randn(3000, 19, generator=g)
+    weight = torch.randn(38, 76, generator=g)
+    threads = torch.get_num_threads()
+    results = []
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            results.append(
+                (
+                    ops.stencil_linear(x, index, weight, None, 2),
+                    ops.stencil_linear_backward_input(grad, inverse, weight, 2, 3000),
+                    ops.stencil_linear_backward_weight(grad, x, index, 2),
+                )
+            )
+    finally:
+        torch.set_num_threads(threads)
+    for a, b in zip(*results):
+        assert torch.equal(a, b)
+
+
+def test_the_kernel_refuses_what_it_cannot_read(ops):
+    x, weight = torch.randn(8, 3), torch.randn(4, 12)
+    with pytest.raises(RuntimeError, match="out of range"):
+        ops.stencil_linear(x, torch.tensor([0, 1, 2, 8, 0, 1, 2, 3]), weight, None, 2)
+    with pytest.raises(RuntimeError, match="float32"):
+        ops.stencil_linear(x.double(), torch.arange(8), weight.double(), None, 2)
+    with pytest.raises(RuntimeError, match=r"\[G N, 4 C\]"):
+        ops.stencil_linear(x, torch.arange(8), torch.randn(4, 10), None, 2)
+    with pytest.raises(RuntimeError, match="out of range"):
+        ops.stencil_linear_backward_input(
+            torch.randn(2, 2), torch.tensor([0, 1, 9, 3, 4, 5, 6, 7]), weight, 2, 8
+        )
+
+
+def _layer(kind, cin=19, cout=19):
+    torch.manual_seed(0)
+    return {"oriented": OrientedMeshConv, "mesh": MeshConv, "subdivnet": SubdivNetConv}[kind](
+        cin, cout
+    )
+
+
+def _layout_run(conv, level=3, batch=2, channels=19):
+    graph = sphere_graph(level)
+    layout = GroupedLayout(graph.nbr, graph.orientation if conv.num_orientations > 1 else None)
+    x = torch.randn(batch * graph.nbr.size(0), channels, generator=torch.Generator().manual_seed(5))
+    return x.requires_grad_(), layout.stencil(batch)
+
+
+class _Recording:
+    def __init__(self, namespace, calls):
+        self.namespace, self.calls = namespace, calls
+
+    def __getattr__(self, name):
+        self.calls.append(name)
+        return getattr(self.namespace, name)
+
+
+@pytest.mark.parametrize("kind", ["oriented", "mesh"])
+def test_a_layout_convolution_trains_through_the_kernel(ops, kind, monkeypatch):
+    conv = _layer(kind)
+    x, stencil = _layout_run(conv)
+    grad = torch.randn(x.size(0), 19, generator=torch.Generator().manual_seed(6))
+    results = {}
+    for mode in ("fused", "composed"):
+        calls = []
+        monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: _Recording(ops, calls))
+        with backend.switches(stencil_linear=mode):
+            y = conv(x, stencil=stencil)
+            results[mode] = (y, *torch.autograd.grad(y, [x, *conv.parameters()], grad))
+        fused = [c for c in calls if c.startswith("stencil_linear")]
+        assert fused == (
+            ["stencil_linear", "stencil_linear_backward_input", "stencil_linear_backward_weight"]
+            if mode == "fused"
+            else []
+        )
+    for a, b in zip(results["fused"], results["composed"]):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_inference_takes_the_kernel_and_agrees_with_the_chunks(ops):
+    conv = _layer("oriented")
+    x, stencil = _layout_run(conv, level=4)
+    with torch.no_grad(), backend.switches(chunk_rows=256):
+        with backend.switches(stencil_linear="fused"):
+            fused = conv(x, stencil=stencil)
+        with backend.switches(stencil_linear="composed"):
+            chunked = conv(x, stencil=stencil)
+    torch.testing.assert_close(fused, chunked, rtol=1e-5, atol=1e-5)
+
+
+def test_what_the_kernel_is_not_taken_for(ops):
+    x, stencil = _layout_run(_layer("oriented"), level=3)
+    weight, bias = torch.randn(38, 76), torch.randn(38)
+    fuses = functional.fuses_stencil_linear
+    with backend.switches(stencil_linear="fused"):
+        assert fuses(x, weight, bias, stencil.inverse, 2)
+        assert not fuses(x.double(), weight.double(), None, stencil.inverse, 2)
+        assert not fuses(x, weight, bias, None, 2)  # x needs a gradient, no inverse
+        with torch.no_grad():
+            assert fuses(x, weight, bias, None, 2)  # without autograd no inverse is needed
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            assert not fuses(x, weight, bias, stencil.inverse, 2)
+        assert fuses(x, torch.randn(260, 76), None, stencil.inverse, 2)  # any width
+    with backend.switches(stencil_linear="composed"):
+        assert not fuses(x, weight, bias, stencil.inverse, 2)
+    with backend.switches(stencil_linear="auto", kernel_stencil_linear_max_channels=19):
+        assert fuses(x, weight, bias, stencil.inverse, 2)  # 19 channels in and out of each class
+        assert not fuses(x, weight, bias, stencil.inverse, 1)  # one class of 38 outputs
+        assert not fuses(x, torch.randn(40, 76), None, stencil.inverse, 2)
+    with pytest.MonkeyPatch.context() as mp:  # set as an attribute, not by switches()
+        mp.setattr(backend, "stencil_linear", "fast")
+        with pytest.raises(ValueError, match="stencil_linear.*'fast'"):
+            fuses(x, weight, bias, stencil.inverse, 2)
+
+
+def test_only_a_concatenating_combine_is_fused(ops, monkeypatch):
+    calls = []
+    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: _Recording(ops, calls))
+
+    class Doubled(OrientedMeshConv):  # overrides combine: its stencils must be gathered
+        def combine(self, stencil):
+            return 2 * stencil.flatten(-2)
+
+    with backend.switches(stencil_linear="fused"):
+        for conv in (_layer("subdivnet"), Doubled(19, 19)):
+            x, stencil = _layout_run(conv)
+            conv(x, stencil=stencil)
+        assert calls == []
+        plain = _layer("oriented")
+        x, stencil = _layout_run(plain)
+        doubled = Doubled(19, 19)
+        doubled.load_state_dict(plain.state_dict())
+        torch.testing.assert_close(
+            doubled(x, stencil=stencil),
+            2 * plain(x, stencil=stencil)
+            - plain.lin.bias.view(2, 1, -1).expand(2, x.size(0) // 2, -1).reshape(x.size(0), -1),
+        )
