@@ -149,9 +149,9 @@ def test_the_gather_backward_equals_autograds_scatter_and_runs_instead_of_it(gro
     model = build_model(config)
     x = example_input(config, 3)
 
-    def gradients(mode):
+    def gradients(mode):  # the stencils gathered (not fused with the product): their gathers too
         model.zero_grad()
-        with backend.switches(gather_backward=mode):
+        with backend.switches(gather_backward=mode, stencil_linear="composed"):
             sum((o * o).sum() for o in model(x)).backward()
         return [p.grad.clone() for p in model.parameters()]
 

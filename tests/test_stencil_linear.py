@@ -228,3 +228,17 @@ def test_only_a_concatenating_combine_is_fused(ops, monkeypatch):
             2 * plain(x, stencil=stencil)
             - plain.lin.bias.view(2, 1, -1).expand(2, x.size(0) // 2, -1).reshape(x.size(0), -1),
         )
+
+
+def test_the_flop_counter_counts_the_kernel_as_the_products_it_replaces(ops):
+    from torch.utils.flop_counter import FlopCounterMode
+
+    conv = _layer("oriented")
+    x, stencil = _layout_run(conv)
+    counts = {}
+    for mode in ("fused", "composed"):
+        with backend.switches(stencil_linear=mode), FlopCounterMode(display=False) as counter:
+            conv(x, stencil=stencil).sum().backward()
+        counts[mode] = counter.get_total_flops()
+    rows = x.size(0)
+    assert counts["fused"] == counts["composed"] == 3 * 2 * rows * 76 * 19

@@ -12,7 +12,13 @@ from studies.profiling import (
 
 from .common import count_flops, model_config, ms
 
-MATMUL_OPS = ("aten::mm", "aten::bmm", "aten::addmm", "aten::baddbmm")
+MATMUL_OPS = (
+    "aten::mm",
+    "aten::bmm",
+    "aten::addmm",
+    "aten::baddbmm",
+    "sphgnn::stencil_linear",  # the fused stencil product: its gather is inside
+)
 
 
 GATHER_OPS = ("aten::index_select",)
@@ -86,10 +92,11 @@ def section_model(repeat: int) -> list[str]:
     lines += [
         "",
         "Where the time of one forward pass goes (width 1.0, `torch.profiler` self time, this "
-        "process): matrix products (`mm`/`bmm`), the neighbour and pooling gathers "
-        "(`index_select`), and everything else (BatchNorm, ReLU, concatenation, max pooling, "
-        "softplus); the products' own rate is their FLOPs over their time, against this "
-        "process's sgemm.",
+        "process): matrix products (`mm`/`bmm`, and the fused stencil product "
+        "`sphgnn::stencil_linear`, whose stencil gather is inside it), the other neighbour and "
+        "pooling gathers (`index_select`), and everything else (BatchNorm, ReLU, "
+        "concatenation, max pooling, softplus); the products' own rate is their FLOPs over "
+        "their time, against this process's sgemm.",
         "",
         "| MR,TR | B | products | gathers | other | products' own GFLOP/s | % sgemm |",
         "|---|---:|---:|---:|---:|---:|---:|",

@@ -40,6 +40,7 @@ constexpr int64_t kSlots = 4;       // a face and its three neighbours
 constexpr int64_t kLanes = 16;      // floats per vector
 constexpr int64_t kMaxVectors = 4;  // widest register tile: 64 channels
 constexpr int64_t kRowTask = 192;   // output rows per task of the forward
+constexpr int64_t kMaxReads = 16;   // readers of a source row the input gradient takes
 
 bool supported() {
 #if SPHGNN_AVX512
@@ -128,12 +129,31 @@ AVX512_FN void forward_rows_of(const float* x, const int64_t* index, int64_t C, 
 
 // --------------------------------------------------------------------------- backward input
 // MR source rows at a time, NV vectors of input channels; wb packed [G][4][N][ld] (zero beyond
-// the chunk's channels), each row's readers from `inverse`.
+// the slice's channels), W^o_slot^T for each class o and slot. Each row's readers (from
+// `inverse`) are taken in the order of their weight set (o, slot): where the MR rows' j-th
+// readers share it (most tiles of a closed mesh's layout), each weight vector is loaded once
+// for all MR rows instead of once a row.
 template <int MR, int NV>
 AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sources,
                           int64_t reads, int64_t m0, int rows, const float* wb, int64_t ld,
                           int64_t N, int64_t per, int64_t positions, float* out, int64_t C,
                           __mmask16 last) {
+  int64_t reader[MR][kMaxReads];  // the rows reading each source row, by weight set
+  int64_t set[MR][kMaxReads];     // their weight sets o * 4 + slot
+  for (int i = 0; i < MR; ++i) {
+    for (int64_t j = 0; j < reads; ++j) {
+      const int64_t p = inverse[j * sources + m0 + (i < rows ? i : 0)];
+      TORCH_CHECK(p >= 0 && p < positions, "sphgnn: stencil_linear inverse out of range");
+      const int64_t r = p / kSlots, key = (r / per) * kSlots + p % kSlots;
+      int64_t k = j;  // insertion sort by weight set (ties keep their order)
+      for (; k > 0 && set[i][k - 1] > key; --k) {
+        set[i][k] = set[i][k - 1];
+        reader[i][k] = reader[i][k - 1];
+      }
+      set[i][k] = key;
+      reader[i][k] = r;
+    }
+  }
   __m512 acc[MR][NV];
   UNROLL
   for (int i = 0; i < MR; ++i)
@@ -141,15 +161,30 @@ AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sou
     for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_setzero_ps();
   for (int64_t j = 0; j < reads; ++j) {
     const float* g[MR];
-    const float* w[MR];
+    bool shared = true;
     UNROLL
     for (int i = 0; i < MR; ++i) {
-      const int64_t p = inverse[j * sources + m0 + (i < rows ? i : 0)];
-      TORCH_CHECK(p >= 0 && p < positions, "sphgnn: stencil_linear inverse out of range");
-      const int64_t r = p / kSlots, s = p % kSlots;
-      g[i] = grad + r * N;
-      w[i] = wb + ((r / per) * kSlots + s) * N * ld;
+      g[i] = grad + reader[i][j] * N;
+      shared &= set[i][j] == set[0][j];
     }
+    if (shared) {
+      const float* w = wb + set[0][j] * N * ld;
+      for (int64_t n = 0; n < N; ++n) {
+        __m512 wv[NV];
+        UNROLL
+        for (int v = 0; v < NV; ++v) wv[v] = _mm512_load_ps(w + n * ld + kLanes * v);
+        UNROLL
+        for (int i = 0; i < MR; ++i) {
+          const __m512 h = _mm512_set1_ps(g[i][n]);
+          UNROLL
+          for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_fmadd_ps(h, wv[v], acc[i][v]);
+        }
+      }
+      continue;
+    }
+    const float* w[MR];
+    UNROLL
+    for (int i = 0; i < MR; ++i) w[i] = wb + set[i][j] * N * ld;
     for (int64_t n = 0; n < N; ++n) {
       UNROLL
       for (int i = 0; i < MR; ++i) {
@@ -332,6 +367,8 @@ at::Tensor stencil_linear_backward_input(const at::Tensor& grad_in, const at::Te
   TORCH_CHECK(sources > 0 && inverse.numel() == positions && positions % sources == 0,
               "sphgnn: inverse must hold the 4 R stencil positions, k for each source row");
   const int64_t M = sources, reads = positions / sources;
+  TORCH_CHECK(reads <= kMaxReads, "sphgnn: stencil_linear takes at most ", kMaxReads,
+              " readers a source row, got ", reads);
   auto out = at::empty({M, C}, grad.options());
 #if SPHGNN_AVX512
   const float* w = weight.data_ptr<float>();

@@ -182,6 +182,8 @@ def fuses_stencil_linear(
         return False
     if inverse is None and torch.is_grad_enabled() and x.requires_grad:
         return False
+    if inverse is not None and inverse.numel() > 16 * x.size(0):  # the kernel's readers a row
+        return False
     widest = max(x.size(1), weight.size(0) // classes)
     if mode == "auto" and widest > backend.kernel_stencil_linear_max_channels:
         return False

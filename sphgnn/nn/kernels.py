@@ -84,6 +84,31 @@ def _load() -> object:
     return torch.ops.sphgnn
 
 
+def _count_flops(namespace: object) -> None:
+    """Tell ``torch.utils.flop_counter`` the fused stencil product's FLOPs (``2 R 4C C_out``
+    each way, as the gather and products it replaces count), so that ``FlopCounterMode``
+    measures a model that runs it as one that does not."""
+    from torch.utils import flop_counter
+
+    def forward(x, index, weight, *args, out_shape=None, **kwargs) -> int:
+        return 2 * out_shape[0] * out_shape[1] * weight[1]
+
+    def backward_input(grad, inverse, weight, *args, out_shape=None, **kwargs) -> int:
+        return 2 * grad[0] * grad[1] * weight[1]
+
+    def backward_weight(grad, x, *args, out_shape=None, **kwargs) -> int:
+        return 2 * grad[0] * grad[1] * out_shape[1]
+
+    formulas = {
+        namespace.stencil_linear: forward,
+        namespace.stencil_linear_backward_input: backward_input,
+        namespace.stencil_linear_backward_weight: backward_weight,
+    }
+    for target, formula in formulas.items():
+        if target not in flop_counter.flop_registry:  # a second load registers nothing
+            flop_counter.register_flop_formula(target)(formula)
+
+
 def ops() -> object | None:
     """``torch.ops.sphgnn`` when ``sphgnn.backend.kernels`` allows the kernels and they are
     built (building them on the first call); ``None`` for the reference path."""
@@ -98,6 +123,7 @@ def ops() -> object | None:
     if "ops" not in _state and "error" not in _state:
         try:
             _state["ops"] = _load()
+            _count_flops(_state["ops"])
         except Exception as error:  # no compiler, no ninja, a failed build: the reference path
             _state["error"] = f"{type(error).__name__}: {str(error).strip().splitlines()[-1]}"
             if mode == "auto":
