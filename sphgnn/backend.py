@@ -62,7 +62,8 @@ stencil_linear: str = "auto"
 multiplies them by each class's weights: ``"fused"``: the C++ kernel
 (:func:`~sphgnn.nn.functional.stencil_linear`: each input value read from its row straight into
 the product, forward and backward; no ``[R, 4 C]`` stencil tensor), wherever it runs (float32 on
-a CPU with AVX-512F, the :data:`kernels` allowed, not traced, no autocast); ``"composed"``: the
+a CPU with AVX-512F, the :data:`kernels` allowed, not traced, no autocast: under bf16 autocast
+the bf16 product is faster at most widths); ``"composed"``: the
 gather, then the batched product (the reference); ``"auto"``: fused up to
 :data:`kernel_stencil_linear_max_channels` channels in and out, where it is faster
 (docs/benchmarks.md)."""

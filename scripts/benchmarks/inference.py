@@ -27,13 +27,15 @@ def section_inference(repeat: int) -> list[str]:
         "## Inference levers",
         "",
         "Batch 1, width 1.0, random weights (seed 0), eval, no grad; each variant in a fresh "
-        f"process, median of {calls} calls after a warm-up. *fp32*: the default, which gathers "
-        "and multiplies 1024 rows at a time when there is no autograd; *no chunks*: each layer's "
-        "stencils gathered whole before one product (`sphgnn.backend.chunk_rows = 0`, the path "
-        "of training); *bf16 autocast*: `--precision bf16` of predict and evaluate; *bf16 "
-        "weights*: the model and input cast to bfloat16; *ONNX Runtime*: `sphgnn-export`'s file "
-        "(fp32) run by onnxruntime, as `--checkpoint model.onnx` does. Difference: the largest "
-        "absolute difference from fp32 over every output, relative to the largest fp32 output.",
+        f"process, median of {calls} calls after a warm-up. *fp32*: the default: the fused "
+        "stencil product (`sphgnn.backend.stencil_linear`) up to 128 channels, and wider "
+        "layers' stencils gathered and multiplied 1024 rows at a time when there is no "
+        "autograd; *no chunks*: those wider layers' stencils gathered whole before one "
+        "product (`sphgnn.backend.chunk_rows = 0`, as in training); *bf16 autocast*: "
+        "`--precision bf16` of predict and evaluate; *bf16 weights*: the model and input cast"
+        " to bfloat16; *ONNX Runtime*: `sphgnn-export`'s file (fp32) run by onnxruntime, as "
+        "`--checkpoint model.onnx` does. Difference: the largest absolute difference from "
+        "fp32 over every output, relative to the largest fp32 output.",
         "",
         "| MR,TR | variant | forward (ms) | vs fp32 | difference |",
         "|---|---|---:|---:|---:|",

@@ -5,9 +5,9 @@
 //       -> [R, N]: row r = W^{o(r)} [x[index[4 r]], .., x[index[4 r + 3]]] + b^{o(r)}, where
 //       o(r) = r / (R / G): the rows in G equal class blocks, each with its own weights (the rows
 //       o N .. o N + N - 1 of weight, as Linear.weight holds them).
-//   sphgnn::stencil_linear_backward_input(grad [R, N], inverse [k M], weight, classes) -> [M, C]:
-//       row m = sum over the k positions p reading it (inverse[j M + m], j = 0 .. k - 1: row
-//       p / 4, slot p % 4) of W_{slot}^{o(p / 4)}^T grad[p / 4].
+//   sphgnn::stencil_linear_backward_input(grad [R, N], inverse [k M], weight, classes, M)
+//       -> [M, C]: row m = sum over the k positions p reading it (inverse[j M + m],
+//       j = 0 .. k - 1: row p / 4, slot p % 4) of W_{slot}^{o(p / 4)}^T grad[p / 4].
 //   sphgnn::stencil_linear_backward_weight(grad [R, N], x, index, classes) -> [G N, 4 C]: class
 //       o's block is the sum over its rows of grad[r]^T [x[index[4 r]], .., x[index[4 r + 3]]];
 //       partial sums over fixed blocks of rows, added in order (the result does not depend on
@@ -59,7 +59,6 @@ void check_operands(const at::Tensor& x, const at::Tensor& weight, int64_t class
                   classes > 0 && weight.size(0) % classes == 0 &&
                   weight.size(1) == kSlots * x.size(1),
               "sphgnn: weight must be a contiguous float32 [G N, 4 C], got ", weight.sizes());
-  TORCH_CHECK(x.numel() < (int64_t(1) << 31), "sphgnn: stencil_linear takes < 2^31 values");
 }
 
 int64_t vectors(int64_t channels) { return (channels + kLanes - 1) / kLanes; }

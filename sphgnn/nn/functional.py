@@ -169,7 +169,7 @@ def fuses_stencil_linear(
     """Whether :func:`stencil_linear` runs the C++ kernel for these operands (``classes`` weight
     sets): ``sphgnn.backend.stencil_linear`` (``"auto"``: up to
     ``kernel_stencil_linear_max_channels`` channels in and out), float32 CPU tensors on a CPU the
-    kernel runs on, not traced, no autocast, and the gather's inverse where ``x`` needs a
+    kernel runs on, no autocast, not traced, and the gather's inverse where ``x`` needs a
     gradient."""
     mode = backend.stencil_linear
     if mode not in backend.STENCIL_LINEARS:
@@ -178,8 +178,10 @@ def fuses_stencil_linear(
         )
     if mode == "composed" or torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
         return False
-    if x.dim() != 2 or weight.dim() != 2 or torch.is_autocast_enabled(x.device.type):
+    if x.dim() != 2 or weight.dim() != 2 or x.size(0) == 0 or x.device.type != "cpu":
         return False
+    if x.dtype != torch.float32 or torch.is_autocast_enabled("cpu"):
+        return False  # under bf16 autocast the bf16 product is the faster one at most widths
     if inverse is None and torch.is_grad_enabled() and x.requires_grad:
         return False
     if inverse is not None and inverse.numel() > 16 * x.size(0):  # the kernel's readers a row
@@ -187,7 +189,7 @@ def fuses_stencil_linear(
     widest = max(x.size(1), weight.size(0) // classes)
     if mode == "auto" and widest > backend.kernel_stencil_linear_max_channels:
         return False
-    tensors = (x, weight) if bias is None else (x, weight, bias)
+    tensors = (weight,) if bias is None else (weight, bias)
     return kernels.stencil_linear_ops(*tensors) is not None
 
 
@@ -230,7 +232,7 @@ def stencil_linear(
             f"{list(x.shape)} and weight {list(weight.shape)}"
         )
     if fuses_stencil_linear(x, weight, bias, inverse, classes):
-        ops = kernels.stencil_linear_ops(x)
+        ops = kernels.stencil_linear_ops(weight)
         operands = x.contiguous(), index.contiguous(), inverse, weight.contiguous()
         return _StencilLinear.apply(*operands, bias, classes, ops)
     h = gather_rows(x, index, inverse).view(rows, -1)

@@ -11,7 +11,7 @@ and backward. The PyTorch
 compositions stay the reference: ``sphgnn.backend.kernels = "torch"`` selects them, and the tests
 check each kernel against its reference.
 
-The build takes about 15 s on 2 cores and is kept in ``$TORCH_EXTENSIONS_DIR`` (torch's default:
+The build takes about 20 s on 2 cores and is kept in ``$TORCH_EXTENSIONS_DIR`` (torch's default:
 ``~/.cache/torch_extensions``), in a folder named by a hash of the source, the flags and the torch
 version, so a change to any of them builds anew and processes sharing the folder wait for one build.
 Where it cannot be built (no compiler), ``kernels = "auto"`` warns once and uses the reference;
@@ -62,7 +62,7 @@ def _load() -> object:
     folder = build_directory()
     folder.mkdir(parents=True, exist_ok=True)
     if not (folder / "sphgnn_cpu.so").exists():
-        log.warning("building sphgnn's CPU kernels once (~15 s) in %s", folder)
+        log.warning("building sphgnn's CPU kernels once (~20 s) in %s", folder)
     # torch runs `ninja` from PATH: the Python environment's own (pip's ninja) where none is there
     path = os.environ.get("PATH")
     os.environ["PATH"] = os.pathsep.join([path or os.defpath, str(Path(sys.executable).parent)])
