@@ -70,3 +70,21 @@ def checkpoint(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ckpt")
     Trainer(make_tiny_config(tmp, "train.epochs=1"), progress=False).fit()
     return tmp / "run" / "best.pt"
+
+
+class _Recording:
+    """A kernels' namespace that records the name of each kernel called on it."""
+
+    def __init__(self, namespace, calls):
+        self.namespace, self.calls = namespace, calls
+
+    def __getattr__(self, name):
+        self.calls.append(name)
+        return getattr(self.namespace, name)
+
+
+@pytest.fixture(scope="session")
+def recording():
+    """``recording(namespace, calls)``: ``namespace`` (``torch.ops.sphgnn``), appending the name
+    of every kernel called on it to the list ``calls``."""
+    return _Recording

@@ -141,21 +141,10 @@ def test_the_build_folder_follows_the_source(monkeypatch, tmp_path):
         monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
 
 
-class _Recording:
-    """The kernels' namespace, recording the names of the kernels called."""
-
-    def __init__(self, namespace, calls):
-        self.namespace, self.calls = namespace, calls
-
-    def __getattr__(self, name):
-        self.calls.append(name)
-        return getattr(self.namespace, name)
-
-
-def test_node_batch_norm_trains_through_the_kernels(ops, monkeypatch):
+def test_node_batch_norm_trains_through_the_kernels(ops, monkeypatch, recording):
     calls = []
     available = kernels.available
-    monkeypatch.setattr(kernels, "available", lambda *t: _Recording(available(*t), calls))
+    monkeypatch.setattr(kernels, "available", lambda *t: recording(available(*t), calls))
     bn = NodeBatchNorm(19)
     x = torch.randn(2, 40, 19, requires_grad=True)
     bn(x, residual=torch.randn(2, 40, 19), relu=True).sum().backward()
@@ -183,12 +172,12 @@ def test_max_of_children_is_torch_max_with_its_gradient(ops, dtype):
     assert int(taken.max()) <= 1
 
 
-def test_mesh_pool_runs_the_kernel(ops, monkeypatch):
+def test_mesh_pool_runs_the_kernel(ops, monkeypatch, recording):
     from sphgnn.nn import MeshPool
 
     calls = []
     available = kernels.available
-    monkeypatch.setattr(kernels, "available", lambda *t: _Recording(available(*t), calls))
+    monkeypatch.setattr(kernels, "available", lambda *t: recording(available(*t), calls))
     x = torch.randn(2, 80, 5, requires_grad=True)
     MeshPool("max")(x).sum().backward()
     assert calls == ["max_children", "max_children_backward"]

@@ -139,24 +139,15 @@ def _layout_run(conv, level=3, batch=2, channels=19):
     return x.requires_grad_(), layout.stencil(batch)
 
 
-class _Recording:
-    def __init__(self, namespace, calls):
-        self.namespace, self.calls = namespace, calls
-
-    def __getattr__(self, name):
-        self.calls.append(name)
-        return getattr(self.namespace, name)
-
-
 @pytest.mark.parametrize("kind", ["oriented", "mesh"])
-def test_a_layout_convolution_trains_through_the_kernel(ops, kind, monkeypatch):
+def test_a_layout_convolution_trains_through_the_kernel(ops, kind, monkeypatch, recording):
     conv = _layer(kind)
     x, stencil = _layout_run(conv)
     grad = torch.randn(x.size(0), 19, generator=torch.Generator().manual_seed(6))
     results = {}
     for mode in ("fused", "composed"):
         calls = []
-        monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: _Recording(ops, calls))
+        monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(ops, calls))
         with backend.switches(stencil_linear=mode):
             y = conv(x, stencil=stencil)
             results[mode] = (y, *torch.autograd.grad(y, [x, *conv.parameters()], grad))
@@ -206,9 +197,9 @@ def test_what_the_kernel_is_not_taken_for(ops):
             fuses(x, weight, bias, stencil.inverse, 2)
 
 
-def test_only_a_concatenating_combine_is_fused(ops, monkeypatch):
+def test_only_a_concatenating_combine_is_fused(ops, monkeypatch, recording):
     calls = []
-    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: _Recording(ops, calls))
+    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(ops, calls))
 
     class Doubled(OrientedMeshConv):  # overrides combine: its stencils must be gathered
         def combine(self, stencil):

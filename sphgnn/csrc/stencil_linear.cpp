@@ -29,6 +29,7 @@
 #define SPHGNN_AVX512 1
 #include <immintrin.h>
 #define AVX512_FN __attribute__((target("avx512f")))
+#define AVX512_INLINE __attribute__((target("avx512f"), always_inline)) inline
 #define UNROLL _Pragma("GCC unroll 32")
 #else
 #define SPHGNN_AVX512 0
@@ -71,6 +72,21 @@ AVX512_FN inline __mmask16 tail_mask(int64_t channels) {
 }
 
 // ---------------------------------------------------------------------------------- forward
+// One rank-one step of a register tile: acc[i] += rows[i][k] * w for MR rows, w NV vectors.
+template <int MR, int NV>
+AVX512_INLINE void rank_one(__m512 (&acc)[MR][NV], const float* w, const float* const (&rows)[MR],
+                            int64_t k) {
+  __m512 wv[NV];
+  UNROLL
+  for (int v = 0; v < NV; ++v) wv[v] = _mm512_load_ps(w + kLanes * v);
+  UNROLL
+  for (int i = 0; i < MR; ++i) {
+    const __m512 h = _mm512_set1_ps(rows[i][k]);
+    UNROLL
+    for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_fmadd_ps(h, wv[v], acc[i][v]);
+  }
+}
+
 // MR rows x NV vectors of outputs; wt: the class's weights packed [4 C][ld] (zero beyond N).
 template <int MR, int NV>
 AVX512_FN void forward_tile(const float* x, const int64_t* index, int64_t C, const float* wt,
@@ -88,17 +104,7 @@ AVX512_FN void forward_tile(const float* x, const int64_t* index, int64_t C, con
     UNROLL
     for (int i = 0; i < MR; ++i) src[i] = x + index[(i < rows ? i : 0) * kSlots + s] * C;
     const float* w = wt + s * C * ld;
-    for (int64_t c = 0; c < C; ++c) {
-      __m512 wv[NV];
-      UNROLL
-      for (int v = 0; v < NV; ++v) wv[v] = _mm512_load_ps(w + c * ld + kLanes * v);
-      UNROLL
-      for (int i = 0; i < MR; ++i) {
-        const __m512 h = _mm512_set1_ps(src[i][c]);
-        UNROLL
-        for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_fmadd_ps(h, wv[v], acc[i][v]);
-      }
-    }
+    for (int64_t c = 0; c < C; ++c) rank_one<MR, NV>(acc, w + c * ld, src, c);
   }
   UNROLL
   for (int i = 0; i < MR; ++i) {  // a compile-time loop: acc stays in registers
@@ -168,17 +174,7 @@ AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sou
     }
     if (shared) {
       const float* w = wb + set[0][j] * N * ld;
-      for (int64_t n = 0; n < N; ++n) {
-        __m512 wv[NV];
-        UNROLL
-        for (int v = 0; v < NV; ++v) wv[v] = _mm512_load_ps(w + n * ld + kLanes * v);
-        UNROLL
-        for (int i = 0; i < MR; ++i) {
-          const __m512 h = _mm512_set1_ps(g[i][n]);
-          UNROLL
-          for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_fmadd_ps(h, wv[v], acc[i][v]);
-        }
-      }
+      for (int64_t n = 0; n < N; ++n) rank_one<MR, NV>(acc, w + n * ld, g, n);
       continue;
     }
     const float* w[MR];
