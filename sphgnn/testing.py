@@ -6,8 +6,8 @@ e3nn's ``util/test.py`` is the model: the checks the package's own tests use, ca
 * :func:`reference_conv` evaluates a layer node by node from its definition: the specification
   every execution path is tested against.
 * :func:`assert_paths_agree`: the generic message passing, the fast gather of a full neighbour
-  table, a precomputed :class:`~sphgnn.nn.Stencil` and a :class:`~sphgnn.nn.GroupedLayout` give
-  the reference's outputs and gradients.
+  table, a precomputed :class:`~sphgnn.nn.Stencil`, a :class:`~sphgnn.nn.GroupedLayout` and, for
+  concatenating layers, the fused stencil product give the reference's outputs and gradients.
 * :func:`assert_relabelling_commutes`: renumbering the nodes renumbers the output (the layer
   reads the graph, not the node order).
 
@@ -26,7 +26,8 @@ import copy
 import torch
 from torch import Tensor
 
-from .nn import GroupedLayout, MeshConv, OrderedNeighbourConv, build_stencil
+from . import backend
+from .nn import GroupedLayout, MeshConv, OrderedNeighbourConv, build_stencil, kernels
 from .nn.stencil import NUM_SLOTS
 
 
@@ -89,7 +90,8 @@ def assert_paths_agree(
     Runs in float64 on a copy of ``conv`` with seeded random parameters; ``x`` defaults to a
     seeded random ``[N, C_in]``.
     Paths: generic (``edge_index``, ``edge_type``), ``nbr``, a :func:`build_stencil` stencil on
-    ``batch`` stacked copies, and a :class:`~sphgnn.nn.GroupedLayout` (packed, then unpacked).
+    ``batch`` stacked copies, a :class:`~sphgnn.nn.GroupedLayout` (packed, then unpacked), and,
+    where it runs, the layout through the fused stencil product in float32 (to its rounding).
     """
     conv = copy.deepcopy(conv).double()  # the caller's layer, with whatever it was built with
     gen = torch.Generator().manual_seed(0)  # the caller's random state is left alone
@@ -124,6 +126,34 @@ def assert_paths_agree(
         torch.testing.assert_close(out, reference, rtol=0, atol=tol, msg=f"{name} path: output")
         for a, b in zip(grads, generic[1]):
             torch.testing.assert_close(a, b, rtol=0, atol=tol, msg=f"{name} path: gradient")
+    _assert_fused_agrees(conv, layout, x, batch, reference, generic[1])
+
+
+def _assert_fused_agrees(conv, layout, x, batch, reference, gradients) -> None:
+    """Where sphgnn's fused stencil product runs (:func:`~sphgnn.nn.functional.stencil_linear`:
+    float32, a concatenating ``combine``, a CPU with AVX-512F): the layout path through it
+    against the float64 reference, to float32 rounding (1e-5 of each tensor's largest value)."""
+    fast = copy.deepcopy(conv).float()
+    stencil = layout.stencil(batch)
+    if not fast._fusable(stencil) or kernels.stencil_linear_ops(fast.lin.weight) is None:
+        return
+
+    def grouped(t):
+        rows = layout.pack(t.expand(batch, -1, -1))
+        return layout.unpack(fast(rows, stencil=stencil), batch).mean(0)
+
+    with backend.switches(stencil_linear="fused"):
+        out, grads = _outputs_and_gradients(fast, x.float(), grouped)
+    pairs = [("output", out, reference)] + [("gradient", a, b) for a, b in zip(grads, gradients)]
+    for name, got, want in pairs:
+        scale = float(want.abs().max()) or 1.0
+        torch.testing.assert_close(
+            got.double() / scale,
+            want / scale,
+            rtol=0,
+            atol=1e-5,
+            msg=f"fused GroupedLayout path (float32): {name}",
+        )
 
 
 def assert_relabelling_commutes(

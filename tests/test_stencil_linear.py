@@ -233,3 +233,20 @@ def test_the_flop_counter_counts_the_kernel_as_the_products_it_replaces(ops):
         counts[mode] = counter.get_total_flops()
     rows = x.size(0)
     assert counts["fused"] == counts["composed"] == 3 * 2 * rows * 76 * 19
+
+
+def test_the_shipped_path_check_covers_the_kernel(ops, monkeypatch):
+    from sphgnn.testing import assert_paths_agree
+
+    assert_paths_agree(OrientedMeshConv(5, 3), sphere_graph(2))
+
+    class Broken:  # the kernels, but the weight gradient lost
+        def __getattr__(self, name):
+            return getattr(ops, name)
+
+        def stencil_linear_backward_weight(self, *args):
+            return torch.zeros_like(ops.stencil_linear_backward_weight(*args))
+
+    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: Broken())
+    with pytest.raises(AssertionError, match="fused GroupedLayout path .* gradient"):
+        assert_paths_agree(OrientedMeshConv(5, 3), sphere_graph(2))
