@@ -99,6 +99,19 @@ _SWITCHES = {
 }
 
 
+def check_switches() -> None:
+    """Raise ``ValueError`` naming the first switch of this module that holds a value it does not
+    take (the command lines call this first: a misspelt ``SPHGNN_KERNELS`` ends them before any
+    work, not at the first batch)."""
+    for name, choices in _SWITCHES.items():
+        value = globals()[name]
+        if choices is not None and value not in choices:
+            source = " (the environment's SPHGNN_KERNELS)" if name == "kernels" else ""
+            raise ValueError(
+                f"sphgnn.backend.{name}{source} must be one of {choices}, got {value!r}"
+            )
+
+
 @contextlib.contextmanager
 def switches(**values: object) -> Iterator[None]:
     """Set switches of this module for the block, then restore them."""
@@ -124,6 +137,7 @@ __all__ = [
     "STENCIL_LINEARS",
     "batch_norm",
     "batch_norm_max_channels",
+    "check_switches",
     "chunk_rows",
     "gather_backward",
     "gather_backward_max_channels",

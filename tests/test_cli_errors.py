@@ -53,6 +53,17 @@ def test_train_refuses_bad_config_values_before_making_a_run_folder(
     assert not any(tmp_path.iterdir())
 
 
+def test_a_misspelt_kernels_switch_ends_a_command_before_it_writes(tmp_path, capsys, monkeypatch):
+    from sphgnn import backend
+
+    monkeypatch.setattr(backend, "kernels", "c++")  # as SPHGNN_KERNELS=c++ sets it at import
+    err = error_of(train_main, ["--set", *TINY, f"output.dir={tmp_path}"], capsys)
+    assert "SPHGNN_KERNELS" in err and "'c++'" in err
+    assert not any(tmp_path.iterdir())  # no run folder, not even its config
+    err = error_of(predict_main, [tmp_path / "none.png", "--checkpoint", tmp_path / "x.pt"], capsys)
+    assert "SPHGNN_KERNELS" in err
+
+
 def test_train_refuses_bad_files_and_folders(tmp_path, capsys, root):
     out = [f"output.dir={tmp_path / 'runs'}"]
     assert "config file" in error_of(train_main, ["--config", tmp_path / "none.yaml"], capsys)

@@ -20,6 +20,7 @@ import signal
 import sys
 from collections.abc import Callable
 
+from .. import backend
 from ..runtime import INTERPOLATIONS
 from ..runtime.precision import PRECISIONS
 
@@ -106,6 +107,7 @@ def error_boundary(main: Callable[[list[str] | None], int]) -> Callable[[list[st
         args = sys.argv[1:] if argv is None else list(argv)
         debug = "--debug" in args or os.environ.get(DEBUG_ENV, "") not in ("", "0")
         try:
+            backend.check_switches()  # a misspelt SPHGNN_KERNELS: before anything is written
             return main(argv)
         except KeyboardInterrupt as exc:
             if debug:
