@@ -14,6 +14,7 @@ Tolerances across the suite follow one rule, stated here once:
 from pathlib import Path
 
 import pytest
+import torch
 
 from sphgnn.runtime import Config, load_config
 from sphgnn.testing import reference_conv
@@ -88,3 +89,22 @@ def recording():
     """``recording(namespace, calls)``: ``namespace`` (``torch.ops.sphgnn``), appending the name
     of every kernel called on it to the list ``calls``."""
     return _Recording
+
+
+@pytest.fixture(scope="session")
+def at_thread_counts():
+    """``at_thread_counts(fn)``: ``[fn() on 1 torch thread, fn() on 2]``, the caller's thread
+    count restored after (for results that must not depend on it)."""
+
+    def run(fn):
+        threads = torch.get_num_threads()
+        try:
+            results = []
+            for n in (1, 2):
+                torch.set_num_threads(n)
+                results.append(fn())
+            return results
+        finally:
+            torch.set_num_threads(threads)
+
+    return run

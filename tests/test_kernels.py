@@ -70,22 +70,21 @@ def test_the_gather_backward_runs_the_kernel_and_matches_the_reference(ops, monk
 
 
 @pytest.mark.parametrize(("relu", "residual"), [(True, True), (True, False), (False, False)])
-def test_batch_norm_kernel_does_not_depend_on_the_thread_count(ops, relu, residual):
+def test_batch_norm_kernel_does_not_depend_on_the_thread_count(
+    ops, relu, residual, at_thread_counts
+):
     g = torch.Generator().manual_seed(1)
     x = torch.randn(5000, 19, generator=g) * 3 + 1
     w, b = torch.rand(19, generator=g) + 0.5, torch.randn(19, generator=g)
     r = torch.randn(5000, 19, generator=g) if residual else None
     grad = torch.randn(5000, 19, generator=g)
-    threads = torch.get_num_threads()
-    results = []
-    try:
-        for n in (1, 2):
-            torch.set_num_threads(n)
-            y, mean, var, invstd = ops.batch_norm_act(x, w, b, r, 1e-5, relu)
-            back = ops.batch_norm_act_backward(grad, x, y, mean, invstd, w, relu, residual)
-            results.append([y, mean, var, *back])
-    finally:
-        torch.set_num_threads(threads)
+
+    def run():
+        y, mean, var, invstd = ops.batch_norm_act(x, w, b, r, 1e-5, relu)
+        back = ops.batch_norm_act_backward(grad, x, y, mean, invstd, w, relu, residual)
+        return [y, mean, var, *back]
+
+    results = at_thread_counts(run)
     for a, b in zip(*results):
         assert torch.equal(a, b)
     # the residual's gradient is the gradient through the ReLU; none without a residual

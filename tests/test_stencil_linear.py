@@ -88,25 +88,18 @@ def test_the_input_gradient_is_the_adjoint_of_the_product(ops):
     assert abs(float(lhs - (weight.double() * gw.double()).sum())) <= 1e-5 * float(lhs.abs())
 
 
-def test_the_kernel_does_not_depend_on_the_thread_count(ops):
+def test_the_kernel_does_not_depend_on_the_thread_count(ops, at_thread_counts):
     g = torch.Generator().manual_seed(2)
     index, inverse = _stencil(3000, 3000, g)
     x, grad = torch.randn(3000, 19, generator=g), torch.randn(3000, 19, generator=g)
     weight = torch.randn(38, 76, generator=g)
-    threads = torch.get_num_threads()
-    results = []
-    try:
-        for n in (1, 2):
-            torch.set_num_threads(n)
-            results.append(
-                (
-                    ops.stencil_linear(x, index, weight, None, 2),
-                    ops.stencil_linear_backward_input(grad, inverse, weight, 2, 3000),
-                    ops.stencil_linear_backward_weight(grad, x, index, 2),
-                )
-            )
-    finally:
-        torch.set_num_threads(threads)
+    results = at_thread_counts(
+        lambda: (
+            ops.stencil_linear(x, index, weight, None, 2),
+            ops.stencil_linear_backward_input(grad, inverse, weight, 2, 3000),
+            ops.stencil_linear_backward_weight(grad, x, index, 2),
+        )
+    )
     for a, b in zip(*results):
         assert torch.equal(a, b)
 
