@@ -99,17 +99,28 @@ _SWITCHES = {
 }
 
 
+def _check(name: str, value: object) -> None:
+    """Raise ``ValueError`` naming switch ``name`` when it does not take ``value``."""
+    choices = _SWITCHES[name]
+    if choices is not None and value not in choices:
+        source = " (or SPHGNN_KERNELS)" if name == "kernels" else ""
+        raise ValueError(f"sphgnn.backend.{name}{source} must be one of {choices}, got {value!r}")
+
+
+def checked(name: str) -> object:
+    """The value of switch ``name``, checked against the values it takes (it may have been set as
+    a plain attribute or, for ``kernels``, by the environment)."""
+    value = globals()[name]
+    _check(name, value)
+    return value
+
+
 def check_switches() -> None:
     """Raise ``ValueError`` naming the first switch of this module that holds a value it does not
     take (the command lines call this first: a misspelt ``SPHGNN_KERNELS`` ends them before any
     work, not at the first batch)."""
-    for name, choices in _SWITCHES.items():
-        value = globals()[name]
-        if choices is not None and value not in choices:
-            source = " (the environment's SPHGNN_KERNELS)" if name == "kernels" else ""
-            raise ValueError(
-                f"sphgnn.backend.{name}{source} must be one of {choices}, got {value!r}"
-            )
+    for name in _SWITCHES:
+        checked(name)
 
 
 @contextlib.contextmanager
@@ -119,9 +130,7 @@ def switches(**values: object) -> Iterator[None]:
     if unknown:
         raise ValueError(f"unknown sphgnn.backend switch(es) {unknown}")
     for name, value in values.items():
-        choices = _SWITCHES[name]
-        if choices is not None and value not in choices:
-            raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+        _check(name, value)
     saved = {name: globals()[name] for name in values}
     globals().update(values)
     try:
@@ -138,6 +147,7 @@ __all__ = [
     "batch_norm",
     "batch_norm_max_channels",
     "check_switches",
+    "checked",
     "chunk_rows",
     "gather_backward",
     "gather_backward_max_channels",

@@ -171,26 +171,29 @@ def fuses_stencil_linear(
     ``kernel_stencil_linear_max_channels`` channels in and out), float32 CPU tensors on a CPU the
     kernel runs on, no autocast, not traced, and the gather's inverse where ``x`` needs a
     gradient."""
-    mode = backend.stencil_linear
-    if mode not in backend.STENCIL_LINEARS:
-        raise ValueError(
-            f"sphgnn.backend.stencil_linear must be one of {backend.STENCIL_LINEARS}, got {mode!r}"
-        )
+    return _stencil_kernels(x, weight, bias, inverse, classes) is not None
+
+
+def _stencil_kernels(
+    x: Tensor, weight: Tensor, bias: Tensor | None, inverse: Tensor | None, classes: int
+) -> object | None:
+    """The kernels' namespace where :func:`fuses_stencil_linear` holds, else ``None``."""
+    mode = backend.checked("stencil_linear")
     if mode == "composed" or torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
-        return False
+        return None
     if x.dim() != 2 or weight.dim() != 2 or x.size(0) == 0 or x.device.type != "cpu":
-        return False
+        return None
     if x.dtype != torch.float32 or torch.is_autocast_enabled("cpu"):
-        return False  # under bf16 autocast the bf16 product is the faster one at most widths
+        return None  # under bf16 autocast the bf16 product is the faster one at most widths
     if inverse is None and torch.is_grad_enabled() and x.requires_grad:
-        return False
+        return None
     if inverse is not None and inverse.numel() > 16 * x.size(0):  # the kernel's readers a row
-        return False
+        return None
     widest = max(x.size(1), weight.size(0) // classes)
     if mode == "auto" and widest > backend.kernel_stencil_linear_max_channels:
-        return False
+        return None
     tensors = (weight,) if bias is None else (weight, bias)
-    return kernels.stencil_linear_ops(*tensors) is not None
+    return kernels.stencil_linear_ops(*tensors)
 
 
 def stencil_linear(
@@ -231,8 +234,8 @@ def stencil_linear(
             f"and weight must be [G C_out, 4 C], got index {list(index.shape)}, x "
             f"{list(x.shape)} and weight {list(weight.shape)}"
         )
-    if fuses_stencil_linear(x, weight, bias, inverse, classes):
-        ops = kernels.stencil_linear_ops(weight)
+    ops = _stencil_kernels(x, weight, bias, inverse, classes)
+    if ops is not None:
         operands = x.contiguous(), index.contiguous(), inverse, weight.contiguous()
         return _StencilLinear.apply(*operands, bias, classes, ops)
     h = gather_rows(x, index, inverse).view(rows, -1)

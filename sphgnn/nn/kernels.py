@@ -112,12 +112,7 @@ def _count_flops(namespace: object) -> None:
 def ops() -> object | None:
     """``torch.ops.sphgnn`` when ``sphgnn.backend.kernels`` allows the kernels and they are
     built (building them on the first call); ``None`` for the reference path."""
-    mode = backend.kernels
-    if mode not in backend.KERNELS:
-        raise ValueError(
-            f"sphgnn.backend.kernels (or SPHGNN_KERNELS) must be one of {backend.KERNELS}, "
-            f"got {mode!r}"
-        )
+    mode = backend.checked("kernels")
     if mode == "torch":
         return None
     if "ops" not in _state and "error" not in _state:
