@@ -146,6 +146,7 @@ def _assert_fused_agrees(conv, layout, x, batch, reference, gradients) -> None:
         out, grads = _outputs_and_gradients(fast, x.float(), grouped)
     pairs = [("output", out, reference)] + [("gradient", a, b) for a, b in zip(grads, gradients)]
     for name, got, want in pairs:
+        want = want.detach()  # the reference output carries the parameters' graph
         scale = float(want.abs().max()) or 1.0
         torch.testing.assert_close(
             got.double() / scale,

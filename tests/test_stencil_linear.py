@@ -154,12 +154,15 @@ def test_a_layout_convolution_trains_through_the_kernel(ops, kind, monkeypatch, 
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
 
-def test_inference_takes_the_kernel_and_agrees_with_the_chunks(ops):
+def test_inference_takes_the_kernel_and_agrees_with_the_chunks(ops, monkeypatch, recording):
     conv = _layer("oriented")
     x, stencil = _layout_run(conv, level=4)
+    calls = []
+    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(ops, calls))
     with torch.no_grad(), backend.switches(chunk_rows=256):
         with backend.switches(stencil_linear="fused"):
             fused = conv(x, stencil=stencil)
+        assert calls == ["stencil_linear"]  # the kernel, not the chunks
         with backend.switches(stencil_linear="composed"):
             chunked = conv(x, stencil=stencil)
     torch.testing.assert_close(fused, chunked, rtol=1e-5, atol=1e-5)
