@@ -99,20 +99,14 @@ _SWITCHES = {
 }
 
 
-def _check(name: str, value: object) -> None:
-    """Raise ``ValueError`` naming switch ``name`` when it does not take ``value``."""
+def check(name: str, value: object) -> None:
+    """Raise ``ValueError`` naming switch ``name`` when it does not take ``value`` (the layers
+    check the value they read: a switch may be set as a plain attribute or, for ``kernels``, by
+    the environment)."""
     choices = _SWITCHES[name]
     if choices is not None and value not in choices:
         source = " (or SPHGNN_KERNELS)" if name == "kernels" else ""
         raise ValueError(f"sphgnn.backend.{name}{source} must be one of {choices}, got {value!r}")
-
-
-def checked(name: str) -> object:
-    """The value of switch ``name``, checked against the values it takes (it may have been set as
-    a plain attribute or, for ``kernels``, by the environment)."""
-    value = globals()[name]
-    _check(name, value)
-    return value
 
 
 def check_switches() -> None:
@@ -120,7 +114,7 @@ def check_switches() -> None:
     take (the command lines call this first: a misspelt ``SPHGNN_KERNELS`` ends them before any
     work, not at the first batch)."""
     for name in _SWITCHES:
-        checked(name)
+        check(name, globals()[name])
 
 
 @contextlib.contextmanager
@@ -130,7 +124,7 @@ def switches(**values: object) -> Iterator[None]:
     if unknown:
         raise ValueError(f"unknown sphgnn.backend switch(es) {unknown}")
     for name, value in values.items():
-        _check(name, value)
+        check(name, value)
     saved = {name: globals()[name] for name in values}
     globals().update(values)
     try:
@@ -146,8 +140,8 @@ __all__ = [
     "STENCIL_LINEARS",
     "batch_norm",
     "batch_norm_max_channels",
+    "check",
     "check_switches",
-    "checked",
     "chunk_rows",
     "gather_backward",
     "gather_backward_max_channels",

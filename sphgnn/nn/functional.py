@@ -178,7 +178,8 @@ def _stencil_kernels(
     x: Tensor, weight: Tensor, bias: Tensor | None, inverse: Tensor | None, classes: int
 ) -> object | None:
     """The kernels' namespace where :func:`fuses_stencil_linear` holds, else ``None``."""
-    mode = backend.checked("stencil_linear")
+    mode = backend.stencil_linear
+    backend.check("stencil_linear", mode)
     if mode == "composed" or torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
         return None
     if x.dim() != 2 or weight.dim() != 2 or x.size(0) == 0 or x.device.type != "cpu":

@@ -112,7 +112,8 @@ def _count_flops(namespace: object) -> None:
 def ops() -> object | None:
     """``torch.ops.sphgnn`` when ``sphgnn.backend.kernels`` allows the kernels and they are
     built (building them on the first call); ``None`` for the reference path."""
-    mode = backend.checked("kernels")
+    mode = backend.kernels
+    backend.check("kernels", mode)
     if mode == "torch":
         return None
     if "ops" not in _state and "error" not in _state:
