@@ -91,6 +91,45 @@ def test_batch_norm_kernel_does_not_depend_on_the_thread_count(
     assert results[0][-1].numel() == (5000 * 19 if residual else 0)
 
 
+# float32 runs AVX-512 code where the CPU has it (one flat sequence of values, the constants
+# tiled to 16 rows); double runs the per-row loops: the one checks the other. The shapes: vector
+# tails, several blocks of 256 rows and a partial one, channels below, at and beyond a vector.
+@pytest.mark.parametrize(
+    ("rows", "channels"), [(37, 19), (600, 5), (513, 16), (260, 77), (40, 154)]
+)
+@pytest.mark.parametrize(
+    ("relu", "residual", "affine"), [(True, True, True), (False, False, False)]
+)
+def test_batch_norm_kernel_in_float32_is_its_double(ops, rows, channels, relu, residual, affine):
+    g = torch.Generator().manual_seed(rows + channels)
+    x = torch.randn(rows, channels, generator=g) * 3 + 1
+    w, b = (torch.rand(channels, generator=g) + 0.5, torch.randn(channels, generator=g))
+    if not affine:
+        w = b = None
+    r = torch.randn(rows, channels, generator=g) if residual else None
+    grad = torch.randn(rows, channels, generator=g)
+
+    def run(dtype):
+        cast = [None if t is None else t.to(dtype) for t in (x, w, b, r, grad)]
+        y, mean, var, invstd = ops.batch_norm_act(*cast[:4], 1e-5, relu)
+        back = ops.batch_norm_act_backward(
+            cast[4], cast[0], y, mean, invstd, cast[1], relu, residual
+        )
+        return [y, mean, var, *(t for t in back if t.numel())]
+
+    single, double = run(torch.float32), run(torch.float64)
+    # where y sits on the ReLU's kink the two may pick different sides: those rows aside
+    cast = [None if t is None else t.double() for t in (x, w, b, r)]
+    before_relu = ops.batch_norm_act(*cast, 1e-5, False)[0]
+    on_kink = (before_relu.abs() < 1e-4).any(1) & relu
+    for got, want in zip(single, double):
+        got = got.double()
+        if got.dim() == 2:
+            got, want = got[~on_kink], want[~on_kink]
+        assert got.shape == want.shape
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-5 * float(want.abs().max()))
+
+
 def test_the_torch_switch_never_loads_the_kernels(monkeypatch):
     monkeypatch.setattr(kernels, "_state", {})
     monkeypatch.setattr(kernels, "_load", lambda: pytest.fail("the kernels were loaded"))
@@ -128,16 +167,18 @@ def test_the_build_folder_follows_the_source(monkeypatch, tmp_path):
     monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
     first = kernels.build_directory()
     assert first.parent == tmp_path and first.name.startswith("sphgnn_cpu_")
-    assert len(kernels.SOURCES) == 2  # cpu_kernels.cpp and stencil_linear.cpp, both hashed
-    for i, source in enumerate(kernels.SOURCES):
-        changed = tmp_path / f"changed{i}.cpp"
-        changed.write_text(source.read_text() + "\n// changed\n")
-        sources = list(kernels.SOURCES)
-        sources[i] = changed
-        monkeypatch.setattr(kernels, "SOURCES", tuple(sources))
-        assert kernels.build_directory() != first
-        monkeypatch.undo()
-        monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
+    assert len(kernels.SOURCES) == 2  # cpu_kernels.cpp and stencil_linear.cpp
+    assert len(kernels.HEADERS) == 1  # simd.h, which both include: hashed as well
+    for name in ("SOURCES", "HEADERS"):
+        for i, source in enumerate(getattr(kernels, name)):
+            changed = tmp_path / f"changed{i}{source.suffix}"
+            changed.write_text(source.read_text() + "\n// changed\n")
+            files = list(getattr(kernels, name))
+            files[i] = changed
+            monkeypatch.setattr(kernels, name, tuple(files))
+            assert kernels.build_directory() != first
+            monkeypatch.undo()
+            monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
 
 
 def test_node_batch_norm_trains_through_the_kernels(ops, monkeypatch, recording):

@@ -26,6 +26,8 @@
 #include <type_traits>
 #include <vector>
 
+#include "simd.h"
+
 namespace {
 
 constexpr int64_t kBlock = 256;  // rows per partial sum
@@ -179,6 +181,187 @@ at::ScalarType compute_type(const at::Tensor& x) {
   return x.scalar_type() == at::kDouble ? at::kDouble : at::kFloat;
 }
 
+#if SPHGNN_AVX512
+// float32 BatchNorm on AVX-512: the rows' values as one flat sequence, 16 a vector. Flat value i
+// is channel i % C, so vector j of a block of whole rows meets the per-channel constants tiled
+// to [16 C] (C vectors) at vector j % C. Partial sums are kept the same way, [16 C] per block,
+// then folded to channels: 16 values a channel, in order.
+
+AVX512_INLINE __mmask16 first_lanes(int64_t n) {
+  return n >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << n) - 1u);
+}
+
+// [C] -> [16 C]: value i is p[i % C].
+std::vector<float> tiled(const float* p, int64_t C) {
+  std::vector<float> t(16 * C);
+  for (int64_t l = 0; l < 16; ++l) std::copy_n(p, C, t.data() + l * C);
+  return t;
+}
+
+// acc [16 C] += x, or (x - mean)^2 with `centre` (mean tiled), over `count` values of whole rows.
+AVX512_FN void flat_sums(const float* x, int64_t count, int64_t C, const float* centre,
+                         float* acc) {
+  for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
+    const __mmask16 m = first_lanes(count - 16 * j);
+    __m512 v = _mm512_maskz_loadu_ps(m, x + 16 * j);
+    if (centre) {
+      v = _mm512_sub_ps(v, _mm512_loadu_ps(centre + 16 * p));
+      v = _mm512_mul_ps(v, v);
+    }
+    const __m512 a = _mm512_loadu_ps(acc + 16 * p);
+    _mm512_storeu_ps(acc + 16 * p, _mm512_mask_add_ps(a, m, a, v));
+  }
+}
+
+// The gradient through the ReLU at vector j: g where y > 0 (all of g without kRelu), lanes m.
+template <bool kRelu>
+AVX512_INLINE __m512 through(const float* g, const float* y, int64_t j, __mmask16 m) {
+  if constexpr (kRelu)
+    m = _mm512_mask_cmp_ps_mask(m, _mm512_maskz_loadu_ps(m, y + 16 * j), _mm512_setzero_ps(),
+                                _CMP_GT_OQ);
+  return _mm512_maskz_loadu_ps(m, g + 16 * j);
+}
+
+// sum_g [16 C] += g', sum_gx [16 C] += g' (x - mean): the backward pass's sums.
+template <bool kRelu>
+AVX512_FN void flat_grad_sums(const float* x, const float* g, const float* y, int64_t count,
+                              int64_t C, const float* centre, float* sum_g, float* sum_gx) {
+  for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
+    const __mmask16 m = first_lanes(count - 16 * j);
+    const __m512 gv = through<kRelu>(g, y, j, m);
+    const __m512 d = _mm512_sub_ps(_mm512_maskz_loadu_ps(m, x + 16 * j),
+                                   _mm512_loadu_ps(centre + 16 * p));
+    _mm512_storeu_ps(sum_g + 16 * p, _mm512_add_ps(_mm512_loadu_ps(sum_g + 16 * p), gv));
+    _mm512_storeu_ps(sum_gx + 16 * p, _mm512_fmadd_ps(gv, d, _mm512_loadu_ps(sum_gx + 16 * p)));
+  }
+}
+
+// y = max(0, x scale + shift + residual) (the max with kRelu, the residual with kResidual).
+template <bool kRelu, bool kResidual>
+AVX512_FN void flat_affine(const float* x, const float* res, int64_t count, int64_t C,
+                           const float* scale, const float* shift, float* y) {
+  for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
+    const __mmask16 m = first_lanes(count - 16 * j);
+    __m512 t = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(m, x + 16 * j),
+                               _mm512_loadu_ps(scale + 16 * p), _mm512_loadu_ps(shift + 16 * p));
+    if constexpr (kResidual) t = _mm512_add_ps(t, _mm512_maskz_loadu_ps(m, res + 16 * j));
+    if constexpr (kRelu) t = _mm512_max_ps(t, _mm512_setzero_ps());
+    _mm512_mask_storeu_ps(y + 16 * j, m, t);
+  }
+}
+
+// dx = scale g' + a x + shift, and dr = g' with kResidual.
+template <bool kRelu, bool kResidual>
+AVX512_FN void flat_affine_grad(const float* x, const float* g, const float* y, int64_t count,
+                                int64_t C, const float* scale, const float* a,
+                                const float* shift, float* dx, float* dr) {
+  for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
+    const __mmask16 m = first_lanes(count - 16 * j);
+    const __m512 gv = through<kRelu>(g, y, j, m);
+    const __m512 t = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(m, x + 16 * j),
+                                     _mm512_loadu_ps(a + 16 * p), _mm512_loadu_ps(shift + 16 * p));
+    _mm512_mask_storeu_ps(dx + 16 * j, m, _mm512_fmadd_ps(gv, _mm512_loadu_ps(scale + 16 * p), t));
+    if constexpr (kResidual) _mm512_mask_storeu_ps(dr + 16 * j, m, gv);
+  }
+}
+
+// Per-channel sums, `terms` [C] of them, over all rows: f(first value, count, acc) sums one block
+// of kBlock rows into acc [terms][16 C], folded to [terms][C] (a channel's 16 values in order);
+// the blocks then added in order in double.
+template <typename F>
+std::vector<double> flat_channel_sums(int64_t rows, int64_t C, int64_t terms, const F& f) {
+  const int64_t blocks = (rows + kBlock - 1) / kBlock, width = 16 * C;
+  std::vector<float> partial(blocks * terms * C);
+  at::parallel_for(0, blocks, kGrain, [&](int64_t begin, int64_t end) {
+    std::vector<float> acc(terms * width);
+    for (int64_t b = begin; b < end; ++b) {
+      std::fill(acc.begin(), acc.end(), 0.f);
+      f(b * kBlock * C, (std::min(rows, (b + 1) * kBlock) - b * kBlock) * C, acc.data());
+      for (int64_t t = 0; t < terms; ++t)
+        for (int64_t c = 0; c < C; ++c) {
+          float sum = 0.f;
+          for (int64_t l = 0; l < 16; ++l) sum += acc[t * width + l * C + c];
+          partial[(b * terms + t) * C + c] = sum;
+        }
+    }
+  });
+  std::vector<double> total(terms * C, 0.0);
+  for (int64_t b = 0; b < blocks; ++b)
+    for (int64_t i = 0; i < terms * C; ++i) total[i] += double(partial[b * terms * C + i]);
+  return total;
+}
+
+// f(first value, count) for every block of kBlock rows, in parallel.
+template <typename F>
+void for_blocks(int64_t rows, int64_t C, const F& f) {
+  at::parallel_for(0, (rows + kBlock - 1) / kBlock, kGrain, [&](int64_t begin, int64_t end) {
+    for (int64_t b = begin; b < end; ++b)
+      f(b * kBlock * C, (std::min(rows, (b + 1) * kBlock) - b * kBlock) * C);
+  });
+}
+
+// batch_norm_act_rows for float32 on AVX-512.
+template <bool kRelu, bool kResidual>
+void batch_norm_act_avx512(const float* in, const float* add, const at::Tensor& w,
+                           const at::Tensor& b, double eps, int64_t rows, int64_t C, float* out,
+                           at::Tensor& mean, at::Tensor& var, at::Tensor& invstd) {
+  auto sums = flat_channel_sums(rows, C, 1, [&](int64_t first, int64_t count, float* acc) {
+    flat_sums(in + first, count, C, nullptr, acc);
+  });
+  float* m = mean.data_ptr<float>();
+  for (int64_t c = 0; c < C; ++c) m[c] = float(sums[c] / double(rows));
+  const auto centre = tiled(m, C);
+  auto squares = flat_channel_sums(rows, C, 1, [&](int64_t first, int64_t count, float* acc) {
+    flat_sums(in + first, count, C, centre.data(), acc);
+  });
+  float* v = var.data_ptr<float>();
+  float* is = invstd.data_ptr<float>();
+  std::vector<float> scale(C), shift(C);
+  for (int64_t c = 0; c < C; ++c) {
+    v[c] = float(squares[c] / double(rows));
+    is[c] = 1.f / std::sqrt(v[c] + float(eps));
+    scale[c] = w.defined() ? w.data_ptr<float>()[c] * is[c] : is[c];
+    shift[c] = (b.defined() ? b.data_ptr<float>()[c] : 0.f) - m[c] * scale[c];
+  }
+  const auto sc = tiled(scale.data(), C), sh = tiled(shift.data(), C);
+  for_blocks(rows, C, [&](int64_t first, int64_t count) {
+    flat_affine<kRelu, kResidual>(in + first, kResidual ? add + first : nullptr, count, C,
+                                  sc.data(), sh.data(), out + first);
+  });
+}
+
+// batch_norm_act_backward_rows for float32 on AVX-512.
+template <bool kRelu, bool kResidual>
+void batch_norm_act_backward_avx512(const float* in, const float* g, const float* out,
+                                    const at::Tensor& mean, const at::Tensor& invstd,
+                                    const at::Tensor& w, int64_t rows, int64_t C, float* dx,
+                                    float* dr, at::Tensor& grad_weight, at::Tensor& grad_bias) {
+  const float* mu = mean.data_ptr<float>();
+  const float* is = invstd.data_ptr<float>();
+  const auto centre = tiled(mu, C);
+  auto sums = flat_channel_sums(rows, C, 2, [&](int64_t first, int64_t count, float* acc) {
+    flat_grad_sums<kRelu>(in + first, g + first, kRelu ? out + first : nullptr, count, C,
+                          centre.data(), acc, acc + 16 * C);
+  });
+  float* gw = grad_weight.data_ptr<float>();
+  float* gb = grad_bias.data_ptr<float>();
+  std::vector<float> scale(C), a(C), shift(C);
+  for (int64_t c = 0; c < C; ++c) {
+    gb[c] = float(sums[c]);
+    gw[c] = float(sums[C + c]) * is[c];
+    scale[c] = w.defined() ? w.data_ptr<float>()[c] * is[c] : is[c];
+    a[c] = -scale[c] * is[c] * gw[c] / float(rows);
+    shift[c] = -scale[c] * float(sums[c] / double(rows)) - a[c] * mu[c];
+  }
+  const auto sc = tiled(scale.data(), C), ac = tiled(a.data(), C), sh = tiled(shift.data(), C);
+  for_blocks(rows, C, [&](int64_t first, int64_t count) {
+    flat_affine_grad<kRelu, kResidual>(in + first, g + first, kRelu ? out + first : nullptr,
+                                       count, C, sc.data(), ac.data(), sh.data(), dx + first,
+                                       kResidual ? dr + first : nullptr);
+  });
+}
+#endif  // SPHGNN_AVX512
+
 // The forward pass of batch_norm_act over rows of scalar_t (kRelu, kResidual: no branches in
 // the inner loops).
 template <typename scalar_t, bool kRelu, bool kResidual>
@@ -186,6 +369,13 @@ void batch_norm_act_rows(const scalar_t* in, const scalar_t* add, const at::Tens
                          const at::Tensor& b, double eps, int64_t rows, int64_t channels,
                          scalar_t* out, at::Tensor& mean, at::Tensor& var, at::Tensor& invstd) {
   using opmath_t = at::opmath_type<scalar_t>;
+#if SPHGNN_AVX512
+  if constexpr (std::is_same_v<scalar_t, float>) {
+    if (sphgnn::avx512_supported())
+      return batch_norm_act_avx512<kRelu, kResidual>(in, add, w, b, eps, rows, channels, out,
+                                                     mean, var, invstd);
+  }
+#endif
   auto sums = channel_sums<opmath_t>(rows, channels, [=](int64_t r, opmath_t* __restrict__ acc) {
     const scalar_t* __restrict__ xr = in + r * channels;
     for (int64_t c = 0; c < channels; ++c) acc[c] += opmath_t(xr[c]);
@@ -277,6 +467,13 @@ void batch_norm_act_backward_rows(const scalar_t* in, const scalar_t* g, const s
                                   scalar_t* dx, scalar_t* dr, at::Tensor& grad_weight,
                                   at::Tensor& grad_bias) {
   using opmath_t = at::opmath_type<scalar_t>;
+#if SPHGNN_AVX512
+  if constexpr (std::is_same_v<scalar_t, float>) {
+    if (sphgnn::avx512_supported())
+      return batch_norm_act_backward_avx512<kRelu, kResidual>(
+          in, g, out, mean, invstd, w, rows, channels, dx, dr, grad_weight, grad_bias);
+  }
+#endif
   const opmath_t* mu = mean.data_ptr<opmath_t>();
   const opmath_t* is = invstd.data_ptr<opmath_t>();
   // the gradient through the ReLU: g where y > 0, else 0 (both loaded, then selected: no branch)

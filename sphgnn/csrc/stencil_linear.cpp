@@ -25,15 +25,7 @@
 #include <cstdint>
 #include <vector>
 
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-#define SPHGNN_AVX512 1
-#include <immintrin.h>
-#define AVX512_FN __attribute__((target("avx512f")))
-#define AVX512_INLINE __attribute__((target("avx512f"), always_inline)) inline
-#define UNROLL _Pragma("GCC unroll 32")
-#else
-#define SPHGNN_AVX512 0
-#endif
+#include "simd.h"
 
 namespace {
 
@@ -42,14 +34,9 @@ constexpr int64_t kLanes = 16;      // floats per vector
 constexpr int64_t kMaxVectors = 4;  // widest register tile: 64 channels
 constexpr int64_t kRowTask = 192;   // output rows per task of the forward
 constexpr int64_t kMaxReads = 16;   // readers of a source row the input gradient takes
+constexpr int64_t kGatherRows = 128;  // stencil rows the weight gradient gathers at a time
 
-bool supported() {
-#if SPHGNN_AVX512
-  return __builtin_cpu_supports("avx512f");
-#else
-  return false;
-#endif
-}
+bool supported() { return sphgnn::avx512_supported(); }
 
 void check_operands(const at::Tensor& x, const at::Tensor& weight, int64_t classes) {
   TORCH_CHECK(supported(), "sphgnn: stencil_linear needs a CPU with AVX-512F");
@@ -201,26 +188,32 @@ AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sou
 }
 
 // -------------------------------------------------------------------------- backward weight
-// Inputs k0 .. k0 + count - 1 (count <= KT) x NV vectors of output channels, summed over the
-// `rows` stencil rows h [rows][K] (gathered into cache) and added to part [K][ld] (the weight
-// gradient, transposed).
+// The gradient of class o's weights is sum_r grad[r]^T h[r] over its rows, h[r] the stencil
+// [4 C]. Its register tiles run along one side, 16 values a vector, and broadcast the other:
+// along the N outputs (broadcasting h) or along the 4 C inputs (broadcasting grad), whichever
+// leaves fewer lanes idle (19 outputs fill 19 of 32 lanes; their 76 inputs 76 of 80).
+//
+// Broadcast values b0 .. b0 + count - 1 (count <= KT) x NV vectors, summed over `rows` rows
+// (vec [rows][vec_ld], bcast [rows][bcast_ld]) and added to part [B][ld] (the broadcast side's
+// values down, the vector side's along).
 template <int KT, int NV>
-AVX512_FN void weight_tile(const float* grad, int64_t N, const float* h, int64_t K, int64_t k0,
-                           int64_t count, int64_t rows, __mmask16 last, float* part, int64_t ld) {
+AVX512_FN void weight_tile(const float* vec, int64_t vec_ld, const float* bcast, int64_t bcast_ld,
+                           int64_t b0, int64_t count, int64_t rows, __mmask16 last, float* part,
+                           int64_t ld) {
   __m512 acc[KT][NV];
   UNROLL
   for (int k = 0; k < KT; ++k) {
-    const float* p = part + (k0 + (k < count ? k : 0)) * ld;
+    const float* p = part + (b0 + (k < count ? k : 0)) * ld;
     UNROLL
     for (int v = 0; v < NV; ++v) acc[k][v] = _mm512_load_ps(p + kLanes * v);
   }
   for (int64_t r = 0; r < rows; ++r) {
     __m512 gv[NV];
-    const float* g = grad + r * N;
+    const float* g = vec + r * vec_ld;
     UNROLL
     for (int v = 0; v < NV - 1; ++v) gv[v] = _mm512_loadu_ps(g + kLanes * v);
     gv[NV - 1] = _mm512_maskz_loadu_ps(last, g + kLanes * (NV - 1));
-    const float* hr = h + r * K + k0;
+    const float* hr = bcast + r * bcast_ld + b0;
     UNROLL
     for (int k = 0; k < KT; ++k) {
       const __m512 hv = _mm512_set1_ps(hr[k < count ? k : 0]);
@@ -232,7 +225,7 @@ AVX512_FN void weight_tile(const float* grad, int64_t N, const float* h, int64_t
   for (int k = 0; k < KT; ++k) {
     if (k >= count) break;
     UNROLL
-    for (int v = 0; v < NV; ++v) _mm512_store_ps(part + (k0 + k) * ld + kLanes * v, acc[k][v]);
+    for (int v = 0; v < NV; ++v) _mm512_store_ps(part + (b0 + k) * ld + kLanes * v, acc[k][v]);
   }
 }
 
@@ -241,26 +234,37 @@ constexpr int weight_channels() {  // KT x NV accumulators, at most 24 registers
   return NV == 1 ? 24 : NV == 2 ? 12 : NV == 3 ? 8 : 6;
 }
 
-constexpr int64_t kGatherRows = 128;  // stencil rows gathered into cache at a time
+// The C values of src to dst, a vector at a time (C is a few dozen: a call of memcpy costs more).
+AVX512_INLINE void copy_row(const float* src, int64_t C, float* dst) {
+  int64_t c = 0;
+  for (; c + kLanes <= C; c += kLanes) _mm512_storeu_ps(dst + c, _mm512_loadu_ps(src + c));
+  if (c < C) {
+    const __mmask16 rest = __mmask16((1u << (C - c)) - 1u);
+    _mm512_mask_storeu_ps(dst + c, rest, _mm512_maskz_loadu_ps(rest, src + c));
+  }
+}
 
-// The rows [begin, end) of one class, kGatherRows at a time: their stencils gathered into h,
-// then every tile of the 4 C inputs (balanced, at most KT each) summed into part.
+// The stencils of rows r0 .. r0 + rows - 1 into h [rows][4 C].
+AVX512_FN void gather_stencils(const float* x, const int64_t* index, int64_t C, int64_t r0,
+                               int64_t rows, float* h) {
+  for (int64_t r = 0; r < rows; ++r)
+    for (int64_t s = 0; s < kSlots; ++s)
+      copy_row(x + index[(r0 + r) * kSlots + s] * C, C, h + (r * kSlots + s) * C);
+}
+
+// Every tile of the broadcast side's B values (balanced, at most KT each) over one slice of the
+// vector side: its first channel `first`, `width` channels in NV vectors.
 template <int NV>
-AVX512_FN void weight_rows_of(const float* grad, const float* x, const int64_t* index, int64_t C,
-                              int64_t N, int64_t width, int64_t begin, int64_t end, float* part,
-                              int64_t ld, float* h) {
+AVX512_FN void weight_tiles(const float* vec, int64_t vec_ld, const float* bcast,
+                            int64_t bcast_ld, int64_t B, int64_t first, int64_t width,
+                            int64_t rows, float* part, int64_t ld) {
   constexpr int KT = weight_channels<NV>();
   const __mmask16 last = tail_mask(width);
-  const int64_t K = kSlots * C, tiles = (K + KT - 1) / KT;
-  for (int64_t first = begin; first < end; first += kGatherRows) {
-    const int64_t rows = std::min(kGatherRows, end - first);
-    for (int64_t r = 0; r < rows; ++r)
-      for (int64_t s = 0; s < kSlots; ++s)
-        std::copy_n(x + index[(first + r) * kSlots + s] * C, C, h + r * K + s * C);
-    for (int64_t t = 0; t < tiles; ++t) {
-      const int64_t k0 = t * K / tiles, k1 = (t + 1) * K / tiles;
-      weight_tile<KT, NV>(grad + first * N, N, h, K, k0, k1 - k0, rows, last, part, ld);
-    }
+  const int64_t tiles = (B + KT - 1) / KT;
+  for (int64_t t = 0; t < tiles; ++t) {
+    const int64_t b0 = t * B / tiles, b1 = (t + 1) * B / tiles;
+    weight_tile<KT, NV>(vec + first, vec_ld, bcast, bcast_ld, b0, b1 - b0, rows, last,
+                        part + first, ld);
   }
 }
 
@@ -276,13 +280,18 @@ struct Aligned {
   }
 };
 
-// Equal slices of `total` channels, each at most kMaxVectors vectors wide: the slice `i` of
-// `count` is [first, first + width).
+// Slices of `total` channels, each at most kMaxVectors vectors, balanced in vectors (so only the
+// last slice has a partial vector): the slice `i` of `count` is [first, first + width).
 struct Slice {
   int64_t first, width, vectors, ld;
-  Slice(int64_t total, int64_t i, int64_t count)
-      : first(i * total / count), width((i + 1) * total / count - first),
-        vectors((width + kLanes - 1) / kLanes), ld(vectors * kLanes) {}
+  Slice(int64_t total, int64_t i, int64_t count) {
+    const int64_t all = (total + kLanes - 1) / kLanes;
+    const int64_t v0 = i * all / count, v1 = (i + 1) * all / count;
+    first = kLanes * v0;
+    width = std::min(total, kLanes * v1) - first;
+    vectors = v1 - v0;
+    ld = kLanes * vectors;
+  }
 };
 
 int64_t slices_of(int64_t total) {
@@ -419,42 +428,57 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
   const int64_t blocks = std::max<int64_t>(1, (per + block - 1) / block);
   auto out = at::zeros({classes * N, K}, grad.options());
 #if SPHGNN_AVX512
+  // vectors along the inputs where they fill more of their lanes: K / lanes(K) > N / lanes(N)
+  const bool along_inputs = K * vectors(N) > N * vectors(K);
+  const int64_t V = along_inputs ? K : N, B = along_inputs ? N : K;  // vector, broadcast side
+  const int64_t ld = kLanes * vectors(V), count = slices_of(V);
   const float* g = grad.data_ptr<float>();
   const float* xp = x.data_ptr<float>();
   const int64_t* idx = index.data_ptr<int64_t>();
+  Aligned parts(classes * blocks * B * ld);  // [G][block][B][ld]
+  at::parallel_for(0, classes * blocks, 1, [&](int64_t first, int64_t last) {
+    std::vector<float> stencils(kGatherRows * K);
+    float* h = stencils.data();
+    for (int64_t t = first; t < last; ++t) {
+      const int64_t o = t / blocks, begin = o * per + (t % blocks) * block;
+      const int64_t end = std::min(begin + block, (o + 1) * per);
+      float* part = parts.data + t * B * ld;
+      for (int64_t r0 = begin; r0 < end; r0 += kGatherRows) {  // gather, then every tile
+        const int64_t rows = std::min(kGatherRows, end - r0);
+        gather_stencils(xp, idx, C, r0, rows, h);
+        const float* gr = g + r0 * N;
+        const float* vec = along_inputs ? h : gr;
+        const float* bcast = along_inputs ? gr : h;
+        const int64_t vec_ld = along_inputs ? K : N, bcast_ld = along_inputs ? N : K;
+        for (int64_t i = 0; i < count; ++i) {
+          const Slice v(V, i, count);
+          switch (v.vectors) {
+            case 1: weight_tiles<1>(vec, vec_ld, bcast, bcast_ld, B, v.first, v.width, rows,
+                                    part, ld); break;
+            case 2: weight_tiles<2>(vec, vec_ld, bcast, bcast_ld, B, v.first, v.width, rows,
+                                    part, ld); break;
+            case 3: weight_tiles<3>(vec, vec_ld, bcast, bcast_ld, B, v.first, v.width, rows,
+                                    part, ld); break;
+            default: weight_tiles<4>(vec, vec_ld, bcast, bcast_ld, B, v.first, v.width, rows,
+                                     part, ld);
+          }
+        }
+      }
+    }
+  });
   float* op = out.data_ptr<float>();
-  const int64_t count = slices_of(N);
-  for (int64_t i = 0; i < count; ++i) {
-    const Slice n(N, i, count);
-    Aligned parts(classes * blocks * K * n.ld);  // [G][block][K][ld]
-    at::parallel_for(0, classes * blocks, 1, [&](int64_t first, int64_t last) {
-      std::vector<float> stencils(kGatherRows * K);
-      for (int64_t t = first; t < last; ++t) {
-        const int64_t o = t / blocks, begin = o * per + (t % blocks) * block;
-        const int64_t end = std::min(begin + block, (o + 1) * per);
-        float* part = parts.data + t * K * n.ld;
-        const float* gs = g + n.first;
-        float* h = stencils.data();
-        switch (n.vectors) {
-          case 1: weight_rows_of<1>(gs, xp, idx, C, N, n.width, begin, end, part, n.ld, h); break;
-          case 2: weight_rows_of<2>(gs, xp, idx, C, N, n.width, begin, end, part, n.ld, h); break;
-          case 3: weight_rows_of<3>(gs, xp, idx, C, N, n.width, begin, end, part, n.ld, h); break;
-          default: weight_rows_of<4>(gs, xp, idx, C, N, n.width, begin, end, part, n.ld, h);
-        }
+  at::parallel_for(0, classes * B, 16, [&](int64_t first, int64_t last) {
+    for (int64_t ob = first; ob < last; ++ob) {
+      const int64_t o = ob / B, b = ob % B;
+      for (int64_t j = 0; j < V; ++j) {
+        float sum = 0.f;
+        for (int64_t bl = 0; bl < blocks; ++bl)
+          sum += parts.data[((o * blocks + bl) * B + b) * ld + j];
+        const int64_t n = along_inputs ? b : j, k = along_inputs ? j : b;
+        op[(o * N + n) * K + k] = sum;
       }
-    });
-    at::parallel_for(0, classes * K, 16, [&](int64_t first, int64_t last) {
-      for (int64_t ok = first; ok < last; ++ok) {
-        const int64_t o = ok / K, k = ok % K;
-        for (int64_t j = 0; j < n.width; ++j) {
-          float sum = 0.f;
-          for (int64_t bl = 0; bl < blocks; ++bl)
-            sum += parts.data[((o * blocks + bl) * K + k) * n.ld + j];
-          op[(o * N + n.first + j) * K + k] = sum;
-        }
-      }
-    });
-  }
+    }
+  });
 #endif
   return out;
 }

@@ -302,6 +302,7 @@ class _BatchNormAct(torch.autograd.Function):
     def forward(ctx, x, weight, bias, residual, eps: float, relu: bool):
         ctx.dtypes = [x.dtype] + [None if t is None else t.dtype for t in (weight, bias, residual)]
         ctx.relu = relu
+        ctx.set_materialize_grads(False)  # no zeros made for the statistics' absent gradients
         same = residual is None or residual.dtype == x.dtype
         ctx.kernels = kernels.available(x) if same else None
         if ctx.kernels is not None:  # one C++ pass for the statistics' sums and one for y
@@ -333,6 +334,8 @@ class _BatchNormAct(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad, _mean, _var):
+        if grad is None:  # y unused
+            return (None,) * 6
         if ctx.kernels is not None:
             x, y, mean, invstd, weight = ctx.saved_tensors
             residual = ctx.dtypes[3] is not None

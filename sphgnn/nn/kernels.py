@@ -32,7 +32,9 @@ from torch import Tensor
 
 from .. import backend
 
-SOURCES = tuple(sorted((Path(__file__).resolve().parent.parent / "csrc").glob("*.cpp")))
+_CSRC = Path(__file__).resolve().parent.parent / "csrc"
+SOURCES = tuple(sorted(_CSRC.glob("*.cpp")))
+HEADERS = tuple(sorted(_CSRC.glob("*.h")))
 FLAGS = ("-O3",)
 DTYPES = (torch.float32, torch.float64, torch.bfloat16)
 
@@ -46,7 +48,7 @@ def build_directory() -> Path:
     from torch.utils.cpp_extension import get_default_build_root
 
     key = hashlib.sha256()
-    for source in SOURCES:
+    for source in SOURCES + HEADERS:
         key.update(source.read_bytes())
     for part in (" ".join(FLAGS).encode(), torch.__version__.encode()):
         key.update(part)
@@ -172,6 +174,7 @@ def gather_sum(src: Tensor, index: Tensor, reads: int) -> Tensor:
 
 __all__ = [
     "DTYPES",
+    "HEADERS",
     "SOURCES",
     "available",
     "build_directory",
