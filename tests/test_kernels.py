@@ -23,12 +23,19 @@ def _readers(rows, reads, generator):
     return index, functional.gather_inverse(index, rows)
 
 
+@pytest.mark.parametrize("sliced", [False, True])  # rows apart in a wider tensor's columns
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.bfloat16])
 @pytest.mark.parametrize(("rows", "channels", "reads"), [(300, 19, 4), (64, 77, 2), (5, 3, 1)])
-def test_gather_sum_is_the_gather_and_sum_to_the_last_bit(ops, dtype, rows, channels, reads):
+def test_gather_sum_is_the_gather_and_sum_to_the_last_bit(
+    ops, dtype, rows, channels, reads, sliced
+):
     g = torch.Generator().manual_seed(rows)
     index, inverse = _readers(rows, reads, g)
     src = torch.randn(reads * rows, channels, generator=g).to(dtype)
+    if sliced:
+        wide = torch.randn(reads * rows, channels + 7, generator=g).to(dtype)
+        src = wide[:, 5 : 5 + channels].copy_(src)
+        assert not src.is_contiguous()
     got = ops.gather_sum(src, inverse, reads)
     want = src.index_select(0, inverse).view(reads, rows, channels).sum(0)
     assert got.dtype == dtype and torch.equal(got, want)

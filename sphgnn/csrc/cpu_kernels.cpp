@@ -45,14 +45,49 @@ void check_index(const at::Tensor& index) {
 }
 
 // out[r] = src[index[r]] + src[index[R + r]] + ... + src[index[(reads - 1) R + r]], in order.
-at::Tensor gather_sum(const at::Tensor& src, const at::Tensor& index, int64_t reads) {
-  check_rows(src, "src");
+#if SPHGNN_AVX512
+// gather_sum's rows [begin, end) for float32 on AVX-512: each 16 channels summed in registers, in
+// the same order as the scalar loop below (the same bits). src rows `stride` values apart.
+AVX512_FN void gather_sum_rows(const float* in, int64_t stride, const int64_t* idx, int64_t rows,
+                               int64_t reads, int64_t channels, int64_t begin, int64_t end,
+                               float* out) {
+  for (int64_t r = begin; r < end; ++r)
+    for (int64_t c = 0; c < channels; c += 16) {
+      const __mmask16 m = sphgnn::first_lanes(channels - c);
+      __m512 acc = _mm512_setzero_ps();
+      for (int64_t j = 0; j < reads; ++j)
+        acc = _mm512_add_ps(acc, _mm512_maskz_loadu_ps(m, in + idx[j * rows + r] * stride + c));
+      _mm512_mask_storeu_ps(out + r * channels + c, m, acc);
+    }
+}
+#endif
+
+at::Tensor gather_sum(const at::Tensor& src_in, const at::Tensor& index, int64_t reads) {
+  // rows `stride` apart may be read as they are (a slice of a wider tensor's columns)
+  const bool rows_apart = src_in.dim() == 2 && src_in.stride(1) == 1 && src_in.size(0) > 0;
+  const auto src = rows_apart ? src_in : src_in.contiguous();
+  TORCH_CHECK(src.device().is_cpu() && src.dim() == 2, "sphgnn: src must be a CPU [rows, "
+              "channels] tensor, got ", src.sizes());
   check_index(index);
   TORCH_CHECK(reads > 0 && index.numel() % reads == 0,
               "sphgnn: the index length must be a multiple of reads");
   const int64_t rows = index.numel() / reads, channels = src.size(1), sources = src.size(0);
+  const int64_t stride = rows_apart ? src.stride(0) : channels;
   auto out = at::empty({rows, channels}, src.options());
   const int64_t* idx = index.data_ptr<int64_t>();
+  bool inside = true;
+  for (int64_t p = 0; p < index.numel(); ++p) inside &= idx[p] >= 0 && idx[p] < sources;
+  TORCH_CHECK(inside, "sphgnn: gather_sum index out of range");
+#if SPHGNN_AVX512
+  if (src.scalar_type() == at::kFloat && sphgnn::avx512_supported()) {
+    const float* in = src.data_ptr<float>();
+    float* o = out.data_ptr<float>();
+    at::parallel_for(0, rows, 256, [=](int64_t begin, int64_t end) {
+      gather_sum_rows(in, stride, idx, rows, reads, channels, begin, end, o);
+    });
+    return out;
+  }
+#endif
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, src.scalar_type(), "gather_sum", [&] {
     using opmath_t = at::opmath_type<scalar_t>;
     const scalar_t* in = src.data_ptr<scalar_t>();
@@ -63,9 +98,7 @@ at::Tensor gather_sum(const at::Tensor& src, const at::Tensor& index, int64_t re
       for (int64_t r = begin; r < end; ++r) {
         for (int64_t c = 0; c < channels; ++c) acc[c] = opmath_t(0);
         for (int64_t j = 0; j < reads; ++j) {
-          const int64_t m = idx[j * rows + r];
-          TORCH_CHECK(m >= 0 && m < sources, "sphgnn: gather_sum index out of range");
-          const scalar_t* __restrict__ row = in + m * channels;
+          const scalar_t* __restrict__ row = in + idx[j * rows + r] * stride;
           for (int64_t c = 0; c < channels; ++c) acc[c] += opmath_t(row[c]);
         }
         scalar_t* __restrict__ dst = o + r * channels;
@@ -187,10 +220,6 @@ at::ScalarType compute_type(const at::Tensor& x) {
 // to [16 C] (C vectors) at vector j % C. Partial sums are kept the same way, [16 C] per block,
 // then folded to channels: 16 values a channel, in order.
 
-AVX512_INLINE __mmask16 first_lanes(int64_t n) {
-  return n >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << n) - 1u);
-}
-
 // [C] -> [16 C]: value i is p[i % C].
 std::vector<float> tiled(const float* p, int64_t C) {
   std::vector<float> t(16 * C);
@@ -202,7 +231,7 @@ std::vector<float> tiled(const float* p, int64_t C) {
 AVX512_FN void flat_sums(const float* x, int64_t count, int64_t C, const float* centre,
                          float* acc) {
   for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
-    const __mmask16 m = first_lanes(count - 16 * j);
+    const __mmask16 m = sphgnn::first_lanes(count - 16 * j);
     __m512 v = _mm512_maskz_loadu_ps(m, x + 16 * j);
     if (centre) {
       v = _mm512_sub_ps(v, _mm512_loadu_ps(centre + 16 * p));
@@ -227,7 +256,7 @@ template <bool kRelu>
 AVX512_FN void flat_grad_sums(const float* x, const float* g, const float* y, int64_t count,
                               int64_t C, const float* centre, float* sum_g, float* sum_gx) {
   for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
-    const __mmask16 m = first_lanes(count - 16 * j);
+    const __mmask16 m = sphgnn::first_lanes(count - 16 * j);
     const __m512 gv = through<kRelu>(g, y, j, m);
     const __m512 d = _mm512_sub_ps(_mm512_maskz_loadu_ps(m, x + 16 * j),
                                    _mm512_loadu_ps(centre + 16 * p));
@@ -241,7 +270,7 @@ template <bool kRelu, bool kResidual>
 AVX512_FN void flat_affine(const float* x, const float* res, int64_t count, int64_t C,
                            const float* scale, const float* shift, float* y) {
   for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
-    const __mmask16 m = first_lanes(count - 16 * j);
+    const __mmask16 m = sphgnn::first_lanes(count - 16 * j);
     __m512 t = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(m, x + 16 * j),
                                _mm512_loadu_ps(scale + 16 * p), _mm512_loadu_ps(shift + 16 * p));
     if constexpr (kResidual) t = _mm512_add_ps(t, _mm512_maskz_loadu_ps(m, res + 16 * j));
@@ -256,7 +285,7 @@ AVX512_FN void flat_affine_grad(const float* x, const float* g, const float* y, 
                                 int64_t C, const float* scale, const float* a,
                                 const float* shift, float* dx, float* dr) {
   for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
-    const __mmask16 m = first_lanes(count - 16 * j);
+    const __mmask16 m = sphgnn::first_lanes(count - 16 * j);
     const __m512 gv = through<kRelu>(g, y, j, m);
     const __m512 t = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(m, x + 16 * j),
                                      _mm512_loadu_ps(a + 16 * p), _mm512_loadu_ps(shift + 16 * p));

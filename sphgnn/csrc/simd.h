@@ -2,6 +2,8 @@
 // attributes (the build flags stay generic) and taken only where the CPU has it (a runtime check).
 #pragma once
 
+#include <cstdint>
+
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
 #define SPHGNN_AVX512 1
 #include <immintrin.h>
@@ -22,5 +24,12 @@ inline bool avx512_supported() {
   return false;
 #endif
 }
+
+#if SPHGNN_AVX512
+// The first min(n, 16) lanes of a vector.
+AVX512_INLINE __mmask16 first_lanes(int64_t n) {
+  return n >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << n) - 1u);
+}
+#endif
 
 }  // namespace sphgnn

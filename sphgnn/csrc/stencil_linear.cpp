@@ -136,7 +136,10 @@ AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sou
     for (int64_t j = 0; j < reads; ++j) {
       const int64_t p = inverse[j * sources + m0 + (i < rows ? i : 0)];
       TORCH_CHECK(p >= 0 && p < positions, "sphgnn: stencil_linear inverse out of range");
-      const int64_t r = p / kSlots, key = (r / per) * kSlots + p % kSlots;
+      const int64_t r = p / kSlots;
+      int64_t o = 0;  // r / per, without a division (there are a few classes)
+      for (int64_t bound = per; r >= bound; bound += per) ++o;
+      const int64_t key = o * kSlots + p % kSlots;
       int64_t k = j;  // insertion sort by weight set (ties keep their order)
       for (; k > 0 && set[i][k - 1] > key; --k) {
         set[i][k] = set[i][k - 1];

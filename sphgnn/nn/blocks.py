@@ -52,6 +52,17 @@ def recomputation() -> Iterator[None]:
         _RECOMPUTING.reset(token)
 
 
+def _rows(x: Tensor) -> Tensor:
+    """``[..., C]`` as ``[rows, C]``; a 2-D tensor itself, not a view of it (a view's gradient is
+    a view too, which autograd cannot add another gradient into in place)."""
+    return x if x.dim() == 2 else x.reshape(-1, x.size(-1))
+
+
+def _like(y: Tensor, x: Tensor) -> Tensor:
+    """``y`` in ``x``'s shape (``y`` itself where it has it already)."""
+    return y if y.shape == x.shape else y.view_as(x)
+
+
 class NodeBatchNorm(torch.nn.BatchNorm1d):
     """BatchNorm over the channel (last) dim of ``[..., N, C]``: statistics over all nodes of all
     graphs; optionally a residual added and a ReLU after it, fused with the normalisation on the
@@ -60,15 +71,15 @@ class NodeBatchNorm(torch.nn.BatchNorm1d):
     def forward(self, x: Tensor, residual: Tensor | None = None, relu: bool = False) -> Tensor:
         """``ReLU(BN(x) + residual)`` per channel (the add and the ReLU where asked):
         ``[..., N, C]`` -> the same shape."""
-        flat = x.reshape(-1, x.size(-1))
-        res = None if residual is None else residual.reshape(flat.shape)
+        flat = _rows(x)
+        res = None if residual is None else _rows(residual)
         batch_stats = self.training or self.running_mean is None
         if batch_stats and self._fused(flat):
-            return self._fused_forward(flat, res, relu).view_as(x)
+            return _like(self._fused_forward(flat, res, relu), x)
         out = self._native(flat)
         if res is not None:
             out = out + res
-        return (torch.relu(out) if relu else out).view_as(x)
+        return _like(torch.relu(out) if relu else out, x)
 
     def _fused(self, flat: Tensor) -> bool:
         mode = backend.batch_norm

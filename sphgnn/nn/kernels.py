@@ -169,7 +169,7 @@ def gather_sum(src: Tensor, index: Tensor, reads: int) -> Tensor:
     if kernels is None or src.dim() != 2:
         g = src.index_select(0, index)
         return g.view(reads, -1, *src.shape[1:]).sum(0)
-    return kernels.gather_sum(src.contiguous(), index, reads)
+    return kernels.gather_sum(src, index, reads)  # rows apart as they are (a slice of columns)
 
 
 __all__ = [
