@@ -116,6 +116,11 @@ def test_the_kernel_refuses_what_it_cannot_read(ops):
         ops.stencil_linear_backward_input(
             torch.randn(2, 2), torch.tensor([0, 1, 9, 3, 4, 5, 6, 7]), weight, 2, 8
         )
+    for bad in (-1, 8):  # below and beyond the rows, in the second class's stencil
+        with pytest.raises(RuntimeError, match="out of range"):
+            ops.stencil_linear_backward_weight(
+                torch.randn(2, 2), x, torch.tensor([0, 1, 2, 3, 4, 5, bad, 7]), 2
+            )
 
 
 def _layer(kind, cin=19, cout=19):

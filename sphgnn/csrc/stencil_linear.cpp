@@ -22,7 +22,9 @@
 #include <torch/library.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cstdint>
+#include <memory>
 #include <vector>
 
 #include "simd.h"
@@ -273,13 +275,14 @@ AVX512_FN void weight_tiles(const float* vec, int64_t vec_ld, const float* bcast
 
 #endif  // SPHGNN_AVX512
 
-// A float buffer of `size` values (zeroed) and its first 64-byte aligned element.
+// A float buffer of `size` values (zeroed unless told) and its first 64-byte aligned element.
 struct Aligned {
-  std::vector<float> buffer;
+  std::unique_ptr<float[]> buffer;
   float* data;
-  explicit Aligned(int64_t size) : buffer(size + kLanes, 0.f) {
-    const auto offset = reinterpret_cast<uintptr_t>(buffer.data()) / sizeof(float) % kLanes;
-    data = buffer.data() + (kLanes - offset) % kLanes;
+  explicit Aligned(int64_t size, bool zeroed = true) : buffer(new float[size + kLanes]) {
+    const auto offset = reinterpret_cast<uintptr_t>(buffer.get()) / sizeof(float) % kLanes;
+    data = buffer.get() + (kLanes - offset) % kLanes;
+    if (zeroed) std::fill_n(data, size, 0.f);
   }
 };
 
@@ -301,20 +304,26 @@ int64_t slices_of(int64_t total) {
   return std::max<int64_t>(1, (total + kLanes * kMaxVectors - 1) / (kLanes * kMaxVectors));
 }
 
-void check_index(const at::Tensor& index, int64_t classes, int64_t sources) {
+void check_index(const at::Tensor& index, int64_t classes) {
   TORCH_CHECK(index.dim() == 1 && index.scalar_type() == at::kLong && index.is_contiguous() &&
                   index.numel() % (kSlots * classes) == 0,
               "sphgnn: index must be a contiguous int64 [4 R] with R divisible by the classes");
-  const int64_t* idx = index.data_ptr<int64_t>();
-  bool inside = true;
-  for (int64_t p = 0; p < index.numel(); ++p) inside &= idx[p] >= 0 && idx[p] < sources;
-  TORCH_CHECK(inside, "sphgnn: stencil_linear index out of range");
 }
+
+// Whether the `count` entries of idx lie in [0, sources): each task checks the stencils it reads
+// before it reads them (in parallel, not in a pass of its own).
+bool inside(const int64_t* idx, int64_t count, int64_t sources) {
+  bool all = true;
+  for (int64_t p = 0; p < count; ++p) all &= idx[p] >= 0 && idx[p] < sources;
+  return all;
+}
+
+constexpr const char* kOutside = "sphgnn: stencil_linear index out of range";
 
 at::Tensor stencil_linear(const at::Tensor& x, const at::Tensor& index, const at::Tensor& weight,
                           const std::optional<at::Tensor>& bias, int64_t classes) {
   check_operands(x, weight, classes);
-  check_index(index, classes, x.size(0));
+  check_index(index, classes);
   const int64_t C = x.size(1), K = kSlots * C, R = index.numel() / kSlots;
   const int64_t N = weight.size(0) / classes, per = R / classes;
   TORCH_CHECK(!bias || (bias->numel() == classes * N && bias->scalar_type() == at::kFloat),
@@ -336,10 +345,15 @@ at::Tensor stencil_linear(const at::Tensor& x, const at::Tensor& index, const at
         if (bias) shift.data[o * n.ld + j] = b.data_ptr<float>()[o * N + n.first + j];
       }
     float* op = out.data_ptr<float>() + n.first;
+    std::atomic<bool> outside{false};
     at::parallel_for(0, classes * tasks, 1, [&](int64_t first, int64_t last) {
       for (int64_t t = first; t < last; ++t) {
         const int64_t o = t / tasks, begin = o * per + (t % tasks) * kRowTask;
         const int64_t end = std::min(begin + kRowTask, (o + 1) * per);
+        if (!inside(idx + begin * kSlots, (end - begin) * kSlots, x.size(0))) {
+          outside = true;
+          continue;
+        }
         const float* wt = packed.data + o * K * n.ld;
         const float* bo = bias ? shift.data + o * n.ld : nullptr;
         switch (n.vectors) {
@@ -350,6 +364,7 @@ at::Tensor stencil_linear(const at::Tensor& x, const at::Tensor& index, const at
         }
       }
     });
+    TORCH_CHECK(!outside, kOutside);
   }
 #endif
   return out;
@@ -423,13 +438,13 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
                   grad.scalar_type() == at::kFloat && grad.dim() == 2 &&
                   index.numel() == kSlots * grad.size(0) && grad.size(0) % classes == 0,
               "sphgnn: grad [R, N], x [M, C] and index [4 R] of stencil_linear expected");
-  check_index(index, classes, x.size(0));
+  check_index(index, classes);
   const int64_t R = grad.size(0), N = grad.size(1), C = x.size(1), K = kSlots * C;
   const int64_t per = R / classes;
   // fixed blocks of rows (at most 32 a class), summed in order: independent of the threads
   const int64_t block = std::max<int64_t>(256, (per + 31) / 32);
   const int64_t blocks = std::max<int64_t>(1, (per + block - 1) / block);
-  auto out = at::zeros({classes * N, K}, grad.options());
+  auto out = at::empty({classes * N, K}, grad.options());  // every value written below
 #if SPHGNN_AVX512
   // vectors along the inputs where they fill more of their lanes: K / lanes(K) > N / lanes(N)
   const bool along_inputs = K * vectors(N) > N * vectors(K);
@@ -438,7 +453,8 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
   const float* g = grad.data_ptr<float>();
   const float* xp = x.data_ptr<float>();
   const int64_t* idx = index.data_ptr<int64_t>();
-  Aligned parts(classes * blocks * B * ld);  // [G][block][B][ld]
+  Aligned parts(classes * blocks * B * ld, false);  // [G][block][B][ld], zeroed by its task
+  std::atomic<bool> outside{false};
   at::parallel_for(0, classes * blocks, 1, [&](int64_t first, int64_t last) {
     std::vector<float> stencils(kGatherRows * K);
     float* h = stencils.data();
@@ -446,6 +462,11 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
       const int64_t o = t / blocks, begin = o * per + (t % blocks) * block;
       const int64_t end = std::min(begin + block, (o + 1) * per);
       float* part = parts.data + t * B * ld;
+      std::fill_n(part, B * ld, 0.f);
+      if (!inside(idx + begin * kSlots, (end - begin) * kSlots, x.size(0))) {
+        outside = true;
+        continue;
+      }
       for (int64_t r0 = begin; r0 < end; r0 += kGatherRows) {  // gather, then every tile
         const int64_t rows = std::min(kGatherRows, end - r0);
         gather_stencils(xp, idx, C, r0, rows, h);
@@ -469,6 +490,7 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
       }
     }
   });
+  TORCH_CHECK(!outside, kOutside);
   float* op = out.data_ptr<float>();
   at::parallel_for(0, classes * B, 16, [&](int64_t first, int64_t last) {
     for (int64_t ob = first; ob < last; ++ob) {
