@@ -198,20 +198,17 @@ AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sou
 // along the N outputs (broadcasting h) or along the 4 C inputs (broadcasting grad), whichever
 // leaves fewer lanes idle (19 outputs fill 19 of 32 lanes; their 76 inputs 76 of 80).
 //
-// Broadcast values b0 .. b0 + count - 1 (count <= KT) x NV vectors, summed over `rows` rows
-// (vec [rows][vec_ld], bcast [rows][bcast_ld]) and added to part [B][ld] (the broadcast side's
-// values down, the vector side's along).
+// Broadcast values b0 .. b0 + KT - 1 x NV vectors, summed over `rows` rows (vec [rows][vec_ld],
+// bcast [rows][bcast_ld]) and added to part [B][ld] (the broadcast side's values down, the
+// vector side's along).
 template <int KT, int NV>
 AVX512_FN void weight_tile(const float* vec, int64_t vec_ld, const float* bcast, int64_t bcast_ld,
-                           int64_t b0, int64_t count, int64_t rows, __mmask16 last, float* part,
-                           int64_t ld) {
+                           int64_t b0, int64_t rows, __mmask16 last, float* part, int64_t ld) {
   __m512 acc[KT][NV];
   UNROLL
-  for (int k = 0; k < KT; ++k) {
-    const float* p = part + (b0 + (k < count ? k : 0)) * ld;
+  for (int k = 0; k < KT; ++k)
     UNROLL
-    for (int v = 0; v < NV; ++v) acc[k][v] = _mm512_load_ps(p + kLanes * v);
-  }
+    for (int v = 0; v < NV; ++v) acc[k][v] = _mm512_load_ps(part + (b0 + k) * ld + kLanes * v);
   for (int64_t r = 0; r < rows; ++r) {
     __m512 gv[NV];
     const float* g = vec + r * vec_ld;
@@ -221,22 +218,34 @@ AVX512_FN void weight_tile(const float* vec, int64_t vec_ld, const float* bcast,
     const float* hr = bcast + r * bcast_ld + b0;
     UNROLL
     for (int k = 0; k < KT; ++k) {
-      const __m512 hv = _mm512_set1_ps(hr[k < count ? k : 0]);
+      const __m512 hv = _mm512_set1_ps(hr[k]);
       UNROLL
       for (int v = 0; v < NV; ++v) acc[k][v] = _mm512_fmadd_ps(hv, gv[v], acc[k][v]);
     }
   }
   UNROLL
-  for (int k = 0; k < KT; ++k) {
-    if (k >= count) break;
+  for (int k = 0; k < KT; ++k)
     UNROLL
     for (int v = 0; v < NV; ++v) _mm512_store_ps(part + (b0 + k) * ld + kLanes * v, acc[k][v]);
-  }
 }
 
 template <int NV>
 constexpr int weight_channels() {  // KT x NV accumulators, at most 24 registers
   return NV == 1 ? 24 : NV == 2 ? 12 : NV == 3 ? 8 : 6;
+}
+
+// weight_tile with KT = count (1 <= count <= the widest tile): a tile of exactly the values it
+// has, no multiply-add spent on a value beyond them.
+template <int NV, int KT = weight_channels<NV>()>
+AVX512_INLINE void weight_tile_of(int64_t count, const float* vec, int64_t vec_ld,
+                                  const float* bcast, int64_t bcast_ld, int64_t b0, int64_t rows,
+                                  __mmask16 last, float* part, int64_t ld) {
+  if constexpr (KT > 1) {
+    if (count < KT)
+      return weight_tile_of<NV, KT - 1>(count, vec, vec_ld, bcast, bcast_ld, b0, rows, last,
+                                        part, ld);
+  }
+  weight_tile<KT, NV>(vec, vec_ld, bcast, bcast_ld, b0, rows, last, part, ld);
 }
 
 // The C values of src to dst, a vector at a time (C is a few dozen: a call of memcpy costs more).
@@ -268,8 +277,8 @@ AVX512_FN void weight_tiles(const float* vec, int64_t vec_ld, const float* bcast
   const int64_t tiles = (B + KT - 1) / KT;
   for (int64_t t = 0; t < tiles; ++t) {
     const int64_t b0 = t * B / tiles, b1 = (t + 1) * B / tiles;
-    weight_tile<KT, NV>(vec + first, vec_ld, bcast, bcast_ld, b0, b1 - b0, rows, last,
-                        part + first, ld);
+    weight_tile_of<NV>(b1 - b0, vec + first, vec_ld, bcast, bcast_ld, b0, rows, last,
+                       part + first, ld);
   }
 }
 
