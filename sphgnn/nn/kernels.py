@@ -12,8 +12,9 @@ compositions stay the reference: ``sphgnn.backend.kernels = "torch"`` selects th
 check each kernel against its reference.
 
 The build takes about 20 s on 2 cores and is kept in ``$TORCH_EXTENSIONS_DIR`` (torch's default:
-``~/.cache/torch_extensions``), in a folder named by a hash of the source, the flags and the torch
-version, so a change to any of them builds anew and processes sharing the folder wait for one build.
+``~/.cache/torch_extensions``), in a folder named by a hash of the sources and their header,
+the flags and the torch version, so a change to any of them builds anew and processes sharing
+the folder wait for one build.
 Where it cannot be built (no compiler), ``kernels = "auto"`` warns once and uses the reference;
 ``kernels = "cpp"`` raises; ``SPHGNN_KERNELS=torch`` in the environment never builds them.
 """
@@ -44,7 +45,7 @@ _state: dict[str, object] = {}  # "ops": the loaded namespace, or "error": why i
 
 def build_directory() -> Path:
     """Where the kernels are built: a folder of ``$TORCH_EXTENSIONS_DIR`` (torch's default root)
-    named by a hash of the source, the flags, torch's version and the Python ABI."""
+    named by a hash of the sources and headers, the flags, torch's version and the Python ABI."""
     from torch.utils.cpp_extension import get_default_build_root
 
     key = hashlib.sha256()
