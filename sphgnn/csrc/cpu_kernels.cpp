@@ -13,7 +13,10 @@
 //       -> (grad_x, grad_weight, grad_bias, grad_residual) (grad_residual empty without residual).
 //
 // The statistics are sums over blocks of kBlock rows, each block in the compute type, the blocks
-// then added in order in double: the result does not depend on the number of threads.
+// then added in order in double: the result does not depend on the number of threads. In float32
+// on a CPU with AVX-512F (simd.h) gather_sum and BatchNorm run vector code: gather_sum the same
+// sums in the same order; BatchNorm over the rows' values as one flat sequence, each block's sums
+// kept per lane and folded to channels (another order of the same sums).
 
 #include <ATen/ATen.h>
 #include <ATen/OpMathType.h>
@@ -44,7 +47,6 @@ void check_index(const at::Tensor& index) {
               "sphgnn: index must be a contiguous int64 vector");
 }
 
-// out[r] = src[index[r]] + src[index[R + r]] + ... + src[index[(reads - 1) R + r]], in order.
 #if SPHGNN_AVX512
 // gather_sum's rows [begin, end) for float32 on AVX-512: each 16 channels summed in registers, in
 // the same order as the scalar loop below (the same bits). src rows `stride` values apart.
@@ -62,6 +64,7 @@ AVX512_FN void gather_sum_rows(const float* in, int64_t stride, const int64_t* i
 }
 #endif
 
+// out[r] = src[index[r]] + src[index[R + r]] + ... + src[index[(reads - 1) R + r]], in order.
 at::Tensor gather_sum(const at::Tensor& src_in, const at::Tensor& index, int64_t reads) {
   // rows `stride` apart may be read as they are (a slice of a wider tensor's columns)
   const bool rows_apart = src_in.dim() == 2 && src_in.stride(1) == 1 && src_in.size(0) > 0;
@@ -214,6 +217,36 @@ at::ScalarType compute_type(const at::Tensor& x) {
   return x.scalar_type() == at::kDouble ? at::kDouble : at::kFloat;
 }
 
+// The forward pass's constants from each channel's sum of (x - mean)^2: the biased variance,
+// invstd, and y = x scale + shift (before the residual and the ReLU).
+template <typename T>
+void normalisation(const std::vector<double>& squares, const at::Tensor& w, const at::Tensor& b,
+                   double eps, int64_t rows, int64_t C, const T* mu, T* v, T* is, T* scale,
+                   T* shift) {
+  for (int64_t c = 0; c < C; ++c) {
+    v[c] = T(squares[c] / double(rows));
+    is[c] = T(1) / std::sqrt(v[c] + T(eps));
+    scale[c] = w.defined() ? w.data_ptr<T>()[c] * is[c] : is[c];
+    shift[c] = (b.defined() ? b.data_ptr<T>()[c] : T(0)) - mu[c] * scale[c];
+  }
+}
+
+// The backward pass's constants from each channel's sums of g' and of g' (x - mean) (g' the
+// gradient through the ReLU): grad_bias, grad_weight, and dx = scale g' + a x + shift, with
+// a = -scale invstd grad_weight / rows.
+template <typename T>
+void gradient_constants(const std::vector<double>& sums, const T* mu, const T* is,
+                        const at::Tensor& w, int64_t rows, int64_t C, T* gw, T* gb, T* scale,
+                        T* a, T* shift) {
+  for (int64_t c = 0; c < C; ++c) {
+    gb[c] = T(sums[c]);
+    gw[c] = T(sums[C + c]) * is[c];
+    scale[c] = w.defined() ? w.data_ptr<T>()[c] * is[c] : is[c];
+    a[c] = -scale[c] * is[c] * gw[c] / T(rows);
+    shift[c] = -scale[c] * T(sums[c] / double(rows)) - a[c] * mu[c];
+  }
+}
+
 #if SPHGNN_AVX512
 // float32 BatchNorm on AVX-512: the rows' values as one flat sequence, 16 a vector. Flat value i
 // is channel i % C, so vector j of a block of whole rows meets the per-channel constants tiled
@@ -343,15 +376,9 @@ void batch_norm_act_avx512(const float* in, const float* add, const at::Tensor& 
   auto squares = flat_channel_sums(rows, C, 1, [&](int64_t first, int64_t count, float* acc) {
     flat_sums(in + first, count, C, centre.data(), acc);
   });
-  float* v = var.data_ptr<float>();
-  float* is = invstd.data_ptr<float>();
   std::vector<float> scale(C), shift(C);
-  for (int64_t c = 0; c < C; ++c) {
-    v[c] = float(squares[c] / double(rows));
-    is[c] = 1.f / std::sqrt(v[c] + float(eps));
-    scale[c] = w.defined() ? w.data_ptr<float>()[c] * is[c] : is[c];
-    shift[c] = (b.defined() ? b.data_ptr<float>()[c] : 0.f) - m[c] * scale[c];
-  }
+  normalisation(squares, w, b, eps, rows, C, m, var.data_ptr<float>(), invstd.data_ptr<float>(),
+                scale.data(), shift.data());
   const auto sc = tiled(scale.data(), C), sh = tiled(shift.data(), C);
   for_blocks(rows, C, [&](int64_t first, int64_t count) {
     flat_affine<kRelu, kResidual>(in + first, kResidual ? add + first : nullptr, count, C,
@@ -372,16 +399,9 @@ void batch_norm_act_backward_avx512(const float* in, const float* g, const float
     flat_grad_sums<kRelu>(in + first, g + first, kRelu ? out + first : nullptr, count, C,
                           centre.data(), acc, acc + 16 * C);
   });
-  float* gw = grad_weight.data_ptr<float>();
-  float* gb = grad_bias.data_ptr<float>();
   std::vector<float> scale(C), a(C), shift(C);
-  for (int64_t c = 0; c < C; ++c) {
-    gb[c] = float(sums[c]);
-    gw[c] = float(sums[C + c]) * is[c];
-    scale[c] = w.defined() ? w.data_ptr<float>()[c] * is[c] : is[c];
-    a[c] = -scale[c] * is[c] * gw[c] / float(rows);
-    shift[c] = -scale[c] * float(sums[c] / double(rows)) - a[c] * mu[c];
-  }
+  gradient_constants(sums, mu, is, w, rows, C, grad_weight.data_ptr<float>(),
+                     grad_bias.data_ptr<float>(), scale.data(), a.data(), shift.data());
   const auto sc = tiled(scale.data(), C), ac = tiled(a.data(), C), sh = tiled(shift.data(), C);
   for_blocks(rows, C, [&](int64_t first, int64_t count) {
     flat_affine_grad<kRelu, kResidual>(in + first, g + first, kRelu ? out + first : nullptr,
@@ -419,15 +439,9 @@ void batch_norm_act_rows(const scalar_t* in, const scalar_t* add, const at::Tens
       acc[c] += d * d;
     }
   });
-  opmath_t* v = var.data_ptr<opmath_t>();
-  opmath_t* is = invstd.data_ptr<opmath_t>();
   std::vector<opmath_t> scale(channels), shift(channels);
-  for (int64_t c = 0; c < channels; ++c) {
-    v[c] = opmath_t(squares[c] / double(rows));
-    is[c] = opmath_t(1) / std::sqrt(v[c] + opmath_t(eps));
-    scale[c] = w.defined() ? w.data_ptr<opmath_t>()[c] * is[c] : is[c];
-    shift[c] = (b.defined() ? b.data_ptr<opmath_t>()[c] : opmath_t(0)) - mu[c] * scale[c];
-  }
+  normalisation(squares, w, b, eps, rows, channels, mu, var.data_ptr<opmath_t>(),
+                invstd.data_ptr<opmath_t>(), scale.data(), shift.data());
   const opmath_t* sc = scale.data();
   const opmath_t* sh = shift.data();
   at::parallel_for(0, rows, kBlock, [=](int64_t begin, int64_t end) {
@@ -530,17 +544,9 @@ void batch_norm_act_backward_rows(const scalar_t* in, const scalar_t* g, const s
       sum_gx[c] += gc * (opmath_t(xr[c]) - mu[c]);
     }
   });
-  opmath_t* gw = grad_weight.data_ptr<opmath_t>();
-  opmath_t* gb = grad_bias.data_ptr<opmath_t>();
-  // dx = scale (g - mean(g)) + a (x - mean), a = -scale invstd grad_weight / rows
   std::vector<opmath_t> scale(channels), a(channels), shift(channels);
-  for (int64_t c = 0; c < channels; ++c) {
-    gb[c] = opmath_t(sums[c]);
-    gw[c] = opmath_t(sums[channels + c]) * is[c];
-    scale[c] = w.defined() ? w.data_ptr<opmath_t>()[c] * is[c] : is[c];
-    a[c] = -scale[c] * is[c] * gw[c] / opmath_t(rows);
-    shift[c] = -scale[c] * opmath_t(sums[c] / double(rows)) - a[c] * mu[c];
-  }
+  gradient_constants(sums, mu, is, w, rows, channels, grad_weight.data_ptr<opmath_t>(),
+                     grad_bias.data_ptr<opmath_t>(), scale.data(), a.data(), shift.data());
   const opmath_t* sc = scale.data();
   const opmath_t* ac = a.data();
   const opmath_t* sh = shift.data();
