@@ -98,16 +98,18 @@ def test_batch_norm_kernel_does_not_depend_on_the_thread_count(
     assert results[0][-1].numel() == (5000 * 19 if residual else 0)
 
 
-# float32 runs AVX-512 code where the CPU has it (one flat sequence of values, the constants
-# tiled to 16 rows); double runs the per-row loops: the one checks the other. The shapes: vector
-# tails, several blocks of 256 rows and a partial one, channels below, at and beyond a vector.
+# float32 and bfloat16 run AVX-512 code where the CPU has it (one flat sequence of values, the
+# constants tiled to 16 rows); double runs the per-row loops: the one checks the other. The
+# shapes: vector tails, several blocks of 256 rows and a partial one, channels below, at and beyond
+# a vector.
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 @pytest.mark.parametrize(
     ("rows", "channels"), [(37, 19), (600, 5), (513, 16), (260, 77), (40, 154)]
 )
 @pytest.mark.parametrize(
     ("relu", "residual", "affine"), [(True, True, True), (False, False, False)]
 )
-def test_batch_norm_kernel_in_float32_is_its_double(ops, rows, channels, relu, residual, affine):
+def test_batch_norm_kernel_is_its_double(ops, dtype, rows, channels, relu, residual, affine):
     g = torch.Generator().manual_seed(rows + channels)
     x = torch.randn(rows, channels, generator=g) * 3 + 1
     w, b = (torch.rand(channels, generator=g) + 0.5, torch.randn(channels, generator=g))
@@ -115,6 +117,16 @@ def test_batch_norm_kernel_in_float32_is_its_double(ops, rows, channels, relu, r
         w = b = None
     r = torch.randn(rows, channels, generator=g) if residual else None
     grad = torch.randn(rows, channels, generator=g)
+    # the inputs as dtype holds them, so that the two runs differ by the computation only
+    x, w, b, r, grad = [None if t is None else t.to(dtype).float() for t in (x, w, b, r, grad)]
+    # bfloat16 stores its outputs to 8 bits: within 2^-8 of each (the statistics stay float32)
+    tolerance = 1e-5 if dtype == torch.float32 else 1e-2
+    # no upstream gradient where the sum sits on the ReLU's kink (its side is rounding's choice;
+    # y there is within the tolerance of 0 on either side)
+    cast = [None if t is None else t.double() for t in (x, w, b, r)]
+    before_relu = ops.batch_norm_act(*cast, 1e-5, False)[0]
+    on_kink = before_relu.abs() < tolerance * float(before_relu.abs().max())
+    grad = grad.masked_fill(on_kink & relu, 0)
 
     def run(dtype):
         cast = [None if t is None else t.to(dtype) for t in (x, w, b, r, grad)]
@@ -124,17 +136,10 @@ def test_batch_norm_kernel_in_float32_is_its_double(ops, rows, channels, relu, r
         )
         return [y, mean, var, *(t for t in back if t.numel())]
 
-    single, double = run(torch.float32), run(torch.float64)
-    # where y sits on the ReLU's kink the two may pick different sides: those rows aside
-    cast = [None if t is None else t.double() for t in (x, w, b, r)]
-    before_relu = ops.batch_norm_act(*cast, 1e-5, False)[0]
-    on_kink = (before_relu.abs() < 1e-4).any(1) & relu
-    for got, want in zip(single, double):
-        got = got.double()
-        if got.dim() == 2:
-            got, want = got[~on_kink], want[~on_kink]
+    for got, want in zip(run(dtype), run(torch.float64)):
+        scale = tolerance if got.dim() == 2 else 1e-5
         assert got.shape == want.shape
-        torch.testing.assert_close(got, want, rtol=0, atol=1e-5 * float(want.abs().max()))
+        torch.testing.assert_close(got.double(), want, rtol=0, atol=scale * float(want.abs().max()))
 
 
 def test_the_torch_switch_never_loads_the_kernels(monkeypatch):
@@ -203,7 +208,8 @@ def test_node_batch_norm_trains_through_the_kernels(ops, monkeypatch, recording)
 def test_max_of_children_is_torch_max_with_its_gradient(ops, dtype):
     g = torch.Generator().manual_seed(4)
     x = torch.randn(3, 40, 19, generator=g).relu().to(dtype)  # ties: children all zero
-    x[0, 5, 2] = float("nan")
+    x[0, 5, 2] = x[0, 6, 2] = float("nan")  # two NaNs among a parent's children: the first wins
+    x[0, 8, 3] = float("nan")  # a NaN as the first child
     x.requires_grad_()
     grad = torch.randn(3, 10, 19, generator=g).to(dtype)
     results = {}

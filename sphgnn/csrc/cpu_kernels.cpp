@@ -14,9 +14,10 @@
 //
 // The statistics are sums over blocks of kBlock rows, each block in the compute type, the blocks
 // then added in order in double: the result does not depend on the number of threads. In float32
-// on a CPU with AVX-512F (simd.h) gather_sum and BatchNorm run vector code: gather_sum the same
-// sums in the same order; BatchNorm over the rows' values as one flat sequence, each block's sums
-// kept per lane and folded to channels (another order of the same sums).
+// and bfloat16 on a CPU with AVX-512F (simd.h) gather_sum and BatchNorm run vector code:
+// gather_sum the same sums in the same order; BatchNorm over the rows' values as one flat
+// sequence, each block's sums kept per lane and folded to channels (another order of the same
+// sums).
 
 #include <ATen/ATen.h>
 #include <ATen/OpMathType.h>
@@ -48,18 +49,20 @@ void check_index(const at::Tensor& index) {
 }
 
 #if SPHGNN_AVX512
-// gather_sum's rows [begin, end) for float32 on AVX-512: each 16 channels summed in registers, in
-// the same order as the scalar loop below (the same bits). src rows `stride` values apart.
-AVX512_FN void gather_sum_rows(const float* in, int64_t stride, const int64_t* idx, int64_t rows,
-                               int64_t reads, int64_t channels, int64_t begin, int64_t end,
-                               float* out) {
+// gather_sum's rows [begin, end) for float32 or bfloat16 on AVX-512: each 16 channels summed in
+// float32 registers, in the same order as the scalar loop below and rounded as it rounds (the
+// same bits). src rows `stride` values apart.
+template <typename scalar_t>
+AVX512_FN void gather_sum_rows(const scalar_t* in, int64_t stride, const int64_t* idx,
+                               int64_t rows, int64_t reads, int64_t channels, int64_t begin,
+                               int64_t end, scalar_t* out) {
   for (int64_t r = begin; r < end; ++r)
     for (int64_t c = 0; c < channels; c += 16) {
       const __mmask16 m = sphgnn::first_lanes(channels - c);
       __m512 acc = _mm512_setzero_ps();
       for (int64_t j = 0; j < reads; ++j)
-        acc = _mm512_add_ps(acc, _mm512_maskz_loadu_ps(m, in + idx[j * rows + r] * stride + c));
-      _mm512_mask_storeu_ps(out + r * channels + c, m, acc);
+        acc = _mm512_add_ps(acc, sphgnn::load16(in + idx[j * rows + r] * stride + c, m));
+      sphgnn::store16(out + r * channels + c, m, acc);
     }
 }
 #endif
@@ -82,14 +85,16 @@ at::Tensor gather_sum(const at::Tensor& src_in, const at::Tensor& index, int64_t
   for (int64_t p = 0; p < index.numel(); ++p) inside &= idx[p] >= 0 && idx[p] < sources;
   TORCH_CHECK(inside, "sphgnn: gather_sum index out of range");
 #if SPHGNN_AVX512
-  if (src.scalar_type() == at::kFloat && sphgnn::avx512_supported()) {
-    const float* in = src.data_ptr<float>();
-    float* o = out.data_ptr<float>();
+  const auto vector_rows = [&](auto* in, auto* o) {
     at::parallel_for(0, rows, 256, [=](int64_t begin, int64_t end) {
       gather_sum_rows(in, stride, idx, rows, reads, channels, begin, end, o);
     });
     return out;
-  }
+  };
+  if (sphgnn::avx512_supported() && src.scalar_type() == at::kFloat)
+    return vector_rows(src.data_ptr<float>(), out.data_ptr<float>());
+  if (sphgnn::avx512_supported() && src.scalar_type() == at::kBFloat16)
+    return vector_rows(src.data_ptr<c10::BFloat16>(), out.data_ptr<c10::BFloat16>());
 #endif
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, src.scalar_type(), "gather_sum", [&] {
     using opmath_t = at::opmath_type<scalar_t>;
@@ -112,6 +117,38 @@ at::Tensor gather_sum(const at::Tensor& src_in, const at::Tensor& index, int64_t
   return out;
 }
 
+#if SPHGNN_AVX512
+// max_children's parents [begin, end) for float32 or bfloat16 on AVX-512, 16 channels a vector:
+// the scalar loop's choices (a child replaces the maximum only where it is greater; the first
+// NaN wins), its values bit for bit.
+template <typename scalar_t>
+AVX512_FN void max_children_rows(const scalar_t* in, int64_t channels, int64_t begin,
+                                 int64_t end, scalar_t* out, uint8_t* arg) {
+  for (int64_t p = begin; p < end; ++p) {
+    const scalar_t* first = in + 4 * p * channels;
+    for (int64_t c = 0; c < channels; c += 16) {
+      const __mmask16 m = sphgnn::first_lanes(channels - c);
+      __m512 best = sphgnn::load16(first + c, m), nan = best;
+      __m512i child = _mm512_setzero_si512(), nan_child = child;
+      __mmask16 seen = _mm512_mask_cmp_ps_mask(m, best, best, _CMP_UNORD_Q);
+      for (int j = 1; j < 4; ++j) {
+        const __m512 v = sphgnn::load16(first + j * channels + c, m);
+        const __mmask16 greater = _mm512_cmp_ps_mask(v, best, _CMP_GT_OQ);
+        best = _mm512_mask_mov_ps(best, greater, v);
+        child = _mm512_mask_mov_epi32(child, greater, _mm512_set1_epi32(j));
+        const __mmask16 first_nan = _mm512_mask_cmp_ps_mask(m & ~seen, v, v, _CMP_UNORD_Q);
+        nan = _mm512_mask_mov_ps(nan, first_nan, v);
+        nan_child = _mm512_mask_mov_epi32(nan_child, first_nan, _mm512_set1_epi32(j));
+        seen |= first_nan;
+      }
+      sphgnn::store16_loaded(out + p * channels + c, m, _mm512_mask_mov_ps(best, seen, nan));
+      _mm512_mask_cvtepi32_storeu_epi8(arg + p * channels + c, m,
+                                       _mm512_mask_mov_epi32(child, seen, nan_child));
+    }
+  }
+}
+#endif
+
 // Max pooling over each 4 consecutive rows (a face's children): values [P, C] and which child
 // (0..3) gave each, the first of tied ones; a NaN wins, as in torch.max.
 std::tuple<at::Tensor, at::Tensor> max_children(const at::Tensor& x) {
@@ -120,6 +157,19 @@ std::tuple<at::Tensor, at::Tensor> max_children(const at::Tensor& x) {
   const int64_t parents = x.size(0) / 4, channels = x.size(1);
   auto values = at::empty({parents, channels}, x.options());
   auto which = at::empty({parents, channels}, x.options().dtype(at::kByte));
+#if SPHGNN_AVX512
+  const auto vector_rows = [&](auto* in, auto* out) {
+    uint8_t* arg = which.data_ptr<uint8_t>();
+    at::parallel_for(0, parents, 256, [=](int64_t begin, int64_t end) {
+      max_children_rows(in, channels, begin, end, out, arg);
+    });
+    return std::make_tuple(values, which);
+  };
+  if (sphgnn::avx512_supported() && x.scalar_type() == at::kFloat)
+    return vector_rows(x.data_ptr<float>(), values.data_ptr<float>());
+  if (sphgnn::avx512_supported() && x.scalar_type() == at::kBFloat16)
+    return vector_rows(x.data_ptr<c10::BFloat16>(), values.data_ptr<c10::BFloat16>());
+#endif
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, x.scalar_type(), "max_children", [&] {
     const scalar_t* in = x.data_ptr<scalar_t>();
     scalar_t* out = values.data_ptr<scalar_t>();
@@ -251,7 +301,8 @@ void gradient_constants(const std::vector<double>& sums, const T* mu, const T* i
 // float32 BatchNorm on AVX-512: the rows' values as one flat sequence, 16 a vector. Flat value i
 // is channel i % C, so vector j of a block of whole rows meets the per-channel constants tiled
 // to [16 C] (C vectors) at vector j % C. Partial sums are kept the same way, [16 C] per block,
-// then folded to channels: 16 values a channel, in order.
+// then folded to channels: 16 values a channel, in order. bfloat16 values are widened to float32
+// as they are loaded and rounded as c10::BFloat16 rounds as they are stored.
 
 // [C] -> [16 C]: value i is p[i % C].
 std::vector<float> tiled(const float* p, int64_t C) {
@@ -261,11 +312,12 @@ std::vector<float> tiled(const float* p, int64_t C) {
 }
 
 // acc [16 C] += x, or (x - mean)^2 with `centre` (mean tiled), over `count` values of whole rows.
-AVX512_FN void flat_sums(const float* x, int64_t count, int64_t C, const float* centre,
+template <typename scalar_t>
+AVX512_FN void flat_sums(const scalar_t* x, int64_t count, int64_t C, const float* centre,
                          float* acc) {
   for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
     const __mmask16 m = sphgnn::first_lanes(count - 16 * j);
-    __m512 v = _mm512_maskz_loadu_ps(m, x + 16 * j);
+    __m512 v = sphgnn::load16(x + 16 * j, m);
     if (centre) {
       v = _mm512_sub_ps(v, _mm512_loadu_ps(centre + 16 * p));
       v = _mm512_mul_ps(v, v);
@@ -276,54 +328,55 @@ AVX512_FN void flat_sums(const float* x, int64_t count, int64_t C, const float* 
 }
 
 // The gradient through the ReLU at vector j: g where y > 0 (all of g without kRelu), lanes m.
-template <bool kRelu>
-AVX512_INLINE __m512 through(const float* g, const float* y, int64_t j, __mmask16 m) {
+template <bool kRelu, typename scalar_t>
+AVX512_INLINE __m512 through(const scalar_t* g, const scalar_t* y, int64_t j, __mmask16 m) {
+  const __m512 gv = sphgnn::load16(g + 16 * j, m);
   if constexpr (kRelu)
-    m = _mm512_mask_cmp_ps_mask(m, _mm512_maskz_loadu_ps(m, y + 16 * j), _mm512_setzero_ps(),
-                                _CMP_GT_OQ);
-  return _mm512_maskz_loadu_ps(m, g + 16 * j);
+    return _mm512_maskz_mov_ps(
+        _mm512_cmp_ps_mask(sphgnn::load16(y + 16 * j, m), _mm512_setzero_ps(), _CMP_GT_OQ), gv);
+  return gv;
 }
 
 // sum_g [16 C] += g', sum_gx [16 C] += g' (x - mean): the backward pass's sums.
-template <bool kRelu>
-AVX512_FN void flat_grad_sums(const float* x, const float* g, const float* y, int64_t count,
-                              int64_t C, const float* centre, float* sum_g, float* sum_gx) {
+template <bool kRelu, typename scalar_t>
+AVX512_FN void flat_grad_sums(const scalar_t* x, const scalar_t* g, const scalar_t* y,
+                              int64_t count, int64_t C, const float* centre, float* sum_g,
+                              float* sum_gx) {
   for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
     const __mmask16 m = sphgnn::first_lanes(count - 16 * j);
     const __m512 gv = through<kRelu>(g, y, j, m);
-    const __m512 d = _mm512_sub_ps(_mm512_maskz_loadu_ps(m, x + 16 * j),
-                                   _mm512_loadu_ps(centre + 16 * p));
+    const __m512 d = _mm512_sub_ps(sphgnn::load16(x + 16 * j, m), _mm512_loadu_ps(centre + 16 * p));
     _mm512_storeu_ps(sum_g + 16 * p, _mm512_add_ps(_mm512_loadu_ps(sum_g + 16 * p), gv));
     _mm512_storeu_ps(sum_gx + 16 * p, _mm512_fmadd_ps(gv, d, _mm512_loadu_ps(sum_gx + 16 * p)));
   }
 }
 
 // y = max(0, x scale + shift + residual) (the max with kRelu, the residual with kResidual).
-template <bool kRelu, bool kResidual>
-AVX512_FN void flat_affine(const float* x, const float* res, int64_t count, int64_t C,
-                           const float* scale, const float* shift, float* y) {
+template <bool kRelu, bool kResidual, typename scalar_t>
+AVX512_FN void flat_affine(const scalar_t* x, const scalar_t* res, int64_t count, int64_t C,
+                           const float* scale, const float* shift, scalar_t* y) {
   for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
     const __mmask16 m = sphgnn::first_lanes(count - 16 * j);
-    __m512 t = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(m, x + 16 * j),
-                               _mm512_loadu_ps(scale + 16 * p), _mm512_loadu_ps(shift + 16 * p));
-    if constexpr (kResidual) t = _mm512_add_ps(t, _mm512_maskz_loadu_ps(m, res + 16 * j));
+    __m512 t = _mm512_fmadd_ps(sphgnn::load16(x + 16 * j, m), _mm512_loadu_ps(scale + 16 * p),
+                               _mm512_loadu_ps(shift + 16 * p));
+    if constexpr (kResidual) t = _mm512_add_ps(t, sphgnn::load16(res + 16 * j, m));
     if constexpr (kRelu) t = _mm512_max_ps(t, _mm512_setzero_ps());
-    _mm512_mask_storeu_ps(y + 16 * j, m, t);
+    sphgnn::store16(y + 16 * j, m, t);
   }
 }
 
 // dx = scale g' + a x + shift, and dr = g' with kResidual.
-template <bool kRelu, bool kResidual>
-AVX512_FN void flat_affine_grad(const float* x, const float* g, const float* y, int64_t count,
-                                int64_t C, const float* scale, const float* a,
-                                const float* shift, float* dx, float* dr) {
+template <bool kRelu, bool kResidual, typename scalar_t>
+AVX512_FN void flat_affine_grad(const scalar_t* x, const scalar_t* g, const scalar_t* y,
+                                int64_t count, int64_t C, const float* scale, const float* a,
+                                const float* shift, scalar_t* dx, scalar_t* dr) {
   for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
     const __mmask16 m = sphgnn::first_lanes(count - 16 * j);
     const __m512 gv = through<kRelu>(g, y, j, m);
-    const __m512 t = _mm512_fmadd_ps(_mm512_maskz_loadu_ps(m, x + 16 * j),
-                                     _mm512_loadu_ps(a + 16 * p), _mm512_loadu_ps(shift + 16 * p));
-    _mm512_mask_storeu_ps(dx + 16 * j, m, _mm512_fmadd_ps(gv, _mm512_loadu_ps(scale + 16 * p), t));
-    if constexpr (kResidual) _mm512_mask_storeu_ps(dr + 16 * j, m, gv);
+    const __m512 t = _mm512_fmadd_ps(sphgnn::load16(x + 16 * j, m), _mm512_loadu_ps(a + 16 * p),
+                                     _mm512_loadu_ps(shift + 16 * p));
+    sphgnn::store16(dx + 16 * j, m, _mm512_fmadd_ps(gv, _mm512_loadu_ps(scale + 16 * p), t));
+    if constexpr (kResidual) sphgnn::store16(dr + 16 * j, m, gv);
   }
 }
 
@@ -362,11 +415,11 @@ void for_blocks(int64_t rows, int64_t C, const F& f) {
   });
 }
 
-// batch_norm_act_rows for float32 on AVX-512.
-template <bool kRelu, bool kResidual>
-void batch_norm_act_avx512(const float* in, const float* add, const at::Tensor& w,
-                           const at::Tensor& b, double eps, int64_t rows, int64_t C, float* out,
-                           at::Tensor& mean, at::Tensor& var, at::Tensor& invstd) {
+// batch_norm_act_rows for float32 or bfloat16 on AVX-512 (the statistics in float32).
+template <bool kRelu, bool kResidual, typename scalar_t>
+void batch_norm_act_avx512(const scalar_t* in, const scalar_t* add, const at::Tensor& w,
+                           const at::Tensor& b, double eps, int64_t rows, int64_t C,
+                           scalar_t* out, at::Tensor& mean, at::Tensor& var, at::Tensor& invstd) {
   auto sums = flat_channel_sums(rows, C, 1, [&](int64_t first, int64_t count, float* acc) {
     flat_sums(in + first, count, C, nullptr, acc);
   });
@@ -386,12 +439,13 @@ void batch_norm_act_avx512(const float* in, const float* add, const at::Tensor& 
   });
 }
 
-// batch_norm_act_backward_rows for float32 on AVX-512.
-template <bool kRelu, bool kResidual>
-void batch_norm_act_backward_avx512(const float* in, const float* g, const float* out,
+// batch_norm_act_backward_rows for float32 or bfloat16 on AVX-512.
+template <bool kRelu, bool kResidual, typename scalar_t>
+void batch_norm_act_backward_avx512(const scalar_t* in, const scalar_t* g, const scalar_t* out,
                                     const at::Tensor& mean, const at::Tensor& invstd,
-                                    const at::Tensor& w, int64_t rows, int64_t C, float* dx,
-                                    float* dr, at::Tensor& grad_weight, at::Tensor& grad_bias) {
+                                    const at::Tensor& w, int64_t rows, int64_t C, scalar_t* dx,
+                                    scalar_t* dr, at::Tensor& grad_weight,
+                                    at::Tensor& grad_bias) {
   const float* mu = mean.data_ptr<float>();
   const float* is = invstd.data_ptr<float>();
   const auto centre = tiled(mu, C);
@@ -419,7 +473,7 @@ void batch_norm_act_rows(const scalar_t* in, const scalar_t* add, const at::Tens
                          scalar_t* out, at::Tensor& mean, at::Tensor& var, at::Tensor& invstd) {
   using opmath_t = at::opmath_type<scalar_t>;
 #if SPHGNN_AVX512
-  if constexpr (std::is_same_v<scalar_t, float>) {
+  if constexpr (!std::is_same_v<scalar_t, double>) {  // float32 and bfloat16
     if (sphgnn::avx512_supported())
       return batch_norm_act_avx512<kRelu, kResidual>(in, add, w, b, eps, rows, channels, out,
                                                      mean, var, invstd);
@@ -511,7 +565,7 @@ void batch_norm_act_backward_rows(const scalar_t* in, const scalar_t* g, const s
                                   at::Tensor& grad_bias) {
   using opmath_t = at::opmath_type<scalar_t>;
 #if SPHGNN_AVX512
-  if constexpr (std::is_same_v<scalar_t, float>) {
+  if constexpr (!std::is_same_v<scalar_t, double>) {  // float32 and bfloat16
     if (sphgnn::avx512_supported())
       return batch_norm_act_backward_avx512<kRelu, kResidual>(
           in, g, out, mean, invstd, w, rows, channels, dx, dr, grad_weight, grad_bias);
