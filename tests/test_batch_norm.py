@@ -145,6 +145,20 @@ def test_node_batch_norm_fused_equals_native_and_runs_on_narrow_cpu_features(opt
         assert "_BatchNormActBackward" not in nodes(wider)
 
 
+@pytest.mark.parametrize("mode", ["native", "auto"])
+def test_node_batch_norm_makes_no_view_of_rows(mode):
+    # [rows, C] features go in and come out as they are (no view: a view's gradient is a view,
+    # which autograd cannot accumulate another gradient into in place); [..., N, C] keep shape
+    bn = NodeBatchNorm(19).train()
+    flat = torch.randn(64, 19, requires_grad=True)
+    with backend.switches(batch_norm=mode):
+        y = bn(flat, residual=torch.randn(64, 19), relu=True)
+        batched = bn(flat.view(4, 16, 19))
+    assert not y._is_view() and y.grad_fn is not None
+    assert "View" not in type(y.grad_fn).__name__
+    assert batched.shape == (4, 16, 19)
+
+
 def test_a_recomputation_leaves_the_running_statistics_alone():
     bn = NodeBatchNorm(7)
     x = torch.randn(40, 7) + 3
