@@ -159,6 +159,31 @@ def test_a_layout_convolution_trains_through_the_kernel(ops, kind, monkeypatch, 
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
 
+def test_under_autocast_a_narrow_layer_takes_the_kernel_in_fp32(ops, monkeypatch, recording):
+    # a bf16 input (as autocast's previous layer leaves it): the layer computes in fp32, exactly
+    # the fp32 kernel on that input, and hands x's gradient back in bf16
+    conv = _layer("oriented")
+    x, stencil = _layout_run(conv)
+    xb = x.detach().bfloat16().requires_grad_()
+    grad = torch.randn(x.size(0), 19, generator=torch.Generator().manual_seed(6))
+    calls = []
+    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(ops, calls))
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        y = conv(xb, stencil=stencil)
+    (gx,) = torch.autograd.grad(y, xb, grad)
+    assert [c for c in calls if c.startswith("stencil_linear")] == [
+        "stencil_linear",
+        "stencil_linear_backward_input",
+        "stencil_linear_backward_weight",
+    ]
+    assert y.dtype == torch.float32 and gx.dtype == torch.bfloat16
+    x32 = xb.detach().float().requires_grad_()
+    want = conv(x32, stencil=stencil)
+    (want_gx,) = torch.autograd.grad(want, x32, grad)
+    assert torch.equal(y, want)
+    assert torch.equal(gx, want_gx.bfloat16())
+
+
 def test_inference_takes_the_kernel_and_agrees_with_the_chunks(ops, monkeypatch, recording):
     conv = _layer("oriented")
     x, stencil = _layout_run(conv, level=4)
@@ -183,8 +208,15 @@ def test_what_the_kernel_is_not_taken_for(ops):
         assert not fuses(x, weight, bias, None, 2)  # x needs a gradient, no inverse
         with torch.no_grad():
             assert fuses(x, weight, bias, None, 2)  # without autograd no inverse is needed
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            assert not fuses(x, weight, bias, stencil.inverse, 2)
+        with torch.autocast("cpu", dtype=torch.bfloat16):  # narrow layers only, x in any dtype
+            assert fuses(x, weight, bias, stencil.inverse, 2)
+            assert fuses(x.bfloat16(), weight, bias, stencil.inverse, 2)
+            assert not fuses(x, torch.randn(260, 76), None, stencil.inverse, 2)  # 130 outputs
+            with backend.switches(kernel_stencil_linear_autocast_max_channels=0):
+                assert not fuses(x, weight, bias, stencil.inverse, 2)
+            with torch.no_grad():  # inference: the bf16 product at every width
+                assert not fuses(x, weight, bias, None, 2)
+        assert not fuses(x.bfloat16(), weight, bias, stencil.inverse, 2)  # bf16 outside autocast
         assert fuses(x, torch.randn(260, 76), None, stencil.inverse, 2)  # any width
     with backend.switches(stencil_linear="composed"):
         assert not fuses(x, weight, bias, stencil.inverse, 2)

@@ -11,7 +11,7 @@ import pytest
 import torch
 import trimesh
 
-from sphgnn import mesh, sampling
+from sphgnn import backend, mesh, sampling
 from sphgnn.data import render_panorama
 from sphgnn.images import DEPTH_PNG_SCALE
 from sphgnn.inference import DepthPredictor
@@ -465,7 +465,10 @@ def test_bf16_training_multiplies_in_bf16_and_keeps_fp32_weights(
     conv.register_forward_hook(lambda module, args, out: seen.append(out.dtype))
     batch = torch.utils.data.default_collate([trainer.train_set[i] for i in range(2)])
     before = [p.detach().clone() for p in trainer.model.parameters()]
-    loss = trainer.train_step(batch)
+    # every layer on the bf16 product: by default autocast leaves the narrowest layers on the
+    # fp32 stencil kernel (tests/test_stencil_linear.py), which would hide what this checks
+    with backend.switches(kernel_stencil_linear_autocast_max_channels=0):
+        loss = trainer.train_step(batch)
     assert seen and set(seen) == {dtype}  # the products ran at the precision asked for
     assert torch.isfinite(loss)
     params = list(trainer.model.parameters())

@@ -169,8 +169,9 @@ def fuses_stencil_linear(
     """Whether :func:`stencil_linear` runs the C++ kernel for these operands (``classes`` weight
     sets): ``sphgnn.backend.stencil_linear`` (``"auto"``: up to
     ``kernel_stencil_linear_max_channels`` channels in and out), float32 CPU tensors on a CPU the
-    kernel runs on, no autocast, not traced, and the gather's inverse where ``x`` needs a
-    gradient."""
+    kernel runs on (under CPU autocast: in training only, ``x`` of any float dtype, cast to fp32,
+    up to ``kernel_stencil_linear_autocast_max_channels``), not traced, and the gather's inverse
+    where ``x`` needs a gradient."""
     return _stencil_kernels(x, weight, bias, inverse, classes) is not None
 
 
@@ -184,13 +185,18 @@ def _stencil_kernels(
         return None
     if x.dim() != 2 or weight.dim() != 2 or x.size(0) == 0 or x.device.type != "cpu":
         return None
-    if x.dtype != torch.float32 or torch.is_autocast_enabled("cpu"):
-        return None  # under bf16 autocast the bf16 product is the faster one at most widths
+    widest = max(x.size(1), weight.size(0) // classes)
+    if torch.is_autocast_enabled("cpu"):  # in training, x cast to fp32 for narrow layers only
+        if not torch.is_grad_enabled():
+            return None  # without autograd the bf16 product is the faster one at every width
+        if widest > backend.kernel_stencil_linear_autocast_max_channels:
+            return None  # wider, the bf16 product is the faster one
+    elif x.dtype != torch.float32:
+        return None
     if inverse is None and torch.is_grad_enabled() and x.requires_grad:
         return None
     if inverse is not None and inverse.numel() > 16 * x.size(0):  # the kernel's readers a row
         return None
-    widest = max(x.size(1), weight.size(0) // classes)
     if mode == "auto" and widest > backend.kernel_stencil_linear_max_channels:
         return None
     tensors = (weight,) if bias is None else (weight, bias)
@@ -237,7 +243,8 @@ def stencil_linear(
         )
     ops = _stencil_kernels(x, weight, bias, inverse, classes)
     if ops is not None:
-        operands = x.contiguous(), index.contiguous(), inverse, weight.contiguous()
+        # under autocast x may be bf16: the kernel's layers take it in fp32 and give fp32
+        operands = x.float().contiguous(), index.contiguous(), inverse, weight.contiguous()
         return _StencilLinear.apply(*operands, bias, classes, ops)
     h = gather_rows(x, index, inverse).view(rows, -1)
     if classes == 1:
