@@ -77,7 +77,7 @@ kernel_stencil_linear_autocast_max_channels: int = 48
 features that still take the fp32 kernel (``stencil_linear`` ``"auto"`` or ``"fused"``; the
 layer's input cast to fp32, its output fp32). At such widths the bf16 product gains little while
 the gathered stencil tensor, saved for the backward pass, costs the most: the synthetic
-default's bf16 step about 0.88x and the paper width's 0.91x with it (their 19-38 and 32-channel
+default's bf16 step about 0.89x and the paper width's 0.91x with it (their 19-38 and 32-channel
 layers; the paper width's 64-channel ones are faster in bf16). Without autograd (``--precision
 bf16`` inference) every layer takes the bf16 product, the faster there. ``0``: every layer
 takes it in training too."""
