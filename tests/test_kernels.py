@@ -51,8 +51,10 @@ def test_gather_sum_is_the_gather_and_sum_to_the_last_bit(
 
 def test_gather_sum_refuses_an_index_out_of_range(ops):
     src = torch.randn(8, 3)
-    with pytest.raises(RuntimeError, match="out of range"):
-        ops.gather_sum(src, torch.tensor([0, 1, 8, 2]), 2)
+    for dtype in (torch.float32, torch.float64):  # the vector path and the per-row loops
+        for bad in (8, -1):
+            with pytest.raises(RuntimeError, match="out of range"):
+                ops.gather_sum(src.to(dtype), torch.tensor([0, 1, bad, 2]), 2)
     with pytest.raises(RuntimeError, match="multiple of reads"):
         ops.gather_sum(src, torch.tensor([0, 1, 2]), 2)
 

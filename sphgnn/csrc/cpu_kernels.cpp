@@ -25,6 +25,7 @@
 #include <torch/library.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <tuple>
 #include <type_traits>
@@ -81,14 +82,23 @@ at::Tensor gather_sum(const at::Tensor& src_in, const at::Tensor& index, int64_t
   const int64_t stride = rows_apart ? src.stride(0) : channels;
   auto out = at::empty({rows, channels}, src.options());
   const int64_t* idx = index.data_ptr<int64_t>();
-  bool inside = true;
-  for (int64_t p = 0; p < index.numel(); ++p) inside &= idx[p] >= 0 && idx[p] < sources;
-  TORCH_CHECK(inside, "sphgnn: gather_sum index out of range");
+  // each task checks the reads of its rows [begin, end) before it reads them
+  std::atomic<bool> outside{false};
+  const auto rows_inside = [&outside, idx, rows, reads, sources](int64_t begin, int64_t end) {
+    for (int64_t j = 0; j < reads; ++j)
+      if (!sphgnn::indices_inside(idx + j * rows + begin, end - begin, sources)) {
+        outside = true;
+        return false;
+      }
+    return true;
+  };
 #if SPHGNN_AVX512
   const auto vector_rows = [&](auto* in, auto* o) {
     at::parallel_for(0, rows, 256, [=](int64_t begin, int64_t end) {
-      gather_sum_rows(in, stride, idx, rows, reads, channels, begin, end, o);
+      if (rows_inside(begin, end))
+        gather_sum_rows(in, stride, idx, rows, reads, channels, begin, end, o);
     });
+    TORCH_CHECK(!outside, "sphgnn: gather_sum index out of range");
     return out;
   };
   if (sphgnn::avx512_supported() && src.scalar_type() == at::kFloat)
@@ -101,6 +111,7 @@ at::Tensor gather_sum(const at::Tensor& src_in, const at::Tensor& index, int64_t
     const scalar_t* in = src.data_ptr<scalar_t>();
     scalar_t* o = out.data_ptr<scalar_t>();
     at::parallel_for(0, rows, 256, [=](int64_t begin, int64_t end) {
+      if (!rows_inside(begin, end)) return;
       std::vector<opmath_t> buffer(channels);
       opmath_t* __restrict__ acc = buffer.data();
       for (int64_t r = begin; r < end; ++r) {
@@ -114,6 +125,7 @@ at::Tensor gather_sum(const at::Tensor& src_in, const at::Tensor& index, int64_t
       }
     });
   });
+  TORCH_CHECK(!outside, "sphgnn: gather_sum index out of range");
   return out;
 }
 

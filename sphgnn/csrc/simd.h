@@ -1,5 +1,6 @@
-// The AVX-512 code paths of sphgnn's CPU kernels: compiled for AVX-512F through `target`
-// attributes (the build flags stay generic) and taken only where the CPU has it (a runtime check).
+// What sphgnn's CPU kernel files share: the index check of the rows a task reads, and the
+// AVX-512 code paths, compiled for AVX-512F through `target` attributes (the build flags stay
+// generic) and taken only where the CPU has it (a runtime check).
 #pragma once
 
 #include <c10/util/BFloat16.h>
@@ -17,6 +18,14 @@
 #endif
 
 namespace sphgnn {
+
+// Whether the `count` entries of idx lie in [0, sources): each parallel task checks the rows it
+// is about to read (the check in the parallel loop, not in a serial pass of its own).
+inline bool indices_inside(const int64_t* idx, int64_t count, int64_t sources) {
+  bool all = true;
+  for (int64_t p = 0; p < count; ++p) all &= idx[p] >= 0 && idx[p] < sources;
+  return all;
+}
 
 inline bool avx512_supported() {
 #if SPHGNN_AVX512

@@ -55,9 +55,10 @@ int64_t vectors(int64_t channels) { return (channels + kLanes - 1) / kLanes; }
 
 #if SPHGNN_AVX512
 
+// The lanes of the last of a row's vectors that hold channels (called from host code too: not
+// forced inline).
 AVX512_FN inline __mmask16 tail_mask(int64_t channels) {
-  const int64_t rest = channels - kLanes * (vectors(channels) - 1);
-  return __mmask16((1u << rest) - 1u);
+  return sphgnn::first_lanes(channels - kLanes * (vectors(channels) - 1));
 }
 
 // ---------------------------------------------------------------------------------- forward
@@ -250,11 +251,9 @@ AVX512_INLINE void weight_tile_of(int64_t count, const float* vec, int64_t vec_l
 
 // The C values of src to dst, a vector at a time (C is a few dozen: a call of memcpy costs more).
 AVX512_INLINE void copy_row(const float* src, int64_t C, float* dst) {
-  int64_t c = 0;
-  for (; c + kLanes <= C; c += kLanes) _mm512_storeu_ps(dst + c, _mm512_loadu_ps(src + c));
-  if (c < C) {
-    const __mmask16 rest = __mmask16((1u << (C - c)) - 1u);
-    _mm512_mask_storeu_ps(dst + c, rest, _mm512_maskz_loadu_ps(rest, src + c));
+  for (int64_t c = 0; c < C; c += kLanes) {
+    const __mmask16 m = sphgnn::first_lanes(C - c);
+    _mm512_mask_storeu_ps(dst + c, m, _mm512_maskz_loadu_ps(m, src + c));
   }
 }
 
@@ -319,14 +318,6 @@ void check_index(const at::Tensor& index, int64_t classes) {
               "sphgnn: index must be a contiguous int64 [4 R] with R divisible by the classes");
 }
 
-// Whether the `count` entries of idx lie in [0, sources): each task checks the stencils it reads
-// before it reads them (in parallel, not in a pass of its own).
-bool inside(const int64_t* idx, int64_t count, int64_t sources) {
-  bool all = true;
-  for (int64_t p = 0; p < count; ++p) all &= idx[p] >= 0 && idx[p] < sources;
-  return all;
-}
-
 constexpr const char* kOutside = "sphgnn: stencil_linear index out of range";
 
 at::Tensor stencil_linear(const at::Tensor& x, const at::Tensor& index, const at::Tensor& weight,
@@ -359,7 +350,7 @@ at::Tensor stencil_linear(const at::Tensor& x, const at::Tensor& index, const at
       for (int64_t t = first; t < last; ++t) {
         const int64_t o = t / tasks, begin = o * per + (t % tasks) * kRowTask;
         const int64_t end = std::min(begin + kRowTask, (o + 1) * per);
-        if (!inside(idx + begin * kSlots, (end - begin) * kSlots, x.size(0))) {
+        if (!sphgnn::indices_inside(idx + begin * kSlots, (end - begin) * kSlots, x.size(0))) {
           outside = true;
           continue;
         }
@@ -472,7 +463,7 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
       const int64_t end = std::min(begin + block, (o + 1) * per);
       float* part = parts.data + t * B * ld;
       std::fill_n(part, B * ld, 0.f);
-      if (!inside(idx + begin * kSlots, (end - begin) * kSlots, x.size(0))) {
+      if (!sphgnn::indices_inside(idx + begin * kSlots, (end - begin) * kSlots, x.size(0))) {
         outside = true;
         continue;
       }
