@@ -62,9 +62,10 @@ stencil_linear: str = "auto"
 multiplies them by each class's weights: ``"fused"``: the C++ kernel
 (:func:`~sphgnn.nn.functional.stencil_linear`: each input value read from its row straight into
 the product, forward and backward; no ``[R, 4 C]`` stencil tensor), wherever it runs (float32 on
-a CPU with AVX-512F, the :data:`kernels` allowed, not traced; under bf16 autocast only up to
-:data:`kernel_stencil_linear_autocast_max_channels`: wider, the bf16 product is faster);
-``"composed"``: the gather, then the batched product (the reference); ``"auto"``: fused up to
+a CPU with AVX-512F, the :data:`kernels` allowed, not traced; under bf16 autocast the bf16
+kernels on AMX tiles, :data:`kernel_stencil_linear_amx`, and elsewhere only in training, up to
+:data:`kernel_stencil_linear_autocast_max_channels`); ``"composed"``: the gather, then the
+batched product (the reference); ``"auto"``: fused up to
 :data:`kernel_stencil_linear_max_channels` channels in and out, where it is faster
 (docs/benchmarks.md)."""
 
@@ -72,15 +73,22 @@ kernel_stencil_linear_max_channels: int = 128
 """The widest input or output features that ``stencil_linear = "auto"`` fuses (wider, the
 library's product on the gathered stencils is faster: its tiles reuse each weight more)."""
 
+kernel_stencil_linear_amx: bool = True
+"""Under CPU bf16 autocast (``train.precision: bf16``, ``--precision bf16``), on a CPU with
+AMX-BF16 (Intel Sapphire Rapids and later): the fused stencil product in bf16, its forward and
+weight gradient on AMX tiles and its input gradient by the fp32 kernel on the bf16 gradient
+(float32 sums, bf16 features in and out), in training and inference. ``False``: the route of
+CPUs without AMX (:data:`kernel_stencil_linear_autocast_max_channels`)."""
+
 kernel_stencil_linear_autocast_max_channels: int = 48
-"""In training under CPU autocast (``train.precision: bf16``): the widest input or output
-features that still take the fp32 kernel (``stencil_linear`` ``"auto"`` or ``"fused"``; the
-layer's input cast to fp32, its output fp32). At such widths the bf16 product gains little while
-the gathered stencil tensor, saved for the backward pass, costs the most: the synthetic
-default's bf16 step about 0.89x and the paper width's 0.91x with it (their 19-38 and 32-channel
-layers; the paper width's 64-channel ones are faster in bf16). Without autograd (``--precision
-bf16`` inference) every layer takes the bf16 product, the faster there. ``0``: every layer
-takes it in training too."""
+"""In training under CPU autocast without the AMX kernels (:data:`kernel_stencil_linear_amx`):
+the widest input or output features that still take the fp32 kernel (``stencil_linear``
+``"auto"`` or ``"fused"``; the layer's input cast to fp32, its output fp32). At such widths the
+bf16 product gains little while the gathered stencil tensor, saved for the backward pass, costs
+the most: the synthetic default's bf16 step about 0.89x and the paper width's 0.91x with it
+(their 19-38 and 32-channel layers; the paper width's 64-channel ones are faster in bf16).
+Without autograd (``--precision bf16`` inference) every layer takes the bf16 product, the faster
+there. ``0``: every layer takes it in training too."""
 
 STENCIL_LINEARS = ("auto", "fused", "composed")
 
@@ -105,6 +113,7 @@ _SWITCHES = {
     "kernel_batch_norm_max_channels": None,
     "stencil_linear": STENCIL_LINEARS,
     "kernel_stencil_linear_max_channels": None,
+    "kernel_stencil_linear_amx": (True, False),
     "kernel_stencil_linear_autocast_max_channels": None,
     "kernels": KERNELS,
 }
@@ -158,6 +167,7 @@ __all__ = [
     "gather_backward_max_channels",
     "kernel_batch_norm_max_channels",
     "kernel_gather_backward_max_channels",
+    "kernel_stencil_linear_amx",
     "kernel_stencil_linear_autocast_max_channels",
     "kernel_stencil_linear_max_channels",
     "kernels",

@@ -181,8 +181,8 @@ def test_the_build_folder_follows_the_source(monkeypatch, tmp_path):
     monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
     first = kernels.build_directory()
     assert first.parent == tmp_path and first.name.startswith("sphgnn_cpu_")
-    assert len(kernels.SOURCES) == 2  # cpu_kernels.cpp and stencil_linear.cpp
-    assert len(kernels.HEADERS) == 1  # simd.h, which both include: hashed as well
+    assert len(kernels.SOURCES) == 3  # cpu_kernels.cpp, stencil_linear.cpp and its AMX file
+    assert len(kernels.HEADERS) == 1  # simd.h, which each includes: hashed as well
     for name in ("SOURCES", "HEADERS"):
         for i, source in enumerate(getattr(kernels, name)):
             changed = tmp_path / f"changed{i}{source.suffix}"

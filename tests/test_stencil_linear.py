@@ -159,16 +159,22 @@ def test_a_layout_convolution_trains_through_the_kernel(ops, kind, monkeypatch, 
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
 
 
-def test_under_autocast_a_narrow_layer_takes_the_kernel_in_fp32(ops, monkeypatch, recording):
-    # a bf16 input (as autocast's previous layer leaves it): the layer computes in fp32, exactly
-    # the fp32 kernel on that input, and hands x's gradient back in bf16
+@pytest.mark.parametrize("without_amx", ["switched off", "a CPU without it"])
+def test_under_autocast_a_narrow_layer_takes_the_kernel_in_fp32(
+    ops, monkeypatch, recording, without_amx
+):
+    # without the AMX kernels: a bf16 input (as autocast's previous layer leaves it) is computed
+    # in fp32, exactly the fp32 kernel on that input, and x's gradient handed back in bf16
+    amx = without_amx != "switched off"
+    if amx:
+        monkeypatch.setattr(kernels, "stencil_linear_amx_ops", lambda *t: None)
     conv = _layer("oriented")
     x, stencil = _layout_run(conv)
     xb = x.detach().bfloat16().requires_grad_()
     grad = torch.randn(x.size(0), 19, generator=torch.Generator().manual_seed(6))
     calls = []
     monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(ops, calls))
-    with torch.autocast("cpu", dtype=torch.bfloat16):
+    with backend.switches(kernel_stencil_linear_amx=amx), torch.autocast("cpu", torch.bfloat16):
         y = conv(xb, stencil=stencil)
     (gx,) = torch.autograd.grad(y, xb, grad)
     assert [c for c in calls if c.startswith("stencil_linear")] == [
@@ -208,7 +214,8 @@ def test_what_the_kernel_is_not_taken_for(ops):
         assert not fuses(x, weight, bias, None, 2)  # x needs a gradient, no inverse
         with torch.no_grad():
             assert fuses(x, weight, bias, None, 2)  # without autograd no inverse is needed
-        with torch.autocast("cpu", dtype=torch.bfloat16):  # narrow layers only, x in any dtype
+        amx = backend.switches(kernel_stencil_linear_amx=False)  # CPUs without AMX
+        with amx, torch.autocast("cpu", dtype=torch.bfloat16):  # narrow layers, x in any dtype
             assert fuses(x, weight, bias, stencil.inverse, 2)
             assert fuses(x.bfloat16(), weight, bias, stencil.inverse, 2)
             assert not fuses(x, torch.randn(260, 76), None, stencil.inverse, 2)  # 130 outputs
@@ -283,3 +290,115 @@ def test_the_shipped_path_check_covers_the_kernel(ops, monkeypatch):
     monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: Broken())
     with pytest.raises(AssertionError, match="fused GroupedLayout path .* gradient"):
         assert_paths_agree(OrientedMeshConv(5, 3), sphere_graph(2))
+
+
+# ---------------------------------------------------------------- bf16 on AMX tiles
+
+
+@pytest.fixture
+def amx(ops):
+    if kernels.stencil_linear_amx_ops(torch.zeros(1)) is None:
+        pytest.skip("the AMX kernels do not run here (no AMX-BF16, or its tile state refused)")
+    return ops
+
+
+def _integers(shape, low, high, generator, scale=1.0):
+    """Small integers (times ``scale``): every product and sum is exact in bf16 and fp32."""
+    return torch.randint(low, high + 1, shape, generator=generator).float() * scale
+
+
+# the fp32 shapes, and one class with an odd count of rows (a last pair of one row), and rows
+# per class beyond the weight gradient's block of 256 (three blocks, the last one partial)
+AMX_SHAPES = SHAPES + [(97, 97, 19, 19, 1), (1030, 1030, 19, 19, 2), (600, 600, 7, 33, 1)]
+
+
+@pytest.mark.parametrize(("rows", "sources", "cin", "cout", "classes"), AMX_SHAPES)
+def test_the_amx_kernels_are_the_product_rounded_once(amx, rows, sources, cin, cout, classes):
+    # on small integers every value is exact until the one rounding to bf16 (the forward's
+    # output) or none at all (the fp32 weight gradient): equality with the float64 reference
+    g = torch.Generator().manual_seed(rows + cin)
+    index, _ = _stencil(rows, sources, g)
+    x = _integers((sources, cin), -3, 3, g)
+    weight = _integers((classes * cout, 4 * cin), -4, 4, g, 0.25)
+    bias = _integers((classes * cout,), -4, 4, g)
+    grad = _integers((rows, cout), -3, 3, g)
+    y = amx.stencil_linear_amx(x.bfloat16(), index, weight, bias, classes)
+    assert y.dtype == torch.bfloat16
+    assert torch.equal(y, _reference(x, index, weight, bias, classes).bfloat16())
+    w = weight.double().requires_grad_()
+    (want,) = torch.autograd.grad(_reference(x, index, w, None, classes), w, grad.double())
+    got = amx.stencil_linear_amx_backward_weight(grad.bfloat16(), x.bfloat16(), index, classes)
+    assert got.dtype == torch.float32 and torch.equal(got.double(), want)
+
+
+def test_the_amx_kernels_agree_with_fp32_at_bf16_precision(amx, at_thread_counts):
+    g = torch.Generator().manual_seed(3)
+    index, inverse = _stencil(3000, 3000, g)
+    x, grad = torch.randn(3000, 38, generator=g), torch.randn(3000, 19, generator=g)
+    weight, bias = torch.randn(38, 152, generator=g) / 8, torch.randn(38, generator=g)
+    xb, gb = x.bfloat16(), grad.bfloat16()
+    y = amx.stencil_linear_amx(xb, index, weight, bias, 2)
+    want = _reference(xb.float(), index, weight.bfloat16().float(), bias, 2)
+    torch.testing.assert_close(y.double(), want, rtol=2**-8, atol=1e-6)  # one bf16 rounding
+    gw = amx.stencil_linear_amx_backward_weight(gb, xb, index, 2)
+    want_gw = amx.stencil_linear_backward_weight(gb.float(), xb.float(), index, 2)
+    torch.testing.assert_close(gw, want_gw, rtol=1e-5, atol=1e-4)  # the same sums, fp32
+    # the input gradient of a bf16 gradient: the fp32 kernel on it widened, rounded once
+    gx = amx.stencil_linear_backward_input(gb, inverse, weight, 2, 3000)
+    want_gx = amx.stencil_linear_backward_input(gb.float(), inverse, weight, 2, 3000)
+    assert gx.dtype == torch.bfloat16 and torch.equal(gx, want_gx.bfloat16())
+    results = at_thread_counts(
+        lambda: (
+            amx.stencil_linear_amx(xb, index, weight, bias, 2),
+            amx.stencil_linear_amx_backward_weight(gb, xb, index, 2),
+        )
+    )
+    for a, b in zip(*results):
+        assert torch.equal(a, b)
+
+
+def test_the_amx_kernels_refuse_what_they_cannot_read(amx):
+    x, weight = torch.randn(8, 3).bfloat16(), torch.randn(4, 12)
+    with pytest.raises(RuntimeError, match="out of range"):
+        amx.stencil_linear_amx(x, torch.tensor([0, 1, 2, 8, 0, 1, 2, 3]), weight, None, 2)
+    with pytest.raises(RuntimeError, match="bfloat16"):
+        amx.stencil_linear_amx(x.float(), torch.arange(8), weight, None, 2)
+    with pytest.raises(RuntimeError, match=r"float32 \[G N, 4 C\]"):
+        amx.stencil_linear_amx(x, torch.arange(8), weight.bfloat16(), None, 2)
+    for bad in (-1, 8):
+        with pytest.raises(RuntimeError, match="out of range"):
+            amx.stencil_linear_amx_backward_weight(
+                torch.randn(2, 2).bfloat16(), x, torch.tensor([0, 1, 2, 3, 4, 5, bad, 7]), 2
+            )
+
+
+@pytest.mark.parametrize("training", [True, False])
+def test_under_bf16_autocast_a_layer_takes_the_amx_kernels(amx, monkeypatch, recording, training):
+    conv = _layer("oriented")
+    x, stencil = _layout_run(conv)
+    xb = x.detach().bfloat16().requires_grad_(training)
+    grad = torch.randn(x.size(0), 19, generator=torch.Generator().manual_seed(6))
+    calls = []
+    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(amx, calls))
+    with torch.autocast("cpu", dtype=torch.bfloat16), torch.set_grad_enabled(training):
+        y = conv(xb, stencil=stencil)
+    assert y.dtype == torch.bfloat16
+    if not training:
+        assert calls == ["stencil_linear_amx"]
+        return
+    got = torch.autograd.grad(y, [xb, *conv.parameters()], grad.bfloat16())
+    assert calls == [
+        "stencil_linear_amx",
+        "stencil_linear_backward_input",
+        "stencil_linear_amx_backward_weight",
+    ]
+    assert [t.dtype for t in got] == [torch.bfloat16, torch.float32, torch.float32]
+    # against the same layer on the bf16 product (autocast's composed path)
+    x32 = xb.detach().requires_grad_()
+    with backend.switches(stencil_linear="composed"), torch.autocast("cpu", torch.bfloat16):
+        want_y = conv(x32, stencil=stencil)
+    want = torch.autograd.grad(want_y, [x32, *conv.parameters()], grad.bfloat16())
+    torch.testing.assert_close(y.float(), want_y.float(), rtol=2**-7, atol=2e-2)
+    for a, b in zip(got, want):
+        scale = b.float().abs().max()
+        torch.testing.assert_close(a.float() / scale, b.float() / scale, rtol=0, atol=2e-2)

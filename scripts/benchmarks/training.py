@@ -59,11 +59,12 @@ def section_training(repeat: int) -> list[str]:
         "the gather then the batched product (`'composed'`), the other kernels on in both.",
         "",
         "| model | parameters | fp32 step (ms) | bf16 step (ms) | bf16 / fp32 | rounds "
+        "| bf16 / fp32 paired | bf16 AMX / no AMX "
         "| scatter backward (ms) | default backward (ms) | default / scatter "
         "| native BN (ms) | default BN (ms) | default / native "
         "| PyTorch paths (ms) | C++ kernels (ms) | kernels / PyTorch "
         "| composed stencils (ms) | fused stencils (ms) | fused / composed |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|" + "---:|" * 19,
     ]
     levers = [
         "Every lever against its reference, paired the same way: the defaults against "
@@ -82,6 +83,11 @@ def section_training(repeat: int) -> list[str]:
                 Config.from_dict(config.to_dict()), [f"train.precision={precision}"]
             )
             times[precision] = profile_in_subprocess(run, batch=4, repeat=steps)
+        precision = paired_settings_times(
+            config, {"fp32": {}, "bf16": {}}, rounds, precisions={"bf16": "bf16"}
+        )
+        at_bf16 = apply_overrides(Config.from_dict(config.to_dict()), ["train.precision=bf16"])
+        amx = paired_switch_times(at_bf16, "kernel_stencil_linear_amx", (False, True), rounds)
         paired = paired_switch_times(config, "gather_backward", ("scatter", "auto"), rounds)
         norm = paired_switch_times(config, "batch_norm", ("native", "auto"), rounds)
         cpp = paired_switch_times(config, "kernels", ("torch", "auto"), rounds)
@@ -92,7 +98,8 @@ def section_training(repeat: int) -> list[str]:
         fp32, bf16 = times["fp32"]["train"], times["bf16"]["train"]
         lines.append(
             f"| {name} | {times['fp32']['parameters']:,} | {ms(fp32)} | {ms(bf16)} "
-            f"| {bf16 / fp32:.2f} | {rounds} | {ms(paired['median']['scatter'])} "
+            f"| {bf16 / fp32:.2f} | {rounds} | {precision['ratio']:.2f} | {amx['ratio']:.2f} "
+            f"| {ms(paired['median']['scatter'])} "
             f"| {ms(paired['median']['auto'])} | {paired['ratio']:.3f} "
             f"| {ms(norm['median']['native'])} | {ms(norm['median']['auto'])} "
             f"| {norm['ratio']:.3f} | {ms(cpp['median']['torch'])} "

@@ -100,15 +100,24 @@ def paired_switch_times(
 
 
 def paired_settings_times(
-    config: Config, settings: dict[str, dict], rounds: int = 8, batch: int = 4
+    config: Config,
+    settings: dict[str, dict],
+    rounds: int = 8,
+    batch: int = 4,
+    precisions: dict[str, str] | None = None,
 ) -> dict:
     """As :func:`paired_switch_times`, for named sets of :mod:`sphgnn.backend` switches
-    (``{label: {switch: value}}``; the ratio is of the second label's time to the first's)."""
+    (``{label: {switch: value}}``; the ratio is of the second label's time to the first's), each
+    label at its ``train.precision`` of ``precisions`` (default: the config's): one model and one
+    optimizer, so that every label meets the same memory and caches."""
+    config = Config.from_dict(config.to_dict())  # its train.precision changes label by label
+    default = config.train.precision
     _, _, train_step = _training_setup(config, batch)
     train_step()
     times: dict = {label: [] for label in settings}
     for _ in range(rounds):
         for label, values in settings.items():
+            config.train.precision = (precisions or {}).get(label, default)
             with backend.switches(**values):
                 train_step()
                 start = time.perf_counter()

@@ -1,11 +1,13 @@
-// What sphgnn's CPU kernel files share: the index check of the rows a task reads, and the
-// AVX-512 code paths, compiled for AVX-512F through `target` attributes (the build flags stay
-// generic) and taken only where the CPU has it (a runtime check).
+// What sphgnn's CPU kernel files share: the index check of the rows a task reads, aligned
+// buffers, and the AVX-512 code paths, compiled for AVX-512F through `target` attributes (the
+// build flags stay generic) and taken only where the CPU has it (a runtime check).
 #pragma once
 
 #include <c10/util/BFloat16.h>
 
+#include <algorithm>
 #include <cstdint>
+#include <memory>
 
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
 #define SPHGNN_AVX512 1
@@ -26,6 +28,19 @@ inline bool indices_inside(const int64_t* idx, int64_t count, int64_t sources) {
   for (int64_t p = 0; p < count; ++p) all &= idx[p] >= 0 && idx[p] < sources;
   return all;
 }
+
+// A buffer of `size` values of T (zeroed unless told) and its first 64-byte aligned element.
+template <typename T>
+struct Aligned {
+  static constexpr int64_t kAlign = 64 / sizeof(T);
+  std::unique_ptr<T[]> buffer;
+  T* data;
+  explicit Aligned(int64_t size, bool zeroed = true) : buffer(new T[size + kAlign]) {
+    const auto offset = reinterpret_cast<uintptr_t>(buffer.get()) / sizeof(T) % kAlign;
+    data = buffer.get() + (kAlign - offset) % kAlign;
+    if (zeroed) std::fill_n(data, size, T(0));
+  }
+};
 
 inline bool avx512_supported() {
 #if SPHGNN_AVX512

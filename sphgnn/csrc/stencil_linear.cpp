@@ -128,10 +128,10 @@ AVX512_FN void forward_rows_of(const float* x, const int64_t* index, int64_t C, 
 // `inverse`) are taken in the order of their weight set (o, slot): where the MR rows' j-th
 // readers share it (most tiles of a closed mesh's layout), each weight vector is loaded once
 // for all MR rows instead of once a row.
-template <int MR, int NV>
+template <int MR, int NV, typename Out>
 AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sources,
                           int64_t reads, int64_t m0, int rows, const float* wb, int64_t ld,
-                          int64_t N, int64_t per, int64_t positions, float* out, int64_t C,
+                          int64_t N, int64_t per, int64_t positions, Out* out, int64_t C,
                           __mmask16 last) {
   int64_t reader[MR][kMaxReads];  // the rows reading each source row, by weight set
   int64_t set[MR][kMaxReads];     // their weight sets o * 4 + slot
@@ -186,10 +186,20 @@ AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sou
   UNROLL
   for (int i = 0; i < MR; ++i) {
     if (i >= rows) break;
-    float* o = out + (m0 + i) * C;
+    Out* o = out + (m0 + i) * C;
     UNROLL
-    for (int v = 0; v < NV - 1; ++v) _mm512_storeu_ps(o + kLanes * v, acc[i][v]);
-    _mm512_mask_storeu_ps(o + kLanes * (NV - 1), last, acc[i][NV - 1]);
+    for (int v = 0; v < NV; ++v)
+      sphgnn::store16(o + kLanes * v, v < NV - 1 ? __mmask16(0xFFFF) : last, acc[i][v]);
+  }
+}
+
+// Values first * 16 .. last * 16 - 1 of src [n] as float32 at dst (a bfloat16 gradient widened
+// for the input gradient's products).
+AVX512_FN void widen(const c10::BFloat16* src, int64_t n, int64_t first, int64_t last,
+                     float* dst) {
+  for (int64_t v = first; v < last; ++v) {
+    const __mmask16 m = sphgnn::first_lanes(n - kLanes * v);
+    _mm512_mask_storeu_ps(dst + kLanes * v, m, sphgnn::load16(src + kLanes * v, m));
   }
 }
 
@@ -283,17 +293,6 @@ AVX512_FN void weight_tiles(const float* vec, int64_t vec_ld, const float* bcast
 
 #endif  // SPHGNN_AVX512
 
-// A float buffer of `size` values (zeroed unless told) and its first 64-byte aligned element.
-struct Aligned {
-  std::unique_ptr<float[]> buffer;
-  float* data;
-  explicit Aligned(int64_t size, bool zeroed = true) : buffer(new float[size + kLanes]) {
-    const auto offset = reinterpret_cast<uintptr_t>(buffer.get()) / sizeof(float) % kLanes;
-    data = buffer.get() + (kLanes - offset) % kLanes;
-    if (zeroed) std::fill_n(data, size, 0.f);
-  }
-};
-
 // Slices of `total` channels, each at most kMaxVectors vectors, balanced in vectors (so only the
 // last slice has a partial vector): the slice `i` of `count` is [first, first + width).
 struct Slice {
@@ -337,7 +336,7 @@ at::Tensor stencil_linear(const at::Tensor& x, const at::Tensor& index, const at
   const int64_t count = slices_of(N), tasks = (per + kRowTask - 1) / kRowTask;
   for (int64_t i = 0; i < count; ++i) {
     const Slice n(N, i, count);
-    Aligned packed(classes * K * n.ld), shift(classes * n.ld);  // [G][K][ld], [G][ld]
+    sphgnn::Aligned<float> packed(classes * K * n.ld), shift(classes * n.ld);  // [G][K][ld], [G][ld]
     for (int64_t o = 0; o < classes; ++o)
       for (int64_t j = 0; j < n.width; ++j) {
         for (int64_t k = 0; k < K; ++k)
@@ -373,13 +372,29 @@ at::Tensor stencil_linear(const at::Tensor& x, const at::Tensor& index, const at
 at::Tensor stencil_linear_backward_input(const at::Tensor& grad_in, const at::Tensor& inverse,
                                          const at::Tensor& weight, int64_t classes,
                                          int64_t sources) {
-  const auto grad = grad_in.contiguous();
+  // a bfloat16 gradient (a layer under bf16 autocast): widened for the products, and the input
+  // gradient given in bfloat16, each value rounded once
+  const bool bf16 = grad_in.scalar_type() == at::kBFloat16;
+  auto grad = grad_in.contiguous();
   TORCH_CHECK(supported(), "sphgnn: stencil_linear needs a CPU with AVX-512F");
+#if SPHGNN_AVX512
+  if (bf16) {
+    auto wide = at::empty(grad.sizes(), grad.options().dtype(at::kFloat));
+    const c10::BFloat16* src = grad.data_ptr<c10::BFloat16>();
+    float* dst = wide.data_ptr<float>();
+    const int64_t n = grad.numel();
+    at::parallel_for(0, (n + kLanes - 1) / kLanes, 4096, [&](int64_t first, int64_t last) {
+      widen(src, n, first, last, dst);
+    });
+    grad = wide;
+  }
+#endif
   TORCH_CHECK(grad.scalar_type() == at::kFloat && grad.dim() == 2 &&
                   weight.scalar_type() == at::kFloat && weight.dim() == 2 &&
                   weight.is_contiguous() && weight.size(0) == classes * grad.size(1) &&
                   weight.size(1) % kSlots == 0 && grad.size(0) % classes == 0,
-              "sphgnn: grad [R, N] and weight [G N, 4 C] of stencil_linear expected");
+              "sphgnn: grad [R, N] (float32 or bfloat16) and float32 weight [G N, 4 C] of "
+              "stencil_linear expected");
   const int64_t R = grad.size(0), N = grad.size(1), K = weight.size(1), C = K / kSlots;
   const int64_t positions = kSlots * R, per = R / classes;
   TORCH_CHECK(inverse.dim() == 1 && inverse.scalar_type() == at::kLong &&
@@ -391,7 +406,7 @@ at::Tensor stencil_linear_backward_input(const at::Tensor& grad_in, const at::Te
   const int64_t M = sources, reads = positions / sources;
   TORCH_CHECK(reads <= kMaxReads, "sphgnn: stencil_linear takes at most ", kMaxReads,
               " readers a source row, got ", reads);
-  auto out = at::empty({M, C}, grad.options());
+  auto out = at::empty({M, C}, grad_in.options());
 #if SPHGNN_AVX512
   const float* w = weight.data_ptr<float>();
   const float* g = grad.data_ptr<float>();
@@ -399,32 +414,38 @@ at::Tensor stencil_linear_backward_input(const at::Tensor& grad_in, const at::Te
   const int64_t count = slices_of(C);
   for (int64_t i = 0; i < count; ++i) {
     const Slice c(C, i, count);
-    Aligned packed(classes * kSlots * N * c.ld);  // [G][slot][N][ld]: W_slot^o, channels last
+    // [G][slot][N][ld]: W_slot^o, channels last
+    sphgnn::Aligned<float> packed(classes * kSlots * N * c.ld);
     for (int64_t o = 0; o < classes; ++o)
       for (int64_t s = 0; s < kSlots; ++s)
         for (int64_t n = 0; n < N; ++n)
           for (int64_t j = 0; j < c.width; ++j)
             packed.data[((o * kSlots + s) * N + n) * c.ld + j] =
                 w[(o * N + n) * K + s * C + c.first + j];
-    float* op = out.data_ptr<float>() + c.first;
     constexpr int MR = 4;
-    at::parallel_for(0, (M + MR - 1) / MR, 64, [&](int64_t first, int64_t last) {
-      for (int64_t t = first; t < last; ++t) {
-        const int64_t m0 = t * MR;
-        const int rows = int(std::min<int64_t>(MR, M - m0));
-        const __mmask16 tail = tail_mask(c.width);
-        switch (c.vectors) {
-          case 1: input_tile<MR, 1>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
-                                    positions, op, C, tail); break;
-          case 2: input_tile<MR, 2>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
-                                    positions, op, C, tail); break;
-          case 3: input_tile<MR, 3>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
-                                    positions, op, C, tail); break;
-          default: input_tile<MR, 4>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
-                                     positions, op, C, tail);
+    const auto tiles = [&](auto* op) {
+      at::parallel_for(0, (M + MR - 1) / MR, 64, [&](int64_t first, int64_t last) {
+        for (int64_t t = first; t < last; ++t) {
+          const int64_t m0 = t * MR;
+          const int rows = int(std::min<int64_t>(MR, M - m0));
+          const __mmask16 tail = tail_mask(c.width);
+          switch (c.vectors) {
+            case 1: input_tile<MR, 1>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
+                                      positions, op, C, tail); break;
+            case 2: input_tile<MR, 2>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
+                                      positions, op, C, tail); break;
+            case 3: input_tile<MR, 3>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
+                                      positions, op, C, tail); break;
+            default: input_tile<MR, 4>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
+                                       positions, op, C, tail);
+          }
         }
-      }
-    });
+      });
+    };
+    if (bf16)
+      tiles(out.data_ptr<c10::BFloat16>() + c.first);
+    else
+      tiles(out.data_ptr<float>() + c.first);
   }
 #endif
   return out;
@@ -453,7 +474,7 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
   const float* g = grad.data_ptr<float>();
   const float* xp = x.data_ptr<float>();
   const int64_t* idx = index.data_ptr<int64_t>();
-  Aligned parts(classes * blocks * B * ld, false);  // [G][block][B][ld], zeroed by its task
+  sphgnn::Aligned<float> parts(classes * blocks * B * ld, false);  // [G][block][B][ld], zeroed by its task
   std::atomic<bool> outside{false};
   at::parallel_for(0, classes * blocks, 1, [&](int64_t first, int64_t last) {
     std::vector<float> stencils(kGatherRows * K);

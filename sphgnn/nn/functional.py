@@ -139,13 +139,15 @@ def gather_rows(x: Tensor, index: Tensor, inverse: Tensor | None = None) -> Tens
 class _StencilLinear(torch.autograd.Function):
     """:func:`stencil_linear` by the C++ kernels: the forward saves ``x``, not its ``[R, 4 C]``
     stencils; the backward reads each row's readers from the gather's inverse (input) and the
-    stencils from ``x`` again (weights)."""
+    stencils from ``x`` again (weights). With ``amx``, ``x`` is bf16: the forward and the weight
+    gradient run on AMX tiles, the input gradient the fp32 kernel on the bf16 gradient widened."""
 
     @staticmethod
-    def forward(ctx, x, index, inverse, weight, bias, classes: int, ops: object) -> Tensor:
+    def forward(ctx, x, index, inverse, weight, bias, classes: int, ops: object, amx: bool):
         ctx.save_for_backward(x, index, inverse, weight)
-        ctx.classes, ctx.ops, ctx.with_bias = classes, ops, bias is not None
-        return ops.stencil_linear(x, index, weight, bias, classes)
+        ctx.classes, ctx.ops, ctx.amx, ctx.with_bias = classes, ops, amx, bias is not None
+        product = ops.stencil_linear_amx if amx else ops.stencil_linear
+        return product(x, index, weight, bias, classes)
 
     @staticmethod
     @once_differentiable
@@ -157,28 +159,32 @@ class _StencilLinear(torch.autograd.Function):
         if ctx.needs_input_grad[0]:
             grad_x = ops.stencil_linear_backward_input(grad, inverse, weight, classes, x.size(0))
         if ctx.needs_input_grad[3]:
-            grad_w = ops.stencil_linear_backward_weight(grad, x, index, classes)
+            weights = ops.stencil_linear_amx_backward_weight if ctx.amx else None
+            weights = weights or ops.stencil_linear_backward_weight
+            grad_w = weights(grad, x, index, classes)
         if ctx.with_bias and ctx.needs_input_grad[4]:
-            grad_b = grad.view(classes, -1, grad.size(1)).sum(1).view(-1)
-        return grad_x, None, None, grad_w, grad_b, None, None
+            grad_b = grad.view(classes, -1, grad.size(1)).sum(1, dtype=torch.float32).view(-1)
+        return grad_x, None, None, grad_w, grad_b, None, None, None
 
 
 def fuses_stencil_linear(
     x: Tensor, weight: Tensor, bias: Tensor | None, inverse: Tensor | None, classes: int
 ) -> bool:
-    """Whether :func:`stencil_linear` runs the C++ kernel for these operands (``classes`` weight
+    """Whether :func:`stencil_linear` runs the C++ kernels for these operands (``classes`` weight
     sets): ``sphgnn.backend.stencil_linear`` (``"auto"``: up to
     ``kernel_stencil_linear_max_channels`` channels in and out), float32 CPU tensors on a CPU the
-    kernel runs on (under CPU autocast: in training only, ``x`` of any float dtype, cast to fp32,
-    up to ``kernel_stencil_linear_autocast_max_channels``), not traced, and the gather's inverse
-    where ``x`` needs a gradient."""
+    kernel runs on, not traced, and the gather's inverse where ``x`` needs a gradient. Under CPU
+    bf16 autocast, on a CPU with AMX, the bf16 kernels on AMX tiles (``x`` of any float dtype,
+    cast to bf16); elsewhere in training only, up to
+    ``kernel_stencil_linear_autocast_max_channels``, the fp32 kernel on ``x`` cast to fp32."""
     return _stencil_kernels(x, weight, bias, inverse, classes) is not None
 
 
 def _stencil_kernels(
     x: Tensor, weight: Tensor, bias: Tensor | None, inverse: Tensor | None, classes: int
-) -> object | None:
-    """The kernels' namespace where :func:`fuses_stencil_linear` holds, else ``None``."""
+) -> tuple[object, torch.dtype] | None:
+    """The kernels' namespace and the dtype they take ``x`` in (bf16: the AMX kernels) where
+    :func:`fuses_stencil_linear` holds, else ``None``."""
     mode = backend.stencil_linear
     backend.check("stencil_linear", mode)
     if mode == "composed" or torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
@@ -186,13 +192,6 @@ def _stencil_kernels(
     if x.dim() != 2 or weight.dim() != 2 or x.size(0) == 0 or x.device.type != "cpu":
         return None
     widest = max(x.size(1), weight.size(0) // classes)
-    if torch.is_autocast_enabled("cpu"):  # in training, x cast to fp32 for narrow layers only
-        if not torch.is_grad_enabled():
-            return None  # without autograd the bf16 product is the faster one at every width
-        if widest > backend.kernel_stencil_linear_autocast_max_channels:
-            return None  # wider, the bf16 product is the faster one
-    elif x.dtype != torch.float32:
-        return None
     if inverse is None and torch.is_grad_enabled() and x.requires_grad:
         return None
     if inverse is not None and inverse.numel() > 16 * x.size(0):  # the kernel's readers a row
@@ -200,7 +199,20 @@ def _stencil_kernels(
     if mode == "auto" and widest > backend.kernel_stencil_linear_max_channels:
         return None
     tensors = (weight,) if bias is None else (weight, bias)
-    return kernels.stencil_linear_ops(*tensors)
+    if not torch.is_autocast_enabled("cpu"):
+        ops = kernels.stencil_linear_ops(*tensors) if x.dtype == torch.float32 else None
+        return None if ops is None else (ops, torch.float32)
+    backend.check("kernel_stencil_linear_amx", backend.kernel_stencil_linear_amx)
+    if torch.get_autocast_dtype("cpu") == torch.bfloat16 and backend.kernel_stencil_linear_amx:
+        ops = kernels.stencil_linear_amx_ops(*tensors)  # on AMX: bf16, training or not
+        if ops is not None:
+            return ops, torch.bfloat16
+    # else in training only (without autograd the bf16 product is the faster one) and narrow
+    # layers only (wider, the bf16 product is the faster one): the fp32 kernel, x cast to fp32
+    if not torch.is_grad_enabled() or widest > backend.kernel_stencil_linear_autocast_max_channels:
+        return None
+    ops = kernels.stencil_linear_ops(*tensors)
+    return None if ops is None else (ops, torch.float32)
 
 
 def stencil_linear(
@@ -241,11 +253,11 @@ def stencil_linear(
             f"and weight must be [G C_out, 4 C], got index {list(index.shape)}, x "
             f"{list(x.shape)} and weight {list(weight.shape)}"
         )
-    ops = _stencil_kernels(x, weight, bias, inverse, classes)
-    if ops is not None:
-        # under autocast x may be bf16: the kernel's layers take it in fp32 and give fp32
-        operands = x.float().contiguous(), index.contiguous(), inverse, weight.contiguous()
-        return _StencilLinear.apply(*operands, bias, classes, ops)
+    fused = _stencil_kernels(x, weight, bias, inverse, classes)
+    if fused is not None:  # under autocast: x in bf16 on AMX, else cast to fp32
+        ops, dtype = fused
+        operands = x.to(dtype).contiguous(), index.contiguous(), inverse, weight.contiguous()
+        return _StencilLinear.apply(*operands, bias, classes, ops, dtype == torch.bfloat16)
     h = gather_rows(x, index, inverse).view(rows, -1)
     if classes == 1:
         return F.linear(h, weight, bias)

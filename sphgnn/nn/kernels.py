@@ -6,8 +6,8 @@ They do in one pass over node features what :mod:`sphgnn.nn.functional` otherwis
 several PyTorch operations: the backward pass of a gather that reads each row ``k`` times
 (:func:`gather_sum`), BatchNorm with its residual and ReLU, the maximum of a face's children
 (max pooling), and the stencil gather with the product per orientation class of a mesh
-convolution (``stencil_linear.cpp``: AVX-512, float32; no stencil tensor is made), each forward
-and backward. The PyTorch
+convolution (``stencil_linear.cpp``: AVX-512, float32; ``stencil_linear_amx.cpp``: bfloat16 on
+AMX tiles, for bf16 autocast; no stencil tensor is made), each forward and backward. The PyTorch
 compositions stay the reference: ``sphgnn.backend.kernels = "torch"`` selects them, and the tests
 check each kernel against its reference.
 
@@ -104,8 +104,10 @@ def _count_flops(namespace: object) -> None:
 
     formulas = {
         namespace.stencil_linear: forward,
+        namespace.stencil_linear_amx: forward,
         namespace.stencil_linear_backward_input: backward_input,
         namespace.stencil_linear_backward_weight: backward_weight,
+        namespace.stencil_linear_amx_backward_weight: backward_weight,
     }
     for target, formula in formulas.items():
         if target not in flop_counter.flop_registry:  # a second load registers nothing
@@ -162,6 +164,19 @@ def stencil_linear_ops(*tensors: Tensor) -> object | None:
     return namespace if _state["avx512"] else None
 
 
+def stencil_linear_amx_ops(*tensors: Tensor) -> object | None:
+    """The kernels' namespace when their bf16 stencil product on AMX tiles
+    (``stencil_linear_amx.cpp``: layers under bf16 autocast) runs on these parameters: float32
+    CPU tensors, the kernels allowed and built, a CPU with AMX-BF16 whose tile state the
+    operating system grants; else ``None``."""
+    namespace = stencil_linear_ops(*tensors)
+    if namespace is None:
+        return None
+    if "amx" not in _state:
+        _state["amx"] = bool(ops().stencil_linear_amx_supported())
+    return namespace if _state["amx"] else None
+
+
 def gather_sum(src: Tensor, index: Tensor, reads: int) -> Tensor:
     """``src.index_select(0, index).view(reads, -1, C).sum(0)`` in one pass: ``[R, C]`` from
     ``src`` ``[M, C]`` and ``index`` ``[reads R]``; the kernel where :func:`available`, else that
@@ -181,5 +196,6 @@ __all__ = [
     "build_directory",
     "gather_sum",
     "ops",
+    "stencil_linear_amx_ops",
     "stencil_linear_ops",
 ]
