@@ -75,10 +75,12 @@ library's product on the gathered stencils is faster: its tiles reuse each weigh
 
 kernel_stencil_linear_amx: bool = True
 """Under CPU bf16 autocast (``train.precision: bf16``, ``--precision bf16``), on a CPU with
-AMX-BF16 (Intel Sapphire Rapids and later): the fused stencil product in bf16, its forward and
-weight gradient on AMX tiles and its input gradient by the fp32 kernel on the bf16 gradient
-(float32 sums, bf16 features in and out), in training and inference. ``False``: the route of
-CPUs without AMX (:data:`kernel_stencil_linear_autocast_max_channels`)."""
+AMX-BF16 (Intel Sapphire Rapids and later): the fused stencil product's forward and weight
+gradient multiply on AMX tiles, their operands rounded to bf16, the sums, the features and the
+gradients in fp32 (the input gradient is the fp32 kernel's), in training and inference.
+Rounding the features and gradients between layers to bf16 as well cost the synthetic
+default's accuracy (3 of 3 seeds). ``False``: the route of CPUs without AMX
+(:data:`kernel_stencil_linear_autocast_max_channels`)."""
 
 kernel_stencil_linear_autocast_max_channels: int = 48
 """In training under CPU autocast without the AMX kernels (:data:`kernel_stencil_linear_amx`):

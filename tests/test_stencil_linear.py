@@ -313,9 +313,9 @@ AMX_SHAPES = SHAPES + [(97, 97, 19, 19, 1), (1030, 1030, 19, 19, 2), (600, 600, 
 
 
 @pytest.mark.parametrize(("rows", "sources", "cin", "cout", "classes"), AMX_SHAPES)
-def test_the_amx_kernels_are_the_product_rounded_once(amx, rows, sources, cin, cout, classes):
-    # on small integers every value is exact until the one rounding to bf16 (the forward's
-    # output) or none at all (the fp32 weight gradient): equality with the float64 reference
+def test_the_amx_kernels_sum_exactly(amx, rows, sources, cin, cout, classes):
+    # on small integers the bf16 operands and every float32 sum are exact: equality with the
+    # float64 reference, forward and weight gradient
     g = torch.Generator().manual_seed(rows + cin)
     index, _ = _stencil(rows, sources, g)
     x = _integers((sources, cin), -3, 3, g)
@@ -323,34 +323,31 @@ def test_the_amx_kernels_are_the_product_rounded_once(amx, rows, sources, cin, c
     bias = _integers((classes * cout,), -4, 4, g)
     grad = _integers((rows, cout), -3, 3, g)
     y = amx.stencil_linear_amx(x.bfloat16(), index, weight, bias, classes)
-    assert y.dtype == torch.bfloat16
-    assert torch.equal(y, _reference(x, index, weight, bias, classes).bfloat16())
+    assert y.dtype == torch.float32
+    assert torch.equal(y.double(), _reference(x, index, weight, bias, classes))
     w = weight.double().requires_grad_()
     (want,) = torch.autograd.grad(_reference(x, index, w, None, classes), w, grad.double())
-    got = amx.stencil_linear_amx_backward_weight(grad.bfloat16(), x.bfloat16(), index, classes)
+    got = amx.stencil_linear_amx_backward_weight(grad, x.bfloat16(), index, classes)
     assert got.dtype == torch.float32 and torch.equal(got.double(), want)
 
 
-def test_the_amx_kernels_agree_with_fp32_at_bf16_precision(amx, at_thread_counts):
+def test_the_amx_kernels_round_only_the_products_operands(amx, at_thread_counts):
+    # the fp32 kernels on the same operands rounded to bf16: the same sums in another order
     g = torch.Generator().manual_seed(3)
-    index, inverse = _stencil(3000, 3000, g)
+    index, _ = _stencil(3000, 3000, g)
     x, grad = torch.randn(3000, 38, generator=g), torch.randn(3000, 19, generator=g)
     weight, bias = torch.randn(38, 152, generator=g) / 8, torch.randn(38, generator=g)
-    xb, gb = x.bfloat16(), grad.bfloat16()
+    xb, rounded = x.bfloat16(), weight.bfloat16().float()
     y = amx.stencil_linear_amx(xb, index, weight, bias, 2)
-    want = _reference(xb.float(), index, weight.bfloat16().float(), bias, 2)
-    torch.testing.assert_close(y.double(), want, rtol=2**-8, atol=1e-6)  # one bf16 rounding
-    gw = amx.stencil_linear_amx_backward_weight(gb, xb, index, 2)
-    want_gw = amx.stencil_linear_backward_weight(gb.float(), xb.float(), index, 2)
-    torch.testing.assert_close(gw, want_gw, rtol=1e-5, atol=1e-4)  # the same sums, fp32
-    # the input gradient of a bf16 gradient: the fp32 kernel on it widened, rounded once
-    gx = amx.stencil_linear_backward_input(gb, inverse, weight, 2, 3000)
-    want_gx = amx.stencil_linear_backward_input(gb.float(), inverse, weight, 2, 3000)
-    assert gx.dtype == torch.bfloat16 and torch.equal(gx, want_gx.bfloat16())
+    want = amx.stencil_linear(xb.float(), index, rounded, bias, 2)
+    torch.testing.assert_close(y, want, rtol=1e-5, atol=1e-5)
+    gw = amx.stencil_linear_amx_backward_weight(grad, xb, index, 2)
+    want_gw = amx.stencil_linear_backward_weight(grad.bfloat16().float(), xb.float(), index, 2)
+    torch.testing.assert_close(gw, want_gw, rtol=1e-5, atol=1e-4)
     results = at_thread_counts(
         lambda: (
             amx.stencil_linear_amx(xb, index, weight, bias, 2),
-            amx.stencil_linear_amx_backward_weight(gb, xb, index, 2),
+            amx.stencil_linear_amx_backward_weight(grad, xb, index, 2),
         )
     )
     for a, b in zip(*results):
@@ -365,40 +362,45 @@ def test_the_amx_kernels_refuse_what_they_cannot_read(amx):
         amx.stencil_linear_amx(x.float(), torch.arange(8), weight, None, 2)
     with pytest.raises(RuntimeError, match=r"float32 \[G N, 4 C\]"):
         amx.stencil_linear_amx(x, torch.arange(8), weight.bfloat16(), None, 2)
+    with pytest.raises(RuntimeError, match="grad must be a float32"):
+        amx.stencil_linear_amx_backward_weight(torch.randn(2, 2).bfloat16(), x, torch.arange(8), 2)
     for bad in (-1, 8):
         with pytest.raises(RuntimeError, match="out of range"):
             amx.stencil_linear_amx_backward_weight(
-                torch.randn(2, 2).bfloat16(), x, torch.tensor([0, 1, 2, 3, 4, 5, bad, 7]), 2
+                torch.randn(2, 2), x, torch.tensor([0, 1, 2, 3, 4, 5, bad, 7]), 2
             )
 
 
 @pytest.mark.parametrize("training", [True, False])
 def test_under_bf16_autocast_a_layer_takes_the_amx_kernels(amx, monkeypatch, recording, training):
+    # the products in bf16, the features and x's gradient in fp32
     conv = _layer("oriented")
     x, stencil = _layout_run(conv)
-    xb = x.detach().bfloat16().requires_grad_(training)
+    x = x.detach().requires_grad_(training)
     grad = torch.randn(x.size(0), 19, generator=torch.Generator().manual_seed(6))
     calls = []
     monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(amx, calls))
     with torch.autocast("cpu", dtype=torch.bfloat16), torch.set_grad_enabled(training):
-        y = conv(xb, stencil=stencil)
-    assert y.dtype == torch.bfloat16
+        y = conv(x, stencil=stencil)
+    assert y.dtype == torch.float32
     if not training:
         assert calls == ["stencil_linear_amx"]
         return
-    got = torch.autograd.grad(y, [xb, *conv.parameters()], grad.bfloat16())
+    got = torch.autograd.grad(y, [x, *conv.parameters()], grad)
     assert calls == [
         "stencil_linear_amx",
         "stencil_linear_backward_input",
         "stencil_linear_amx_backward_weight",
     ]
-    assert [t.dtype for t in got] == [torch.bfloat16, torch.float32, torch.float32]
-    # against the same layer on the bf16 product (autocast's composed path)
-    x32 = xb.detach().requires_grad_()
-    with backend.switches(stencil_linear="composed"), torch.autocast("cpu", torch.bfloat16):
-        want_y = conv(x32, stencil=stencil)
-    want = torch.autograd.grad(want_y, [x32, *conv.parameters()], grad.bfloat16())
-    torch.testing.assert_close(y.float(), want_y.float(), rtol=2**-7, atol=2e-2)
-    for a, b in zip(got, want):
-        scale = b.float().abs().max()
-        torch.testing.assert_close(a.float() / scale, b.float() / scale, rtol=0, atol=2e-2)
+    assert all(t.dtype == torch.float32 for t in got)
+    # against the same layer on fp32 operands rounded to bf16: the fp32 kernels
+    rounded = _layer("oriented")
+    with torch.no_grad():
+        rounded.lin.weight.copy_(conv.lin.weight.bfloat16())
+    xr = x.detach().bfloat16().float().requires_grad_()
+    want_y = rounded(xr, stencil=stencil)
+    torch.testing.assert_close(y, want_y, rtol=1e-5, atol=1e-5)
+    (want_gx,) = torch.autograd.grad(want_y, xr, grad)
+    (exact_gx,) = torch.autograd.grad(conv(x, stencil=stencil), x, grad)
+    torch.testing.assert_close(got[0], exact_gx, rtol=1e-5, atol=1e-5)  # the fp32 kernel: exact
+    assert not torch.equal(want_gx, exact_gx)  # (rounding the weights would have shown)

@@ -465,9 +465,12 @@ def test_bf16_training_multiplies_in_bf16_and_keeps_fp32_weights(
     conv.register_forward_hook(lambda module, args, out: seen.append(out.dtype))
     batch = torch.utils.data.default_collate([trainer.train_set[i] for i in range(2)])
     before = [p.detach().clone() for p in trainer.model.parameters()]
-    # every layer on the bf16 product: by default autocast leaves the narrowest layers on the
-    # fp32 stencil kernel (tests/test_stencil_linear.py), which would hide what this checks
-    with backend.switches(kernel_stencil_linear_autocast_max_channels=0):
+    # every layer on the bf16 product: by default autocast leaves the narrow layers' features in
+    # fp32 (the AMX kernels, or the fp32 kernel: tests/test_stencil_linear.py), which would hide
+    # what this checks
+    with backend.switches(
+        kernel_stencil_linear_amx=False, kernel_stencil_linear_autocast_max_channels=0
+    ):
         loss = trainer.train_step(batch)
     assert seen and set(seen) == {dtype}  # the products ran at the precision asked for
     assert torch.isfinite(loss)

@@ -128,10 +128,10 @@ AVX512_FN void forward_rows_of(const float* x, const int64_t* index, int64_t C, 
 // `inverse`) are taken in the order of their weight set (o, slot): where the MR rows' j-th
 // readers share it (most tiles of a closed mesh's layout), each weight vector is loaded once
 // for all MR rows instead of once a row.
-template <int MR, int NV, typename Out>
+template <int MR, int NV>
 AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sources,
                           int64_t reads, int64_t m0, int rows, const float* wb, int64_t ld,
-                          int64_t N, int64_t per, int64_t positions, Out* out, int64_t C,
+                          int64_t N, int64_t per, int64_t positions, float* out, int64_t C,
                           __mmask16 last) {
   int64_t reader[MR][kMaxReads];  // the rows reading each source row, by weight set
   int64_t set[MR][kMaxReads];     // their weight sets o * 4 + slot
@@ -186,20 +186,10 @@ AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sou
   UNROLL
   for (int i = 0; i < MR; ++i) {
     if (i >= rows) break;
-    Out* o = out + (m0 + i) * C;
+    float* o = out + (m0 + i) * C;
     UNROLL
-    for (int v = 0; v < NV; ++v)
-      sphgnn::store16(o + kLanes * v, v < NV - 1 ? __mmask16(0xFFFF) : last, acc[i][v]);
-  }
-}
-
-// Values first * 16 .. last * 16 - 1 of src [n] as float32 at dst (a bfloat16 gradient widened
-// for the input gradient's products).
-AVX512_FN void widen(const c10::BFloat16* src, int64_t n, int64_t first, int64_t last,
-                     float* dst) {
-  for (int64_t v = first; v < last; ++v) {
-    const __mmask16 m = sphgnn::first_lanes(n - kLanes * v);
-    _mm512_mask_storeu_ps(dst + kLanes * v, m, sphgnn::load16(src + kLanes * v, m));
+    for (int v = 0; v < NV - 1; ++v) _mm512_storeu_ps(o + kLanes * v, acc[i][v]);
+    _mm512_mask_storeu_ps(o + kLanes * (NV - 1), last, acc[i][NV - 1]);
   }
 }
 
@@ -336,7 +326,8 @@ at::Tensor stencil_linear(const at::Tensor& x, const at::Tensor& index, const at
   const int64_t count = slices_of(N), tasks = (per + kRowTask - 1) / kRowTask;
   for (int64_t i = 0; i < count; ++i) {
     const Slice n(N, i, count);
-    sphgnn::Aligned<float> packed(classes * K * n.ld), shift(classes * n.ld);  // [G][K][ld], [G][ld]
+    // [G][K][ld], [G][ld]
+    sphgnn::Aligned<float> packed(classes * K * n.ld), shift(classes * n.ld);
     for (int64_t o = 0; o < classes; ++o)
       for (int64_t j = 0; j < n.width; ++j) {
         for (int64_t k = 0; k < K; ++k)
@@ -372,29 +363,13 @@ at::Tensor stencil_linear(const at::Tensor& x, const at::Tensor& index, const at
 at::Tensor stencil_linear_backward_input(const at::Tensor& grad_in, const at::Tensor& inverse,
                                          const at::Tensor& weight, int64_t classes,
                                          int64_t sources) {
-  // a bfloat16 gradient (a layer under bf16 autocast): widened for the products, and the input
-  // gradient given in bfloat16, each value rounded once
-  const bool bf16 = grad_in.scalar_type() == at::kBFloat16;
-  auto grad = grad_in.contiguous();
+  const auto grad = grad_in.contiguous();
   TORCH_CHECK(supported(), "sphgnn: stencil_linear needs a CPU with AVX-512F");
-#if SPHGNN_AVX512
-  if (bf16) {
-    auto wide = at::empty(grad.sizes(), grad.options().dtype(at::kFloat));
-    const c10::BFloat16* src = grad.data_ptr<c10::BFloat16>();
-    float* dst = wide.data_ptr<float>();
-    const int64_t n = grad.numel();
-    at::parallel_for(0, (n + kLanes - 1) / kLanes, 4096, [&](int64_t first, int64_t last) {
-      widen(src, n, first, last, dst);
-    });
-    grad = wide;
-  }
-#endif
   TORCH_CHECK(grad.scalar_type() == at::kFloat && grad.dim() == 2 &&
                   weight.scalar_type() == at::kFloat && weight.dim() == 2 &&
                   weight.is_contiguous() && weight.size(0) == classes * grad.size(1) &&
                   weight.size(1) % kSlots == 0 && grad.size(0) % classes == 0,
-              "sphgnn: grad [R, N] (float32 or bfloat16) and float32 weight [G N, 4 C] of "
-              "stencil_linear expected");
+              "sphgnn: grad [R, N] and weight [G N, 4 C] of stencil_linear expected");
   const int64_t R = grad.size(0), N = grad.size(1), K = weight.size(1), C = K / kSlots;
   const int64_t positions = kSlots * R, per = R / classes;
   TORCH_CHECK(inverse.dim() == 1 && inverse.scalar_type() == at::kLong &&
@@ -406,7 +381,7 @@ at::Tensor stencil_linear_backward_input(const at::Tensor& grad_in, const at::Te
   const int64_t M = sources, reads = positions / sources;
   TORCH_CHECK(reads <= kMaxReads, "sphgnn: stencil_linear takes at most ", kMaxReads,
               " readers a source row, got ", reads);
-  auto out = at::empty({M, C}, grad_in.options());
+  auto out = at::empty({M, C}, grad.options());
 #if SPHGNN_AVX512
   const float* w = weight.data_ptr<float>();
   const float* g = grad.data_ptr<float>();
@@ -422,30 +397,25 @@ at::Tensor stencil_linear_backward_input(const at::Tensor& grad_in, const at::Te
           for (int64_t j = 0; j < c.width; ++j)
             packed.data[((o * kSlots + s) * N + n) * c.ld + j] =
                 w[(o * N + n) * K + s * C + c.first + j];
+    float* op = out.data_ptr<float>() + c.first;
     constexpr int MR = 4;
-    const auto tiles = [&](auto* op) {
-      at::parallel_for(0, (M + MR - 1) / MR, 64, [&](int64_t first, int64_t last) {
-        for (int64_t t = first; t < last; ++t) {
-          const int64_t m0 = t * MR;
-          const int rows = int(std::min<int64_t>(MR, M - m0));
-          const __mmask16 tail = tail_mask(c.width);
-          switch (c.vectors) {
-            case 1: input_tile<MR, 1>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
-                                      positions, op, C, tail); break;
-            case 2: input_tile<MR, 2>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
-                                      positions, op, C, tail); break;
-            case 3: input_tile<MR, 3>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
-                                      positions, op, C, tail); break;
-            default: input_tile<MR, 4>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
-                                       positions, op, C, tail);
-          }
+    at::parallel_for(0, (M + MR - 1) / MR, 64, [&](int64_t first, int64_t last) {
+      for (int64_t t = first; t < last; ++t) {
+        const int64_t m0 = t * MR;
+        const int rows = int(std::min<int64_t>(MR, M - m0));
+        const __mmask16 tail = tail_mask(c.width);
+        switch (c.vectors) {
+          case 1: input_tile<MR, 1>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
+                                    positions, op, C, tail); break;
+          case 2: input_tile<MR, 2>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
+                                    positions, op, C, tail); break;
+          case 3: input_tile<MR, 3>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
+                                    positions, op, C, tail); break;
+          default: input_tile<MR, 4>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
+                                     positions, op, C, tail);
         }
-      });
-    };
-    if (bf16)
-      tiles(out.data_ptr<c10::BFloat16>() + c.first);
-    else
-      tiles(out.data_ptr<float>() + c.first);
+      }
+    });
   }
 #endif
   return out;
@@ -474,7 +444,8 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
   const float* g = grad.data_ptr<float>();
   const float* xp = x.data_ptr<float>();
   const int64_t* idx = index.data_ptr<int64_t>();
-  sphgnn::Aligned<float> parts(classes * blocks * B * ld, false);  // [G][block][B][ld], zeroed by its task
+  // [G][block][B][ld], zeroed by its task
+  sphgnn::Aligned<float> parts(classes * blocks * B * ld, false);
   std::atomic<bool> outside{false};
   at::parallel_for(0, classes * blocks, 1, [&](int64_t first, int64_t last) {
     std::vector<float> stencils(kGatherRows * K);

@@ -1,18 +1,21 @@
-// The fused stencil product of stencil_linear.cpp in bfloat16 on AMX tiles (Intel Sapphire
-// Rapids and later), for training under bf16 autocast: the gather and the per-class product
-// with float32 accumulation, no [R, 4 C] stencil tensor kept for the backward pass.
+// The fused stencil product of stencil_linear.cpp with its products in bfloat16 on AMX tiles
+// (Intel Sapphire Rapids and later), for layers under bf16 autocast: the products' operands
+// rounded to bf16, their sums and the features in float32, no [R, 4 C] stencil tensor kept for
+// the backward pass.
 //
 //   sphgnn::stencil_linear_amx(x bf16 [M, C], index [4 R], weight f32 [G N, 4 C], bias? f32,
-//       classes G) -> bf16 [R, N]: stencil_linear's product on x and weight rounded to bf16,
-//       summed in float32, plus the bias, rounded to bf16 once.
-//   sphgnn::stencil_linear_amx_backward_weight(grad bf16 [R, N], x bf16, index, classes)
-//       -> f32 [G N, 4 C]: class o's block sum_r grad[r]^T stencil[r], summed in float32 over
-//       fixed blocks of rows added in order (independent of the thread count).
+//       classes G) -> f32 [R, N]: stencil_linear's product on x and weight rounded to bf16,
+//       summed in float32, plus the bias.
+//   sphgnn::stencil_linear_amx_backward_weight(grad f32 [R, N], x bf16, index, classes)
+//       -> f32 [G N, 4 C]: class o's block sum_r grad[r]^T stencil[r], grad rounded to bf16,
+//       summed in float32 over fixed blocks of rows added in order (independent of the thread
+//       count).
 //   sphgnn::stencil_linear_amx_supported() -> bool: AMX-BF16 on the CPU and the tile state
 //       granted by the kernel (Linux's arch_prctl), and AVX-512 for the gathers.
 //
 // (The input gradient takes stencil_linear.cpp's float32 kernel: at these widths it is the
-// faster one, and the products of x's gradient want no AMX of their own.)
+// faster one. Rounding the features and x's gradient to bf16 between layers as well cost the
+// synthetic default's accuracy in training, 3 of 3 seeds.)
 //
 // A tile product C[16 x 16] += A[16 x 32] B[32 x 16] takes A's 16 rows of 32 bf16 values and B
 // as 16 rows of 16 pairs (the pairs along the sum). The forward's A is 16 stencil rows gathered
@@ -164,9 +167,9 @@ AMX_INLINE void pair_rows(const BF16* a, const BF16* b, int64_t n, BF16* dst) {
 // ---------------------------------------------------------------------------------- forward
 // Rows begin .. end - 1 of one class: 16 stencils at a time gathered into a ([16][Kp], zero
 // beyond 4 C), times the class's packed weights wp ([Kp / 2][Np][2]) into c ([16][Np]), then
-// the bias added and each value rounded to out.
+// the bias added and the valid rows and columns stored to out.
 AMX_FN void forward_rows(const BF16* x, const int64_t* index, int64_t C, const BF16* wp,
-                         int64_t Kp, int64_t Np, const float* bias, BF16* out, int64_t N,
+                         int64_t Kp, int64_t Np, const float* bias, float* out, int64_t N,
                          int64_t begin, int64_t end, BF16* a, float* c) {
   for (int64_t r0 = begin; r0 < end; r0 += kRows) {
     const int64_t rows = std::min(kRows, end - r0);
@@ -182,22 +185,22 @@ AMX_FN void forward_rows(const BF16* x, const int64_t* index, int64_t C, const B
         const __mmask16 m = sphgnn::first_lanes(N - n);
         __m512 v = _mm512_load_ps(c + i * Np + n);
         if (bias) v = _mm512_add_ps(v, _mm512_maskz_loadu_ps(m, bias + n));
-        sphgnn::store16(out + (r0 + i) * N + n, m, v);
+        _mm512_mask_storeu_ps(out + (r0 + i) * N + n, m, v);
       }
   }
 }
 
 // -------------------------------------------------------------------------- backward weight
-// Rows begin .. end - 1 of one class (at most `block`): A = the gradient transposed ([Np][Rp],
-// Rp the rows rounded up to 32, zero beyond), B = their stencils packed by pairs of rows
-// ([Rp / 2][Kp][2], zero beyond), their product into part ([Np][Kp]).
-AMX_FN void weight_block(const BF16* grad, const BF16* x, const int64_t* index, int64_t N,
+// Rows begin .. end - 1 of one class (at most `block`): A = the gradient transposed and rounded
+// ([Np][Rp], Rp the rows rounded up to 32, zero beyond), B = their stencils packed by pairs of
+// rows ([Rp / 2][Kp][2], zero beyond), their product into part ([Np][Kp]).
+AMX_FN void weight_block(const float* grad, const BF16* x, const int64_t* index, int64_t N,
                          int64_t C, int64_t begin, int64_t end, int64_t Np, int64_t Kp,
                          int64_t Rp, BF16* gt, BF16* h, float* part) {
   const int64_t rows = end - begin;
   for (int64_t n = 0; n < N; ++n) {  // the transpose, rows past the block zero
     BF16* column = gt + n * Rp;
-    for (int64_t r = 0; r < rows; ++r) column[r] = grad[(begin + r) * N + n];
+    for (int64_t r = 0; r < rows; ++r) column[r] = BF16(grad[(begin + r) * N + n]);
     std::fill(column + rows, column + Rp, BF16(0));
   }
   for (int64_t r = 0; r < rows; r += 2) {
@@ -246,7 +249,7 @@ at::Tensor stencil_linear_amx(const at::Tensor& x, const at::Tensor& index,
   const int64_t N = weight.size(0) / classes, per = R / classes;
   check(!bias || (bias->numel() == classes * N && bias->scalar_type() == at::kFloat),
         "bias must be float32 [G N]");
-  auto out = at::empty({R, N}, x.options());
+  auto out = at::empty({R, N}, x.options().dtype(at::kFloat));
 #if SPHGNN_AVX512
   const int64_t Kp = round_up(K, kDepth), Np = round_up(N, kLanes);
   const float* w = weight.data_ptr<float>();
@@ -259,7 +262,7 @@ at::Tensor stencil_linear_amx(const at::Tensor& x, const at::Tensor& index,
   const float* bp = bias ? b.data_ptr<float>() : nullptr;
   const int64_t* idx = index.data_ptr<int64_t>();
   const BF16* xp = x.data_ptr<BF16>();
-  BF16* op = out.data_ptr<BF16>();
+  float* op = out.data_ptr<float>();
   const int64_t tasks = (per + kRowTask - 1) / kRowTask;
   std::atomic<bool> outside{false};
   at::parallel_for(0, classes * tasks, 1, [&](int64_t first, int64_t last) {
@@ -285,8 +288,9 @@ at::Tensor stencil_linear_amx(const at::Tensor& x, const at::Tensor& index,
 at::Tensor stencil_linear_amx_backward_weight(const at::Tensor& grad_in, const at::Tensor& x,
                                               const at::Tensor& index, int64_t classes) {
   const auto grad = grad_in.contiguous();
-  check_bf16(grad, "grad must be a bfloat16 CPU tensor [R, N]");
   check_bf16(x, "x must be a contiguous bfloat16 CPU tensor [M, C]");
+  check(grad.device().is_cpu() && grad.scalar_type() == at::kFloat && grad.dim() == 2,
+        "grad must be a float32 CPU tensor [R, N]");
   check_index(index, classes);
   check(index.numel() == kSlots * grad.size(0), "index must hold 4 rows for each row of grad");
   const int64_t R = grad.size(0), N = grad.size(1), C = x.size(1), K = kSlots * C;
@@ -294,10 +298,10 @@ at::Tensor stencil_linear_amx_backward_weight(const at::Tensor& grad_in, const a
   // fixed blocks of rows (at most 32 a class), summed in order: independent of the threads
   const int64_t block = std::max<int64_t>(256, (per + 31) / 32);
   const int64_t blocks = std::max<int64_t>(1, (per + block - 1) / block);
-  auto out = at::empty({classes * N, K}, grad.options().dtype(at::kFloat));
+  auto out = at::empty({classes * N, K}, grad.options());
 #if SPHGNN_AVX512
   const int64_t Kp = round_up(K, kLanes), Np = round_up(N, kRows), Rp = round_up(block, kDepth);
-  const BF16* g = grad.data_ptr<BF16>();
+  const float* g = grad.data_ptr<float>();
   const BF16* xp = x.data_ptr<BF16>();
   const int64_t* idx = index.data_ptr<int64_t>();
   sphgnn::Aligned<float> parts(classes * blocks * Np * Kp, false);  // [G][block][Np][Kp]

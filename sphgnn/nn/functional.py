@@ -139,13 +139,17 @@ def gather_rows(x: Tensor, index: Tensor, inverse: Tensor | None = None) -> Tens
 class _StencilLinear(torch.autograd.Function):
     """:func:`stencil_linear` by the C++ kernels: the forward saves ``x``, not its ``[R, 4 C]``
     stencils; the backward reads each row's readers from the gather's inverse (input) and the
-    stencils from ``x`` again (weights). With ``amx``, ``x`` is bf16: the forward and the weight
-    gradient run on AMX tiles, the input gradient the fp32 kernel on the bf16 gradient widened."""
+    stencils from ``x`` again (weights). With ``amx`` (bf16 autocast) the forward and the weight
+    gradient multiply on AMX tiles, ``x`` and the gradient rounded to bf16 for the products only:
+    the output and ``x``'s gradient (the fp32 kernel) stay fp32."""
 
     @staticmethod
     def forward(ctx, x, index, inverse, weight, bias, classes: int, ops: object, amx: bool):
-        ctx.save_for_backward(x, index, inverse, weight)
         ctx.classes, ctx.ops, ctx.amx, ctx.with_bias = classes, ops, amx, bias is not None
+        ctx.x_dtype, ctx.rows = x.dtype, x.size(0)
+        if amx:
+            x = x.to(torch.bfloat16)  # the products' operand, kept for the weight gradient
+        ctx.save_for_backward(x, index, inverse, weight)
         product = ops.stencil_linear_amx if amx else ops.stencil_linear
         return product(x, index, weight, bias, classes)
 
@@ -157,13 +161,15 @@ class _StencilLinear(torch.autograd.Function):
         grad = grad.contiguous()
         grad_x = grad_w = grad_b = None
         if ctx.needs_input_grad[0]:
-            grad_x = ops.stencil_linear_backward_input(grad, inverse, weight, classes, x.size(0))
+            grad_x = ops.stencil_linear_backward_input(grad, inverse, weight, classes, ctx.rows)
+            grad_x = grad_x.to(ctx.x_dtype)
         if ctx.needs_input_grad[3]:
-            weights = ops.stencil_linear_amx_backward_weight if ctx.amx else None
-            weights = weights or ops.stencil_linear_backward_weight
-            grad_w = weights(grad, x, index, classes)
+            if ctx.amx:
+                grad_w = ops.stencil_linear_amx_backward_weight(grad, x, index, classes)
+            else:
+                grad_w = ops.stencil_linear_backward_weight(grad, x, index, classes)
         if ctx.with_bias and ctx.needs_input_grad[4]:
-            grad_b = grad.view(classes, -1, grad.size(1)).sum(1, dtype=torch.float32).view(-1)
+            grad_b = grad.view(classes, -1, grad.size(1)).sum(1).view(-1)
         return grad_x, None, None, grad_w, grad_b, None, None, None
 
 
@@ -174,16 +180,16 @@ def fuses_stencil_linear(
     sets): ``sphgnn.backend.stencil_linear`` (``"auto"``: up to
     ``kernel_stencil_linear_max_channels`` channels in and out), float32 CPU tensors on a CPU the
     kernel runs on, not traced, and the gather's inverse where ``x`` needs a gradient. Under CPU
-    bf16 autocast, on a CPU with AMX, the bf16 kernels on AMX tiles (``x`` of any float dtype,
-    cast to bf16); elsewhere in training only, up to
+    bf16 autocast, on a CPU with AMX, the kernels with bf16 products on AMX tiles (``x`` of any
+    float dtype; fp32 out); elsewhere in training only, up to
     ``kernel_stencil_linear_autocast_max_channels``, the fp32 kernel on ``x`` cast to fp32."""
     return _stencil_kernels(x, weight, bias, inverse, classes) is not None
 
 
 def _stencil_kernels(
     x: Tensor, weight: Tensor, bias: Tensor | None, inverse: Tensor | None, classes: int
-) -> tuple[object, torch.dtype] | None:
-    """The kernels' namespace and the dtype they take ``x`` in (bf16: the AMX kernels) where
+) -> tuple[object, bool] | None:
+    """The kernels' namespace and whether they are the AMX ones where
     :func:`fuses_stencil_linear` holds, else ``None``."""
     mode = backend.stencil_linear
     backend.check("stencil_linear", mode)
@@ -201,18 +207,18 @@ def _stencil_kernels(
     tensors = (weight,) if bias is None else (weight, bias)
     if not torch.is_autocast_enabled("cpu"):
         ops = kernels.stencil_linear_ops(*tensors) if x.dtype == torch.float32 else None
-        return None if ops is None else (ops, torch.float32)
+        return None if ops is None else (ops, False)
     backend.check("kernel_stencil_linear_amx", backend.kernel_stencil_linear_amx)
     if torch.get_autocast_dtype("cpu") == torch.bfloat16 and backend.kernel_stencil_linear_amx:
-        ops = kernels.stencil_linear_amx_ops(*tensors)  # on AMX: bf16, training or not
+        ops = kernels.stencil_linear_amx_ops(*tensors)  # on AMX: training or not
         if ops is not None:
-            return ops, torch.bfloat16
+            return ops, True
     # else in training only (without autograd the bf16 product is the faster one) and narrow
     # layers only (wider, the bf16 product is the faster one): the fp32 kernel, x cast to fp32
     if not torch.is_grad_enabled() or widest > backend.kernel_stencil_linear_autocast_max_channels:
         return None
     ops = kernels.stencil_linear_ops(*tensors)
-    return None if ops is None else (ops, torch.float32)
+    return None if ops is None else (ops, False)
 
 
 def stencil_linear(
@@ -254,10 +260,12 @@ def stencil_linear(
             f"{list(x.shape)} and weight {list(weight.shape)}"
         )
     fused = _stencil_kernels(x, weight, bias, inverse, classes)
-    if fused is not None:  # under autocast: x in bf16 on AMX, else cast to fp32
-        ops, dtype = fused
-        operands = x.to(dtype).contiguous(), index.contiguous(), inverse, weight.contiguous()
-        return _StencilLinear.apply(*operands, bias, classes, ops, dtype == torch.bfloat16)
+    if fused is not None:  # under autocast: bf16 products on AMX, else x cast to fp32
+        ops, amx = fused
+        x = x.contiguous() if amx else x.float().contiguous()
+        return _StencilLinear.apply(
+            x, index.contiguous(), inverse, weight.contiguous(), bias, classes, ops, amx
+        )
     h = gather_rows(x, index, inverse).view(rows, -1)
     if classes == 1:
         return F.linear(h, weight, bias)

@@ -6,8 +6,9 @@ They do in one pass over node features what :mod:`sphgnn.nn.functional` otherwis
 several PyTorch operations: the backward pass of a gather that reads each row ``k`` times
 (:func:`gather_sum`), BatchNorm with its residual and ReLU, the maximum of a face's children
 (max pooling), and the stencil gather with the product per orientation class of a mesh
-convolution (``stencil_linear.cpp``: AVX-512, float32; ``stencil_linear_amx.cpp``: bfloat16 on
-AMX tiles, for bf16 autocast; no stencil tensor is made), each forward and backward. The PyTorch
+convolution (``stencil_linear.cpp``: AVX-512, float32; ``stencil_linear_amx.cpp``: its products
+in bfloat16 on AMX tiles, for bf16 autocast; no stencil tensor is made), each forward and
+backward. The PyTorch
 compositions stay the reference: ``sphgnn.backend.kernels = "torch"`` selects them, and the tests
 check each kernel against its reference.
 
