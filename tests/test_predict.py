@@ -10,12 +10,14 @@ import numpy as np
 import pytest
 import torch
 
+from sphgnn import backend
 from sphgnn._io import atomic_write_files
 from sphgnn.cli.predict import expand, output_stems
 from sphgnn.cli.predict import main as predict_main
 from sphgnn.data import render_panorama
 from sphgnn.images import read_rgb
 from sphgnn.inference import MAP_HEIGHT, DepthPredictor, output_paths
+from sphgnn.nn import kernels
 
 
 def panorama(path, h=32, seed=0):
@@ -237,14 +239,19 @@ def test_every_output_is_resized_once_from_the_one_depth_map(checkpoint, tmp_pat
     )
 
 
-def test_bf16_inference_multiplies_in_bfloat16_and_stays_close(checkpoint):
+@pytest.mark.parametrize("amx", [False, True])
+def test_bf16_inference_multiplies_in_bfloat16_and_stays_close(checkpoint, amx):
     rgb, _ = render_panorama(5, 2, 32, 64)
     fp32, bf16 = DepthPredictor(checkpoint), DepthPredictor(checkpoint, precision="bf16")
     seen = []
     conv = bf16.forward.encoder[0][0].conv1.conv
     conv.register_forward_hook(lambda m, i, o: seen.append(o.dtype))
-    a, b = fp32.predict(rgb), bf16.predict(rgb)
-    assert seen and set(seen) == {torch.bfloat16}  # the matrix products ran in bf16
+    with backend.switches(kernel_stencil_linear_amx=amx):
+        a, b = fp32.predict(rgb), bf16.predict(rgb)
+    # the bf16 product gives bf16 features; the AMX kernels (where the CPU has AMX) multiply in
+    # bf16 and give fp32 ones (the products' rounding shows in the outputs' difference below)
+    on_amx = amx and kernels.stencil_linear_amx_ops(conv.lin.weight) is not None
+    assert seen and set(seen) == {torch.float32 if on_amx else torch.bfloat16}
     assert a.dtype == b.dtype == np.float32
     rel = np.abs(a - b) / a
     assert 0 < np.median(rel) < 0.02 and rel.max() < 0.1  # 8 mantissa bits: about 0.4% per product
