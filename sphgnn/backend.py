@@ -75,22 +75,22 @@ library's product on the gathered stencils is faster: its tiles reuse each weigh
 
 kernel_stencil_linear_amx: bool = True
 """Under CPU bf16 autocast (``train.precision: bf16``, ``--precision bf16``), on a CPU with
-AMX-BF16 (Intel Sapphire Rapids and later): the fused stencil product's forward and weight
-gradient multiply on AMX tiles, their operands rounded to bf16, the sums, the features and the
-gradients in fp32 (the input gradient is the fp32 kernel's), in training and inference.
-Rounding the features and gradients between layers to bf16 as well cost the synthetic
-default's accuracy (3 of 3 seeds). ``False``: the route of CPUs without AMX
-(:data:`kernel_stencil_linear_autocast_max_channels`)."""
+AMX-BF16 (Intel Sapphire Rapids and later), up to
+:data:`kernel_stencil_linear_autocast_max_channels`: the fused stencil product's forward and
+weight gradient multiply on AMX tiles, their operands rounded to bf16, the sums, the features and
+the gradients in fp32 (the input gradient is the fp32 kernel's), in training and inference.
+Rounding the features and gradients between layers to bf16 as well cost the synthetic default's
+accuracy (3 of 3 seeds). ``False``: the route of CPUs without AMX (the fp32 kernel in training,
+the library's bf16 product in inference)."""
 
 kernel_stencil_linear_autocast_max_channels: int = 48
-"""In training under CPU autocast without the AMX kernels (:data:`kernel_stencil_linear_amx`):
-the widest input or output features that still take the fp32 kernel (``stencil_linear``
-``"auto"`` or ``"fused"``; the layer's input cast to fp32, its output fp32). At such widths the
-bf16 product gains little while the gathered stencil tensor, saved for the backward pass, costs
-the most: the synthetic default's bf16 step about 0.89x and the paper width's 0.91x with it
-(their 19-38 and 32-channel layers; the paper width's 64-channel ones are faster in bf16).
-Without autograd (``--precision bf16`` inference) every layer takes the bf16 product, the faster
-there. ``0``: every layer takes it in training too."""
+"""Under CPU autocast: the widest input or output features that take the kernels (``stencil_linear``
+``"auto"`` or ``"fused"``): on AMX the bf16 products (:data:`kernel_stencil_linear_amx`),
+elsewhere in training only the fp32 kernel (the layer's input cast to fp32, its output fp32).
+Wider, the library's bf16 product reuses each weight more: with the AMX kernels up to 128
+channels the paper width's bf16 step took 0.67x fp32's, up to 48 0.52x (paired). At these widths
+the bf16 product gains little while the gathered stencil tensor, saved for the backward pass,
+costs the most. ``0``: every layer takes the bf16 product."""
 
 STENCIL_LINEARS = ("auto", "fused", "composed")
 

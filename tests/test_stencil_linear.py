@@ -404,3 +404,14 @@ def test_under_bf16_autocast_a_layer_takes_the_amx_kernels(amx, monkeypatch, rec
     (exact_gx,) = torch.autograd.grad(conv(x, stencil=stencil), x, grad)
     torch.testing.assert_close(got[0], exact_gx, rtol=1e-5, atol=1e-5)  # the fp32 kernel: exact
     assert not torch.equal(want_gx, exact_gx)  # (rounding the weights would have shown)
+
+
+def test_under_bf16_autocast_wider_layers_take_the_bf16_product(amx, monkeypatch, recording):
+    conv = _layer("oriented")  # 19 channels in and out
+    x, stencil = _layout_run(conv)
+    calls = []
+    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(amx, calls))
+    limit = backend.switches(kernel_stencil_linear_autocast_max_channels=18)
+    with limit, torch.autocast("cpu", dtype=torch.bfloat16):
+        y = conv(x, stencil=stencil)
+    assert calls == [] and y.dtype == torch.bfloat16

@@ -180,9 +180,9 @@ def fuses_stencil_linear(
     sets): ``sphgnn.backend.stencil_linear`` (``"auto"``: up to
     ``kernel_stencil_linear_max_channels`` channels in and out), float32 CPU tensors on a CPU the
     kernel runs on, not traced, and the gather's inverse where ``x`` needs a gradient. Under CPU
-    bf16 autocast, on a CPU with AMX, the kernels with bf16 products on AMX tiles (``x`` of any
-    float dtype; fp32 out); elsewhere in training only, up to
-    ``kernel_stencil_linear_autocast_max_channels``, the fp32 kernel on ``x`` cast to fp32."""
+    autocast only up to ``kernel_stencil_linear_autocast_max_channels``: with bf16 on a CPU with
+    AMX the kernels with bf16 products on AMX tiles (``x`` of any float dtype; fp32 out),
+    elsewhere in training only the fp32 kernel on ``x`` cast to fp32."""
     return _stencil_kernels(x, weight, bias, inverse, classes) is not None
 
 
@@ -209,14 +209,14 @@ def _stencil_kernels(
         ops = kernels.stencil_linear_ops(*tensors) if x.dtype == torch.float32 else None
         return None if ops is None else (ops, False)
     backend.check("kernel_stencil_linear_amx", backend.kernel_stencil_linear_amx)
+    if widest > backend.kernel_stencil_linear_autocast_max_channels:
+        return None  # wider, the library's bf16 product is the faster one
     if torch.get_autocast_dtype("cpu") == torch.bfloat16 and backend.kernel_stencil_linear_amx:
         ops = kernels.stencil_linear_amx_ops(*tensors)  # on AMX: training or not
         if ops is not None:
             return ops, True
-    # else in training only (without autograd the bf16 product is the faster one) and narrow
-    # layers only (wider, the bf16 product is the faster one): the fp32 kernel, x cast to fp32
-    if not torch.is_grad_enabled() or widest > backend.kernel_stencil_linear_autocast_max_channels:
-        return None
+    if not torch.is_grad_enabled():  # else in training only: without autograd the bf16 product
+        return None  # is the faster one; in training the fp32 kernel, x cast to fp32
     ops = kernels.stencil_linear_ops(*tensors)
     return None if ops is None else (ops, False)
 
