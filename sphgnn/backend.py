@@ -62,10 +62,10 @@ stencil_linear: str = "auto"
 multiplies them by each class's weights: ``"fused"``: the C++ kernel
 (:func:`~sphgnn.nn.functional.stencil_linear`: each input value read from its row straight into
 the product, forward and backward; no ``[R, 4 C]`` stencil tensor), wherever it runs (float32 on
-a CPU with AVX-512F, the :data:`kernels` allowed, not traced; under bf16 autocast the bf16
-kernels on AMX tiles, :data:`kernel_stencil_linear_amx`, and elsewhere only in training, up to
-:data:`kernel_stencil_linear_autocast_max_channels`); ``"composed"``: the gather, then the
-batched product (the reference); ``"auto"``: fused up to
+a CPU with AVX-512F, the :data:`kernels` allowed, not traced; under autocast only up to
+:data:`kernel_stencil_linear_autocast_max_channels`: the bf16 products on AMX tiles,
+:data:`kernel_stencil_linear_amx`, or elsewhere the fp32 kernel in training only);
+``"composed"``: the gather, then the batched product (the reference); ``"auto"``: fused up to
 :data:`kernel_stencil_linear_max_channels` channels in and out, where it is faster
 (docs/benchmarks.md)."""
 
