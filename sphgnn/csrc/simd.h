@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <cstdint>
 #include <memory>
+#include <utility>
 
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
 #define SPHGNN_AVX512 1
@@ -41,6 +42,14 @@ struct Aligned {
     if (zeroed) std::fill_n(data, size, T(0));
   }
 };
+
+// The weight gradients' fixed blocks of a class's `rows` rows, {rows a block, blocks}: at
+// least 256 rows a block, at most 32 blocks. Each block's partial sums are added in order, so
+// the gradient does not depend on the number of threads.
+inline std::pair<int64_t, int64_t> row_blocks(int64_t rows) {
+  const int64_t block = std::max<int64_t>(256, (rows + 31) / 32);
+  return {block, std::max<int64_t>(1, (rows + block - 1) / block)};
+}
 
 inline bool avx512_supported() {
 #if SPHGNN_AVX512

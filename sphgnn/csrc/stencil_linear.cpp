@@ -432,9 +432,8 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
   check_index(index, classes);
   const int64_t R = grad.size(0), N = grad.size(1), C = x.size(1), K = kSlots * C;
   const int64_t per = R / classes;
-  // fixed blocks of rows (at most 32 a class), summed in order: independent of the threads
-  const int64_t block = std::max<int64_t>(256, (per + 31) / 32);
-  const int64_t blocks = std::max<int64_t>(1, (per + block - 1) / block);
+  const auto blocking = sphgnn::row_blocks(per);  // summed in order: thread-independent
+  const int64_t block = blocking.first, blocks = blocking.second;
   auto out = at::empty({classes * N, K}, grad.options());  // every value written below
 #if SPHGNN_AVX512
   // vectors along the inputs where they fill more of their lanes: K / lanes(K) > N / lanes(N)
