@@ -51,6 +51,13 @@ inline std::pair<int64_t, int64_t> row_blocks(int64_t rows) {
   return {block, std::max<int64_t>(1, (rows + block - 1) / block)};
 }
 
+// The sum of the `count` blocks' partial sums first[0], first[stride], ..., added in order.
+inline float in_order_sum(const float* first, int64_t count, int64_t stride) {
+  float sum = 0.f;
+  for (int64_t block = 0; block < count; ++block) sum += first[block * stride];
+  return sum;
+}
+
 inline bool avx512_supported() {
 #if SPHGNN_AVX512
   static const bool yes = __builtin_cpu_supports("avx512f");

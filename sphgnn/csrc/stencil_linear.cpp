@@ -487,11 +487,9 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
     for (int64_t ob = first; ob < last; ++ob) {
       const int64_t o = ob / B, b = ob % B;
       for (int64_t j = 0; j < V; ++j) {
-        float sum = 0.f;
-        for (int64_t bl = 0; bl < blocks; ++bl)
-          sum += parts.data[((o * blocks + bl) * B + b) * ld + j];
         const int64_t n = along_inputs ? b : j, k = along_inputs ? j : b;
-        op[(o * N + n) * K + k] = sum;
+        op[(o * N + n) * K + k] =
+            sphgnn::in_order_sum(parts.data + (o * blocks * B + b) * ld + j, blocks, B * ld);
       }
     }
   });

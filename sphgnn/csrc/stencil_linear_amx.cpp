@@ -324,12 +324,9 @@ at::Tensor stencil_linear_amx_backward_weight(const at::Tensor& grad_in, const a
   at::parallel_for(0, classes * N, 16, [&](int64_t first, int64_t last) {
     for (int64_t on = first; on < last; ++on) {
       const int64_t o = on / N, n = on % N;
-      for (int64_t k = 0; k < K; ++k) {
-        float sum = 0.f;
-        for (int64_t bl = 0; bl < blocks; ++bl)
-          sum += parts.data[((o * blocks + bl) * Np + n) * Kp + k];
-        op[on * K + k] = sum;
-      }
+      for (int64_t k = 0; k < K; ++k)
+        op[on * K + k] =
+            sphgnn::in_order_sum(parts.data + (o * blocks * Np + n) * Kp + k, blocks, Np * Kp);
     }
   });
 #endif

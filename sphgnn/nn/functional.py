@@ -146,7 +146,7 @@ class _StencilLinear(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, index, inverse, weight, bias, classes: int, ops: object, amx: bool):
         ctx.classes, ctx.ops, ctx.amx, ctx.with_bias = classes, ops, amx, bias is not None
-        ctx.x_dtype, ctx.rows = x.dtype, x.size(0)
+        ctx.x_dtype = x.dtype
         if amx:
             x = x.to(torch.bfloat16)  # the products' operand, kept for the weight gradient
         ctx.save_for_backward(x, index, inverse, weight)
@@ -161,7 +161,7 @@ class _StencilLinear(torch.autograd.Function):
         grad = grad.contiguous()
         grad_x = grad_w = grad_b = None
         if ctx.needs_input_grad[0]:
-            grad_x = ops.stencil_linear_backward_input(grad, inverse, weight, classes, ctx.rows)
+            grad_x = ops.stencil_linear_backward_input(grad, inverse, weight, classes, x.size(0))
             grad_x = grad_x.to(ctx.x_dtype)
         if ctx.needs_input_grad[3]:
             if ctx.amx:
