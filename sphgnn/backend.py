@@ -62,9 +62,10 @@ stencil_linear: str = "auto"
 multiplies them by each class's weights: ``"fused"``: the C++ kernel
 (:func:`~sphgnn.nn.functional.stencil_linear`: each input value read from its row straight into
 the product, forward and backward; no ``[R, 4 C]`` stencil tensor), wherever it runs (float32 on
-a CPU with AVX-512F, the :data:`kernels` allowed, not traced; under autocast only up to
-:data:`kernel_stencil_linear_autocast_max_channels`: the bf16 products on AMX tiles,
-:data:`kernel_stencil_linear_amx`, or elsewhere the fp32 kernel in training only);
+a CPU with AVX2 and FMA or AVX-512F, :data:`kernel_isa`; the :data:`kernels` allowed, not
+traced; under autocast only up to :data:`kernel_stencil_linear_autocast_max_channels`: the bf16
+products on AMX tiles, :data:`kernel_stencil_linear_amx`, or elsewhere the fp32 kernel in
+training only);
 ``"composed"``: the gather, then the batched product (the reference); ``"auto"``: fused up to
 :data:`kernel_stencil_linear_max_channels` channels in and out, where it is faster
 (docs/benchmarks.md)."""
@@ -105,6 +106,16 @@ environment variable ``SPHGNN_KERNELS`` sets it for a whole process (the command
 
 KERNELS = ("auto", "cpp", "torch")
 
+kernel_isa: str = "auto"
+"""The widest vector instruction set the C++ kernels (:data:`kernels`) may run: ``"auto"`` or
+``"avx512"``: the CPU's widest, AVX-512F, else AVX2 with FMA, else none; ``"avx2"``: at most AVX2
+(on an AVX-512 CPU too: the AMX kernels then stand aside); ``"scalar"``: no vector code (the fused
+stencil product then stands aside, :data:`stencil_linear`, and the other kernels run their scalar
+loops). The vector kernels keep the same 16-lane layouts whatever the set, so AVX2 and AVX-512
+give the same results to the bit (:func:`sphgnn.nn.kernels.isa` says which runs)."""
+
+KERNEL_ISAS = ("auto", "avx512", "avx2", "scalar")
+
 _SWITCHES = {
     "chunk_rows": None,
     "gather_backward": GATHER_BACKWARDS,
@@ -118,6 +129,7 @@ _SWITCHES = {
     "kernel_stencil_linear_amx": (True, False),
     "kernel_stencil_linear_autocast_max_channels": None,
     "kernels": KERNELS,
+    "kernel_isa": KERNEL_ISAS,
 }
 
 
@@ -159,6 +171,7 @@ __all__ = [
     "BATCH_NORMS",
     "GATHER_BACKWARDS",
     "KERNELS",
+    "KERNEL_ISAS",
     "STENCIL_LINEARS",
     "batch_norm",
     "batch_norm_max_channels",
@@ -169,6 +182,7 @@ __all__ = [
     "gather_backward_max_channels",
     "kernel_batch_norm_max_channels",
     "kernel_gather_backward_max_channels",
+    "kernel_isa",
     "kernel_stencil_linear_amx",
     "kernel_stencil_linear_autocast_max_channels",
     "kernel_stencil_linear_max_channels",

@@ -91,6 +91,31 @@ def recording():
     return _Recording
 
 
+def _under_isa(request):
+    """Run the test under ``sphgnn.backend.kernel_isa = request.param``; skip it where the
+    kernels do not run that instruction set here (no build, or a CPU without it)."""
+    from sphgnn import backend
+    from sphgnn.nn import kernels
+
+    with backend.switches(kernel_isa=request.param):
+        if kernels.isa() != request.param:
+            pytest.skip(f"the C++ kernels do not run {request.param} here")
+        yield request.param
+
+
+@pytest.fixture(params=["avx512", "avx2", "scalar"])
+def kernel_isa(request):
+    """Each instruction set the C++ kernels run on this CPU (AVX-512F, AVX2, none), the test
+    run under it (``sphgnn.backend.kernel_isa``)."""
+    yield from _under_isa(request)
+
+
+@pytest.fixture(params=["avx512", "avx2"])
+def vector_isa(request):
+    """The same for the vector instruction sets only (the fused stencil product needs one)."""
+    yield from _under_isa(request)
+
+
 @pytest.fixture(scope="session")
 def at_thread_counts():
     """``at_thread_counts(fn)``: ``[fn() on 1 torch thread, fn() on 2]``, the caller's thread

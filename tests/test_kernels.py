@@ -1,5 +1,6 @@
-"""sphgnn's C++ CPU kernels (sphgnn.nn.kernels) against the PyTorch compositions they replace, and
-the switch that chooses between them."""
+"""sphgnn's C++ CPU kernels (sphgnn.nn.kernels) against the PyTorch compositions they replace, on
+each instruction set the CPU runs (AVX-512F, AVX2, none), and the switches that choose between
+them."""
 
 import pytest
 import torch
@@ -9,7 +10,13 @@ from sphgnn.nn import NodeBatchNorm, functional, kernels
 
 
 @pytest.fixture
-def ops():
+def ops(kernel_isa):
+    return kernels.ops()  # under each instruction set this CPU runs (kernel_isa skips the rest)
+
+
+@pytest.fixture
+def built():
+    """The kernels under the widest instruction set this CPU runs."""
     namespace = kernels.ops()
     if namespace is None:
         pytest.skip("the C++ kernels could not be built here")
@@ -100,7 +107,7 @@ def test_batch_norm_kernel_does_not_depend_on_the_thread_count(
     assert results[0][-1].numel() == (5000 * 19 if residual else 0)
 
 
-# float32 and bfloat16 run AVX-512 code where the CPU has it (one flat sequence of values, the
+# float32 and bfloat16 run vector code where the CPU has it (one flat sequence of values, the
 # constants tiled to 16 rows); double runs the per-row loops: the one checks the other. The
 # shapes: vector tails, several blocks of 256 rows and a partial one, channels below, at and beyond
 # a vector.
@@ -181,8 +188,10 @@ def test_the_build_folder_follows_the_source(monkeypatch, tmp_path):
     monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
     first = kernels.build_directory()
     assert first.parent == tmp_path and first.name.startswith("sphgnn_cpu_")
-    assert len(kernels.SOURCES) == 3  # cpu_kernels.cpp, stencil_linear.cpp and its AMX file
-    assert len(kernels.HEADERS) == 1  # simd.h, which each includes: hashed as well
+    # ops.cpp, the three instruction sets' files and the AMX kernels
+    assert len(kernels.SOURCES) == 5
+    # kernels.h, simd.h, vec16.h and the kernels the instruction sets' files compile: hashed too
+    assert len(kernels.HEADERS) == 5
     for name in ("SOURCES", "HEADERS"):
         for i, source in enumerate(getattr(kernels, name)):
             changed = tmp_path / f"changed{i}{source.suffix}"
@@ -251,3 +260,83 @@ def test_the_environment_chooses_the_kernels_and_a_misspelt_choice_is_named(tmp_
         mp.setattr(backend, "kernels", "c++")
         with pytest.raises(ValueError, match="SPHGNN_KERNELS.*'c\\+\\+'"):
             kernels.ops()
+
+
+def _every_kernel(generator):
+    """Every kernel (float32 and bfloat16 where both are taken) on inputs with vector tails,
+    several blocks and NaNs: name -> its outputs."""
+    g = generator
+    index, inverse = _readers(300, 4, g)
+    src = torch.randn(1200, 37, generator=g)
+    pooled = torch.randn(160, 21, generator=g).relu()
+    pooled[3, 4] = float("nan")
+    x, r = torch.randn(700, 19, generator=g) * 3 + 1, torch.randn(700, 19, generator=g)
+    w, b, grad = (
+        torch.rand(19, generator=g) + 0.5,
+        torch.randn(19, generator=g),
+        torch.randn(700, 19, generator=g),
+    )
+    ops = kernels.ops()
+    out = {}
+    for dtype in (torch.float32, torch.bfloat16):
+        out[f"gather_sum {dtype}"] = [ops.gather_sum(src.to(dtype), inverse, 4)]
+        values, which = ops.max_children(pooled.to(dtype))
+        out[f"max_children {dtype}"] = [values, which, ops.max_children_backward(values, which)]
+        y, mean, var, invstd = ops.batch_norm_act(x.to(dtype), w, b, r.to(dtype), 1e-5, True)
+        back = ops.batch_norm_act_backward(
+            grad.to(dtype), x.to(dtype), y, mean, invstd, w, True, True
+        )
+        out[f"batch_norm_act {dtype}"] = [y, mean, var, invstd, *back]
+    if kernels.stencil_linear_ops(src) is not None:
+        sindex, sinverse = _readers(300, 4, g)
+        weight, sgrad = torch.randn(2 * 45, 4 * 37, generator=g), torch.randn(300, 45, generator=g)
+        out["stencil_linear"] = [
+            ops.stencil_linear(src[:300], sindex, weight, b.repeat(5)[:90], 2),
+            ops.stencil_linear_backward_input(sgrad, sinverse, weight, 2, 300),
+            ops.stencil_linear_backward_weight(sgrad, src[:300], sindex, 2),
+        ]
+    return out
+
+
+def test_every_instruction_set_gives_the_same_bits(built):
+    # the vector sets keep the same 16-lane layouts (vec16.h): AVX2 and AVX-512 sum the same
+    # values in the same order. The scalar loops take gather_sum's and max_children's order too;
+    # BatchNorm's flat sums are another order of the same sums there.
+    runs = {}
+    for isa in backend.KERNEL_ISAS[1:]:
+        with backend.switches(kernel_isa=isa):
+            if kernels.isa() == isa:
+                runs[isa] = _every_kernel(torch.Generator().manual_seed(9))
+    vector = [isa for isa in runs if isa != "scalar"]
+    assert "scalar" in runs and all(set(runs["scalar"]) < set(runs[isa]) for isa in vector)
+    for isa in runs:
+        for name, outputs in runs[isa].items():
+            want = runs[vector[0] if vector else "scalar"][name]
+            exact = isa != "scalar" or not name.startswith("batch_norm")
+            for a, b in zip(outputs, want, strict=True):
+                if exact:
+                    assert torch.equal(a.nan_to_num(7.0), b.nan_to_num(7.0)), (isa, name)
+                else:
+                    torch.testing.assert_close(a, b, rtol=1e-2, atol=1e-2)
+
+
+def test_the_instruction_set_switch_reaches_the_kernels(built):
+    ops = built
+    widest = kernels.isa()
+    with backend.switches(kernel_isa="scalar"):
+        assert kernels.isa() == "scalar" and ops.kernel_isa() == "scalar"
+        assert kernels.stencil_linear_ops(torch.zeros(1)) is None  # the fused product stands aside
+        with pytest.raises(RuntimeError, match="needs a CPU with AVX2 and FMA or AVX-512F"):
+            ops.stencil_linear(torch.randn(4, 3), torch.arange(8) % 4, torch.randn(4, 12), None, 2)
+        x = torch.randn(30, 4, requires_grad=True)  # the other kernels run their scalar loops
+        functional.batch_norm_act(x, None, None, 1e-5, relu=True)[0].sum().backward()
+    with backend.switches(kernel_isa="avx2"):
+        assert kernels.isa() in ("avx2", "scalar")
+        assert kernels.stencil_linear_amx_ops(torch.zeros(1)) is None  # AMX needs AVX-512
+    assert kernels.isa() == widest == ops.kernel_isa()  # and back
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(backend, "kernel_isa", "sse")
+        with pytest.raises(ValueError, match="kernel_isa.*'sse'"):
+            kernels.ops()
+    with pytest.raises(RuntimeError, match="limit_isa takes"):
+        ops.limit_isa("sse")

@@ -1,7 +1,8 @@
 """The fused stencil product (sphgnn.nn.functional.stencil_linear, the C++ kernel of
-sphgnn/csrc/stencil_linear.cpp) against its reference, the gather then the product per class:
-values and gradients, the adjoint identity, thread-count independence, and the conditions under
-which a mesh convolution takes it."""
+sphgnn/csrc/stencil_linear_impl.h) against its reference, the gather then the product per class,
+on each vector instruction set the CPU runs (AVX-512F, AVX2): values and gradients, the adjoint
+identity, thread-count independence, and the conditions under which a mesh convolution takes
+it."""
 
 import pytest
 import torch
@@ -12,11 +13,8 @@ from sphgnn.nn import GroupedLayout, MeshConv, OrientedMeshConv, SubdivNetConv, 
 
 
 @pytest.fixture
-def ops():
-    namespace = kernels.stencil_linear_ops(torch.zeros(1))
-    if namespace is None:
-        pytest.skip("the fused stencil kernel does not run here (no build or no AVX-512F)")
-    return namespace
+def ops(vector_isa):
+    return kernels.stencil_linear_ops(torch.zeros(1))  # each vector set (vector_isa skips the rest)
 
 
 def _stencil(rows, sources, generator):
@@ -155,8 +153,9 @@ def test_a_layout_convolution_trains_through_the_kernel(ops, kind, monkeypatch, 
             if mode == "fused"
             else []
         )
-    for a, b in zip(results["fused"], results["composed"]):
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    for a, b in zip(results["fused"], results["composed"]):  # float32 sums in other orders:
+        scale = b.abs().max()  # within 1e-5 of the largest (an entry that cancels loses digits)
+        torch.testing.assert_close(a / scale, b / scale, rtol=0, atol=1e-5)
 
 
 @pytest.mark.parametrize("without_amx", ["switched off", "a CPU without it"])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from sphgnn.nn import kernels
 from sphgnn.runtime import Config, apply_overrides, load_config
 from studies.profiling import (
     concurrent_steps,
@@ -55,7 +56,8 @@ def section_training(repeat: int) -> list[str]:
         "product, forward and backward) against PyTorch operations everywhere (`'torch'`), "
         "paired the same way. Stencils: the mesh convolutions' gather and per-class product in "
         "the one C++ kernel that never makes the `[R, 4 C]` stencil tensor "
-        "(`sphgnn.backend.stencil_linear = 'auto'`: up to 128 channels, AVX-512, fp32) against "
+        "(`sphgnn.backend.stencil_linear = 'auto'`: up to 128 channels, fp32, on AVX2 or "
+        "AVX-512F) against "
         "the gather then the batched product (`'composed'`), the other kernels on in both.",
         "",
         "| model | parameters | fp32 step (ms) | bf16 step (ms) | bf16 / fp32 | rounds "
@@ -71,10 +73,14 @@ def section_training(repeat: int) -> list[str]:
         + ", ".join(f"`{k} = '{v}'`" for k, v in REFERENCE_SWITCHES.items())
         + " (what the step ran before the fused paths). The changes without a switch (the "
         "class products' hand-written backward, the CLIs' allocator) stay in both columns, so "
-        "the speed-up is a lower bound of the one since the step was 159 ms (issue 19).",
+        "the speed-up is a lower bound of the one since the step was 159 ms (issue 19). "
+        f"Scalar kernels: the defaults but the kernels' vector code ({kernels.isa()} here) off "
+        "(`sphgnn.backend.kernel_isa = 'scalar'`: the fused stencil product stands aside, the "
+        "other kernels run their scalar loops; what a CPU without AVX2 runs), in the same rounds.",
         "",
-        "| model | rounds | every switch at its reference (ms) | the defaults (ms) | speed-up |",
-        "|---|---:|---:|---:|---:|",
+        "| model | rounds | every switch at its reference (ms) | scalar kernels (ms) "
+        "| the defaults (ms) | speed-up | vector kernels / scalar |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for name, config, rounds in rows:
         times = {}
@@ -93,7 +99,9 @@ def section_training(repeat: int) -> list[str]:
         cpp = paired_switch_times(config, "kernels", ("torch", "auto"), rounds)
         fused = paired_switch_times(config, "stencil_linear", ("composed", "auto"), rounds)
         every = paired_settings_times(
-            config, {"reference": REFERENCE_SWITCHES, "default": {}}, rounds
+            config,
+            {"reference": REFERENCE_SWITCHES, "default": {}, "scalar": {"kernel_isa": "scalar"}},
+            rounds,
         )
         fp32, bf16 = times["fp32"]["train"], times["bf16"]["train"]
         lines.append(
@@ -107,9 +115,11 @@ def section_training(repeat: int) -> list[str]:
             f"| {ms(fused['median']['composed'])} | {ms(fused['median']['auto'])} "
             f"| {fused['ratio']:.3f} |"
         )
+        vector = every["ratios"]["default"] / every["ratios"]["scalar"]
         levers.append(
             f"| {name} | {rounds} | {ms(every['median']['reference'])} "
-            f"| {ms(every['median']['default'])} | {1 / every['ratio']:.2f}x |"
+            f"| {ms(every['median']['scalar'])} | {ms(every['median']['default'])} "
+            f"| {1 / every['ratio']:.2f}x | {vector:.2f} |"
         )
     lines += ["", *levers, ""]
     return lines + _compiled_step(steps)

@@ -27,6 +27,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from sphgnn import __version__, backend
 from sphgnn.cli import keep_freed_memory
 from sphgnn.losses import multi_scale_loss
+from sphgnn.nn import kernels
 from sphgnn.runtime import Config, build_model, example_input
 from sphgnn.runtime.precision import precision_context
 
@@ -107,9 +108,10 @@ def paired_settings_times(
     precisions: dict[str, str] | None = None,
 ) -> dict:
     """As :func:`paired_switch_times`, for named sets of :mod:`sphgnn.backend` switches
-    (``{label: {switch: value}}``; the ratio is of the second label's time to the first's), each
-    label at its ``train.precision`` of ``precisions`` (default: the config's): one model and one
-    optimizer, so that every label meets the same memory and caches."""
+    (``{label: {switch: value}}``; the ratio is of the second label's time to the first's, and
+    ``"ratios"`` holds each label's to the first's), each label at its ``train.precision`` of
+    ``precisions`` (default: the config's): one model and one optimizer, so that every label
+    meets the same memory and caches."""
     config = Config.from_dict(config.to_dict())  # its train.precision changes label by label
     default = config.train.precision
     _, _, train_step = _training_setup(config, batch)
@@ -125,10 +127,14 @@ def paired_settings_times(
                 train_step()
                 times[label].append((time.perf_counter() - start) / 2)
     first, second = list(settings)[:2]
-    ratios = [b / a for a, b in zip(times[first], times[second])]
+    ratios = {
+        label: statistics.median(b / a for a, b in zip(times[first], t))
+        for label, t in times.items()
+    }
     return {
         "median": {label: statistics.median(t) for label, t in times.items()},
-        "ratio": statistics.median(ratios),
+        "ratio": ratios[second],
+        "ratios": ratios,
     }
 
 
@@ -236,19 +242,24 @@ def machine_description() -> str:
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as fh:
-            cpu = next(
-                line.split(":", 1)[1].strip() for line in fh if line.startswith("model name")
-            )
-    except (OSError, StopIteration):
+            first = fh.read().split("\n\n")[0]  # the first processor's lines
+        lines = (line.partition(":") for line in first.splitlines())
+        info = {key.strip(): value.strip() for key, _, value in lines}
+        cpu = info["model name"]
+        if "cpu family" in info:  # "AMD EPYC" alone does not say which
+            cpu += f" (family {info['cpu family']}, model {info.get('model', '?')})"
+    except (OSError, KeyError):
         pass
     try:
         mem = f", {os.sysconf('SC_PAGE_SIZE') * os.sysconf('SC_PHYS_PAGES') / 2**30:.0f} GiB RAM"
     except (ValueError, OSError, AttributeError):
         mem = ""
+    isa = kernels.isa()
     return (
         f"{cpu}, {os.cpu_count()} cores{mem}; Python {platform.python_version()}, "
         f"torch {torch.__version__}, "
         f"numpy {np.__version__}, OpenCV {cv2.__version__}, sphgnn {__version__}"
+        + (f"; sphgnn's kernels on {isa}" if isa else "; sphgnn's kernels not built")
     )
 
 

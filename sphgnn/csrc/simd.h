@@ -1,11 +1,12 @@
 // What sphgnn's CPU kernel files share: the index check of the rows a task reads, aligned
-// buffers, and the AVX-512 code paths, compiled for AVX-512F through `target` attributes (the
-// build flags stay generic) and taken only where the CPU has it (a runtime check).
+// buffers, the weight gradients' blocks, and which vector instruction set the kernels run
+// (checked at run time: the build flags stay generic; vec16.h holds the vectors).
 #pragma once
 
 #include <c10/util/BFloat16.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cstdint>
 #include <memory>
 #include <utility>
@@ -67,49 +68,39 @@ inline bool avx512_supported() {
 #endif
 }
 
+// The vector instruction sets of the kernels (vec16.h), narrowest first.
+enum class Isa : int { kScalar = 0, kAvx2 = 1, kAvx512 = 2 };
+
+// The widest this CPU runs: AVX-512F, else AVX2 with FMA, else none (scalar loops).
+inline Isa cpu_isa() {
+#if SPHGNN_AVX512
+  static const Isa widest = avx512_supported() ? Isa::kAvx512
+                            : __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")
+                                ? Isa::kAvx2
+                                : Isa::kScalar;
+  return widest;
+#else
+  return Isa::kScalar;
+#endif
+}
+
+// The widest the kernels may take (sphgnn::limit_isa: sphgnn.backend.kernel_isa).
+inline std::atomic<int>& isa_limit() {
+  static std::atomic<int> limit{int(Isa::kAvx512)};
+  return limit;
+}
+
+// The instruction set the kernels run: the CPU's widest, within the limit.
+inline Isa isa() {
+  return Isa(std::min(int(cpu_isa()), isa_limit().load(std::memory_order_relaxed)));
+}
+
 #if SPHGNN_AVX512
 // The first min(n, 16) lanes of a vector.
 AVX512_INLINE __mmask16 first_lanes(int64_t n) {
   return n >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << n) - 1u);
 }
 
-// 16 values as float32 lanes, those outside m zero (and not read).
-AVX512_INLINE __m512 load16(const float* p, __mmask16 m) { return _mm512_maskz_loadu_ps(m, p); }
-
-AVX512_INLINE __m512 load16(const c10::BFloat16* p, __mmask16 m) {
-  __m256i half;
-  if (m == 0xFFFF) {
-    half = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(p));
-  } else {  // a tail: only the lanes in m are read
-    alignas(32) uint16_t part[16] = {0};
-    for (int i = 0; i < 16; ++i)
-      if ((m >> i) & 1) part[i] = reinterpret_cast<const uint16_t*>(p)[i];
-    half = _mm256_load_si256(reinterpret_cast<const __m256i*>(part));
-  }
-  return _mm512_castsi512_ps(_mm512_slli_epi32(_mm512_cvtepu16_epi32(half), 16));
-}
-
-// The lanes m of v to p: float32 as they are, bfloat16 rounded to nearest even (NaN as 0x7FC0)
-// as c10::BFloat16 rounds, so a value stored here is the one a scalar loop would store.
-AVX512_INLINE void store16(float* p, __mmask16 m, __m512 v) { _mm512_mask_storeu_ps(p, m, v); }
-
-AVX512_INLINE void store16(c10::BFloat16* p, __mmask16 m, __m512 v) {
-  const __m512i bits = _mm512_castps_si512(v);
-  const __m512i odd = _mm512_and_si512(_mm512_srli_epi32(bits, 16), _mm512_set1_epi32(1));
-  __m512i top = _mm512_srli_epi32(
-      _mm512_add_epi32(bits, _mm512_add_epi32(odd, _mm512_set1_epi32(0x7FFF))), 16);
-  top = _mm512_mask_mov_epi32(top, _mm512_cmp_ps_mask(v, v, _CMP_UNORD_Q),
-                              _mm512_set1_epi32(0x7FC0));
-  _mm512_mask_cvtepi32_storeu_epi16(p, m, top);
-}
-
-// store16 for lanes that hold values load16 widened (a maximum, a selection): bit for bit,
-// NaN payloads included.
-AVX512_INLINE void store16_loaded(float* p, __mmask16 m, __m512 v) { store16(p, m, v); }
-
-AVX512_INLINE void store16_loaded(c10::BFloat16* p, __mmask16 m, __m512 v) {
-  _mm512_mask_cvtepi32_storeu_epi16(p, m, _mm512_srli_epi32(_mm512_castps_si512(v), 16));
-}
 #endif
 
 }  // namespace sphgnn

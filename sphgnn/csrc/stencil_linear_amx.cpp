@@ -1,4 +1,4 @@
-// The fused stencil product of stencil_linear.cpp with its products in bfloat16 on AMX tiles
+// The fused stencil product of stencil_linear_impl.h with its products in bfloat16 on AMX tiles
 // (Intel Sapphire Rapids and later), for layers under bf16 autocast: the products' operands
 // rounded to bf16, their sums and the features in float32, no [R, 4 C] stencil tensor kept for
 // the backward pass.
@@ -13,7 +13,7 @@
 //   sphgnn::stencil_linear_amx_supported() -> bool: AMX-BF16 on the CPU and the tile state
 //       granted by the kernel (Linux's arch_prctl), and AVX-512 for the gathers.
 //
-// (The input gradient takes stencil_linear.cpp's float32 kernel: at these widths it is the
+// (The input gradient takes stencil_linear_impl.h's float32 kernel: at these widths it is the
 // faster one. Rounding the features and x's gradient to bf16 between layers as well cost the
 // synthetic default's accuracy in training, 3 of 3 seeds.)
 //
@@ -22,8 +22,9 @@
 // in a buffer, B the class's weights packed by pairs; the weight gradient's A is the gradient
 // transposed (outputs down, rows along), B the stencils packed by pairs of rows.
 
-#include <ATen/ATen.h>
 #include <ATen/Parallel.h>
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/empty.h>
 #include <torch/library.h>
 
 #include <algorithm>
@@ -64,7 +65,7 @@ bool supported() {
     constexpr long kRequestPermission = 0x1023, kTileData = 18;  // ARCH_REQ_XCOMP_PERM
     return syscall(SYS_arch_prctl, kRequestPermission, kTileData) == 0;
   }();
-  return yes;
+  return yes && sphgnn::isa() == sphgnn::Isa::kAvx512;  // within sphgnn::limit_isa
 #else
   return false;
 #endif

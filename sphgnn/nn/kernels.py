@@ -6,13 +6,14 @@ They do in one pass over node features what :mod:`sphgnn.nn.functional` otherwis
 several PyTorch operations: the backward pass of a gather that reads each row ``k`` times
 (:func:`gather_sum`), BatchNorm with its residual and ReLU, the maximum of a face's children
 (max pooling), and the stencil gather with the product per orientation class of a mesh
-convolution (``stencil_linear.cpp``: AVX-512, float32; ``stencil_linear_amx.cpp``: its products
-in bfloat16 on AMX tiles, for bf16 autocast; no stencil tensor is made), each forward and
-backward. The PyTorch
+convolution (``stencil_linear_impl.h``: float32; ``stencil_linear_amx.cpp``: its products in
+bfloat16 on AMX tiles, for bf16 autocast; no stencil tensor is made), each forward and backward.
+Each is compiled for AVX-512F, for AVX2 with FMA and without vectors (``isa_*.cpp``) and runs the
+widest the CPU has (:func:`isa`; ``sphgnn.backend.kernel_isa`` limits it). The PyTorch
 compositions stay the reference: ``sphgnn.backend.kernels = "torch"`` selects them, and the tests
 check each kernel against its reference.
 
-The build takes about 20 s on 2 cores and is kept in ``$TORCH_EXTENSIONS_DIR`` (torch's default:
+The build takes about a minute on 2 cores and is kept in ``$TORCH_EXTENSIONS_DIR`` (torch's default:
 ``~/.cache/torch_extensions``), in a folder named by a hash of the sources and their header,
 the flags and the torch version, so a change to any of them builds anew and processes sharing
 the folder wait for one build.
@@ -41,7 +42,7 @@ FLAGS = ("-O3",)
 DTYPES = (torch.float32, torch.float64, torch.bfloat16)
 
 log = logging.getLogger(__name__)
-_state: dict[str, object] = {}  # "ops": the loaded namespace, or "error": why it failed
+_state: dict[object, object] = {}  # "ops": the loaded namespace, or "error": why it failed
 
 
 def build_directory() -> Path:
@@ -66,7 +67,7 @@ def _load() -> object:
     folder = build_directory()
     folder.mkdir(parents=True, exist_ok=True)
     if not (folder / "sphgnn_cpu.so").exists():
-        log.warning("building sphgnn's CPU kernels once (~20 s) in %s", folder)
+        log.warning("building sphgnn's CPU kernels once (about a minute) in %s", folder)
     # torch runs `ninja` from PATH: the Python environment's own (pip's ninja) where none is there
     path = os.environ.get("PATH")
     os.environ["PATH"] = os.pathsep.join([path or os.defpath, str(Path(sys.executable).parent)])
@@ -86,6 +87,16 @@ def _load() -> object:
         else:
             os.environ["PATH"] = path
     return torch.ops.sphgnn
+
+
+def _apply_isa(namespace: object) -> None:
+    """Pass ``sphgnn.backend.kernel_isa`` to the kernels when it changed (a string compare a
+    call); ``_state["isa"]``: the instruction set they then run."""
+    wanted = backend.kernel_isa
+    if _state.get("isa_limit") != wanted:
+        backend.check("kernel_isa", wanted)
+        _state["isa"] = namespace.limit_isa("avx512" if wanted == "auto" else wanted)
+        _state["isa_limit"] = wanted
 
 
 def _count_flops(namespace: object) -> None:
@@ -137,6 +148,7 @@ def ops() -> object | None:
                     stacklevel=3,
                 )
     if "ops" in _state:
+        _apply_isa(_state["ops"])
         return _state["ops"]
     if mode == "cpp":
         raise RuntimeError(f"sphgnn.backend.kernels = 'cpp': the build failed: {_state['error']}")
@@ -151,18 +163,24 @@ def available(*tensors: Tensor) -> object | None:
     return ops()
 
 
+def isa() -> str | None:
+    """The vector instruction set the kernels run: ``"avx512"``, ``"avx2"`` or ``"scalar"``
+    (the CPU's widest within ``sphgnn.backend.kernel_isa``); ``None`` where they do not run
+    (:data:`sphgnn.backend.kernels`, no build)."""
+    return None if ops() is None else str(_state["isa"])
+
+
 def stencil_linear_ops(*tensors: Tensor) -> object | None:
     """The kernels' namespace when their fused stencil product
     (:func:`sphgnn.nn.functional.stencil_linear`) runs on these tensors: float32 CPU tensors,
-    the kernels allowed and built, and a CPU with AVX-512F; else ``None``."""
+    the kernels allowed and built, and vectors (AVX2 with FMA or AVX-512F, :func:`isa`); else
+    ``None``."""
     if any(t.device.type != "cpu" or t.dtype != torch.float32 for t in tensors):
         return None
     namespace = ops()
-    if namespace is None:
+    if namespace is None or _state["isa"] == "scalar":
         return None
-    if "avx512" not in _state:
-        _state["avx512"] = bool(namespace.stencil_linear_supported())
-    return namespace if _state["avx512"] else None
+    return namespace
 
 
 def stencil_linear_amx_ops(*tensors: Tensor) -> object | None:
@@ -173,9 +191,10 @@ def stencil_linear_amx_ops(*tensors: Tensor) -> object | None:
     namespace = stencil_linear_ops(*tensors)
     if namespace is None:
         return None
-    if "amx" not in _state:
-        _state["amx"] = bool(ops().stencil_linear_amx_supported())
-    return namespace if _state["amx"] else None
+    key = ("amx", _state["isa"])  # AMX needs AVX-512 (kernel_isa)
+    if key not in _state:
+        _state[key] = bool(namespace.stencil_linear_amx_supported())
+    return namespace if _state[key] else None
 
 
 def gather_sum(src: Tensor, index: Tensor, reads: int) -> Tensor:
@@ -196,6 +215,7 @@ __all__ = [
     "available",
     "build_directory",
     "gather_sum",
+    "isa",
     "ops",
     "stencil_linear_amx_ops",
     "stencil_linear_ops",

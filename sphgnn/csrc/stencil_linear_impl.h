@@ -1,5 +1,7 @@
 // The stencil gather and the product per orientation class of an ordered-neighbour convolution
-// in one pass (AVX-512, fp32): no [R, 4 C] stencil tensor is made, forward or backward.
+// in one pass (fp32, with vectors: AVX2 or AVX-512F): no [R, 4 C] stencil tensor is made, forward
+// or backward. Compiled once per instruction set (isa_*.cpp) into sphgnn::SPHGNN_SIMD_NS, whose
+// ops.cpp registers them; without vectors (SPHGNN_SIMD 0) they refuse to run.
 //
 //   sphgnn::stencil_linear(x [M, C], index [4 R], weight [G N, 4 C], bias? [G N], classes G)
 //       -> [R, N]: row r = W^{o(r)} [x[index[4 r]], .., x[index[4 r + 3]]] + b^{o(r)}, where
@@ -12,36 +14,54 @@
 //       o's block is the sum over its rows of grad[r]^T [x[index[4 r]], .., x[index[4 r + 3]]];
 //       partial sums over fixed blocks of rows, added in order (the result does not depend on
 //       the number of threads).
-//   sphgnn::stencil_linear_supported() -> bool: whether this CPU runs them (AVX-512F).
 //
-// The micro-kernels keep a tile of outputs in registers: 16 channels a vector, each input value
-// broadcast from the row it is read from (the gather costs no instruction of its own).
+// The micro-kernels keep a tile of outputs in registers: 16 channels a vector (vec16.h), each
+// input value broadcast from the row it is read from (the gather costs no instruction of its
+// own). Each output is one sum in a fixed order (over the slots, then the channels; the weight
+// gradient's over the rows of fixed blocks), whatever the tile: the instruction sets agree to the
+// bit, and the tiles' sizes follow each one's registers.
+#pragma once
 
-#include <ATen/ATen.h>
 #include <ATen/Parallel.h>
-#include <torch/library.h>
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/empty.h>
 
 #include <algorithm>
 #include <atomic>
 #include <cstdint>
 #include <memory>
+#include <type_traits>
 #include <vector>
 
+#include "kernels.h"
 #include "simd.h"
+#if SPHGNN_SIMD
+#include "vec16.h"
+#endif
 
-namespace {
+namespace sphgnn {
+namespace SPHGNN_SIMD_NS {
 
-constexpr int64_t kSlots = 4;       // a face and its three neighbours
-constexpr int64_t kLanes = 16;      // floats per vector
-constexpr int64_t kMaxVectors = 4;  // widest register tile: 64 channels
-constexpr int64_t kRowTask = 192;   // output rows per task of the forward
-constexpr int64_t kMaxReads = 16;   // readers of a source row the input gradient takes
+constexpr int64_t kSlots = 4;     // a face and its three neighbours
+constexpr int64_t kLanes = 16;    // floats per vector
+constexpr int64_t kRowTask = 192;  // output rows per task of the forward
+constexpr int64_t kMaxReads = 16;  // readers of a source row the input gradient takes
 constexpr int64_t kGatherRows = 128;  // stencil rows the weight gradient gathers at a time
 
-bool supported() { return sphgnn::avx512_supported(); }
+#if SPHGNN_SIMD
+// The widest register tile: 64 channels on AVX-512 (32 registers), 32 on AVX2 (16 registers,
+// each vector two of them).
+constexpr int64_t kMaxVectors = kRegisters / kVectorRegisters >= 32 ? 4 : 2;
+#else
+constexpr int64_t kMaxVectors = 1;
+#endif
+constexpr bool kWide = kMaxVectors == 4;  // the tiles of AVX-512's 32 registers
+
+constexpr const char* kNoVectors =
+    "sphgnn: stencil_linear needs a CPU with AVX2 and FMA or AVX-512F";
 
 void check_operands(const at::Tensor& x, const at::Tensor& weight, int64_t classes) {
-  TORCH_CHECK(supported(), "sphgnn: stencil_linear needs a CPU with AVX-512F");
+  TORCH_CHECK(SPHGNN_SIMD, kNoVectors);
   TORCH_CHECK(x.device().is_cpu() && x.scalar_type() == at::kFloat && x.dim() == 2 &&
                   x.is_contiguous(),
               "sphgnn: x must be a contiguous float32 CPU tensor [M, C], got ", x.sizes());
@@ -53,39 +73,67 @@ void check_operands(const at::Tensor& x, const at::Tensor& weight, int64_t class
 
 int64_t vectors(int64_t channels) { return (channels + kLanes - 1) / kLanes; }
 
-#if SPHGNN_AVX512
+// The channels of the last of a row's vectors.
+int64_t tail(int64_t channels) { return channels - kLanes * (vectors(channels) - 1); }
 
-// The lanes of the last of a row's vectors that hold channels (called from host code too: not
-// forced inline).
-AVX512_FN inline __mmask16 tail_mask(int64_t channels) {
-  return sphgnn::first_lanes(channels - kLanes * (vectors(channels) - 1));
+// f(std::integral_constant<int, NV>{}, std::bool_constant<kHalf>{}) for the vectors of a slice
+// of `width` channels, NV = 1 .. kMaxVectors of them: run-time counts as template ones. kHalf:
+// its last vector's channels end in its low half, which runs alone where it costs half (AVX2:
+// 19 channels take 24 lanes, not 32).
+template <int NV = 1, typename F>
+void with_vectors(int64_t width, const F& f) {
+#if SPHGNN_SIMD
+  if constexpr (NV < kMaxVectors) {
+    if (vectors(width) > NV) return with_vectors<NV + 1>(width, f);
+  }
+  if constexpr (kHalves) {
+    if (tail(width) <= kLanes / 2) return f(std::integral_constant<int, NV>{}, std::true_type{});
+  }
+#endif
+  f(std::integral_constant<int, NV>{}, std::false_type{});
 }
+
+// The lanes a slice of `width` channels computes: whole vectors, or halves (kHalves).
+int64_t lanes_of(int64_t width) {
+#if SPHGNN_SIMD
+  if (kHalves) return (width + kLanes / 2 - 1) / (kLanes / 2) * (kLanes / 2);
+#endif
+  return kLanes * vectors(width);
+}
+
+#if SPHGNN_SIMD
 
 // ---------------------------------------------------------------------------------- forward
 // One rank-one step of a register tile: acc[i] += rows[i][k] * w for MR rows, w NV vectors.
-template <int MR, int NV>
-AVX512_INLINE void rank_one(__m512 (&acc)[MR][NV], const float* w, const float* const (&rows)[MR],
-                            int64_t k) {
-  __m512 wv[NV];
+// acc += a b for the vector v of a tile's NV, the last one's low half only with kHalf.
+template <bool kHalf, int NV>
+SIMD_INLINE Vec multiply_add(int v, Vec a, Vec b, Vec acc) {
+  return kHalf && v == NV - 1 ? fmadd_low(a, b, acc) : fmadd(a, b, acc);
+}
+
+template <int MR, int NV, bool kHalf>
+SIMD_INLINE void rank_one(Vec (&acc)[MR][NV], const float* w, const float* const (&rows)[MR],
+                          int64_t k) {
+  Vec wv[NV];
   UNROLL
-  for (int v = 0; v < NV; ++v) wv[v] = _mm512_load_ps(w + kLanes * v);
+  for (int v = 0; v < NV; ++v) wv[v] = load(w + kLanes * v);
   UNROLL
   for (int i = 0; i < MR; ++i) {
-    const __m512 h = _mm512_set1_ps(rows[i][k]);
+    const Vec h = set1(rows[i][k]);
     UNROLL
-    for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_fmadd_ps(h, wv[v], acc[i][v]);
+    for (int v = 0; v < NV; ++v) acc[i][v] = multiply_add<kHalf, NV>(v, h, wv[v], acc[i][v]);
   }
 }
 
 // MR rows x NV vectors of outputs; wt: the class's weights packed [4 C][ld] (zero beyond N).
-template <int MR, int NV>
-AVX512_FN void forward_tile(const float* x, const int64_t* index, int64_t C, const float* wt,
-                            int64_t ld, const float* bias, float* out, int64_t N, int rows,
-                            __mmask16 last) {
-  __m512 acc[MR][NV];
+template <int MR, int NV, bool kHalf>
+SIMD_FN void forward_tile(const float* x, const int64_t* index, int64_t C, const float* wt,
+                          int64_t ld, const float* bias, float* out, int64_t N, int rows,
+                          int64_t last) {
+  Vec acc[MR][NV];
   UNROLL
   for (int v = 0; v < NV; ++v) {
-    const __m512 b = bias ? _mm512_loadu_ps(bias + kLanes * v) : _mm512_setzero_ps();
+    const Vec b = bias ? loadu(bias + kLanes * v) : zero();
     UNROLL
     for (int i = 0; i < MR; ++i) acc[i][v] = b;
   }
@@ -94,31 +142,32 @@ AVX512_FN void forward_tile(const float* x, const int64_t* index, int64_t C, con
     UNROLL
     for (int i = 0; i < MR; ++i) src[i] = x + index[(i < rows ? i : 0) * kSlots + s] * C;
     const float* w = wt + s * C * ld;
-    for (int64_t c = 0; c < C; ++c) rank_one<MR, NV>(acc, w + c * ld, src, c);
+    for (int64_t c = 0; c < C; ++c) rank_one<MR, NV, kHalf>(acc, w + c * ld, src, c);
   }
   UNROLL
   for (int i = 0; i < MR; ++i) {  // a compile-time loop: acc stays in registers
     if (i >= rows) break;
     UNROLL
-    for (int v = 0; v < NV - 1; ++v) _mm512_storeu_ps(out + i * N + kLanes * v, acc[i][v]);
-    _mm512_mask_storeu_ps(out + i * N + kLanes * (NV - 1), last, acc[i][NV - 1]);
+    for (int v = 0; v < NV - 1; ++v) storeu(out + i * N + kLanes * v, acc[i][v]);
+    storeu(out + i * N + kLanes * (NV - 1), acc[i][NV - 1], last);
   }
 }
 
 template <int NV>
-constexpr int forward_rows() {  // rows per tile: MR x NV accumulators, at most 24 registers
-  return NV == 1 ? 12 : NV == 2 ? 8 : NV == 3 ? 6 : 4;
+constexpr int forward_rows() {  // rows per tile: MR x NV accumulators, 24 or 12 registers
+  if constexpr (kWide) return NV == 1 ? 12 : NV == 2 ? 8 : NV == 3 ? 6 : 4;
+  return NV == 1 ? 6 : 3;
 }
 
-template <int NV>
-AVX512_FN void forward_rows_of(const float* x, const int64_t* index, int64_t C, const float* wt,
-                               int64_t ld, const float* bias, float* out, int64_t N,
-                               int64_t width, int64_t begin, int64_t end) {
+template <int NV, bool kHalf>
+SIMD_FN void forward_rows_of(const float* x, const int64_t* index, int64_t C, const float* wt,
+                             int64_t ld, const float* bias, float* out, int64_t N, int64_t width,
+                             int64_t begin, int64_t end) {
   constexpr int MR = forward_rows<NV>();
-  const __mmask16 last = tail_mask(width);
+  const int64_t last = tail(width);
   for (int64_t r = begin; r < end; r += MR) {
     const int rows = int(std::min<int64_t>(MR, end - r));
-    forward_tile<MR, NV>(x, index + r * kSlots, C, wt, ld, bias, out + r * N, N, rows, last);
+    forward_tile<MR, NV, kHalf>(x, index + r * kSlots, C, wt, ld, bias, out + r * N, N, rows, last);
   }
 }
 
@@ -128,11 +177,10 @@ AVX512_FN void forward_rows_of(const float* x, const int64_t* index, int64_t C, 
 // `inverse`) are taken in the order of their weight set (o, slot): where the MR rows' j-th
 // readers share it (most tiles of a closed mesh's layout), each weight vector is loaded once
 // for all MR rows instead of once a row.
-template <int MR, int NV>
-AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sources,
-                          int64_t reads, int64_t m0, int rows, const float* wb, int64_t ld,
-                          int64_t N, int64_t per, int64_t positions, float* out, int64_t C,
-                          __mmask16 last) {
+template <int MR, int NV, bool kHalf>
+SIMD_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sources, int64_t reads,
+                        int64_t m0, int rows, const float* wb, int64_t ld, int64_t N, int64_t per,
+                        int64_t positions, float* out, int64_t C, int64_t last) {
   int64_t reader[MR][kMaxReads];  // the rows reading each source row, by weight set
   int64_t set[MR][kMaxReads];     // their weight sets o * 4 + slot
   for (int i = 0; i < MR; ++i) {
@@ -152,11 +200,11 @@ AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sou
       reader[i][k] = r;
     }
   }
-  __m512 acc[MR][NV];
+  Vec acc[MR][NV];
   UNROLL
   for (int i = 0; i < MR; ++i)
     UNROLL
-    for (int v = 0; v < NV; ++v) acc[i][v] = _mm512_setzero_ps();
+    for (int v = 0; v < NV; ++v) acc[i][v] = zero();
   for (int64_t j = 0; j < reads; ++j) {
     const float* g[MR];
     bool shared = true;
@@ -167,7 +215,7 @@ AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sou
     }
     if (shared) {
       const float* w = wb + set[0][j] * N * ld;
-      for (int64_t n = 0; n < N; ++n) rank_one<MR, NV>(acc, w + n * ld, g, n);
+      for (int64_t n = 0; n < N; ++n) rank_one<MR, NV, kHalf>(acc, w + n * ld, g, n);
       continue;
     }
     const float* w[MR];
@@ -176,10 +224,10 @@ AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sou
     for (int64_t n = 0; n < N; ++n) {
       UNROLL
       for (int i = 0; i < MR; ++i) {
-        const __m512 h = _mm512_set1_ps(g[i][n]);
+        const Vec h = set1(g[i][n]);
         UNROLL
         for (int v = 0; v < NV; ++v)
-          acc[i][v] = _mm512_fmadd_ps(h, _mm512_load_ps(w[i] + n * ld + kLanes * v), acc[i][v]);
+          acc[i][v] = multiply_add<kHalf, NV>(v, h, load(w[i] + n * ld + kLanes * v), acc[i][v]);
       }
     }
   }
@@ -188,10 +236,13 @@ AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sou
     if (i >= rows) break;
     float* o = out + (m0 + i) * C;
     UNROLL
-    for (int v = 0; v < NV - 1; ++v) _mm512_storeu_ps(o + kLanes * v, acc[i][v]);
-    _mm512_mask_storeu_ps(o + kLanes * (NV - 1), last, acc[i][NV - 1]);
+    for (int v = 0; v < NV - 1; ++v) storeu(o + kLanes * v, acc[i][v]);
+    storeu(o + kLanes * (NV - 1), acc[i][NV - 1], last);
   }
 }
+
+// Source rows a tile of the input gradient: at most 4 x 4 vectors on AVX-512, 3 x 2 on AVX2.
+constexpr int kInputRows = kWide ? 4 : 3;
 
 // -------------------------------------------------------------------------- backward weight
 // The gradient of class o's weights is sum_r grad[r]^T h[r] over its rows, h[r] the stencil
@@ -202,64 +253,62 @@ AVX512_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sou
 // Broadcast values b0 .. b0 + KT - 1 x NV vectors, summed over `rows` rows (vec [rows][vec_ld],
 // bcast [rows][bcast_ld]) and added to part [B][ld] (the broadcast side's values down, the
 // vector side's along).
-template <int KT, int NV>
-AVX512_FN void weight_tile(const float* vec, int64_t vec_ld, const float* bcast, int64_t bcast_ld,
-                           int64_t b0, int64_t rows, __mmask16 last, float* part, int64_t ld) {
-  __m512 acc[KT][NV];
+template <int KT, int NV, bool kHalf>
+SIMD_FN void weight_tile(const float* vec, int64_t vec_ld, const float* bcast, int64_t bcast_ld,
+                         int64_t b0, int64_t rows, int64_t last, float* part, int64_t ld) {
+  Vec acc[KT][NV];
   UNROLL
   for (int k = 0; k < KT; ++k)
     UNROLL
-    for (int v = 0; v < NV; ++v) acc[k][v] = _mm512_load_ps(part + (b0 + k) * ld + kLanes * v);
+    for (int v = 0; v < NV; ++v) acc[k][v] = load(part + (b0 + k) * ld + kLanes * v);
   for (int64_t r = 0; r < rows; ++r) {
-    __m512 gv[NV];
+    Vec gv[NV];
     const float* g = vec + r * vec_ld;
     UNROLL
-    for (int v = 0; v < NV - 1; ++v) gv[v] = _mm512_loadu_ps(g + kLanes * v);
-    gv[NV - 1] = _mm512_maskz_loadu_ps(last, g + kLanes * (NV - 1));
+    for (int v = 0; v < NV - 1; ++v) gv[v] = loadu(g + kLanes * v);
+    gv[NV - 1] = loadu(g + kLanes * (NV - 1), last);
     const float* hr = bcast + r * bcast_ld + b0;
     UNROLL
     for (int k = 0; k < KT; ++k) {
-      const __m512 hv = _mm512_set1_ps(hr[k]);
+      const Vec hv = set1(hr[k]);
       UNROLL
-      for (int v = 0; v < NV; ++v) acc[k][v] = _mm512_fmadd_ps(hv, gv[v], acc[k][v]);
+      for (int v = 0; v < NV; ++v) acc[k][v] = multiply_add<kHalf, NV>(v, hv, gv[v], acc[k][v]);
     }
   }
   UNROLL
   for (int k = 0; k < KT; ++k)
     UNROLL
-    for (int v = 0; v < NV; ++v) _mm512_store_ps(part + (b0 + k) * ld + kLanes * v, acc[k][v]);
+    for (int v = 0; v < NV; ++v) store(part + (b0 + k) * ld + kLanes * v, acc[k][v]);
 }
 
 template <int NV>
-constexpr int weight_channels() {  // KT x NV accumulators, at most 24 registers
-  return NV == 1 ? 24 : NV == 2 ? 12 : NV == 3 ? 8 : 6;
+constexpr int weight_channels() {  // KT x NV accumulators, 24 or 12 registers
+  if constexpr (kWide) return NV == 1 ? 24 : NV == 2 ? 12 : NV == 3 ? 8 : 6;
+  return NV == 1 ? 6 : 3;
 }
 
 // weight_tile with KT = count (1 <= count <= the widest tile): a tile of exactly the values it
 // has, no multiply-add spent on a value beyond them.
-template <int NV, int KT = weight_channels<NV>()>
-AVX512_INLINE void weight_tile_of(int64_t count, const float* vec, int64_t vec_ld,
-                                  const float* bcast, int64_t bcast_ld, int64_t b0, int64_t rows,
-                                  __mmask16 last, float* part, int64_t ld) {
+template <int NV, bool kHalf, int KT = weight_channels<NV>()>
+SIMD_INLINE void weight_tile_of(int64_t count, const float* vec, int64_t vec_ld,
+                                const float* bcast, int64_t bcast_ld, int64_t b0, int64_t rows,
+                                int64_t last, float* part, int64_t ld) {
   if constexpr (KT > 1) {
     if (count < KT)
-      return weight_tile_of<NV, KT - 1>(count, vec, vec_ld, bcast, bcast_ld, b0, rows, last,
+      return weight_tile_of<NV, kHalf, KT - 1>(count, vec, vec_ld, bcast, bcast_ld, b0, rows, last,
                                         part, ld);
   }
-  weight_tile<KT, NV>(vec, vec_ld, bcast, bcast_ld, b0, rows, last, part, ld);
+  weight_tile<KT, NV, kHalf>(vec, vec_ld, bcast, bcast_ld, b0, rows, last, part, ld);
 }
 
 // The C values of src to dst, a vector at a time (C is a few dozen: a call of memcpy costs more).
-AVX512_INLINE void copy_row(const float* src, int64_t C, float* dst) {
-  for (int64_t c = 0; c < C; c += kLanes) {
-    const __mmask16 m = sphgnn::first_lanes(C - c);
-    _mm512_mask_storeu_ps(dst + c, m, _mm512_maskz_loadu_ps(m, src + c));
-  }
+SIMD_INLINE void copy_row(const float* src, int64_t C, float* dst) {
+  for (int64_t c = 0; c < C; c += kLanes) storeu(dst + c, loadu(src + c, C - c), C - c);
 }
 
 // The stencils of rows r0 .. r0 + rows - 1 into h [rows][4 C].
-AVX512_FN void gather_stencils(const float* x, const int64_t* index, int64_t C, int64_t r0,
-                               int64_t rows, float* h) {
+SIMD_FN void gather_stencils(const float* x, const int64_t* index, int64_t C, int64_t r0,
+                             int64_t rows, float* h) {
   for (int64_t r = 0; r < rows; ++r)
     for (int64_t s = 0; s < kSlots; ++s)
       copy_row(x + index[(r0 + r) * kSlots + s] * C, C, h + (r * kSlots + s) * C);
@@ -267,21 +316,21 @@ AVX512_FN void gather_stencils(const float* x, const int64_t* index, int64_t C, 
 
 // Every tile of the broadcast side's B values (balanced, at most KT each) over one slice of the
 // vector side: its first channel `first`, `width` channels in NV vectors.
-template <int NV>
-AVX512_FN void weight_tiles(const float* vec, int64_t vec_ld, const float* bcast,
-                            int64_t bcast_ld, int64_t B, int64_t first, int64_t width,
-                            int64_t rows, float* part, int64_t ld) {
+template <int NV, bool kHalf>
+SIMD_FN void weight_tiles(const float* vec, int64_t vec_ld, const float* bcast,
+                          int64_t bcast_ld, int64_t B, int64_t first, int64_t width, int64_t rows,
+                          float* part, int64_t ld) {
   constexpr int KT = weight_channels<NV>();
-  const __mmask16 last = tail_mask(width);
+  const int64_t last = tail(width);
   const int64_t tiles = (B + KT - 1) / KT;
   for (int64_t t = 0; t < tiles; ++t) {
     const int64_t b0 = t * B / tiles, b1 = (t + 1) * B / tiles;
-    weight_tile_of<NV>(b1 - b0, vec + first, vec_ld, bcast, bcast_ld, b0, rows, last,
+    weight_tile_of<NV, kHalf>(b1 - b0, vec + first, vec_ld, bcast, bcast_ld, b0, rows, last,
                        part + first, ld);
   }
 }
 
-#endif  // SPHGNN_AVX512
+#endif  // SPHGNN_SIMD
 
 // Slices of `total` channels, each at most kMaxVectors vectors, balanced in vectors (so only the
 // last slice has a partial vector): the slice `i` of `count` is [first, first + width).
@@ -318,7 +367,7 @@ at::Tensor stencil_linear(const at::Tensor& x, const at::Tensor& index, const at
   TORCH_CHECK(!bias || (bias->numel() == classes * N && bias->scalar_type() == at::kFloat),
               "sphgnn: bias must be float32 [G N]");
   auto out = at::empty({R, N}, x.options());
-#if SPHGNN_AVX512
+#if SPHGNN_SIMD
   const auto b = bias ? bias->contiguous() : at::Tensor();
   const float* w = weight.data_ptr<float>();
   const int64_t* idx = index.data_ptr<int64_t>();
@@ -346,12 +395,9 @@ at::Tensor stencil_linear(const at::Tensor& x, const at::Tensor& index, const at
         }
         const float* wt = packed.data + o * K * n.ld;
         const float* bo = bias ? shift.data + o * n.ld : nullptr;
-        switch (n.vectors) {
-          case 1: forward_rows_of<1>(xp, idx, C, wt, n.ld, bo, op, N, n.width, begin, end); break;
-          case 2: forward_rows_of<2>(xp, idx, C, wt, n.ld, bo, op, N, n.width, begin, end); break;
-          case 3: forward_rows_of<3>(xp, idx, C, wt, n.ld, bo, op, N, n.width, begin, end); break;
-          default: forward_rows_of<4>(xp, idx, C, wt, n.ld, bo, op, N, n.width, begin, end);
-        }
+        with_vectors(n.width, [&](auto nv, auto half) {
+          forward_rows_of<nv, half>(xp, idx, C, wt, n.ld, bo, op, N, n.width, begin, end);
+        });
       }
     });
     TORCH_CHECK(!outside, kOutside);
@@ -364,7 +410,7 @@ at::Tensor stencil_linear_backward_input(const at::Tensor& grad_in, const at::Te
                                          const at::Tensor& weight, int64_t classes,
                                          int64_t sources) {
   const auto grad = grad_in.contiguous();
-  TORCH_CHECK(supported(), "sphgnn: stencil_linear needs a CPU with AVX-512F");
+  TORCH_CHECK(SPHGNN_SIMD, kNoVectors);
   TORCH_CHECK(grad.scalar_type() == at::kFloat && grad.dim() == 2 &&
                   weight.scalar_type() == at::kFloat && weight.dim() == 2 &&
                   weight.is_contiguous() && weight.size(0) == classes * grad.size(1) &&
@@ -382,7 +428,7 @@ at::Tensor stencil_linear_backward_input(const at::Tensor& grad_in, const at::Te
   TORCH_CHECK(reads <= kMaxReads, "sphgnn: stencil_linear takes at most ", kMaxReads,
               " readers a source row, got ", reads);
   auto out = at::empty({M, C}, grad.options());
-#if SPHGNN_AVX512
+#if SPHGNN_SIMD
   const float* w = weight.data_ptr<float>();
   const float* g = grad.data_ptr<float>();
   const int64_t* inv = inverse.data_ptr<int64_t>();
@@ -398,22 +444,15 @@ at::Tensor stencil_linear_backward_input(const at::Tensor& grad_in, const at::Te
             packed.data[((o * kSlots + s) * N + n) * c.ld + j] =
                 w[(o * N + n) * K + s * C + c.first + j];
     float* op = out.data_ptr<float>() + c.first;
-    constexpr int MR = 4;
+    constexpr int MR = kInputRows;
     at::parallel_for(0, (M + MR - 1) / MR, 64, [&](int64_t first, int64_t last) {
       for (int64_t t = first; t < last; ++t) {
         const int64_t m0 = t * MR;
         const int rows = int(std::min<int64_t>(MR, M - m0));
-        const __mmask16 tail = tail_mask(c.width);
-        switch (c.vectors) {
-          case 1: input_tile<MR, 1>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
-                                    positions, op, C, tail); break;
-          case 2: input_tile<MR, 2>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
-                                    positions, op, C, tail); break;
-          case 3: input_tile<MR, 3>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
-                                    positions, op, C, tail); break;
-          default: input_tile<MR, 4>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
-                                     positions, op, C, tail);
-        }
+        with_vectors(c.width, [&](auto nv, auto half) {
+          input_tile<MR, nv, half>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per, positions,
+                             op, C, tail(c.width));
+        });
       }
     });
   }
@@ -424,7 +463,7 @@ at::Tensor stencil_linear_backward_input(const at::Tensor& grad_in, const at::Te
 at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::Tensor& x,
                                           const at::Tensor& index, int64_t classes) {
   const auto grad = grad_in.contiguous();
-  TORCH_CHECK(supported(), "sphgnn: stencil_linear needs a CPU with AVX-512F");
+  TORCH_CHECK(SPHGNN_SIMD, kNoVectors);
   TORCH_CHECK(x.scalar_type() == at::kFloat && x.dim() == 2 && x.is_contiguous() &&
                   grad.scalar_type() == at::kFloat && grad.dim() == 2 &&
                   index.numel() == kSlots * grad.size(0) && grad.size(0) % classes == 0,
@@ -435,9 +474,9 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
   const auto blocking = sphgnn::row_blocks(per);  // summed in order: thread-independent
   const int64_t block = blocking.first, blocks = blocking.second;
   auto out = at::empty({classes * N, K}, grad.options());  // every value written below
-#if SPHGNN_AVX512
+#if SPHGNN_SIMD
   // vectors along the inputs where they fill more of their lanes: K / lanes(K) > N / lanes(N)
-  const bool along_inputs = K * vectors(N) > N * vectors(K);
+  const bool along_inputs = K * lanes_of(N) > N * lanes_of(K);
   const int64_t V = along_inputs ? K : N, B = along_inputs ? N : K;  // vector, broadcast side
   const int64_t ld = kLanes * vectors(V), count = slices_of(V);
   const float* g = grad.data_ptr<float>();
@@ -467,16 +506,10 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
         const int64_t vec_ld = along_inputs ? K : N, bcast_ld = along_inputs ? N : K;
         for (int64_t i = 0; i < count; ++i) {
           const Slice v(V, i, count);
-          switch (v.vectors) {
-            case 1: weight_tiles<1>(vec, vec_ld, bcast, bcast_ld, B, v.first, v.width, rows,
-                                    part, ld); break;
-            case 2: weight_tiles<2>(vec, vec_ld, bcast, bcast_ld, B, v.first, v.width, rows,
-                                    part, ld); break;
-            case 3: weight_tiles<3>(vec, vec_ld, bcast, bcast_ld, B, v.first, v.width, rows,
-                                    part, ld); break;
-            default: weight_tiles<4>(vec, vec_ld, bcast, bcast_ld, B, v.first, v.width, rows,
-                                     part, ld);
-          }
+          with_vectors(v.width, [&](auto nv, auto half) {
+            weight_tiles<nv, half>(vec, vec_ld, bcast, bcast_ld, B, v.first, v.width, rows, part,
+                                   ld);
+          });
         }
       }
     }
@@ -497,22 +530,5 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
   return out;
 }
 
-}  // namespace
-
-TORCH_LIBRARY_FRAGMENT(sphgnn, m) {
-  m.def("stencil_linear_supported() -> bool", &supported);
-  m.def(
-      "stencil_linear(Tensor x, Tensor index, Tensor weight, Tensor? bias, int classes) -> "
-      "Tensor");
-  m.def(
-      "stencil_linear_backward_input(Tensor grad, Tensor inverse, Tensor weight, int classes, "
-      "int sources) -> Tensor");
-  m.def(
-      "stencil_linear_backward_weight(Tensor grad, Tensor x, Tensor index, int classes) -> Tensor");
-}
-
-TORCH_LIBRARY_IMPL(sphgnn, CPU, m) {
-  m.impl("stencil_linear", &stencil_linear);
-  m.impl("stencil_linear_backward_input", &stencil_linear_backward_input);
-  m.impl("stencil_linear_backward_weight", &stencil_linear_backward_weight);
-}
+}  // namespace SPHGNN_SIMD_NS
+}  // namespace sphgnn

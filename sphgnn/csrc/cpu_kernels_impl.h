@@ -1,5 +1,7 @@
 // CPU kernels of sphgnn's node-feature passes (sphgnn/nn/kernels.py builds and loads them; the
 // PyTorch compositions of sphgnn/nn/functional.py are their reference and their tests' oracle).
+// Compiled once per instruction set (isa_*.cpp), into sphgnn::SPHGNN_SIMD_NS; ops.cpp registers
+// them and calls the set the CPU runs (sphgnn::isa()).
 //
 //   sphgnn::gather_sum(src [M, C], index [k R], k) -> [R, C]
 //       row r = src[index[r]] + src[index[R + r]] + ... + src[index[(k - 1) R + r]], added in
@@ -14,15 +16,18 @@
 //
 // The statistics are sums over blocks of kBlock rows, each block in the compute type, the blocks
 // then added in order in double: the result does not depend on the number of threads. In float32
-// and bfloat16 on a CPU with AVX-512F (simd.h) gather_sum and BatchNorm run vector code:
-// gather_sum the same sums in the same order; BatchNorm over the rows' values as one flat
-// sequence, each block's sums kept per lane and folded to channels (another order of the same
-// sums).
+// and bfloat16 with vectors (SPHGNN_SIMD: AVX2 or AVX-512F, vec16.h's 16 lanes on both, the
+// same results to the bit) gather_sum and max_children take the scalar loop's values in its
+// order; BatchNorm runs over the rows' values as one flat sequence, each block's sums kept per
+// lane and folded to channels (another order of the same sums).
+#pragma once
 
-#include <ATen/ATen.h>
+#include <ATen/Dispatch.h>
 #include <ATen/OpMathType.h>
 #include <ATen/Parallel.h>
-#include <torch/library.h>
+#include <ATen/core/Tensor.h>
+#include <ATen/ops/empty.h>
+#include <ATen/ops/empty_like.h>
 
 #include <algorithm>
 #include <atomic>
@@ -31,9 +36,14 @@
 #include <type_traits>
 #include <vector>
 
+#include "kernels.h"
 #include "simd.h"
+#if SPHGNN_SIMD
+#include "vec16.h"
+#endif
 
-namespace {
+namespace sphgnn {
+namespace SPHGNN_SIMD_NS {
 
 constexpr int64_t kBlock = 256;  // rows per partial sum
 constexpr int64_t kGrain = 4;    // blocks per task of at::parallel_for
@@ -49,21 +59,20 @@ void check_index(const at::Tensor& index) {
               "sphgnn: index must be a contiguous int64 vector");
 }
 
-#if SPHGNN_AVX512
-// gather_sum's rows [begin, end) for float32 or bfloat16 on AVX-512: each 16 channels summed in
-// float32 registers, in the same order as the scalar loop below and rounded as it rounds (the
+#if SPHGNN_SIMD
+// gather_sum's rows [begin, end) for float32 or bfloat16 with vectors: each 16 channels summed
+// in float32 registers, in the same order as the scalar loop below and rounded as it rounds (the
 // same bits). src rows `stride` values apart.
 template <typename scalar_t>
-AVX512_FN void gather_sum_rows(const scalar_t* in, int64_t stride, const int64_t* idx,
-                               int64_t rows, int64_t reads, int64_t channels, int64_t begin,
-                               int64_t end, scalar_t* out) {
+SIMD_FN void gather_sum_rows(const scalar_t* in, int64_t stride, const int64_t* idx,
+                             int64_t rows, int64_t reads, int64_t channels, int64_t begin,
+                             int64_t end, scalar_t* out) {
   for (int64_t r = begin; r < end; ++r)
     for (int64_t c = 0; c < channels; c += 16) {
-      const __mmask16 m = sphgnn::first_lanes(channels - c);
-      __m512 acc = _mm512_setzero_ps();
+      Vec acc = zero();
       for (int64_t j = 0; j < reads; ++j)
-        acc = _mm512_add_ps(acc, sphgnn::load16(in + idx[j * rows + r] * stride + c, m));
-      sphgnn::store16(out + r * channels + c, m, acc);
+        acc = add(acc, loadu(in + idx[j * rows + r] * stride + c, channels - c));
+      storeu(out + r * channels + c, acc, channels - c);
     }
 }
 #endif
@@ -92,7 +101,7 @@ at::Tensor gather_sum(const at::Tensor& src_in, const at::Tensor& index, int64_t
       }
     return true;
   };
-#if SPHGNN_AVX512
+#if SPHGNN_SIMD
   const auto vector_rows = [&](auto* in, auto* o) {
     at::parallel_for(0, rows, 256, [=](int64_t begin, int64_t end) {
       if (rows_inside(begin, end))
@@ -101,11 +110,12 @@ at::Tensor gather_sum(const at::Tensor& src_in, const at::Tensor& index, int64_t
     TORCH_CHECK(!outside, "sphgnn: gather_sum index out of range");
     return out;
   };
-  if (sphgnn::avx512_supported() && src.scalar_type() == at::kFloat)
+  if (src.scalar_type() == at::kFloat)
     return vector_rows(src.data_ptr<float>(), out.data_ptr<float>());
-  if (sphgnn::avx512_supported() && src.scalar_type() == at::kBFloat16)
+  if (src.scalar_type() == at::kBFloat16)
     return vector_rows(src.data_ptr<c10::BFloat16>(), out.data_ptr<c10::BFloat16>());
-#endif
+  return scalar::gather_sum(src_in, index, reads);  // float64: the scalar loops
+#else
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, src.scalar_type(), "gather_sum", [&] {
     using opmath_t = at::opmath_type<scalar_t>;
     const scalar_t* in = src.data_ptr<scalar_t>();
@@ -127,35 +137,35 @@ at::Tensor gather_sum(const at::Tensor& src_in, const at::Tensor& index, int64_t
   });
   TORCH_CHECK(!outside, "sphgnn: gather_sum index out of range");
   return out;
+#endif
 }
 
-#if SPHGNN_AVX512
-// max_children's parents [begin, end) for float32 or bfloat16 on AVX-512, 16 channels a vector:
-// the scalar loop's choices (a child replaces the maximum only where it is greater; the first
-// NaN wins), its values bit for bit.
+#if SPHGNN_SIMD
+// max_children's parents [begin, end) for float32 or bfloat16 with vectors, 16 channels at a
+// time: the scalar loop's choices (a child replaces the maximum only where it is greater; the
+// first NaN wins), its values bit for bit. Lanes beyond the channels load zeros (never NaN).
 template <typename scalar_t>
-AVX512_FN void max_children_rows(const scalar_t* in, int64_t channels, int64_t begin,
-                                 int64_t end, scalar_t* out, uint8_t* arg) {
+SIMD_FN void max_children_rows(const scalar_t* in, int64_t channels, int64_t begin, int64_t end,
+                               scalar_t* out, uint8_t* arg) {
   for (int64_t p = begin; p < end; ++p) {
     const scalar_t* first = in + 4 * p * channels;
     for (int64_t c = 0; c < channels; c += 16) {
-      const __mmask16 m = sphgnn::first_lanes(channels - c);
-      __m512 best = sphgnn::load16(first + c, m), nan = best;
-      __m512i child = _mm512_setzero_si512(), nan_child = child;
-      __mmask16 seen = _mm512_mask_cmp_ps_mask(m, best, best, _CMP_UNORD_Q);
+      const int64_t n = channels - c;
+      Vec best = loadu(first + c, n), nan = best;
+      Vec child = zero(), nan_child = child;  // which child, as a float lane
+      Cmp seen = is_nan(best);
       for (int j = 1; j < 4; ++j) {
-        const __m512 v = sphgnn::load16(first + j * channels + c, m);
-        const __mmask16 greater = _mm512_cmp_ps_mask(v, best, _CMP_GT_OQ);
-        best = _mm512_mask_mov_ps(best, greater, v);
-        child = _mm512_mask_mov_epi32(child, greater, _mm512_set1_epi32(j));
-        const __mmask16 first_nan = _mm512_mask_cmp_ps_mask(m & ~seen, v, v, _CMP_UNORD_Q);
-        nan = _mm512_mask_mov_ps(nan, first_nan, v);
-        nan_child = _mm512_mask_mov_epi32(nan_child, first_nan, _mm512_set1_epi32(j));
-        seen |= first_nan;
+        const Vec v = loadu(first + j * channels + c, n), which = set1(float(j));
+        const Cmp above = greater(v, best);
+        best = select(above, v, best);
+        child = select(above, which, child);
+        const Cmp first_nan = but_not(is_nan(v), seen);
+        nan = select(first_nan, v, nan);
+        nan_child = select(first_nan, which, nan_child);
+        seen = either(seen, first_nan);
       }
-      sphgnn::store16_loaded(out + p * channels + c, m, _mm512_mask_mov_ps(best, seen, nan));
-      _mm512_mask_cvtepi32_storeu_epi8(arg + p * channels + c, m,
-                                       _mm512_mask_mov_epi32(child, seen, nan_child));
+      store_loaded(out + p * channels + c, select(seen, nan, best), n);
+      store_bytes(arg + p * channels + c, select(seen, nan_child, child), n);
     }
   }
 }
@@ -169,7 +179,7 @@ std::tuple<at::Tensor, at::Tensor> max_children(const at::Tensor& x) {
   const int64_t parents = x.size(0) / 4, channels = x.size(1);
   auto values = at::empty({parents, channels}, x.options());
   auto which = at::empty({parents, channels}, x.options().dtype(at::kByte));
-#if SPHGNN_AVX512
+#if SPHGNN_SIMD
   const auto vector_rows = [&](auto* in, auto* out) {
     uint8_t* arg = which.data_ptr<uint8_t>();
     at::parallel_for(0, parents, 256, [=](int64_t begin, int64_t end) {
@@ -177,11 +187,12 @@ std::tuple<at::Tensor, at::Tensor> max_children(const at::Tensor& x) {
     });
     return std::make_tuple(values, which);
   };
-  if (sphgnn::avx512_supported() && x.scalar_type() == at::kFloat)
+  if (x.scalar_type() == at::kFloat)
     return vector_rows(x.data_ptr<float>(), values.data_ptr<float>());
-  if (sphgnn::avx512_supported() && x.scalar_type() == at::kBFloat16)
+  if (x.scalar_type() == at::kBFloat16)
     return vector_rows(x.data_ptr<c10::BFloat16>(), values.data_ptr<c10::BFloat16>());
-#endif
+  return scalar::max_children(x);  // float64: the scalar loops
+#else
   AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, x.scalar_type(), "max_children", [&] {
     const scalar_t* in = x.data_ptr<scalar_t>();
     scalar_t* out = values.data_ptr<scalar_t>();
@@ -227,10 +238,15 @@ std::tuple<at::Tensor, at::Tensor> max_children(const at::Tensor& x) {
     });
   });
   return {values, which};
+#endif
 }
 
-// Its backward: each parent's gradient to the child that gave its maximum, 0 to the others.
+// Its backward: each parent's gradient to the child that gave its maximum, 0 to the others (a
+// copy, the same code for every instruction set: the scalar one's).
 at::Tensor max_children_backward(const at::Tensor& grad_in, const at::Tensor& which) {
+#if SPHGNN_SIMD
+  return scalar::max_children_backward(grad_in, which);
+#else
   const auto grad = grad_in.contiguous();
   check_rows(grad, "grad");
   TORCH_CHECK(which.sizes() == grad.sizes() && which.scalar_type() == at::kByte &&
@@ -254,6 +270,7 @@ at::Tensor max_children_backward(const at::Tensor& grad_in, const at::Tensor& wh
     });
   });
   return grad_x;
+#endif
 }
 
 // Per-channel sums of f(row r, channel c) over all rows: block partials in opmath_t, then the
@@ -309,8 +326,8 @@ void gradient_constants(const std::vector<double>& sums, const T* mu, const T* i
   }
 }
 
-#if SPHGNN_AVX512
-// float32 BatchNorm on AVX-512: the rows' values as one flat sequence, 16 a vector. Flat value i
+#if SPHGNN_SIMD
+// float32 BatchNorm with vectors: the rows' values as one flat sequence, 16 a vector. Flat value i
 // is channel i % C, so vector j of a block of whole rows meets the per-channel constants tiled
 // to [16 C] (C vectors) at vector j % C. Partial sums are kept the same way, [16 C] per block,
 // then folded to channels: 16 values a channel, in order. bfloat16 values are widened to float32
@@ -325,70 +342,65 @@ std::vector<float> tiled(const float* p, int64_t C) {
 
 // acc [16 C] += x, or (x - mean)^2 with `centre` (mean tiled), over `count` values of whole rows.
 template <typename scalar_t>
-AVX512_FN void flat_sums(const scalar_t* x, int64_t count, int64_t C, const float* centre,
-                         float* acc) {
+SIMD_FN void flat_sums(const scalar_t* x, int64_t count, int64_t C, const float* centre,
+                       float* acc) {
   for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
-    const __mmask16 m = sphgnn::first_lanes(count - 16 * j);
-    __m512 v = sphgnn::load16(x + 16 * j, m);
+    const int64_t n = count - 16 * j;
+    Vec v = loadu(x + 16 * j, n);
     if (centre) {
-      v = _mm512_sub_ps(v, _mm512_loadu_ps(centre + 16 * p));
-      v = _mm512_mul_ps(v, v);
+      v = sub(v, loadu(centre + 16 * p));
+      v = mul(v, v);
     }
-    const __m512 a = _mm512_loadu_ps(acc + 16 * p);
-    _mm512_storeu_ps(acc + 16 * p, _mm512_mask_add_ps(a, m, a, v));
+    storeu(acc + 16 * p, add_first(loadu(acc + 16 * p), v, n));
   }
 }
 
 // The gradient through the ReLU at vector j: g where y > 0 (all of g without kRelu), lanes m.
 template <bool kRelu, typename scalar_t>
-AVX512_INLINE __m512 through(const scalar_t* g, const scalar_t* y, int64_t j, __mmask16 m) {
-  const __m512 gv = sphgnn::load16(g + 16 * j, m);
-  if constexpr (kRelu)
-    return _mm512_maskz_mov_ps(
-        _mm512_cmp_ps_mask(sphgnn::load16(y + 16 * j, m), _mm512_setzero_ps(), _CMP_GT_OQ), gv);
+SIMD_INLINE Vec through(const scalar_t* g, const scalar_t* y, int64_t j, int64_t n) {
+  const Vec gv = loadu(g + 16 * j, n);
+  if constexpr (kRelu) return select(greater(loadu(y + 16 * j, n), zero()), gv, zero());
   return gv;
 }
 
 // sum_g [16 C] += g', sum_gx [16 C] += g' (x - mean): the backward pass's sums.
 template <bool kRelu, typename scalar_t>
-AVX512_FN void flat_grad_sums(const scalar_t* x, const scalar_t* g, const scalar_t* y,
-                              int64_t count, int64_t C, const float* centre, float* sum_g,
-                              float* sum_gx) {
+SIMD_FN void flat_grad_sums(const scalar_t* x, const scalar_t* g, const scalar_t* y,
+                            int64_t count, int64_t C, const float* centre, float* sum_g,
+                            float* sum_gx) {
   for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
-    const __mmask16 m = sphgnn::first_lanes(count - 16 * j);
-    const __m512 gv = through<kRelu>(g, y, j, m);
-    const __m512 d = _mm512_sub_ps(sphgnn::load16(x + 16 * j, m), _mm512_loadu_ps(centre + 16 * p));
-    _mm512_storeu_ps(sum_g + 16 * p, _mm512_add_ps(_mm512_loadu_ps(sum_g + 16 * p), gv));
-    _mm512_storeu_ps(sum_gx + 16 * p, _mm512_fmadd_ps(gv, d, _mm512_loadu_ps(sum_gx + 16 * p)));
+    const int64_t n = count - 16 * j;
+    const Vec gv = through<kRelu>(g, y, j, n);
+    const Vec d = sub(loadu(x + 16 * j, n), loadu(centre + 16 * p));
+    storeu(sum_g + 16 * p, add(loadu(sum_g + 16 * p), gv));
+    storeu(sum_gx + 16 * p, fmadd(gv, d, loadu(sum_gx + 16 * p)));
   }
 }
 
 // y = max(0, x scale + shift + residual) (the max with kRelu, the residual with kResidual).
 template <bool kRelu, bool kResidual, typename scalar_t>
-AVX512_FN void flat_affine(const scalar_t* x, const scalar_t* res, int64_t count, int64_t C,
-                           const float* scale, const float* shift, scalar_t* y) {
+SIMD_FN void flat_affine(const scalar_t* x, const scalar_t* res, int64_t count, int64_t C,
+                         const float* scale, const float* shift, scalar_t* y) {
   for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
-    const __mmask16 m = sphgnn::first_lanes(count - 16 * j);
-    __m512 t = _mm512_fmadd_ps(sphgnn::load16(x + 16 * j, m), _mm512_loadu_ps(scale + 16 * p),
-                               _mm512_loadu_ps(shift + 16 * p));
-    if constexpr (kResidual) t = _mm512_add_ps(t, sphgnn::load16(res + 16 * j, m));
-    if constexpr (kRelu) t = _mm512_max_ps(t, _mm512_setzero_ps());
-    sphgnn::store16(y + 16 * j, m, t);
+    const int64_t n = count - 16 * j;
+    Vec t = fmadd(loadu(x + 16 * j, n), loadu(scale + 16 * p), loadu(shift + 16 * p));
+    if constexpr (kResidual) t = add(t, loadu(res + 16 * j, n));
+    if constexpr (kRelu) t = max(t, zero());
+    storeu(y + 16 * j, t, n);
   }
 }
 
 // dx = scale g' + a x + shift, and dr = g' with kResidual.
 template <bool kRelu, bool kResidual, typename scalar_t>
-AVX512_FN void flat_affine_grad(const scalar_t* x, const scalar_t* g, const scalar_t* y,
-                                int64_t count, int64_t C, const float* scale, const float* a,
-                                const float* shift, scalar_t* dx, scalar_t* dr) {
+SIMD_FN void flat_affine_grad(const scalar_t* x, const scalar_t* g, const scalar_t* y,
+                              int64_t count, int64_t C, const float* scale, const float* a,
+                              const float* shift, scalar_t* dx, scalar_t* dr) {
   for (int64_t j = 0, p = 0; 16 * j < count; ++j, p = p + 1 == C ? 0 : p + 1) {
-    const __mmask16 m = sphgnn::first_lanes(count - 16 * j);
-    const __m512 gv = through<kRelu>(g, y, j, m);
-    const __m512 t = _mm512_fmadd_ps(sphgnn::load16(x + 16 * j, m), _mm512_loadu_ps(a + 16 * p),
-                                     _mm512_loadu_ps(shift + 16 * p));
-    sphgnn::store16(dx + 16 * j, m, _mm512_fmadd_ps(gv, _mm512_loadu_ps(scale + 16 * p), t));
-    if constexpr (kResidual) sphgnn::store16(dr + 16 * j, m, gv);
+    const int64_t n = count - 16 * j;
+    const Vec gv = through<kRelu>(g, y, j, n);
+    const Vec t = fmadd(loadu(x + 16 * j, n), loadu(a + 16 * p), loadu(shift + 16 * p));
+    storeu(dx + 16 * j, fmadd(gv, loadu(scale + 16 * p), t), n);
+    if constexpr (kResidual) storeu(dr + 16 * j, gv, n);
   }
 }
 
@@ -427,9 +439,9 @@ void for_blocks(int64_t rows, int64_t C, const F& f) {
   });
 }
 
-// batch_norm_act_rows for float32 or bfloat16 on AVX-512 (the statistics in float32).
+// batch_norm_act_rows for float32 or bfloat16 with vectors (the statistics in float32).
 template <bool kRelu, bool kResidual, typename scalar_t>
-void batch_norm_act_avx512(const scalar_t* in, const scalar_t* add, const at::Tensor& w,
+void batch_norm_act_vectors(const scalar_t* in, const scalar_t* add, const at::Tensor& w,
                            const at::Tensor& b, double eps, int64_t rows, int64_t C,
                            scalar_t* out, at::Tensor& mean, at::Tensor& var, at::Tensor& invstd) {
   auto sums = flat_channel_sums(rows, C, 1, [&](int64_t first, int64_t count, float* acc) {
@@ -451,9 +463,9 @@ void batch_norm_act_avx512(const scalar_t* in, const scalar_t* add, const at::Te
   });
 }
 
-// batch_norm_act_backward_rows for float32 or bfloat16 on AVX-512.
+// batch_norm_act_backward_rows for float32 or bfloat16 with vectors.
 template <bool kRelu, bool kResidual, typename scalar_t>
-void batch_norm_act_backward_avx512(const scalar_t* in, const scalar_t* g, const scalar_t* out,
+void batch_norm_act_backward_vectors(const scalar_t* in, const scalar_t* g, const scalar_t* out,
                                     const at::Tensor& mean, const at::Tensor& invstd,
                                     const at::Tensor& w, int64_t rows, int64_t C, scalar_t* dx,
                                     scalar_t* dr, at::Tensor& grad_weight,
@@ -475,7 +487,7 @@ void batch_norm_act_backward_avx512(const scalar_t* in, const scalar_t* g, const
                                        kResidual ? dr + first : nullptr);
   });
 }
-#endif  // SPHGNN_AVX512
+#endif  // SPHGNN_SIMD
 
 // The forward pass of batch_norm_act over rows of scalar_t (kRelu, kResidual: no branches in
 // the inner loops).
@@ -483,14 +495,11 @@ template <typename scalar_t, bool kRelu, bool kResidual>
 void batch_norm_act_rows(const scalar_t* in, const scalar_t* add, const at::Tensor& w,
                          const at::Tensor& b, double eps, int64_t rows, int64_t channels,
                          scalar_t* out, at::Tensor& mean, at::Tensor& var, at::Tensor& invstd) {
+#if SPHGNN_SIMD  // float32 and bfloat16 (batch_norm_act hands float64 to sphgnn::scalar)
+  batch_norm_act_vectors<kRelu, kResidual>(in, add, w, b, eps, rows, channels, out, mean, var,
+                                           invstd);
+#else
   using opmath_t = at::opmath_type<scalar_t>;
-#if SPHGNN_AVX512
-  if constexpr (!std::is_same_v<scalar_t, double>) {  // float32 and bfloat16
-    if (sphgnn::avx512_supported())
-      return batch_norm_act_avx512<kRelu, kResidual>(in, add, w, b, eps, rows, channels, out,
-                                                     mean, var, invstd);
-  }
-#endif
   auto sums = channel_sums<opmath_t>(rows, channels, [=](int64_t r, opmath_t* __restrict__ acc) {
     const scalar_t* __restrict__ xr = in + r * channels;
     for (int64_t c = 0; c < channels; ++c) acc[c] += opmath_t(xr[c]);
@@ -524,7 +533,19 @@ void batch_norm_act_rows(const scalar_t* in, const scalar_t* add, const at::Tens
       }
     }
   });
+#endif
 }
+
+// AT_DISPATCH over the dtypes this file's kernels take: float32 and bfloat16 with vectors (the
+// vector files hand float64 to sphgnn::scalar), float64 too without.
+#if SPHGNN_SIMD
+#define SPHGNN_DISPATCH(type, name, ...)                             \
+  AT_DISPATCH_SWITCH(type, name, AT_DISPATCH_CASE(at::kFloat, __VA_ARGS__) \
+                                     AT_DISPATCH_CASE(at::kBFloat16, __VA_ARGS__))
+#else
+#define SPHGNN_DISPATCH(type, name, ...) \
+  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, type, name, __VA_ARGS__)
+#endif
 
 // Calls f(std::bool_constant<a>{}, std::bool_constant<b>{}): two runtime flags as template ones.
 template <typename F>
@@ -541,6 +562,10 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> batch_norm_act(
     const at::Tensor& x, const std::optional<at::Tensor>& weight,
     const std::optional<at::Tensor>& bias, const std::optional<at::Tensor>& residual, double eps,
     bool relu) {
+#if SPHGNN_SIMD
+  if (x.scalar_type() == at::kDouble)
+    return scalar::batch_norm_act(x, weight, bias, residual, eps, relu);
+#endif
   check_rows(x, "x");
   const int64_t rows = x.size(0), channels = x.size(1);
   TORCH_CHECK(rows >= 2, "sphgnn: batch statistics need 2 rows or more");
@@ -556,7 +581,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> batch_norm_act(
     TORCH_CHECK(res.sizes() == x.sizes() && res.scalar_type() == x.scalar_type(),
                 "sphgnn: residual must match x");
   }
-  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, x.scalar_type(), "batch_norm_act", [&] {
+  SPHGNN_DISPATCH(x.scalar_type(), "batch_norm_act", [&] {
     const scalar_t* add = res.defined() ? res.data_ptr<scalar_t>() : nullptr;
     with_flags(relu, res.defined(), [&](auto relu_tag, auto residual_tag) {
       batch_norm_act_rows<scalar_t, decltype(relu_tag)::value, decltype(residual_tag)::value>(
@@ -575,14 +600,11 @@ void batch_norm_act_backward_rows(const scalar_t* in, const scalar_t* g, const s
                                   const at::Tensor& w, int64_t rows, int64_t channels,
                                   scalar_t* dx, scalar_t* dr, at::Tensor& grad_weight,
                                   at::Tensor& grad_bias) {
+#if SPHGNN_SIMD  // float32 and bfloat16 (batch_norm_act_backward hands float64 to sphgnn::scalar)
+  batch_norm_act_backward_vectors<kRelu, kResidual>(in, g, out, mean, invstd, w, rows, channels,
+                                                    dx, dr, grad_weight, grad_bias);
+#else
   using opmath_t = at::opmath_type<scalar_t>;
-#if SPHGNN_AVX512
-  if constexpr (!std::is_same_v<scalar_t, double>) {  // float32 and bfloat16
-    if (sphgnn::avx512_supported())
-      return batch_norm_act_backward_avx512<kRelu, kResidual>(
-          in, g, out, mean, invstd, w, rows, channels, dx, dr, grad_weight, grad_bias);
-  }
-#endif
   const opmath_t* mu = mean.data_ptr<opmath_t>();
   const opmath_t* is = invstd.data_ptr<opmath_t>();
   // the gradient through the ReLU: g where y > 0, else 0 (both loaded, then selected: no branch)
@@ -631,12 +653,17 @@ void batch_norm_act_backward_rows(const scalar_t* in, const scalar_t* g, const s
       }
     }
   });
+#endif
 }
 
 std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> batch_norm_act_backward(
     const at::Tensor& grad_in, const at::Tensor& x, const std::optional<at::Tensor>& y,
     const at::Tensor& mean, const at::Tensor& invstd, const std::optional<at::Tensor>& weight,
     bool relu, bool residual) {
+#if SPHGNN_SIMD
+  if (x.scalar_type() == at::kDouble)
+    return scalar::batch_norm_act_backward(grad_in, x, y, mean, invstd, weight, relu, residual);
+#endif
   check_rows(x, "x");
   const auto grad = grad_in.to(x.scalar_type()).contiguous();
   TORCH_CHECK(grad.sizes() == x.sizes(), "sphgnn: grad must match x");
@@ -648,7 +675,7 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> batch_norm_act_backwa
   auto grad_x = at::empty_like(x);
   auto grad_res = residual ? at::empty_like(x) : at::empty({0}, x.options());
   at::Tensor w = weight ? weight->to(compute_type(x)).contiguous() : at::Tensor();
-  AT_DISPATCH_FLOATING_TYPES_AND(at::kBFloat16, x.scalar_type(), "batch_norm_act_backward", [&] {
+  SPHGNN_DISPATCH(x.scalar_type(), "batch_norm_act_backward", [&] {
     const scalar_t* in = x.data_ptr<scalar_t>();
     const scalar_t* g = grad.data_ptr<scalar_t>();
     const scalar_t* out = relu ? y->data_ptr<scalar_t>() : nullptr;
@@ -663,24 +690,5 @@ std::tuple<at::Tensor, at::Tensor, at::Tensor, at::Tensor> batch_norm_act_backwa
   return {grad_x, grad_weight, grad_bias, grad_res};
 }
 
-}  // namespace
-
-TORCH_LIBRARY(sphgnn, m) {
-  m.def("gather_sum(Tensor src, Tensor index, int reads) -> Tensor");
-  m.def("max_children(Tensor x) -> (Tensor, Tensor)");
-  m.def("max_children_backward(Tensor grad, Tensor which) -> Tensor");
-  m.def(
-      "batch_norm_act(Tensor x, Tensor? weight, Tensor? bias, Tensor? residual, float eps, "
-      "bool relu) -> (Tensor, Tensor, Tensor, Tensor)");
-  m.def(
-      "batch_norm_act_backward(Tensor grad, Tensor x, Tensor? y, Tensor mean, Tensor invstd, "
-      "Tensor? weight, bool relu, bool residual) -> (Tensor, Tensor, Tensor, Tensor)");
-}
-
-TORCH_LIBRARY_IMPL(sphgnn, CPU, m) {
-  m.impl("gather_sum", &gather_sum);
-  m.impl("max_children", &max_children);
-  m.impl("max_children_backward", &max_children_backward);
-  m.impl("batch_norm_act", &batch_norm_act);
-  m.impl("batch_norm_act_backward", &batch_norm_act_backward);
-}
+}  // namespace SPHGNN_SIMD_NS
+}  // namespace sphgnn
