@@ -1,7 +1,7 @@
 // The stencil gather and the product per orientation class of an ordered-neighbour convolution
 // in one pass (fp32, with vectors: AVX2 or AVX-512F): no [R, 4 C] stencil tensor is made, forward
-// or backward. Compiled once per instruction set (isa_*.cpp) into sphgnn::SPHGNN_SIMD_NS, whose
-// ops.cpp registers them; without vectors (SPHGNN_SIMD 0) they refuse to run.
+// or backward. Compiled once per instruction set (isa_*.cpp) into sphgnn::SPHGNN_SIMD_NS, and
+// registered by ops.cpp; without vectors (SPHGNN_SIMD 0) they refuse to run.
 //
 //   sphgnn::stencil_linear(x [M, C], index [4 R], weight [G N, 4 C], bias? [G N], classes G)
 //       -> [R, N]: row r = W^{o(r)} [x[index[4 r]], .., x[index[4 r + 3]]] + b^{o(r)}, where
