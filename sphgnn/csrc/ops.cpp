@@ -1,8 +1,7 @@
 // The operators of torch.ops.sphgnn (the AMX ones register in stencil_linear_amx.cpp). Each runs
 // the kernels of the widest instruction set this CPU has, within sphgnn::limit_isa: AVX-512F,
 // AVX2 with FMA, or none (isa_*.cpp compile cpu_kernels_impl.h and stencil_linear_impl.h for
-// each; without vectors the fused stencil product refuses to run, as stencil_linear_supported
-// says).
+// each; without vectors the fused stencil product refuses to run).
 //
 //   sphgnn::kernel_isa() -> str: "avx512", "avx2" or "scalar", the set the kernels run now.
 //   sphgnn::limit_isa(str widest) -> str: take at most `widest` ("avx512" lifts the limit);
@@ -54,8 +53,6 @@ std::string limit_isa(const std::string& widest) {
               "\"");
 }
 
-bool stencil_linear_supported() { return isa() != Isa::kScalar; }
-
 }  // namespace
 }  // namespace sphgnn
 
@@ -71,7 +68,6 @@ TORCH_LIBRARY(sphgnn, m) {
   m.def(
       "batch_norm_act_backward(Tensor grad, Tensor x, Tensor? y, Tensor mean, Tensor invstd, "
       "Tensor? weight, bool relu, bool residual) -> (Tensor, Tensor, Tensor, Tensor)");
-  m.def("stencil_linear_supported() -> bool", &sphgnn::stencil_linear_supported);
   m.def(
       "stencil_linear(Tensor x, Tensor index, Tensor weight, Tensor? bias, int classes) -> "
       "Tensor");

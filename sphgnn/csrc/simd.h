@@ -100,7 +100,6 @@ inline Isa isa() {
 AVX512_INLINE __mmask16 first_lanes(int64_t n) {
   return n >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << n) - 1u);
 }
-
 #endif
 
 }  // namespace sphgnn

@@ -104,13 +104,13 @@ int64_t lanes_of(int64_t width) {
 #if SPHGNN_SIMD
 
 // ---------------------------------------------------------------------------------- forward
-// One rank-one step of a register tile: acc[i] += rows[i][k] * w for MR rows, w NV vectors.
-// acc += a b for the vector v of a tile's NV, the last one's low half only with kHalf.
+// acc + a b for the vector v of a tile's NV, the last one's low half only with kHalf.
 template <bool kHalf, int NV>
 SIMD_INLINE Vec multiply_add(int v, Vec a, Vec b, Vec acc) {
   return kHalf && v == NV - 1 ? fmadd_low(a, b, acc) : fmadd(a, b, acc);
 }
 
+// One rank-one step of a register tile: acc[i] += rows[i][k] * w for MR rows, w NV vectors.
 template <int MR, int NV, bool kHalf>
 SIMD_INLINE void rank_one(Vec (&acc)[MR][NV], const float* w, const float* const (&rows)[MR],
                           int64_t k) {

@@ -33,7 +33,7 @@ using BF16 = c10::BFloat16;
 #if SPHGNN_SIMD == 2
 constexpr int kRegisters = 32;  // vector registers of the instruction set
 constexpr int kVectorRegisters = 1;  // registers a Vec takes
-constexpr int kHalves = false;  // whether a Vec's low 8 lanes can run alone, at half the cost
+constexpr bool kHalves = false;  // whether a Vec's low 8 lanes can run alone, at half the cost
 
 struct Vec {
   __m512 v;
@@ -112,7 +112,7 @@ SIMD_INLINE void store_bytes(uint8_t* p, Vec a, int64_t n) {
 #else  // AVX2 with FMA: two halves of 8 lanes
 constexpr int kRegisters = 16;
 constexpr int kVectorRegisters = 2;
-constexpr int kHalves = true;
+constexpr bool kHalves = true;
 
 struct Vec {
   __m256 lo, hi;
