@@ -31,7 +31,6 @@
 #include <cstdint>
 #include <memory>
 #include <type_traits>
-#include <vector>
 
 #include "kernels.h"
 #include "simd.h"
@@ -250,12 +249,13 @@ constexpr int kInputRows = kWide ? 4 : 3;
 // along the N outputs (broadcasting h) or along the 4 C inputs (broadcasting grad), whichever
 // leaves fewer lanes idle (19 outputs fill 19 of 32 lanes; their 76 inputs 76 of 80).
 //
-// Broadcast values b0 .. b0 + KT - 1 x NV vectors, summed over `rows` rows (vec [rows][vec_ld],
-// bcast [rows][bcast_ld]) and added to part [B][ld] (the broadcast side's values down, the
-// vector side's along).
+// Broadcast values b0 .. b0 + KT - 1 x NV vectors, summed over `rows` rows (vec [rows][ld],
+// aligned and zero beyond the vector side's values, so that every load is a whole one; bcast
+// [rows][bcast_ld]) and added to part [B][ld] (the broadcast side's values down, the vector
+// side's along).
 template <int KT, int NV, bool kHalf>
-SIMD_FN void weight_tile(const float* vec, int64_t vec_ld, const float* bcast, int64_t bcast_ld,
-                         int64_t b0, int64_t rows, int64_t last, float* part, int64_t ld) {
+SIMD_FN void weight_tile(const float* vec, const float* bcast, int64_t bcast_ld, int64_t b0,
+                         int64_t rows, float* part, int64_t ld) {
   Vec acc[KT][NV];
   UNROLL
   for (int k = 0; k < KT; ++k)
@@ -263,10 +263,8 @@ SIMD_FN void weight_tile(const float* vec, int64_t vec_ld, const float* bcast, i
     for (int v = 0; v < NV; ++v) acc[k][v] = load(part + (b0 + k) * ld + kLanes * v);
   for (int64_t r = 0; r < rows; ++r) {
     Vec gv[NV];
-    const float* g = vec + r * vec_ld;
     UNROLL
-    for (int v = 0; v < NV - 1; ++v) gv[v] = loadu(g + kLanes * v);
-    gv[NV - 1] = loadu(g + kLanes * (NV - 1), last);
+    for (int v = 0; v < NV; ++v) gv[v] = load(vec + r * ld + kLanes * v);
     const float* hr = bcast + r * bcast_ld + b0;
     UNROLL
     for (int k = 0; k < KT; ++k) {
@@ -290,15 +288,14 @@ constexpr int weight_channels() {  // KT x NV accumulators, 24 or 12 registers
 // weight_tile with KT = count (1 <= count <= the widest tile): a tile of exactly the values it
 // has, no multiply-add spent on a value beyond them.
 template <int NV, bool kHalf, int KT = weight_channels<NV>()>
-SIMD_INLINE void weight_tile_of(int64_t count, const float* vec, int64_t vec_ld,
-                                const float* bcast, int64_t bcast_ld, int64_t b0, int64_t rows,
-                                int64_t last, float* part, int64_t ld) {
+SIMD_INLINE void weight_tile_of(int64_t count, const float* vec, const float* bcast,
+                                int64_t bcast_ld, int64_t b0, int64_t rows, float* part,
+                                int64_t ld) {
   if constexpr (KT > 1) {
     if (count < KT)
-      return weight_tile_of<NV, kHalf, KT - 1>(count, vec, vec_ld, bcast, bcast_ld, b0, rows, last,
-                                        part, ld);
+      return weight_tile_of<NV, kHalf, KT - 1>(count, vec, bcast, bcast_ld, b0, rows, part, ld);
   }
-  weight_tile<KT, NV, kHalf>(vec, vec_ld, bcast, bcast_ld, b0, rows, last, part, ld);
+  weight_tile<KT, NV, kHalf>(vec, bcast, bcast_ld, b0, rows, part, ld);
 }
 
 // The C values of src to dst, a vector at a time (C is a few dozen: a call of memcpy costs more).
@@ -306,27 +303,29 @@ SIMD_INLINE void copy_row(const float* src, int64_t C, float* dst) {
   for (int64_t c = 0; c < C; c += kLanes) storeu(dst + c, loadu(src + c, C - c), C - c);
 }
 
-// The stencils of rows r0 .. r0 + rows - 1 into h [rows][4 C].
+// rows rows of C values, src [rows][C] to dst [rows][ld].
+SIMD_FN void copy_rows(const float* src, int64_t rows, int64_t C, float* dst, int64_t ld) {
+  for (int64_t r = 0; r < rows; ++r) copy_row(src + r * C, C, dst + r * ld);
+}
+
+// The stencils of rows r0 .. r0 + rows - 1 into h [rows][ld] (its first 4 C values a row).
 SIMD_FN void gather_stencils(const float* x, const int64_t* index, int64_t C, int64_t r0,
-                             int64_t rows, float* h) {
+                             int64_t rows, float* h, int64_t ld) {
   for (int64_t r = 0; r < rows; ++r)
     for (int64_t s = 0; s < kSlots; ++s)
-      copy_row(x + index[(r0 + r) * kSlots + s] * C, C, h + (r * kSlots + s) * C);
+      copy_row(x + index[(r0 + r) * kSlots + s] * C, C, h + r * ld + s * C);
 }
 
 // Every tile of the broadcast side's B values (balanced, at most KT each) over one slice of the
-// vector side: its first channel `first`, `width` channels in NV vectors.
+// vector side: its first channel `first`, in NV vectors.
 template <int NV, bool kHalf>
-SIMD_FN void weight_tiles(const float* vec, int64_t vec_ld, const float* bcast,
-                          int64_t bcast_ld, int64_t B, int64_t first, int64_t width, int64_t rows,
-                          float* part, int64_t ld) {
+SIMD_FN void weight_tiles(const float* vec, const float* bcast, int64_t bcast_ld, int64_t B,
+                          int64_t first, int64_t rows, float* part, int64_t ld) {
   constexpr int KT = weight_channels<NV>();
-  const int64_t last = tail(width);
   const int64_t tiles = (B + KT - 1) / KT;
   for (int64_t t = 0; t < tiles; ++t) {
     const int64_t b0 = t * B / tiles, b1 = (t + 1) * B / tiles;
-    weight_tile_of<NV, kHalf>(b1 - b0, vec + first, vec_ld, bcast, bcast_ld, b0, rows, last,
-                       part + first, ld);
+    weight_tile_of<NV, kHalf>(b1 - b0, vec + first, bcast, bcast_ld, b0, rows, part + first, ld);
   }
 }
 
@@ -486,8 +485,11 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
   sphgnn::Aligned<float> parts(classes * blocks * B * ld, false);
   std::atomic<bool> outside{false};
   at::parallel_for(0, classes * blocks, 1, [&](int64_t first, int64_t last) {
-    std::vector<float> stencils(kGatherRows * K);
-    float* h = stencils.data();
+    // the vector side's rows [kGatherRows][ld], zero beyond its V values (never written), and
+    // the stencils' where they are the broadcast side
+    sphgnn::Aligned<float> side(kGatherRows * ld), stencils(along_inputs ? 0 : kGatherRows * K);
+    float* h = along_inputs ? side.data : stencils.data;
+    const int64_t h_ld = along_inputs ? ld : K;
     for (int64_t t = first; t < last; ++t) {
       const int64_t o = t / blocks, begin = o * per + (t % blocks) * block;
       const int64_t end = std::min(begin + block, (o + 1) * per);
@@ -499,16 +501,15 @@ at::Tensor stencil_linear_backward_weight(const at::Tensor& grad_in, const at::T
       }
       for (int64_t r0 = begin; r0 < end; r0 += kGatherRows) {  // gather, then every tile
         const int64_t rows = std::min(kGatherRows, end - r0);
-        gather_stencils(xp, idx, C, r0, rows, h);
+        gather_stencils(xp, idx, C, r0, rows, h, h_ld);
         const float* gr = g + r0 * N;
-        const float* vec = along_inputs ? h : gr;
+        if (!along_inputs) copy_rows(gr, rows, N, side.data, ld);
         const float* bcast = along_inputs ? gr : h;
-        const int64_t vec_ld = along_inputs ? K : N, bcast_ld = along_inputs ? N : K;
+        const int64_t bcast_ld = along_inputs ? N : K;
         for (int64_t i = 0; i < count; ++i) {
           const Slice v(V, i, count);
           with_vectors(v.width, [&](auto nv, auto half) {
-            weight_tiles<nv, half>(vec, vec_ld, bcast, bcast_ld, B, v.first, v.width, rows, part,
-                                   ld);
+            weight_tiles<nv, half>(side.data, bcast, bcast_ld, B, v.first, rows, part, ld);
           });
         }
       }

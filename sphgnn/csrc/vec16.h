@@ -171,12 +171,16 @@ SIMD_INLINE Vec add_first(Vec a, Vec b, int64_t n) {
           _mm256_add_ps(a.hi, _mm256_blendv_ps(none, b.hi, m.hi))};
 }
 
-SIMD_INLINE Vec loadu(const float* p, int64_t n) {
-  if (n >= 16) return loadu(p);
-  const Cmp m = first(n);  // masked lanes are not read
-  return {_mm256_maskload_ps(p, _mm256_castps_si256(m.lo)),
-          _mm256_maskload_ps(p + 8, _mm256_castps_si256(m.hi))};
+// The first n (0 .. 8) lanes of a half from p, the others zero (and not read): a whole load
+// where the half is full, a masked one only where it is partial.
+SIMD_INLINE __m256 load_half(const float* p, int64_t n) {
+  if (n >= 8) return _mm256_loadu_ps(p);
+  if (n <= 0) return _mm256_setzero_ps();
+  return _mm256_maskload_ps(p, _mm256_cmpgt_epi32(_mm256_set1_epi32(int(n)),
+                                                  _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)));
 }
+
+SIMD_INLINE Vec loadu(const float* p, int64_t n) { return {load_half(p, n), load_half(p + 8, n - 8)}; }
 
 // 16 bfloat16 bit patterns widened to float32 lanes.
 SIMD_INLINE Vec widen(__m256i half) {
@@ -193,11 +197,29 @@ SIMD_INLINE Vec loadu(const BF16* p, int64_t n) {
   return widen(_mm256_load_si256(reinterpret_cast<const __m256i*>(part)));
 }
 
+// The first n (0 .. 8) lanes of a half to p, by whole stores of 4, 2 and 1 lanes: AVX2's masked
+// store (vmaskmovps) takes about 10 cycles on AMD's Zen 2, these a cycle or two.
+SIMD_INLINE void store_half(float* p, __m256 a, int64_t n) {
+  if (n >= 8) return _mm256_storeu_ps(p, a);
+  __m128 q = _mm256_castps256_ps128(a);
+  if (n >= 4) {
+    _mm_storeu_ps(p, q);
+    q = _mm256_extractf128_ps(a, 1);
+    p += 4;
+    n -= 4;
+  }
+  if (n >= 2) {
+    _mm_storel_pi(reinterpret_cast<__m64*>(p), q);
+    q = _mm_movehl_ps(q, q);
+    p += 2;
+    n -= 2;
+  }
+  if (n >= 1) _mm_store_ss(p, q);
+}
+
 SIMD_INLINE void storeu(float* p, Vec a, int64_t n) {
-  if (n >= 16) return storeu(p, a);
-  const Cmp m = first(n);
-  _mm256_maskstore_ps(p, _mm256_castps_si256(m.lo), a.lo);
-  _mm256_maskstore_ps(p + 8, _mm256_castps_si256(m.hi), a.hi);
+  store_half(p, a.lo, n);
+  if (n > 8) store_half(p + 8, a.hi, n - 8);
 }
 
 // The upper halves of 16 lanes (each below 2^16) as 16 uint16 values, lanes in order, to p (its
