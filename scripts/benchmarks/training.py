@@ -35,13 +35,16 @@ def section_training(repeat: int) -> list[str]:
         ("{5,2} width 1.0", model_config(5, 2, 1.0), max(2, repeat // 3)),
     ]
     steps = max(3, repeat // 2)
+    has_amx = kernels.stencil_linear_amx_ops(torch.empty(0)) is not None
     lines = [
         "## Training step: fp32 and bf16, the gathers' backward, BatchNorm",
         "",
         "Forward (at `train.precision`), multi-scale log loss in fp32, backward, fused Adam on "
         f"fp32 weights, batch 4. fp32 and bf16: each in a fresh process, median of {steps} steps "
         "after one warm-up; bf16 is `torch.autocast` to bfloat16, the matrix products on the "
-        "CPU's AMX / AVX-512 BF16 units. Gather backward: the layout gathers' gradients (stencils, "
+        "CPU's AMX / AVX-512 BF16 units"
+        + ("" if has_amx else " (this CPU has none: the AMX column is empty)")
+        + ". Gather backward: the layout gathers' gradients (stencils, "
         "pooling, unpooling, packing) summed by one gather of the rows' readers and contiguous "
         "adds up to 64 channels (`sphgnn.backend.gather_backward = 'auto'`, the default) against "
         "autograd's `index_add_` everywhere (`'scatter'`, the reference), alternating in one "
@@ -93,7 +96,10 @@ def section_training(repeat: int) -> list[str]:
             config, {"fp32": {}, "bf16": {}}, rounds, precisions={"bf16": "bf16"}
         )
         at_bf16 = apply_overrides(Config.from_dict(config.to_dict()), ["train.precision=bf16"])
-        amx = paired_switch_times(at_bf16, "kernel_stencil_linear_amx", (False, True), rounds)
+        amx = "—"  # without AMX both settings run the same code: nothing to pair
+        if has_amx:
+            pair = paired_switch_times(at_bf16, "kernel_stencil_linear_amx", (False, True), rounds)
+            amx = f"{pair['ratio']:.2f}"
         paired = paired_switch_times(config, "gather_backward", ("scatter", "auto"), rounds)
         norm = paired_switch_times(config, "batch_norm", ("native", "auto"), rounds)
         cpp = paired_switch_times(config, "kernels", ("torch", "auto"), rounds)
@@ -106,7 +112,7 @@ def section_training(repeat: int) -> list[str]:
         fp32, bf16 = times["fp32"]["train"], times["bf16"]["train"]
         lines.append(
             f"| {name} | {times['fp32']['parameters']:,} | {ms(fp32)} | {ms(bf16)} "
-            f"| {bf16 / fp32:.2f} | {rounds} | {precision['ratio']:.2f} | {amx['ratio']:.2f} "
+            f"| {bf16 / fp32:.2f} | {rounds} | {precision['ratio']:.2f} | {amx} "
             f"| {ms(paired['median']['scatter'])} "
             f"| {ms(paired['median']['auto'])} | {paired['ratio']:.3f} "
             f"| {ms(norm['median']['native'])} | {ms(norm['median']['auto'])} "
