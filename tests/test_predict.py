@@ -1,5 +1,6 @@
 """predict.py never loses or hides an output: names, overwrite, all-or-none, strict reading."""
 
+import logging
 import os
 import struct
 import subprocess
@@ -18,6 +19,7 @@ from sphgnn.data import render_panorama
 from sphgnn.images import read_rgb
 from sphgnn.inference import MAP_HEIGHT, DepthPredictor, output_paths
 from sphgnn.nn import kernels
+from sphgnn.runtime import precision
 
 
 def panorama(path, h=32, seed=0):
@@ -257,6 +259,15 @@ def test_bf16_inference_multiplies_in_bfloat16_and_stays_close(checkpoint, amx):
     assert 0 < np.median(rel) < 0.02 and rel.max() < 0.1  # 8 mantissa bits: about 0.4% per product
     with pytest.raises(ValueError, match="precision must be one of"):
         DepthPredictor(checkpoint, precision="fp16")
+
+
+def test_bf16_inference_without_native_units_is_said_once(checkpoint, monkeypatch, caplog):
+    monkeypatch.setattr(precision, "native_bf16", lambda device: False)
+    with caplog.at_level(logging.WARNING, logger=precision.log.name):
+        DepthPredictor(checkpoint)
+        DepthPredictor(checkpoint, precision="bf16")
+    said = [r.getMessage() for r in caplog.records if r.name == precision.log.name]
+    assert len(said) == 1 and said[0].startswith("--precision=bf16 on this CPU, which has no")
 
 
 def test_files_that_break_a_reader_are_reported_and_the_folder_goes_on(checkpoint, tmp_path):

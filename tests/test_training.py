@@ -1,6 +1,7 @@
 """Training, resume, distributed training, evaluation and prediction on tiny synthetic runs."""
 
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -24,6 +25,7 @@ from sphgnn.runtime import (
     evaluate_checkpoint,
     load_checkpoint,
     load_config,
+    precision,
     to_equirect,
 )
 from sphgnn.runtime.checkpoint import checkpoint_config, load_weights
@@ -478,6 +480,33 @@ def test_bf16_training_multiplies_in_bf16_and_keeps_fp32_weights(
     assert all(p.dtype == torch.float32 for p in params)  # fp32 master weights ...
     assert any(not torch.equal(a, p) for a, p in zip(before, params))  # ... that were updated
     trainer.close()
+
+
+@pytest.mark.parametrize(
+    "machine, avx512_bf16, amx, native",
+    [
+        ("x86_64", False, False, False),  # AVX2 only (AMD Zen 2 and the like): emulated
+        ("x86_64", True, False, True),
+        ("x86_64", False, True, True),
+        ("aarch64", False, False, True),  # the probes are x86's: no verdict, no warning
+    ],
+)
+def test_bf16_without_native_units_is_said_once_naming_the_setting(
+    monkeypatch, caplog, tmp_path, tiny_config, machine, avx512_bf16, amx, native
+):
+    monkeypatch.setattr(precision.platform, "machine", lambda: machine)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    assert precision.native_bf16("cpu") is native
+    with caplog.at_level(logging.WARNING, logger=precision.log.name):
+        Trainer(tiny_config(tmp_path, "train.precision=bf16"), progress=False).close()
+        Trainer(tiny_config(tmp_path / "fp32"), progress=False).close()  # fp32: never
+    said = [r.getMessage() for r in caplog.records if r.name == precision.log.name]
+    assert said == ([] if native else [said[0]])
+    if not native:
+        assert said[0].startswith("train.precision=bf16 on this CPU, which has no native bfloat16")
+    monkeypatch.delattr(torch.cpu, "_is_amx_tile_supported")  # a torch that cannot tell
+    assert precision.native_bf16("cpu")
 
 
 def test_two_mixed_precisions_at_once_are_refused(tmp_path, tiny_config):

@@ -6,6 +6,7 @@ import torch
 
 from sphgnn.nn import kernels
 from sphgnn.runtime import Config, apply_overrides, load_config
+from sphgnn.runtime.precision import native_bf16
 from studies.profiling import (
     concurrent_steps,
     paired_settings_times,
@@ -36,6 +37,7 @@ def section_training(repeat: int) -> list[str]:
     ]
     steps = max(3, repeat // 2)
     has_amx = kernels.stencil_linear_amx_ops(torch.empty(0)) is not None
+    native = native_bf16("cpu")  # else autocast emulates bf16: its cells one step each, unpaired
     lines = [
         "## Training step: fp32 and bf16, the gathers' backward, BatchNorm",
         "",
@@ -43,7 +45,13 @@ def section_training(repeat: int) -> list[str]:
         f"fp32 weights, batch 4. fp32 and bf16: each in a fresh process, median of {steps} steps "
         "after one warm-up; bf16 is `torch.autocast` to bfloat16, the matrix products on the "
         "CPU's AMX / AVX-512 BF16 units"
-        + ("" if has_amx else " (this CPU has none: the AMX column is empty)")
+        + ("" if has_amx else " (this CPU has no AMX: the AMX column is empty)")
+        + (
+            ""
+            if native
+            else "; this CPU has no native bf16 either (neither AVX-512 BF16 nor AMX): autocast "
+            "emulates it, so its bf16 cells are one step each, not paired"
+        )
         + ". Gather backward: the layout gathers' gradients (stencils, "
         "pooling, unpooling, packing) summed by one gather of the rows' readers and contiguous "
         "adds up to 64 channels (`sphgnn.backend.gather_backward = 'auto'`, the default) against "
@@ -91,10 +99,14 @@ def section_training(repeat: int) -> list[str]:
             run = apply_overrides(
                 Config.from_dict(config.to_dict()), [f"train.precision={precision}"]
             )
-            times[precision] = profile_in_subprocess(run, batch=4, repeat=steps)
-        precision = paired_settings_times(
-            config, {"fp32": {}, "bf16": {}}, rounds, precisions={"bf16": "bf16"}
-        )
+            repeat = steps if native or precision == "fp32" else 1
+            times[precision] = profile_in_subprocess(run, batch=4, repeat=repeat)
+        paired_bf16 = "—"
+        if native:
+            pair = paired_settings_times(
+                config, {"fp32": {}, "bf16": {}}, rounds, precisions={"bf16": "bf16"}
+            )
+            paired_bf16 = f"{pair['ratio']:.2f}"
         at_bf16 = apply_overrides(Config.from_dict(config.to_dict()), ["train.precision=bf16"])
         amx = "—"  # without AMX both settings run the same code: nothing to pair
         if has_amx:
@@ -112,7 +124,7 @@ def section_training(repeat: int) -> list[str]:
         fp32, bf16 = times["fp32"]["train"], times["bf16"]["train"]
         lines.append(
             f"| {name} | {times['fp32']['parameters']:,} | {ms(fp32)} | {ms(bf16)} "
-            f"| {bf16 / fp32:.2f} | {rounds} | {precision['ratio']:.2f} | {amx} "
+            f"| {bf16 / fp32:.2f} | {rounds} | {paired_bf16} | {amx} "
             f"| {ms(paired['median']['scatter'])} "
             f"| {ms(paired['median']['auto'])} | {paired['ratio']:.3f} "
             f"| {ms(norm['median']['native'])} | {ms(norm['median']['auto'])} "

@@ -21,6 +21,7 @@ from .._io import atomic_write_bytes
 from .build import example_input
 from .checkpoint import load_model
 from .config import Config, ConfigError, apply_overrides, config_changes
+from .precision import warn_if_emulated
 
 CONFIG_KEY = "sphgnn.config"
 """Metadata key of the run config (JSON) in an exported file."""
@@ -116,6 +117,7 @@ def load_for_inference(
     exported."""
     if Path(path).suffix.lower() != ".onnx":
         model, config = load_model(path, device, overrides)
+        warn_if_emulated(device, precision, "--precision")
         return model, config
     if precision != "fp32":
         raise ValueError(f"precision {precision!r} applies to PyTorch checkpoints, not {path}")

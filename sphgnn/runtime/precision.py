@@ -1,11 +1,15 @@
-"""Inference precision: float32, or bfloat16 through autocast (matrix products in bf16, the rest
-as autocast decides; on CPUs with AVX-512 BF16 / AMX and on GPUs)."""
+"""Precision of a forward pass: float32, or bfloat16 through autocast (matrix products in bf16, the
+rest as autocast decides; fast on CPUs with AVX-512 BF16 / AMX and on GPUs, :func:`native_bf16`)."""
 
 from __future__ import annotations
 
 import contextlib
+import logging
+import platform
 
 import torch
+
+log = logging.getLogger(__name__)
 
 PRECISIONS = ("fp32", "bf16")
 """``"fp32"``: plain float32; ``"bf16"``: ``torch.autocast`` with ``dtype=torch.bfloat16``."""
@@ -25,4 +29,36 @@ def precision_context(device: torch.device | str, precision: str = "fp32"):
     return torch.autocast(torch.device(device).type, dtype=torch.bfloat16)
 
 
-__all__ = ["PRECISIONS", "check_precision", "precision_context"]
+def native_bf16(device: torch.device | str) -> bool:
+    """Whether ``device`` multiplies bfloat16 in hardware: a CUDA GPU with bf16, an x86 CPU with
+    AVX-512 BF16 or AMX tiles. Elsewhere on x86 (AVX2 only: AMD Zen 1-3, most laptop and desktop
+    Intel parts) autocast to bf16 converts and multiplies in software, several times slower than
+    fp32 (the synthetic default's training step 4.4x on an AMD EPYC, Zen 2). ``True`` where this
+    torch cannot tell (other CPUs, other devices): no warning without evidence."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type != "cpu" or platform.machine().lower() not in ("x86_64", "amd64"):
+        return True
+    names = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    probes = [getattr(torch.cpu, name, None) for name in names]
+    if any(probe is None for probe in probes):
+        return True
+    return any(probe() for probe in probes)
+
+
+def warn_if_emulated(device: torch.device | str, precision: str, what: str) -> bool:
+    """Log one warning (naming ``what``, the setting that asked for it) where ``precision`` is
+    bf16 on a device without :func:`native_bf16`; whether it warned."""
+    if check_precision(precision) != "bf16" or native_bf16(device):
+        return False
+    log.warning(
+        "%s=bf16 on %s, which has no native bfloat16 (AVX-512 BF16 or AMX): autocast emulates "
+        "it, several times slower than fp32 here; fp32 is the fast precision on this machine",
+        what,
+        "this CPU" if torch.device(device).type == "cpu" else device,
+    )
+    return True
+
+
+__all__ = ["PRECISIONS", "check_precision", "native_bf16", "precision_context", "warn_if_emulated"]

@@ -60,7 +60,7 @@ from ..runtime.checkpoint import (
 from ..runtime.config import Config, ConfigError, check_resumable, dump_config
 from ..runtime.domains import build_domain
 from ..runtime.evaluation import evaluate, strict_json
-from ..runtime.precision import precision_context
+from ..runtime.precision import precision_context, warn_if_emulated
 from ..visualize import depth_panel
 from .run_folder import RunFolder
 
@@ -179,6 +179,7 @@ class Trainer:
         )
         model = build_model(config)
         check_trainable(config, model, self.device)  # before the weights reach the device
+        warn_if_emulated(self.device, config.train.precision, "train.precision")
         self.model = model.to(self.device)
         self.to_sphere = build_to_sphere(config)
         self.domain = build_domain(config)
