@@ -32,9 +32,10 @@ def precision_context(device: torch.device | str, precision: str = "fp32"):
 def native_bf16(device: torch.device | str) -> bool:
     """Whether ``device`` multiplies bfloat16 in hardware: a CUDA GPU with bf16, an x86 CPU with
     AVX-512 BF16 or AMX tiles. Elsewhere on x86 (AVX2 only: AMD Zen 1-3, most laptop and desktop
-    Intel parts) autocast to bf16 converts and multiplies in software, several times slower than
-    fp32 (the synthetic default's training step 4.4x on an AMD EPYC, Zen 2). ``True`` where this
-    torch cannot tell (other CPUs, other devices): no warning without evidence."""
+    Intel parts) autocast to bf16 converts and multiplies in software: on an AMD EPYC (Zen 2) the
+    synthetic default's training step took 4.5x fp32's, the paper width's 60x
+    (docs/benchmarks-amd.md). ``True`` where this torch cannot tell (other CPUs, other devices):
+    no warning without evidence."""
     device = torch.device(device)
     if device.type == "cuda":
         return torch.cuda.is_bf16_supported()
@@ -54,7 +55,7 @@ def warn_if_emulated(device: torch.device | str, precision: str, what: str) -> b
         return False
     log.warning(
         "%s=bf16 on %s, which has no native bfloat16 (AVX-512 BF16 or AMX): autocast emulates "
-        "it, several times slower than fp32 here; fp32 is the fast precision on this machine",
+        "it, 4x to 60x slower than fp32 on such CPUs; fp32 is the fast precision here",
         what,
         "this CPU" if torch.device(device).type == "cpu" else device,
     )
