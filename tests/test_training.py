@@ -507,6 +507,15 @@ def test_bf16_without_native_units_is_said_once_naming_the_setting(
         assert said[0].startswith("train.precision=bf16 on this CPU, which has no native bfloat16")
     monkeypatch.delattr(torch.cpu, "_is_amx_tile_supported")  # a torch that cannot tell
     assert precision.native_bf16("cpu")
+    # a GPU counts only with bf16 units: torch's default answer includes emulation
+    monkeypatch.setattr(
+        torch.cuda, "is_bf16_supported", lambda including_emulation=True: including_emulation
+    )
+    assert not precision.native_bf16("cuda")
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger=precision.log.name):
+        assert precision.warn_if_emulated("cuda:0", "bf16", "train.precision")
+    assert caplog.records[-1].getMessage().startswith("train.precision=bf16 on cuda:0, which has")
 
 
 def test_two_mixed_precisions_at_once_are_refused(tmp_path, tiny_config):

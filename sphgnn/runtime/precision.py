@@ -30,15 +30,15 @@ def precision_context(device: torch.device | str, precision: str = "fp32"):
 
 
 def native_bf16(device: torch.device | str) -> bool:
-    """Whether ``device`` multiplies bfloat16 in hardware: a CUDA GPU with bf16, an x86 CPU with
-    AVX-512 BF16 or AMX tiles. Elsewhere on x86 (AVX2 only: AMD Zen 1-3, most laptop and desktop
-    Intel parts) autocast to bf16 converts and multiplies in software: on an AMD EPYC (Zen 2) the
-    synthetic default's training step took 4.5x fp32's, the paper width's 60x
-    (docs/benchmarks-amd.md). ``True`` where this torch cannot tell (other CPUs, other devices):
-    no warning without evidence."""
+    """Whether ``device`` multiplies bfloat16 in hardware: a CUDA GPU with bf16 (Ampere and
+    later), an x86 CPU with AVX-512 BF16 or AMX tiles. Elsewhere on x86 (AVX2 only: AMD Zen 1-3,
+    most laptop and desktop Intel parts) autocast to bf16 converts and multiplies in software: on
+    an AMD EPYC (Zen 2) the synthetic default's training step took 4.5x fp32's, the paper width's
+    60x (docs/benchmarks-amd.md). ``True`` where this torch cannot tell (other CPUs, other
+    devices): no warning without evidence."""
     device = torch.device(device)
     if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
+        return torch.cuda.is_bf16_supported(including_emulation=False)
     if device.type != "cpu" or platform.machine().lower() not in ("x86_64", "amd64"):
         return True
     names = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
@@ -53,12 +53,12 @@ def warn_if_emulated(device: torch.device | str, precision: str, what: str) -> b
     bf16 on a device without :func:`native_bf16`; whether it warned."""
     if check_precision(precision) != "bf16" or native_bf16(device):
         return False
-    log.warning(
-        "%s=bf16 on %s, which has no native bfloat16 (AVX-512 BF16 or AMX): autocast emulates "
-        "it, 4x to 60x slower than fp32 on such CPUs; fp32 is the fast precision here",
-        what,
-        "this CPU" if torch.device(device).type == "cpu" else device,
-    )
+    if torch.device(device).type == "cpu":
+        where = "this CPU, which has no native bfloat16 (AVX-512 BF16 or AMX): autocast emulates "
+        where += "it, 4x to 60x slower than fp32 on such CPUs"
+    else:
+        where = f"{device}, which has no native bfloat16: autocast emulates it, slower than fp32"
+    log.warning("%s=bf16 on %s; fp32 is the fast precision here", what, where)
     return True
 
 
