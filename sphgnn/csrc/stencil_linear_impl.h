@@ -240,8 +240,13 @@ SIMD_FN void input_tile(const float* grad, const int64_t* inverse, int64_t sourc
   }
 }
 
-// Source rows a tile of the input gradient: at most 4 x 4 vectors on AVX-512, 3 x 2 on AVX2.
-constexpr int kInputRows = kWide ? 4 : 3;
+// Source rows a tile of the input gradient: 4 (of at most 4 vectors) on AVX-512; on AVX2 6 of
+// one vector, 3 of two.
+template <int NV>
+constexpr int input_rows() {  // MR x NV accumulators: at most 16 of AVX-512's 32, 12 of AVX2's 16
+  if constexpr (kWide) return 4;
+  return NV == 1 ? 6 : 3;
+}
 
 // -------------------------------------------------------------------------- backward weight
 // The gradient of class o's weights is sum_r grad[r]^T h[r] over its rows, h[r] the stencil
@@ -443,16 +448,16 @@ at::Tensor stencil_linear_backward_input(const at::Tensor& grad_in, const at::Te
             packed.data[((o * kSlots + s) * N + n) * c.ld + j] =
                 w[(o * N + n) * K + s * C + c.first + j];
     float* op = out.data_ptr<float>() + c.first;
-    constexpr int MR = kInputRows;
-    at::parallel_for(0, (M + MR - 1) / MR, 64, [&](int64_t first, int64_t last) {
-      for (int64_t t = first; t < last; ++t) {
-        const int64_t m0 = t * MR;
-        const int rows = int(std::min<int64_t>(MR, M - m0));
-        with_vectors(c.width, [&](auto nv, auto half) {
-          input_tile<MR, nv, half>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per, positions,
-                             op, C, tail(c.width));
-        });
-      }
+    with_vectors(c.width, [&](auto nv, auto half) {
+      constexpr int MR = input_rows<nv>();
+      at::parallel_for(0, (M + MR - 1) / MR, 64, [&](int64_t first, int64_t last) {
+        for (int64_t t = first; t < last; ++t) {
+          const int64_t m0 = t * MR;
+          const int rows = int(std::min<int64_t>(MR, M - m0));
+          input_tile<MR, nv, half>(g, inv, M, reads, m0, rows, packed.data, c.ld, N, per,
+                                   positions, op, C, tail(c.width));
+        }
+      });
     });
   }
 #endif
