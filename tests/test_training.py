@@ -502,7 +502,7 @@ def test_bf16_without_native_units_is_said_once_naming_the_setting(
         Trainer(tiny_config(tmp_path, "train.precision=bf16"), progress=False).close()
         Trainer(tiny_config(tmp_path / "fp32"), progress=False).close()  # fp32: never
     said = [r.getMessage() for r in caplog.records if r.name == precision.log.name]
-    assert said == ([] if native else [said[0]])
+    assert len(said) == (0 if native else 1)  # once, for the bf16 run only
     if not native:
         assert said[0].startswith("train.precision=bf16 on this CPU, which has no native bfloat16")
     monkeypatch.delattr(torch.cpu, "_is_amx_tile_supported")  # a torch that cannot tell

@@ -176,8 +176,7 @@ SIMD_INLINE Vec add_first(Vec a, Vec b, int64_t n) {
 SIMD_INLINE __m256 load_half(const float* p, int64_t n) {
   if (n >= 8) return _mm256_loadu_ps(p);
   if (n <= 0) return _mm256_setzero_ps();
-  return _mm256_maskload_ps(p, _mm256_cmpgt_epi32(_mm256_set1_epi32(int(n)),
-                                                  _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7)));
+  return _mm256_maskload_ps(p, _mm256_castps_si256(first(n).lo));
 }
 
 SIMD_INLINE Vec loadu(const float* p, int64_t n) { return {load_half(p, n), load_half(p + 8, n - 8)}; }
