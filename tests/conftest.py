@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from sphgnn.runtime import Config, load_config
 from sphgnn.testing import reference_conv
@@ -73,22 +74,27 @@ def checkpoint(tmp_path_factory):
     return tmp / "run" / "best.pt"
 
 
-class _Recording:
-    """A kernels' namespace that records the name of each kernel called on it."""
+class _KernelCalls(TorchDispatchMode):
+    """Records the name of each ``torch.ops.sphgnn`` operator dispatched, in order: those called
+    from Python and those the C++ autograd nodes call (``sphgnn/csrc/autograd.cpp``)."""
 
-    def __init__(self, namespace, calls):
-        self.namespace, self.calls = namespace, calls
+    def __init__(self):
+        super().__init__()
+        self.calls: list[str] = []
 
-    def __getattr__(self, name):
-        self.calls.append(name)
-        return getattr(self.namespace, name)
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        namespace, _, name = func._schema.name.partition("::")
+        if namespace == "sphgnn":
+            self.calls.append(name)
+        return func(*args, **(kwargs or {}))
 
 
-@pytest.fixture(scope="session")
-def recording():
-    """``recording(namespace, calls)``: ``namespace`` (``torch.ops.sphgnn``), appending the name
-    of every kernel called on it to the list ``calls``."""
-    return _Recording
+@pytest.fixture
+def kernel_calls():
+    """The names of the sphgnn operators dispatched during the test, in order (a list the test
+    may clear): the kernels that ran, forward and backward."""
+    with _KernelCalls() as mode:
+        yield mode.calls
 
 
 def _under_isa(request):

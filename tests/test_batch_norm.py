@@ -123,26 +123,29 @@ def test_node_batch_norm_fused_equals_native_and_runs_on_narrow_cpu_features(opt
     for a, b in zip(fused, native):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
 
-    def nodes(y):  # the autograd graph's node names
+    def fused_node(y):  # whether the autograd graph holds batch_norm_act's node (C++ or not)
         seen, stack = set(), [y.grad_fn]
         while stack:
             fn = stack.pop()
-            if fn is not None and type(fn).__name__ not in seen:
-                seen.add(type(fn).__name__)
+            if fn is not None and fn.name() not in seen:
+                seen.add(fn.name())
                 stack.extend(f for f, _ in fn.next_functions)
-        return seen
+        return any("BatchNormAct" in name for name in seen)
 
-    assert "_BatchNormActBackward" in nodes(y_fused)
-    assert "_BatchNormActBackward" not in nodes(y_native)
+    assert fused_node(y_fused)
+    assert not fused_node(y_native)
     # auto keeps native BatchNorm for wide features: the limit of the path that runs
     with backend.switches(kernels="torch"):
+        _, reference = _module_run("auto")
+        assert fused_node(reference)  # the reference node
         _, wide = _module_run("auto", channels=backend.batch_norm_max_channels)
-        assert "_BatchNormActBackward" not in nodes(wide)
+        assert not fused_node(wide)
     if kernels.ops() is not None:
+        assert "CppNode<sphgnn::BatchNormAct>" in y_fused.grad_fn.next_functions[0][0].name()
         _, kernel_wide = _module_run("auto", channels=backend.batch_norm_max_channels)
-        assert "_BatchNormActBackward" in nodes(kernel_wide)  # the kernels' limit is wider
+        assert fused_node(kernel_wide)  # the kernels' limit is wider
         _, wider = _module_run("auto", channels=backend.kernel_batch_norm_max_channels)
-        assert "_BatchNormActBackward" not in nodes(wider)
+        assert not fused_node(wider)
 
 
 @pytest.mark.parametrize("mode", ["native", "auto"])

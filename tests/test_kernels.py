@@ -188,8 +188,8 @@ def test_the_build_folder_follows_the_source(monkeypatch, tmp_path):
     monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
     first = kernels.build_directory()
     assert first.parent == tmp_path and first.name.startswith("sphgnn_cpu_")
-    # ops.cpp, the three instruction sets' files and the AMX kernels
-    assert len(kernels.SOURCES) == 5
+    # ops.cpp, the three instruction sets' files, the AMX kernels and the autograd nodes
+    assert len(kernels.SOURCES) == 6
     # kernels.h, simd.h, vec16.h and the kernels the instruction sets' files compile: hashed too
     assert len(kernels.HEADERS) == 5
     for name in ("SOURCES", "HEADERS"):
@@ -204,14 +204,12 @@ def test_the_build_folder_follows_the_source(monkeypatch, tmp_path):
             monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path))
 
 
-def test_node_batch_norm_trains_through_the_kernels(ops, monkeypatch, recording):
-    calls = []
-    available = kernels.available
-    monkeypatch.setattr(kernels, "available", lambda *t: recording(available(*t), calls))
+def test_node_batch_norm_trains_through_the_kernels(ops, kernel_calls):
     bn = NodeBatchNorm(19)
     x = torch.randn(2, 40, 19, requires_grad=True)
+    kernel_calls.clear()
     bn(x, residual=torch.randn(2, 40, 19), relu=True).sum().backward()
-    assert calls == ["batch_norm_act", "batch_norm_act_backward"]
+    assert kernel_calls == ["batch_norm_act", "batch_norm_act_backward"]
     assert x.grad is not None and bn.weight.grad is not None
 
 
@@ -236,15 +234,13 @@ def test_max_of_children_is_torch_max_with_its_gradient(ops, dtype):
     assert int(taken.max()) <= 1
 
 
-def test_mesh_pool_runs_the_kernel(ops, monkeypatch, recording):
+def test_mesh_pool_runs_the_kernel(ops, kernel_calls):
     from sphgnn.nn import MeshPool
 
-    calls = []
-    available = kernels.available
-    monkeypatch.setattr(kernels, "available", lambda *t: recording(available(*t), calls))
     x = torch.randn(2, 80, 5, requires_grad=True)
+    kernel_calls.clear()
     MeshPool("max")(x).sum().backward()
-    assert calls == ["max_children", "max_children_backward"]
+    assert kernel_calls == ["max_children", "max_children_backward"]
     assert x.grad.ne(0).sum() == 2 * 20 * 5  # one child per parent and channel
 
 

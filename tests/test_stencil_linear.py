@@ -136,18 +136,17 @@ def _layout_run(conv, level=3, batch=2, channels=19):
 
 
 @pytest.mark.parametrize("kind", ["oriented", "mesh"])
-def test_a_layout_convolution_trains_through_the_kernel(ops, kind, monkeypatch, recording):
+def test_a_layout_convolution_trains_through_the_kernel(ops, kind, kernel_calls):
     conv = _layer(kind)
     x, stencil = _layout_run(conv)
     grad = torch.randn(x.size(0), 19, generator=torch.Generator().manual_seed(6))
     results = {}
     for mode in ("fused", "composed"):
-        calls = []
-        monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(ops, calls))
+        kernel_calls.clear()
         with backend.switches(stencil_linear=mode):
             y = conv(x, stencil=stencil)
             results[mode] = (y, *torch.autograd.grad(y, [x, *conv.parameters()], grad))
-        fused = [c for c in calls if c.startswith("stencil_linear")]
+        fused = [c for c in kernel_calls if c.startswith("stencil_linear")]
         assert fused == (
             ["stencil_linear", "stencil_linear_backward_input", "stencil_linear_backward_weight"]
             if mode == "fused"
@@ -160,7 +159,7 @@ def test_a_layout_convolution_trains_through_the_kernel(ops, kind, monkeypatch, 
 
 @pytest.mark.parametrize("without_amx", ["switched off", "a CPU without it"])
 def test_under_autocast_a_narrow_layer_takes_the_kernel_in_fp32(
-    ops, monkeypatch, recording, without_amx
+    ops, monkeypatch, kernel_calls, without_amx
 ):
     # without the AMX kernels: a bf16 input (as autocast's previous layer leaves it) is computed
     # in fp32, exactly the fp32 kernel on that input, and x's gradient handed back in bf16
@@ -171,15 +170,13 @@ def test_under_autocast_a_narrow_layer_takes_the_kernel_in_fp32(
     x, stencil = _layout_run(conv)
     xb = x.detach().bfloat16().requires_grad_()
     grad = torch.randn(x.size(0), 19, generator=torch.Generator().manual_seed(6))
-    calls = []
-    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(ops, calls))
+    kernel_calls.clear()
     with backend.switches(kernel_stencil_linear_amx=amx), torch.autocast("cpu", torch.bfloat16):
         y = conv(xb, stencil=stencil)
     (gx,) = torch.autograd.grad(y, xb, grad)
-    assert [c for c in calls if c.startswith("stencil_linear")] == [
+    assert [c for c in kernel_calls if c.startswith("stencil_linear")] == [
         "stencil_linear",
-        "stencil_linear_backward_input",
-        "stencil_linear_backward_weight",
+        "stencil_linear_backward_input",  # x's gradient only: the weights' is not asked for
     ]
     assert y.dtype == torch.float32 and gx.dtype == torch.bfloat16
     x32 = xb.detach().float().requires_grad_()
@@ -189,15 +186,37 @@ def test_under_autocast_a_narrow_layer_takes_the_kernel_in_fp32(
     assert torch.equal(gx, want_gx.bfloat16())
 
 
-def test_inference_takes_the_kernel_and_agrees_with_the_chunks(ops, monkeypatch, recording):
+def test_the_kernels_node_computes_the_gradients_asked_for_only(ops, kernel_calls):
+    conv = _layer("oriented")
+    x, stencil = _layout_run(conv)
+    grad = torch.randn(x.size(0), 19, generator=torch.Generator().manual_seed(6))
+    with backend.switches(stencil_linear="fused"):
+        y = conv(x, stencil=stencil)
+        assert "CppNode<sphgnn::StencilLinear>" in y.grad_fn.name()
+        asked = {"x": [x], "weights": [conv.lin.weight], "bias": [conv.lin.bias]}
+        got = {}
+        for name, inputs in asked.items():
+            kernel_calls.clear()
+            got[name] = torch.autograd.grad(y, inputs, grad, retain_graph=True)
+            got[name + " calls"] = list(kernel_calls)
+        both = torch.autograd.grad(y, [x, conv.lin.weight, conv.lin.bias], grad)
+    assert got["x calls"] == ["stencil_linear_backward_input"]
+    assert got["weights calls"] == ["stencil_linear_backward_weight"]
+    assert got["bias calls"] == []  # the bias's gradient: the sum of grad's rows per class
+    for name, want in zip(("x", "weights", "bias"), both):
+        assert torch.equal(got[name][0], want)
+    per_class = grad.view(conv.num_orientations, -1, 19).sum(1).view(-1)
+    assert torch.equal(got["bias"][0], per_class)
+
+
+def test_inference_takes_the_kernel_and_agrees_with_the_chunks(ops, kernel_calls):
     conv = _layer("oriented")
     x, stencil = _layout_run(conv, level=4)
-    calls = []
-    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(ops, calls))
+    kernel_calls.clear()
     with torch.no_grad(), backend.switches(chunk_rows=256):
         with backend.switches(stencil_linear="fused"):
             fused = conv(x, stencil=stencil)
-        assert calls == ["stencil_linear"]  # the kernel, not the chunks
+        assert kernel_calls == ["stencil_linear"]  # the kernel, not the chunks
         with backend.switches(stencil_linear="composed"):
             chunked = conv(x, stencil=stencil)
     torch.testing.assert_close(fused, chunked, rtol=1e-5, atol=1e-5)
@@ -236,9 +255,8 @@ def test_what_the_kernel_is_not_taken_for(ops):
             fuses(x, weight, bias, stencil.inverse, 2)
 
 
-def test_only_a_concatenating_combine_is_fused(ops, monkeypatch, recording):
-    calls = []
-    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(ops, calls))
+def test_only_a_concatenating_combine_is_fused(ops, kernel_calls):
+    calls = kernel_calls
 
     class Doubled(OrientedMeshConv):  # overrides combine: its stencils must be gathered
         def combine(self, stencil):
@@ -274,20 +292,21 @@ def test_the_flop_counter_counts_the_kernel_as_the_products_it_replaces(ops):
     assert counts["fused"] == counts["composed"] == 3 * 2 * rows * 76 * 19
 
 
-def test_the_shipped_path_check_covers_the_kernel(ops, monkeypatch):
+def test_the_shipped_path_check_covers_the_kernel(ops):
+    from torch.utils._python_dispatch import TorchDispatchMode
+
     from sphgnn.testing import assert_paths_agree
 
     assert_paths_agree(OrientedMeshConv(5, 3), sphere_graph(2))
 
-    class Broken:  # the kernels, but the weight gradient lost
-        def __getattr__(self, name):
-            return getattr(ops, name)
+    class Broken(TorchDispatchMode):  # the kernels, but the weight gradient lost
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            out = func(*args, **(kwargs or {}))
+            if func is ops.stencil_linear_backward_weight.default:
+                return torch.zeros_like(out)
+            return out
 
-        def stencil_linear_backward_weight(self, *args):
-            return torch.zeros_like(ops.stencil_linear_backward_weight(*args))
-
-    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: Broken())
-    with pytest.raises(AssertionError, match="fused GroupedLayout path .* gradient"):
+    with Broken(), pytest.raises(AssertionError, match="fused GroupedLayout path .* gradient"):
         assert_paths_agree(OrientedMeshConv(5, 3), sphere_graph(2))
 
 
@@ -371,14 +390,14 @@ def test_the_amx_kernels_refuse_what_they_cannot_read(amx):
 
 
 @pytest.mark.parametrize("training", [True, False])
-def test_under_bf16_autocast_a_layer_takes_the_amx_kernels(amx, monkeypatch, recording, training):
+def test_under_bf16_autocast_a_layer_takes_the_amx_kernels(amx, kernel_calls, training):
     # the products in bf16, the features and x's gradient in fp32
     conv = _layer("oriented")
     x, stencil = _layout_run(conv)
     x = x.detach().requires_grad_(training)
     grad = torch.randn(x.size(0), 19, generator=torch.Generator().manual_seed(6))
-    calls = []
-    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(amx, calls))
+    calls = kernel_calls
+    calls.clear()
     with torch.autocast("cpu", dtype=torch.bfloat16), torch.set_grad_enabled(training):
         y = conv(x, stencil=stencil)
     assert y.dtype == torch.float32
@@ -405,11 +424,11 @@ def test_under_bf16_autocast_a_layer_takes_the_amx_kernels(amx, monkeypatch, rec
     assert not torch.equal(want_gx, exact_gx)  # (rounding the weights would have shown)
 
 
-def test_under_bf16_autocast_wider_layers_take_the_bf16_product(amx, monkeypatch, recording):
+def test_under_bf16_autocast_wider_layers_take_the_bf16_product(amx, kernel_calls):
     conv = _layer("oriented")  # 19 channels in and out
     x, stencil = _layout_run(conv)
-    calls = []
-    monkeypatch.setattr(kernels, "stencil_linear_ops", lambda *t: recording(amx, calls))
+    calls = kernel_calls
+    calls.clear()
     limit = backend.switches(kernel_stencil_linear_autocast_max_channels=18)
     with limit, torch.autocast("cpu", dtype=torch.bfloat16):
         y = conv(x, stencil=stencil)

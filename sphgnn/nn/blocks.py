@@ -95,22 +95,13 @@ class NodeBatchNorm(torch.nn.BatchNorm1d):
         return flat.device.type == "cpu" and flat.size(1) < widest
 
     def _fused_forward(self, flat: Tensor, residual: Tensor | None, relu: bool) -> Tensor:
-        """:func:`~sphgnn.nn.functional.batch_norm_act`, and the running statistics updated as
+        """:func:`~sphgnn.nn.functional.batch_norm_act`, which updates the running statistics as
         ``BatchNorm1d`` updates them (not during a checkpoint's recomputation)."""
-        out, mean, var = batch_norm_act(flat, self.weight, self.bias, self.eps, residual, relu)
-        recomputing = _RECOMPUTING.get()
-        if self.track_running_stats and self.running_mean is not None and not recomputing:
-            with torch.no_grad():
-                self.num_batches_tracked.add_(1)
-                factor = (
-                    1.0 / float(self.num_batches_tracked)
-                    if self.momentum is None
-                    else self.momentum
-                )
-                rows = flat.size(0)
-                self.running_mean.lerp_(mean.to(self.running_mean.dtype), factor)
-                unbiased = var * (rows / (rows - 1))
-                self.running_var.lerp_(unbiased.to(self.running_var.dtype), factor)
+        update = self.track_running_stats and self.running_mean is not None
+        stats = (self.running_mean, self.running_var, self.num_batches_tracked, self.momentum)
+        if not update or _RECOMPUTING.get():
+            stats = (None, None, None, self.momentum)
+        out, _, _ = batch_norm_act(flat, self.weight, self.bias, self.eps, residual, relu, *stats)
         return out
 
     def _native(self, flat: Tensor) -> Tensor:

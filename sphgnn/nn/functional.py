@@ -11,7 +11,6 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import Tensor
-from torch.autograd.function import once_differentiable
 
 from .. import backend
 from . import kernels
@@ -136,43 +135,6 @@ def gather_rows(x: Tensor, index: Tensor, inverse: Tensor | None = None) -> Tens
     return _GatherRows.apply(x, index, inverse)
 
 
-class _StencilLinear(torch.autograd.Function):
-    """:func:`stencil_linear` by the C++ kernels: the forward saves ``x``, not its ``[R, 4 C]``
-    stencils; the backward reads each row's readers from the gather's inverse (input) and the
-    stencils from ``x`` again (weights). With ``amx`` (bf16 autocast) the forward and the weight
-    gradient multiply on AMX tiles, ``x`` and the gradient rounded to bf16 for the products only:
-    the output and ``x``'s gradient (the fp32 kernel) stay fp32."""
-
-    @staticmethod
-    def forward(ctx, x, index, inverse, weight, bias, classes: int, ops: object, amx: bool):
-        ctx.classes, ctx.ops, ctx.amx, ctx.with_bias = classes, ops, amx, bias is not None
-        ctx.x_dtype = x.dtype
-        if amx:
-            x = x.to(torch.bfloat16)  # the products' operand, kept for the weight gradient
-        ctx.save_for_backward(x, index, inverse, weight)
-        product = ops.stencil_linear_amx if amx else ops.stencil_linear
-        return product(x, index, weight, bias, classes)
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, grad: Tensor) -> tuple[Tensor | None, ...]:
-        x, index, inverse, weight = ctx.saved_tensors
-        ops, classes = ctx.ops, ctx.classes
-        grad = grad.contiguous()
-        grad_x = grad_w = grad_b = None
-        if ctx.needs_input_grad[0]:
-            grad_x = ops.stencil_linear_backward_input(grad, inverse, weight, classes, x.size(0))
-            grad_x = grad_x.to(ctx.x_dtype)
-        if ctx.needs_input_grad[3]:
-            if ctx.amx:
-                grad_w = ops.stencil_linear_amx_backward_weight(grad, x, index, classes)
-            else:
-                grad_w = ops.stencil_linear_backward_weight(grad, x, index, classes)
-        if ctx.with_bias and ctx.needs_input_grad[4]:
-            grad_b = grad.view(classes, -1, grad.size(1)).sum(1).view(-1)
-        return grad_x, None, None, grad_w, grad_b, None, None, None
-
-
 def fuses_stencil_linear(
     x: Tensor, weight: Tensor, bias: Tensor | None, inverse: Tensor | None, classes: int
 ) -> bool:
@@ -263,8 +225,13 @@ def stencil_linear(
     if fused is not None:  # under autocast: bf16 products on AMX, else x cast to fp32
         ops, amx = fused
         x = x.contiguous() if amx else x.float().contiguous()
-        return _StencilLinear.apply(
-            x, index.contiguous(), inverse, weight.contiguous(), bias, classes, ops, amx
+        # one C++ autograd node (sphgnn/csrc/autograd.cpp): the forward keeps x, not its
+        # [R, 4 C] stencils; the backward reads each row's readers from the gather's inverse
+        # (x's gradient) and the stencils from x again (the weights'). With amx (bf16 autocast)
+        # the forward and the weight gradient multiply on AMX tiles, x and the gradient rounded
+        # to bf16 for the products only: the output and x's gradient stay fp32
+        return ops.stencil_linear_autograd(
+            x, index.contiguous(), inverse, weight.contiguous(), bias, classes, amx
         )
     h = gather_rows(x, index, inverse).view(rows, -1)
     if classes == 1:
@@ -320,23 +287,16 @@ def _column_sums(x: Tensor, fold: int) -> Tensor:
 
 
 class _BatchNormAct(torch.autograd.Function):
-    """BatchNorm with batch statistics, then ``+ residual``, then ReLU: with the C++ kernels
-    (:mod:`sphgnn.nn.kernels`) three passes over the features forward and two backward; else, the
-    reference, PyTorch operations over folded rows (:func:`_fold`): 5 to 7 passes forward, 6
-    backward; in fp32 at least."""
+    """BatchNorm with batch statistics, then ``+ residual``, then ReLU by PyTorch operations over
+    folded rows (:func:`_fold`): 5 to 7 passes forward, 6 backward; in fp32 at least. The
+    reference of the C++ kernels' node (``sphgnn/csrc/autograd.cpp``: three passes over the
+    features forward and two backward)."""
 
     @staticmethod
     def forward(ctx, x, weight, bias, residual, eps: float, relu: bool):
         ctx.dtypes = [x.dtype] + [None if t is None else t.dtype for t in (weight, bias, residual)]
         ctx.relu = relu
         ctx.set_materialize_grads(False)  # no zeros made for the statistics' absent gradients
-        same = residual is None or residual.dtype == x.dtype
-        ctx.kernels = kernels.available(x) if same else None
-        if ctx.kernels is not None:  # one C++ pass for the statistics' sums and one for y
-            y, mean, var, invstd = ctx.kernels.batch_norm_act(x, weight, bias, residual, eps, relu)
-            ctx.save_for_backward(x, y if relu else None, mean, invstd, weight)
-            ctx.mark_non_differentiable(mean, var)
-            return y, mean, var
         rows, channels = x.shape
         fold = _fold(rows, channels)
         dtype = x.dtype
@@ -363,14 +323,6 @@ class _BatchNormAct(torch.autograd.Function):
     def backward(ctx, grad, _mean, _var):
         if grad is None:  # y unused
             return (None,) * 6
-        if ctx.kernels is not None:
-            x, y, mean, invstd, weight = ctx.saved_tensors
-            residual = ctx.dtypes[3] is not None
-            grads = ctx.kernels.batch_norm_act_backward(
-                grad, x, y, mean, invstd, weight, ctx.relu, residual
-            )
-            grads = [None if d is None else t.to(d) for t, d in zip(grads, ctx.dtypes)]
-            return *grads, None, None
         xf, y, mean, invstd, scale = ctx.saved_tensors
         fold = ctx.fold
         g = grad.to(xf.dtype).reshape(xf.shape)
@@ -396,6 +348,10 @@ def batch_norm_act(
     eps: float,
     residual: Tensor | None = None,
     relu: bool = False,
+    running_mean: Tensor | None = None,
+    running_var: Tensor | None = None,
+    num_batches_tracked: Tensor | None = None,
+    momentum: float | None = 0.1,
 ) -> tuple[Tensor, Tensor, Tensor]:
     r"""BatchNorm with the batch's statistics, a residual and a ReLU in one autograd node:
 
@@ -403,8 +359,9 @@ def batch_norm_act(
         \mathbf{y} = \mathrm{ReLU}\Big(\gamma \odot \frac{\mathbf{x} - \mu}
         {\sqrt{\sigma^2 + \epsilon}} + \beta + \mathbf{r}\Big)
 
-    with :math:`\mu, \sigma^2` each channel's mean and biased variance over the rows. Computed in
-    fp32 (or ``x``'s wider dtype) over rows folded to a few hundred values (:func:`_fold`): at
+    with :math:`\mu, \sigma^2` each channel's mean and biased variance over the rows. On the CPU
+    the C++ kernels (:mod:`sphgnn.nn.kernels`) in one C++ autograd node; else PyTorch operations
+    in fp32 (or ``x``'s wider dtype) over rows folded to a few hundred values (:func:`_fold`): at
     19 to 38 channels 1.5 to 3 times faster than ``F.batch_norm`` and ``relu`` on the CPU
     (docs/benchmarks.md).
 
@@ -414,10 +371,14 @@ def batch_norm_act(
         eps: added to the variance.
         residual: ``[R, C]`` added before the ReLU, or ``None``.
         relu: rectify the sum.
+        running_mean, running_var: ``[C]`` buffers updated in place as ``BatchNorm1d`` updates
+            them (the unbiased variance), or ``None`` (both) to leave them.
+        num_batches_tracked: the count of updates, incremented with them, or ``None``.
+        momentum: the update's factor; ``None``: the cumulative average (``1 /`` the count).
 
     Returns:
         ``y`` ``[R, C]`` (``x``'s dtype), and the batch mean and biased variance ``[C]`` (at
-        least fp32, not differentiable) for the running statistics.
+        least fp32, not differentiable).
     """
     if x.dim() != 2 or (residual is not None and residual.shape != x.shape):
         raise ValueError(
@@ -426,7 +387,26 @@ def batch_norm_act(
         )
     if x.size(0) < 2:
         raise ValueError(f"batch_norm_act: batch statistics need 2 rows or more, got {x.size(0)}")
-    return _BatchNormAct.apply(x.contiguous(), weight, bias, residual, eps, relu)
+    if (running_mean is None) != (running_var is None):
+        raise ValueError("batch_norm_act: running_mean and running_var come together")
+    if momentum is None and running_mean is not None and num_batches_tracked is None:
+        raise ValueError("batch_norm_act: momentum None (a cumulative average) needs the count")
+    x = x.contiguous()
+    ops = kernels.available(x) if residual is None or residual.dtype == x.dtype else None
+    if ops is not None:  # one C++ pass for the statistics' sums and one for y, and the update
+        stats = (running_mean, running_var, num_batches_tracked, momentum)
+        return ops.batch_norm_act_autograd(x, weight, bias, residual, *stats, eps, relu)
+    y, mean, var = _BatchNormAct.apply(x, weight, bias, residual, eps, relu)
+    if running_mean is not None:
+        with torch.no_grad():  # as sphgnn/csrc/autograd.cpp's update_running
+            if num_batches_tracked is not None:
+                num_batches_tracked.add_(1)
+            factor = 1.0 / float(num_batches_tracked) if momentum is None else momentum
+            rows = x.size(0)
+            running_mean.lerp_(mean.to(running_mean.dtype), factor)
+            unbiased = var * (rows / (rows - 1))
+            running_var.lerp_(unbiased.to(running_var.dtype), factor)
+    return y, mean, var
 
 
 __all__ = [

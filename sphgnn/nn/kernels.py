@@ -114,12 +114,18 @@ def _count_flops(namespace: object) -> None:
     def backward_weight(grad, x, *args, out_shape=None, **kwargs) -> int:
         return 2 * grad[0] * grad[1] * out_shape[1]
 
+    # the autograd node's operator, which a counter sees only under inference mode (no autograd
+    # key): elsewhere it sees the products the node calls
+    def node(x, index, inverse, weight, *args, out_shape=None, **kwargs) -> int:
+        return 2 * out_shape[0] * out_shape[1] * weight[1]
+
     formulas = {
         namespace.stencil_linear: forward,
         namespace.stencil_linear_amx: forward,
         namespace.stencil_linear_backward_input: backward_input,
         namespace.stencil_linear_backward_weight: backward_weight,
         namespace.stencil_linear_amx_backward_weight: backward_weight,
+        namespace.stencil_linear_autograd: node,
     }
     for target, formula in formulas.items():
         if target not in flop_counter.flop_registry:  # a second load registers nothing
