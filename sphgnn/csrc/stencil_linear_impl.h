@@ -381,12 +381,19 @@ at::Tensor stencil_linear(const at::Tensor& x, const at::Tensor& index, const at
     const Slice n(N, i, count);
     // [G][K][ld], [G][ld]
     sphgnn::Aligned<float> packed(classes * K * n.ld), shift(classes * n.ld);
-    for (int64_t o = 0; o < classes; ++o)
-      for (int64_t j = 0; j < n.width; ++j) {
-        for (int64_t k = 0; k < K; ++k)
-          packed.data[(o * K + k) * n.ld + j] = w[(o * N + n.first + j) * K + k];
-        if (bias) shift.data[o * n.ld + j] = b.data_ptr<float>()[o * N + n.first + j];
-      }
+    // the transpose in blocks of kLanes inputs: the block's rows of `packed` stay in L1 while
+    // each output's kLanes weights are copied in
+    for (int64_t o = 0; o < classes; ++o) {
+      for (int64_t k0 = 0; k0 < K; k0 += kLanes)
+        for (int64_t j = 0; j < n.width; ++j) {
+          const float* from = w + (o * N + n.first + j) * K;
+          for (int64_t k = k0; k < std::min(k0 + kLanes, K); ++k)
+            packed.data[(o * K + k) * n.ld + j] = from[k];
+        }
+      if (bias)
+        for (int64_t j = 0; j < n.width; ++j)
+          shift.data[o * n.ld + j] = b.data_ptr<float>()[o * N + n.first + j];
+    }
     float* op = out.data_ptr<float>() + n.first;
     std::atomic<bool> outside{false};
     at::parallel_for(0, classes * tasks, 1, [&](int64_t first, int64_t last) {
