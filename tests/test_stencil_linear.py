@@ -207,6 +207,13 @@ def test_the_kernels_node_computes_the_gradients_asked_for_only(ops, kernel_call
         assert torch.equal(got[name][0], want)
     per_class = grad.view(conv.num_orientations, -1, 19).sum(1).view(-1)
     assert torch.equal(got["bias"][0], per_class)
+    # the node differentiates once: its gradients carry no graph of their own
+    with backend.switches(stencil_linear="fused"):
+        y = conv(x, stencil=stencil)
+    (gx,) = torch.autograd.grad(y, x, grad, create_graph=True)
+    assert not gx.requires_grad
+    with pytest.raises(RuntimeError, match="does not require grad"):
+        torch.autograd.grad(gx.sum(), x)
 
 
 def test_inference_takes_the_kernel_and_agrees_with_the_chunks(ops, kernel_calls):
@@ -290,6 +297,12 @@ def test_the_flop_counter_counts_the_kernel_as_the_products_it_replaces(ops):
         counts[mode] = counter.get_total_flops()
     rows = x.size(0)
     assert counts["fused"] == counts["composed"] == 3 * 2 * rows * 76 * 19
+    # under inference mode the counter sees the autograd node's operator itself (no autograd
+    # key), under no_grad the product it calls: the forward's FLOPs either way
+    for context in (torch.inference_mode, torch.no_grad):
+        with context(), FlopCounterMode(display=False) as counter:
+            conv(x.detach(), stencil=stencil)
+        assert counter.get_total_flops() == 2 * rows * 76 * 19, context
 
 
 def test_the_shipped_path_check_covers_the_kernel(ops):

@@ -47,7 +47,7 @@ using NormaliseBackward = Quad(const at::Tensor&, const at::Tensor&, const Optio
                                const at::Tensor&, const at::Tensor&, const OptionalTensor&, bool,
                                bool);
 
-at::Tensor defined_or_empty(const OptionalTensor& t) {
+at::Tensor or_undefined(const OptionalTensor& t) {
   return t.has_value() ? *t : at::Tensor();
 }
 
@@ -66,7 +66,7 @@ struct StencilLinear : public torch::autograd::Function<StencilLinear> {
     static const auto bf16 = op<Product>("sphgnn::stencil_linear_amx");
     // with amx the products' operand is x in bf16, kept for the weight gradient
     const at::Tensor operand = amx ? x.to(at::kBFloat16) : x;
-    ctx->save_for_backward({operand, index, defined_or_empty(inverse), weight});
+    ctx->save_for_backward({operand, index, or_undefined(inverse), weight});
     ctx->saved_data["classes"] = classes;
     ctx->saved_data["amx"] = amx;
     // the gradients' edges count the defined tensors only: inverse may be absent
@@ -146,7 +146,7 @@ struct BatchNormAct : public torch::autograd::Function<BatchNormAct> {
     auto [y, mean, var, invstd] = normalise.call(x, weight, bias, residual, eps, relu);
     update_running(mean, var, x.size(0), running_mean, running_var, tracked, momentum);
     ctx->save_for_backward(
-        {x, relu ? y : at::Tensor(), mean, invstd, defined_or_empty(weight)});
+        {x, relu ? y : at::Tensor(), mean, invstd, or_undefined(weight)});
     // the inputs' dtypes, which their gradients take (-1: no such input)
     const auto dtype = [](const OptionalTensor& t) -> int64_t {
       return t.has_value() && t->defined() ? int64_t(t->scalar_type()) : -1;

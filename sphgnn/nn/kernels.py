@@ -7,7 +7,9 @@ several PyTorch operations: the backward pass of a gather that reads each row ``
 (:func:`gather_sum`), BatchNorm with its residual and ReLU, the maximum of a face's children
 (max pooling), and the stencil gather with the product per orientation class of a mesh
 convolution (``stencil_linear_impl.h``: float32; ``stencil_linear_amx.cpp``: its products in
-bfloat16 on AMX tiles, for bf16 autocast; no stencil tensor is made), each forward and backward.
+bfloat16 on AMX tiles, for bf16 autocast; no stencil tensor is made), each forward and backward;
+the stencil product and BatchNorm as C++ autograd nodes (``autograd.cpp``: one operator call a
+layer from Python, the backward without Python).
 Each is compiled for AVX-512F, for AVX2 with FMA and without vectors (``isa_*.cpp``) and runs the
 widest the CPU has (:func:`isa`; ``sphgnn.backend.kernel_isa`` limits it). The PyTorch
 compositions stay the reference: ``sphgnn.backend.kernels = "torch"`` selects them, and the tests
