@@ -364,26 +364,46 @@ def _sample(
     return _remap_bilinear(img.astype(np.float32, copy=False), *maps)[:count]
 
 
-def sample_directions(
-    image: np.ndarray, directions: np.ndarray, mode: Literal["bilinear", "nearest"] = "bilinear"
+def sample_pixels(
+    image: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    mode: Literal["bilinear", "nearest"] = "bilinear",
 ) -> np.ndarray:
-    """Sample an equirectangular image at arbitrary directions [..., 3] (no caching).
+    """Sample an equirectangular image at continuous pixel coordinates ``u``, ``v`` [N] (as
+    :func:`direction_to_pixel` gives them, pixel ``(i, j)`` centred at ``(j + 0.5, i + 0.5)``):
+    project once, sample several images (a colour and its depth) at the same points.
 
-    Same rules as :func:`equirect_to_sphere` (bilinear wraps the seam and the poles; nearest takes
-    the containing pixel). Returns float32 [..., C], or [...] for a 2-D image.
+    Same rules as :func:`equirect_to_sphere`. Returns float32 [N, C], or [N] for a 2-D image.
     """
     image = check_image(image)
     _check_mode(mode, ("bilinear", "nearest"))
-    d = check_directions(directions)
+    u, v = np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64)
+    if u.ndim != 1 or u.shape != v.shape:
+        raise ValueError(f"u and v must be [N] alike, got {list(u.shape)} and {list(v.shape)}")
     height, width = image.shape[:2]
-    u, v = direction_to_pixel(d.reshape(-1, 3), height, width)
     img = image[..., None] if image.ndim == 2 else image
     if mode == "nearest":
         out = _sample(img, None, _nearest_index(u, v, height, width), len(u))
     else:
         out = _sample(img, _remap_maps(u, v), None, len(u))
-    out = out.reshape(*d.shape[:-1], img.shape[2])
-    return out[..., 0] if image.ndim == 2 else out
+    return out[:, 0] if image.ndim == 2 else out
+
+
+def sample_directions(
+    image: np.ndarray, directions: np.ndarray, mode: Literal["bilinear", "nearest"] = "bilinear"
+) -> np.ndarray:
+    """Sample an equirectangular image at arbitrary directions [..., 3] (no caching):
+    :func:`direction_to_pixel`, then :func:`sample_pixels`.
+
+    Same rules as :func:`equirect_to_sphere` (bilinear wraps the seam and the poles; nearest takes
+    the containing pixel). Returns float32 [..., C], or [...] for a 2-D image.
+    """
+    image = check_image(image)
+    d = check_directions(directions)
+    u, v = direction_to_pixel(d.reshape(-1, 3), *image.shape[:2])
+    out = sample_pixels(image, u, v, mode)
+    return out.reshape(*d.shape[:-1], *out.shape[1:])
 
 
 def equirect_to_sphere(
@@ -601,6 +621,7 @@ __all__ = [
     "matching_depth",
     "pack_subfaces",
     "sample_directions",
+    "sample_pixels",
     "pixel_directions",
     "pixel_faces",
     "pixel_to_direction",

@@ -244,3 +244,27 @@ def test_packing_follows_the_labelling_and_round_trips(labelling):
     )
     with pytest.raises(ValueError, match="labelling must be one of"):
         S.pack_subfaces(fine, tr, "spiral")
+
+
+def test_sample_pixels_reads_pixel_centres_exactly_and_composes_sample_directions():
+    rng = np.random.default_rng(3)
+    image = rng.uniform(0, 10, (8, 16, 3)).astype(np.float32)
+    rows, cols = np.meshgrid(np.arange(8), np.arange(16), indexing="ij")
+    u, v = cols.ravel() + 0.5, rows.ravel() + 0.5  # every pixel's centre
+    for mode in ("bilinear", "nearest"):
+        np.testing.assert_array_equal(S.sample_pixels(image, u, v, mode), image.reshape(-1, 3))
+        np.testing.assert_array_equal(
+            S.sample_pixels(image[..., 0], u, v, mode), image[..., 0].ravel()
+        )
+    # between two centres bilinear takes the mean; across the seam it wraps
+    half = S.sample_pixels(image, np.array([1.0, 16.0]), np.array([0.5, 0.5]))
+    np.testing.assert_allclose(half[0], (image[0, 0] + image[0, 1]) / 2, rtol=1e-6)
+    np.testing.assert_allclose(half[1], (image[0, 15] + image[0, 0]) / 2, rtol=1e-6)
+    # sample_directions is the projection, then sample_pixels
+    d = rng.normal(size=(5, 7, 3))
+    pu, pv = S.direction_to_pixel(d.reshape(-1, 3), 8, 16)
+    for mode in ("bilinear", "nearest"):
+        want = S.sample_pixels(image, pu, pv, mode).reshape(5, 7, 3)
+        np.testing.assert_array_equal(S.sample_directions(image, d, mode), want)
+    with pytest.raises(ValueError, match="u and v must be"):
+        S.sample_pixels(image, u, v[:-1])

@@ -142,8 +142,9 @@ def rotate(rgb: np.ndarray, depth: np.ndarray, rotation: np.ndarray) -> Pair:
     (range is unchanged by a rotation about the camera centre)."""
     h, w = depth.shape
     src = sampling.pixel_directions(h, w) @ np.asarray(rotation).T
-    out_rgb = sampling.sample_directions(rgb, src, "bilinear")
-    out_depth = sampling.sample_directions(depth, src, "nearest")
+    u, v = sampling.direction_to_pixel(src.reshape(-1, 3), h, w)  # once for both
+    out_rgb = sampling.sample_pixels(rgb, u, v, "bilinear").reshape(rgb.shape)
+    out_depth = sampling.sample_pixels(depth, u, v, "nearest").reshape(depth.shape)
     return np.clip(out_rgb + 0.5, 0, 255).astype(np.uint8), out_depth.astype(np.float32)
 
 
