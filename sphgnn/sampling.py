@@ -400,6 +400,7 @@ def sample_directions(
     the containing pixel). Returns float32 [..., C], or [...] for a 2-D image.
     """
     image = check_image(image)
+    _check_mode(mode, ("bilinear", "nearest"))
     d = check_directions(directions)
     u, v = direction_to_pixel(d.reshape(-1, 3), *image.shape[:2])
     out = sample_pixels(image, u, v, mode)

@@ -76,7 +76,8 @@ def checkpoint(tmp_path_factory):
 
 class _KernelCalls(TorchDispatchMode):
     """Records the name of each ``torch.ops.sphgnn`` operator dispatched, in order: those called
-    from Python and those the C++ autograd nodes call (``sphgnn/csrc/autograd.cpp``)."""
+    from Python and those the C++ autograd nodes call (``sphgnn/csrc/autograd.cpp``; under
+    inference mode, which has no autograd key, the node's own operator instead)."""
 
     def __init__(self):
         super().__init__()

@@ -162,6 +162,45 @@ def test_node_batch_norm_makes_no_view_of_rows(mode):
     assert batched.shape == (4, 16, 19)
 
 
+@pytest.mark.parametrize("momentum", [0.1, None])
+def test_running_statistics_follow_batch_norm1d_on_both_paths(path, momentum):
+    # the update inside batch_norm_act (C++ node or PyTorch path) against BatchNorm1d's own
+    ours, torchs = NodeBatchNorm(19, momentum=momentum), torch.nn.BatchNorm1d(19, momentum=momentum)
+    g = torch.Generator().manual_seed(2)
+    with backend.switches(batch_norm="fused"):
+        for step in range(3):
+            x = torch.randn(50, 19, generator=g) * (step + 1) + step
+            ours(x, relu=True)
+            torchs(x)
+    for name in ("running_mean", "running_var", "num_batches_tracked"):
+        torch.testing.assert_close(getattr(ours, name), getattr(torchs, name), rtol=1e-5, atol=1e-6)
+    assert int(ours.num_batches_tracked) == 3
+
+
+def test_batch_norm_act_without_autograd_and_under_inference_mode(path):
+    x, w, b = torch.randn(40, 19) + 1, torch.rand(19) + 0.5, torch.randn(19)
+    with torch.no_grad():
+        want = batch_norm_act(x, w, b, 1e-5, relu=True)
+    with torch.inference_mode():
+        got = batch_norm_act(x, w, b, 1e-5, relu=True)
+    for a, c in zip(got, want):
+        assert torch.equal(a, c)
+    torch.testing.assert_close(want[0], _reference(x, w, b, None, True), rtol=1e-5, atol=1e-5)
+
+
+def test_a_second_derivative_runs_in_pytorch_and_raises_through_the_kernels(path):
+    x = torch.randn(40, 19, requires_grad=True)
+    y, _, _ = batch_norm_act(x, None, None, 1e-5, relu=True)
+    w = torch.randn(40, 19)
+    (gx,) = torch.autograd.grad((w * y.square()).sum(), x, create_graph=True)
+    if path == "cpp":
+        with pytest.raises(RuntimeError, match="batch_norm_act's backward runs once"):
+            torch.autograd.grad(gx.square().sum(), x)
+    else:  # the reference's backward is PyTorch operations: differentiable again
+        (second,) = torch.autograd.grad(gx.square().sum(), x)
+        assert second.abs().sum() > 0
+
+
 def test_a_recomputation_leaves_the_running_statistics_alone():
     bn = NodeBatchNorm(7)
     x = torch.randn(40, 7) + 3
@@ -182,6 +221,11 @@ def test_clear_errors():
         batch_norm_act(torch.randn(4, 3), None, None, 1e-5, torch.randn(4, 2))
     with pytest.raises(ValueError, match="2 rows or more"):
         batch_norm_act(torch.randn(1, 3), None, None, 1e-5)
+    with pytest.raises(ValueError, match="running_mean and running_var come together"):
+        batch_norm_act(torch.randn(4, 3), None, None, 1e-5, running_mean=torch.zeros(3))
+    with pytest.raises(ValueError, match="needs the count"):
+        stats = {"running_mean": torch.zeros(3), "running_var": torch.ones(3), "momentum": None}
+        batch_norm_act(torch.randn(4, 3), None, None, 1e-5, **stats)
     with pytest.raises(ValueError, match="batch_norm must be one of"):
         with backend.switches(batch_norm="fast"):
             pass

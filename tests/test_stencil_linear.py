@@ -207,13 +207,38 @@ def test_the_kernels_node_computes_the_gradients_asked_for_only(ops, kernel_call
         assert torch.equal(got[name][0], want)
     per_class = grad.view(conv.num_orientations, -1, 19).sum(1).view(-1)
     assert torch.equal(got["bias"][0], per_class)
-    # the node differentiates once: its gradients carry no graph of their own
+    # the node differentiates once (as once_differentiable): where its backward is recorded, a
+    # second derivative through it raises, alone or beside a term that has one
     with backend.switches(stencil_linear="fused"):
         y = conv(x, stencil=stencil)
-    (gx,) = torch.autograd.grad(y, x, grad, create_graph=True)
-    assert not gx.requires_grad
-    with pytest.raises(RuntimeError, match="does not require grad"):
-        torch.autograd.grad(gx.sum(), x)
+    loss = y.square().sum()  # its gradient 2 y reaches x again through the node
+    (gx,) = torch.autograd.grad(loss, x, create_graph=True)
+    for penalty in (gx.square().sum(), gx.sum() + y.sum()):
+        with pytest.raises(RuntimeError, match="stencil_linear's backward runs once"):
+            torch.autograd.grad(penalty, x, retain_graph=True)
+    (plain,) = torch.autograd.grad(loss, x)  # without create_graph: as before
+    assert not plain.requires_grad and torch.equal(plain, gx.detach())
+
+
+def test_the_kernels_node_without_an_inverse_trains_the_weights(ops, kernel_calls):
+    # x needs no gradient, so no inverse: the node's weight and bias are its 3rd and 4th inputs
+    conv = _layer("oriented")
+    x, stencil = _layout_run(conv)
+    x = x.detach()
+    grad = torch.randn(x.size(0), 19, generator=torch.Generator().manual_seed(6))
+    params = [conv.lin.weight, conv.lin.bias]
+    got, want = {}, {}
+    for mode, out in (("fused", got), ("composed", want)):
+        with backend.switches(stencil_linear=mode):
+            y = functional.stencil_linear(x, stencil.index, None, *params, conv.num_orientations)
+            out["both"] = torch.autograd.grad(y, params, grad, retain_graph=True)
+            kernel_calls.clear()
+            out["bias"] = torch.autograd.grad(y, params[1], grad)
+            out["bias calls"] = list(kernel_calls)
+    assert got["bias calls"] == []  # no weight gradient computed for the bias alone
+    for a, b in zip(got["both"] + got["bias"], want["both"] + want["bias"]):
+        scale = b.abs().max()  # float32 sums in other orders, as above
+        torch.testing.assert_close(a / scale, b / scale, rtol=0, atol=1e-5)
 
 
 def test_inference_takes_the_kernel_and_agrees_with_the_chunks(ops, kernel_calls):

@@ -2,7 +2,9 @@
 // one operator call from Python a layer, forward and backward, where a torch.autograd.Function
 // costs tens of microseconds each way (the step of a small model runs about 65 of each).
 // They call the operators of ops.cpp and stencil_linear_amx.cpp through the dispatcher, so that
-// the profiler and the FLOP counter see the same kernels as before.
+// the profiler and the FLOP counter see the same kernels as before (under inference mode, which
+// has no autograd key, a dispatch mode sees the node's operator itself: sphgnn.nn.kernels gives
+// the counter its formula).
 //
 //   sphgnn::stencil_linear_autograd(x, index, inverse?, weight, bias?, classes, amx) -> Tensor:
 //       stencil_linear (amx: stencil_linear_amx on x rounded to bf16), its backward by
@@ -12,15 +14,21 @@
 //       backward; the running statistics (when given) updated in place as BatchNorm1d updates
 //       them (momentum None: the cumulative average).
 //
-// Each backward runs once: its outputs do not require grad (a second derivative raises).
+// Each backward runs once, as Python's once_differentiable: where the backward is itself
+// recorded (create_graph), its gradients come out of an error node, so that differentiating
+// them again raises.
 
 #include <ATen/ATen.h>
 #include <ATen/core/dispatch/Dispatcher.h>
 #include <torch/csrc/autograd/custom_function.h>
+#include <torch/csrc/autograd/functions/basic_ops.h>
+#include <torch/csrc/autograd/functions/utils.h>
 #include <torch/library.h>
 
+#include <algorithm>
 #include <optional>
 #include <tuple>
+#include <vector>
 
 namespace sphgnn {
 namespace {
@@ -55,6 +63,33 @@ OptionalTensor optional(const at::Tensor& t) {
   return t.defined() ? OptionalTensor(t) : std::nullopt;
 }
 
+// whether a backward is itself recorded: create_graph (grad mode on in the backward) and an
+// incoming gradient that requires grad; read before the backward's NoGradGuard
+bool recorded(const variable_list& grads) {
+  return at::GradMode::is_enabled() && std::any_of(grads.begin(), grads.end(), [](const auto& g) {
+           return g.defined() && g.requires_grad();
+         });
+}
+
+// the gradients a backward computed (without grad), as they go back: where the backward is
+// `recorded`, their grad_fn is an error node whose edges are the incoming gradients' (so that
+// any second derivative through them raises, as once_differentiable's does, however it reaches
+// them); else as they are
+variable_list once_differentiable(variable_list outputs, const variable_list& grads,
+                                  bool recorded, const char* what) {
+  if (!recorded) return outputs;
+  const auto error = c10::make_intrusive<torch::autograd::Error>(
+      std::string("sphgnn: ") + what +
+          "'s backward runs once: a second derivative through the C++ kernels is not supported",
+      torch::autograd::collect_next_edges(grads));
+  for (auto& out : outputs)
+    if (out.defined()) {
+      out = out.detach();
+      torch::autograd::set_history(out, error);
+    }
+  return outputs;
+}
+
 }  // namespace
 
 // the nodes' names (grad_fn.name()): torch::autograd::CppNode<sphgnn::StencilLinear>, ...
@@ -81,6 +116,7 @@ struct StencilLinear : public torch::autograd::Function<StencilLinear> {
     static const auto input = op<InputGradient>("sphgnn::stencil_linear_backward_input");
     static const auto fp32 = op<WeightGradient>("sphgnn::stencil_linear_backward_weight");
     static const auto bf16 = op<WeightGradient>("sphgnn::stencil_linear_amx_backward_weight");
+    const bool record = recorded(grads);
     at::NoGradGuard once;
     const auto saved = ctx->get_saved_variables();
     const at::Tensor &x = saved[0], &index = saved[1], &inverse = saved[2], &weight = saved[3];
@@ -97,7 +133,9 @@ struct StencilLinear : public torch::autograd::Function<StencilLinear> {
       grad_w = (ctx->saved_data["amx"].toBool() ? bf16 : fp32).call(grad, x, index, classes);
     if (ctx->saved_data["bias"].toBool() && ctx->needs_input_grad(weight_edge + 1))
       grad_b = grad.view({classes, -1, grad.size(1)}).sum(1).view(-1);
-    return {grad_x, at::Tensor(), at::Tensor(), grad_w, grad_b, at::Tensor(), at::Tensor()};
+    return once_differentiable(
+        {grad_x, at::Tensor(), at::Tensor(), grad_w, grad_b, at::Tensor(), at::Tensor()}, grads,
+        record, "stencil_linear");
   }
 };
 
@@ -162,6 +200,7 @@ struct BatchNormAct : public torch::autograd::Function<BatchNormAct> {
     static const auto normalise = op<NormaliseBackward>("sphgnn::batch_norm_act_backward");
     const variable_list none(10);
     if (!grads[0].defined()) return none;  // y unused
+    const bool record = recorded(grads);
     at::NoGradGuard once;
     const auto saved = ctx->get_saved_variables();
     const auto dtypes = ctx->saved_data["dtypes"].toIntVector();
@@ -173,7 +212,7 @@ struct BatchNormAct : public torch::autograd::Function<BatchNormAct> {
     const at::Tensor computed[] = {dx, dw, db, dr};
     for (int i = 0; i < 4; ++i)
       if (dtypes[i] >= 0) out[i] = computed[i].to(at::ScalarType(dtypes[i]));
-    return out;
+    return once_differentiable(std::move(out), grads, record, "batch_norm_act");
   }
 };
 

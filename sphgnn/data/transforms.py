@@ -141,10 +141,11 @@ def rotate(rgb: np.ndarray, depth: np.ndarray, rotation: np.ndarray) -> Pair:
     ``d`` shows the input at ``rotation @ d``. Colour bilinear (seam and poles wrap), depth nearest
     (range is unchanged by a rotation about the camera centre)."""
     h, w = depth.shape
-    src = sampling.pixel_directions(h, w) @ np.asarray(rotation).T
-    u, v = sampling.direction_to_pixel(src.reshape(-1, 3), h, w)  # once for both
-    out_rgb = sampling.sample_pixels(rgb, u, v, "bilinear").reshape(rgb.shape)
-    out_depth = sampling.sample_pixels(depth, u, v, "nearest").reshape(depth.shape)
+    src = (sampling.pixel_directions(h, w) @ np.asarray(rotation).T).reshape(-1, 3)
+    u, v = sampling.direction_to_pixel(src, h, w)  # once for both where they share a size
+    ru, rv = (u, v) if rgb.shape[:2] == (h, w) else sampling.direction_to_pixel(src, *rgb.shape[:2])
+    out_rgb = sampling.sample_pixels(rgb, ru, rv, "bilinear").reshape(h, w, *rgb.shape[2:])
+    out_depth = sampling.sample_pixels(depth, u, v, "nearest").reshape(h, w)
     return np.clip(out_rgb + 0.5, 0, 255).astype(np.uint8), out_depth.astype(np.float32)
 
 

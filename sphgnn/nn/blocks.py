@@ -98,10 +98,16 @@ class NodeBatchNorm(torch.nn.BatchNorm1d):
         """:func:`~sphgnn.nn.functional.batch_norm_act`, which updates the running statistics as
         ``BatchNorm1d`` updates them (not during a checkpoint's recomputation)."""
         update = self.track_running_stats and self.running_mean is not None
-        stats = (self.running_mean, self.running_var, self.num_batches_tracked, self.momentum)
-        if not update or _RECOMPUTING.get():
-            stats = (None, None, None, self.momentum)
-        out, _, _ = batch_norm_act(flat, self.weight, self.bias, self.eps, residual, relu, *stats)
+        if update and not _RECOMPUTING.get():
+            stats = {
+                "running_mean": self.running_mean,
+                "running_var": self.running_var,
+                "num_batches_tracked": self.num_batches_tracked,
+                "momentum": self.momentum,
+            }
+        else:
+            stats = {}
+        out, _, _ = batch_norm_act(flat, self.weight, self.bias, self.eps, residual, relu, **stats)
         return out
 
     def _native(self, flat: Tensor) -> Tensor:
