@@ -381,6 +381,11 @@ def sample_pixels(
     u, v = np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64)
     if u.ndim != 1 or u.shape != v.shape:
         raise ValueError(f"u and v must be [N] alike, got {list(u.shape)} and {list(v.shape)}")
+    return _sample_at(image, u, v, mode)
+
+
+def _sample_at(image: np.ndarray, u: np.ndarray, v: np.ndarray, mode: str) -> np.ndarray:
+    """:func:`sample_pixels` on a checked image and float64 ``u``, ``v`` [N]."""
     height, width = image.shape[:2]
     img = image[..., None] if image.ndim == 2 else image
     if mode == "nearest":
@@ -403,7 +408,7 @@ def sample_directions(
     _check_mode(mode, ("bilinear", "nearest"))
     d = check_directions(directions)
     u, v = direction_to_pixel(d.reshape(-1, 3), *image.shape[:2])
-    out = sample_pixels(image, u, v, mode)
+    out = _sample_at(image, u, v, mode)  # the image checked once, above
     return out.reshape(*d.shape[:-1], *out.shape[1:])
 
 

@@ -99,8 +99,8 @@ def section_training(repeat: int) -> list[str]:
             run = apply_overrides(
                 Config.from_dict(config.to_dict()), [f"train.precision={precision}"]
             )
-            repeat = steps if native or precision == "fp32" else 1
-            times[precision] = profile_in_subprocess(run, batch=4, repeat=repeat)
+            count = steps if native or precision == "fp32" else 1  # not `repeat`, the argument
+            times[precision] = profile_in_subprocess(run, batch=4, repeat=count)
         paired_bf16 = "—"
         if native:
             pair = paired_settings_times(

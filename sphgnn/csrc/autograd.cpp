@@ -55,28 +55,25 @@ using NormaliseBackward = Quad(const at::Tensor&, const at::Tensor&, const Optio
                                const at::Tensor&, const at::Tensor&, const OptionalTensor&, bool,
                                bool);
 
-at::Tensor or_undefined(const OptionalTensor& t) {
-  return t.has_value() ? *t : at::Tensor();
-}
+bool given(const OptionalTensor& t) { return t.has_value() && t->defined(); }
 
-OptionalTensor optional(const at::Tensor& t) {
+at::Tensor or_undefined(const OptionalTensor& t) { return given(t) ? *t : at::Tensor(); }
+
+OptionalTensor as_optional(const at::Tensor& t) {
   return t.defined() ? OptionalTensor(t) : std::nullopt;
 }
 
-// whether a backward is itself recorded: create_graph (grad mode on in the backward) and an
-// incoming gradient that requires grad; read before the backward's NoGradGuard
-bool recorded(const variable_list& grads) {
-  return at::GradMode::is_enabled() && std::any_of(grads.begin(), grads.end(), [](const auto& g) {
-           return g.defined() && g.requires_grad();
-         });
-}
-
-// the gradients a backward computed (without grad), as they go back: where the backward is
-// `recorded`, their grad_fn is an error node whose edges are the incoming gradients' (so that
-// any second derivative through them raises, as once_differentiable's does, however it reaches
+// the gradients a backward computed (under NoGradGuard), as they go back: where the backward is
+// itself recorded (create_graph, so grad mode is on here, and an incoming gradient that requires
+// grad), their grad_fn is an error node whose edges are the incoming gradients' (so that any
+// second derivative through them raises, as once_differentiable's does, however it reaches
 // them); else as they are
 variable_list once_differentiable(variable_list outputs, const variable_list& grads,
-                                  bool recorded, const char* what) {
+                                  const char* what) {
+  const bool recorded =
+      at::GradMode::is_enabled() && std::any_of(grads.begin(), grads.end(), [](const auto& g) {
+        return g.defined() && g.requires_grad();
+      });
   if (!recorded) return outputs;
   const auto error = c10::make_intrusive<torch::autograd::Error>(
       std::string("sphgnn: ") + what +
@@ -105,23 +102,27 @@ struct StencilLinear : public torch::autograd::Function<StencilLinear> {
     ctx->saved_data["classes"] = classes;
     ctx->saved_data["amx"] = amx;
     // the gradients' edges count the defined tensors only: inverse may be absent
-    const int64_t weight_edge = 2 + (inverse.has_value() && inverse->defined());
+    const int64_t weight_edge = 2 + given(inverse);
     ctx->saved_data["weight_edge"] = weight_edge;
-    ctx->saved_data["bias"] = bias.has_value() && bias->defined();
+    ctx->saved_data["bias"] = given(bias);
     ctx->saved_data["dtype"] = x.scalar_type();
     return (amx ? bf16 : fp32).call(operand, index, weight, bias, classes);
   }
 
   static variable_list backward(AutogradContext* ctx, variable_list grads) {
+    return once_differentiable(gradients(ctx, grads[0]), grads, "stencil_linear");
+  }
+
+  // the forward's inputs' gradients that the backward asks for, one entry an input
+  static variable_list gradients(AutogradContext* ctx, const at::Tensor& grad_out) {
     static const auto input = op<InputGradient>("sphgnn::stencil_linear_backward_input");
     static const auto fp32 = op<WeightGradient>("sphgnn::stencil_linear_backward_weight");
     static const auto bf16 = op<WeightGradient>("sphgnn::stencil_linear_amx_backward_weight");
-    const bool record = recorded(grads);
-    at::NoGradGuard once;
+    at::NoGradGuard no_grad;
     const auto saved = ctx->get_saved_variables();
     const at::Tensor &x = saved[0], &index = saved[1], &inverse = saved[2], &weight = saved[3];
     const int64_t classes = ctx->saved_data["classes"].toInt();
-    const at::Tensor grad = grads[0].contiguous();
+    const at::Tensor grad = grad_out.contiguous();
     at::Tensor grad_x, grad_w, grad_b;
     if (ctx->needs_input_grad(0)) {
       TORCH_CHECK(inverse.defined(), "sphgnn: stencil_linear's input gradient needs the inverse");
@@ -133,9 +134,7 @@ struct StencilLinear : public torch::autograd::Function<StencilLinear> {
       grad_w = (ctx->saved_data["amx"].toBool() ? bf16 : fp32).call(grad, x, index, classes);
     if (ctx->saved_data["bias"].toBool() && ctx->needs_input_grad(weight_edge + 1))
       grad_b = grad.view({classes, -1, grad.size(1)}).sum(1).view(-1);
-    return once_differentiable(
-        {grad_x, at::Tensor(), at::Tensor(), grad_w, grad_b, at::Tensor(), at::Tensor()}, grads,
-        record, "stencil_linear");
+    return {grad_x, at::Tensor(), at::Tensor(), grad_w, grad_b, at::Tensor(), at::Tensor()};
   }
 };
 
@@ -152,16 +151,15 @@ at::Tensor stencil_linear_autograd(const at::Tensor& x, const at::Tensor& index,
 void update_running(const at::Tensor& mean, const at::Tensor& var, int64_t rows,
                     const OptionalTensor& running_mean, const OptionalTensor& running_var,
                     const OptionalTensor& tracked, std::optional<double> momentum) {
-  if (!running_mean.has_value() || !running_mean->defined()) return;
-  TORCH_CHECK(running_var.has_value() && running_var->defined(),
-              "sphgnn: batch_norm_act takes running_var with running_mean");
+  if (!given(running_mean)) return;
+  TORCH_CHECK(given(running_var), "sphgnn: batch_norm_act takes running_var with running_mean");
   at::NoGradGuard no_grad;
-  if (tracked.has_value() && tracked->defined()) tracked->add_(1);
+  if (given(tracked)) tracked->add_(1);
   double factor;
   if (momentum.has_value()) {
     factor = *momentum;
   } else {
-    TORCH_CHECK(tracked.has_value() && tracked->defined(),
+    TORCH_CHECK(given(tracked),
                 "sphgnn: batch_norm_act's cumulative average (momentum None) needs "
                 "num_batches_tracked");
     factor = 1.0 / tracked->item<double>();
@@ -187,7 +185,7 @@ struct BatchNormAct : public torch::autograd::Function<BatchNormAct> {
         {x, relu ? y : at::Tensor(), mean, invstd, or_undefined(weight)});
     // the inputs' dtypes, which their gradients take (-1: no such input)
     const auto dtype = [](const OptionalTensor& t) -> int64_t {
-      return t.has_value() && t->defined() ? int64_t(t->scalar_type()) : -1;
+      return given(t) ? int64_t(t->scalar_type()) : -1;
     };
     ctx->saved_data["dtypes"] =
         std::vector<int64_t>{int64_t(x.scalar_type()), dtype(weight), dtype(bias), dtype(residual)};
@@ -197,22 +195,25 @@ struct BatchNormAct : public torch::autograd::Function<BatchNormAct> {
   }
 
   static variable_list backward(AutogradContext* ctx, variable_list grads) {
+    if (!grads[0].defined()) return variable_list(10);  // y unused
+    return once_differentiable(gradients(ctx, grads[0]), grads, "batch_norm_act");
+  }
+
+  // the gradients of x, weight, bias and residual (where given), then none for the rest
+  static variable_list gradients(AutogradContext* ctx, const at::Tensor& grad) {
     static const auto normalise = op<NormaliseBackward>("sphgnn::batch_norm_act_backward");
-    const variable_list none(10);
-    if (!grads[0].defined()) return none;  // y unused
-    const bool record = recorded(grads);
-    at::NoGradGuard once;
+    at::NoGradGuard no_grad;
     const auto saved = ctx->get_saved_variables();
     const auto dtypes = ctx->saved_data["dtypes"].toIntVector();
     const bool residual = dtypes[3] >= 0;
-    auto [dx, dw, db, dr] = normalise.call(grads[0], saved[0], optional(saved[1]), saved[2],
-                                           saved[3], optional(saved[4]),
+    auto [dx, dw, db, dr] = normalise.call(grad, saved[0], as_optional(saved[1]), saved[2],
+                                           saved[3], as_optional(saved[4]),
                                            ctx->saved_data["relu"].toBool(), residual);
-    variable_list out = none;
+    variable_list out(10);
     const at::Tensor computed[] = {dx, dw, db, dr};
     for (int i = 0; i < 4; ++i)
       if (dtypes[i] >= 0) out[i] = computed[i].to(at::ScalarType(dtypes[i]));
-    return once_differentiable(std::move(out), grads, record, "batch_norm_act");
+    return out;
   }
 };
 

@@ -33,9 +33,9 @@ def native_bf16(device: torch.device | str) -> bool:
     """Whether ``device`` multiplies bfloat16 in hardware: a CUDA GPU with bf16 (Ampere and
     later), an x86 CPU with AVX-512 BF16 or AMX tiles. Elsewhere on x86 (AVX2 only: AMD Zen 1-3,
     most laptop and desktop Intel parts) autocast to bf16 converts and multiplies in software: on
-    an AMD EPYC (Zen 2) the synthetic default's training step took 5x fp32's, the paper width's
-    55x (docs/benchmarks-amd.md). ``True`` where this torch cannot tell (other CPUs, other
-    devices): no warning without evidence."""
+    an AMD EPYC (Zen 2) the synthetic default's training step took about 5x fp32's, the paper
+    width's 55-60x (docs/benchmarks-amd.md). ``True`` where this torch cannot tell (other CPUs,
+    other devices): no warning without evidence."""
     device = torch.device(device)
     if device.type == "cuda":
         return torch.cuda.is_bf16_supported(including_emulation=False)
