@@ -254,7 +254,7 @@ def test_inference_takes_the_kernel_and_agrees_with_the_chunks(ops, kernel_calls
     torch.testing.assert_close(fused, chunked, rtol=1e-5, atol=1e-5)
 
 
-def test_what_the_kernel_is_not_taken_for(ops):
+def test_what_the_kernel_is_not_taken_for(ops, kernel_calls):
     x, stencil = _layout_run(_layer("oriented"), level=3)
     weight, bias = torch.randn(38, 76), torch.randn(38)
     fuses = functional.fuses_stencil_linear
@@ -285,6 +285,16 @@ def test_what_the_kernel_is_not_taken_for(ops):
         mp.setattr(backend, "stencil_linear", "fast")
         with pytest.raises(ValueError, match="stencil_linear.*'fast'"):
             fuses(x, weight, bias, stencil.inverse, 2)
+    # fused_stencil_linear: the kernel's product where fuses holds, else None (no fallback)
+    operands = (x, stencil.index, stencil.inverse, weight, bias, 2)
+    with backend.switches(stencil_linear="composed"):
+        assert functional.fused_stencil_linear(*operands) is None
+        want = functional.stencil_linear(*operands)
+    kernel_calls.clear()
+    with backend.switches(stencil_linear="fused"):
+        got = functional.fused_stencil_linear(*operands)
+    assert "stencil_linear" in kernel_calls
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
 
 
 def test_only_a_concatenating_combine_is_fused(ops, kernel_calls):

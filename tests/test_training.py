@@ -44,6 +44,21 @@ def test_a_few_steps_reduce_the_loss_by_a_clear_factor(tmp_path, tiny_config):
     assert last < first / 2
 
 
+def test_a_step_after_validation_trains_every_module_again(tmp_path, tiny_config):
+    trainer = Trainer(tiny_config(tmp_path), progress=False)
+    batch = torch.utils.data.default_collate([trainer.train_set[i] for i in range(2)])
+    trainer.train_step(batch)
+    trainer.validate()  # evaluates in eval mode
+    assert not any(m.training for m in trainer.model.modules())
+    norms = [m for m in trainer.model.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    before = [m.running_mean.clone() for m in norms]
+    trainer.train_step(batch)
+    assert all(m.training for m in trainer.model.modules())
+    # each BatchNorm normalised by the batch's statistics and moved its running ones
+    assert norms and all(not torch.equal(b, m.running_mean) for b, m in zip(before, norms))
+    trainer.close()
+
+
 @pytest.mark.slow
 def test_resume_after_an_interruption_gives_the_same_weights(tmp_path, tiny_config):
     full = Trainer(tiny_config(tmp_path / "a"))

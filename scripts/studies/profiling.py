@@ -72,7 +72,8 @@ def _training_setup(config: Config, batch: int, compiled: bool = False):
     loss_of = torch.compile(forward_loss) if compiled else forward_loss
 
     def train_step():  # as Trainer.train_step, at the config's train.precision
-        model.train()
+        if not model.training:
+            model.train()
         optimizer.zero_grad(set_to_none=True)
         loss_of(x).backward()
         optimizer.step()

@@ -19,6 +19,7 @@ from . import kernels
 from .conv import MeshConv, OrderedNeighbourConv, OrientedMeshConv, SubdivNetConv
 from .functional import batch_norm_act
 from .stencil import LayoutStencil, Stencil, build_stencil
+from .tracing import is_traced
 
 KERNELS: dict[str, type[OrderedNeighbourConv]] = {
     "mesh": MeshConv,
@@ -83,7 +84,7 @@ class NodeBatchNorm(torch.nn.BatchNorm1d):
 
     def _fused(self, flat: Tensor) -> bool:
         mode = backend.batch_norm
-        if mode == "native" or torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
+        if mode == "native" or is_traced():
             return False
         if flat.size(0) < 2 or flat.dtype not in (torch.float32, torch.bfloat16):
             return False  # native's own error for one row; other dtypes natively

@@ -14,6 +14,7 @@ from torch import Tensor
 
 from .. import backend
 from . import kernels
+from .tracing import is_traced
 
 
 class _ClassLinear(torch.autograd.Function):
@@ -155,7 +156,7 @@ def _stencil_kernels(
     :func:`fuses_stencil_linear` holds, else ``None``."""
     mode = backend.stencil_linear
     backend.check("stencil_linear", mode)
-    if mode == "composed" or torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
+    if mode == "composed" or is_traced():
         return None
     if x.dim() != 2 or weight.dim() != 2 or x.size(0) == 0 or x.device.type != "cpu":
         return None
@@ -181,6 +182,37 @@ def _stencil_kernels(
         return None  # is the faster one; in training the fp32 kernel, x cast to fp32
     ops = kernels.stencil_linear_ops(*tensors)
     return None if ops is None else (ops, False)
+
+
+def fused_stencil_linear(
+    x: Tensor,
+    index: Tensor,
+    inverse: Tensor | None,
+    weight: Tensor,
+    bias: Tensor | None,
+    classes: int,
+) -> Tensor | None:
+    """:func:`stencil_linear` by the C++ kernels where :func:`fuses_stencil_linear` holds, else
+    ``None``: for a caller with a fallback of its own (the decision is made once)."""
+    if index.numel() % (4 * classes) or weight.size(0) % classes or weight.size(1) != 4 * x.size(1):
+        raise ValueError(
+            f"stencil_linear: index must hold 4 rows a stencil for {classes} equal class blocks "
+            f"and weight must be [G C_out, 4 C], got index {list(index.shape)}, x "
+            f"{list(x.shape)} and weight {list(weight.shape)}"
+        )
+    fused = _stencil_kernels(x, weight, bias, inverse, classes)
+    if fused is None:
+        return None
+    ops, amx = fused  # under autocast: bf16 products on AMX, else x cast to fp32
+    x = x.contiguous() if amx else x.float().contiguous()
+    # one C++ autograd node (sphgnn/csrc/autograd.cpp): the forward keeps x, not its [R, 4 C]
+    # stencils; the backward reads each row's readers from the gather's inverse (x's gradient)
+    # and the stencils from x again (the weights'). With amx (bf16 autocast) the forward and the
+    # weight gradient multiply on AMX tiles, x and the gradient rounded to bf16 for the products
+    # only: the output and x's gradient stay fp32
+    return ops.stencil_linear_autograd(
+        x, index.contiguous(), inverse, weight.contiguous(), bias, classes, amx
+    )
 
 
 def stencil_linear(
@@ -214,26 +246,10 @@ def stencil_linear(
     Returns:
         ``[R, C_out]``.
     """
-    rows = index.numel() // 4
-    if index.numel() % (4 * classes) or weight.size(0) % classes or weight.size(1) != 4 * x.size(1):
-        raise ValueError(
-            f"stencil_linear: index must hold 4 rows a stencil for {classes} equal class blocks "
-            f"and weight must be [G C_out, 4 C], got index {list(index.shape)}, x "
-            f"{list(x.shape)} and weight {list(weight.shape)}"
-        )
-    fused = _stencil_kernels(x, weight, bias, inverse, classes)
-    if fused is not None:  # under autocast: bf16 products on AMX, else x cast to fp32
-        ops, amx = fused
-        x = x.contiguous() if amx else x.float().contiguous()
-        # one C++ autograd node (sphgnn/csrc/autograd.cpp): the forward keeps x, not its
-        # [R, 4 C] stencils; the backward reads each row's readers from the gather's inverse
-        # (x's gradient) and the stencils from x again (the weights'). With amx (bf16 autocast)
-        # the forward and the weight gradient multiply on AMX tiles, x and the gradient rounded
-        # to bf16 for the products only: the output and x's gradient stay fp32
-        return ops.stencil_linear_autograd(
-            x, index.contiguous(), inverse, weight.contiguous(), bias, classes, amx
-        )
-    h = gather_rows(x, index, inverse).view(rows, -1)
+    out = fused_stencil_linear(x, index, inverse, weight, bias, classes)
+    if out is not None:
+        return out
+    h = gather_rows(x, index, inverse).view(index.numel() // 4, -1)
     if classes == 1:
         return F.linear(h, weight, bias)
     return class_linear(h, weight, bias, classes)
@@ -261,7 +277,7 @@ def max_of_children(x: Tensor, children: int = 4) -> Tensor:
     ``[..., N / children, C]``, as ``x.unflatten(-2, (-1, children)).max(-2).values`` (the first
     of tied rows takes the whole gradient; a NaN propagates). Four children on the CPU: the C++
     kernel (:mod:`sphgnn.nn.kernels`), else that expression."""
-    traced = torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export()
+    traced = is_traced()
     ops = None if traced or children != 4 or x.dim() < 2 else kernels.available(x)
     if ops is None:
         return x.unflatten(-2, (x.size(-2) // children, children)).max(dim=-2).values
@@ -412,6 +428,7 @@ def batch_norm_act(
 __all__ = [
     "batch_norm_act",
     "class_linear",
+    "fused_stencil_linear",
     "fuses_stencil_linear",
     "gather_inverse",
     "gather_rows",

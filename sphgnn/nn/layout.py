@@ -22,6 +22,7 @@ from torch import Tensor
 
 from .functional import gather_inverse, gather_rows
 from .stencil import NUM_SLOTS, LayoutStencil
+from .tracing import is_traced
 
 CHILDREN = 4
 
@@ -146,7 +147,7 @@ class GroupedLayout(torch.nn.Module):
         """Gather ``name``'s flat index for ``batch`` samples and its inverse
         (:func:`~sphgnn.nn.functional.gather_inverse` over ``rows`` source rows), kept per batch
         size and device: the inverse reads counts once. Traced code builds the index alone."""
-        if torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
+        if is_traced():
             return self._index(name, batch, sizes), None
         device = getattr(self, f"_{name}_start").device
         key = (name, batch, device)

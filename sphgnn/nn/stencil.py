@@ -11,6 +11,7 @@ import torch
 from torch import Tensor
 
 from ..graph import NUM_SLOTS, validate_slots  # the slots' contract, re-exported here
+from .tracing import is_traced
 
 
 def stencil_index(nbr: Tensor) -> Tensor:
@@ -75,7 +76,7 @@ def build_stencil(
     layer compiles without a break.
     """
     index = stencil_index(nbr)
-    traced = torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export()
+    traced = is_traced()
     # the range check reads values: eager only (traced, an index out of range still fails)
     if not traced and nbr.numel() and (int(nbr.min()) < 0 or int(nbr.max()) >= nbr.size(0)):
         raise ValueError(

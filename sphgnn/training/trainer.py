@@ -363,7 +363,8 @@ class Trainer:
     def train_step(self, batch: dict) -> Tensor:
         """One optimiser step on ``batch``; returns its loss (a detached 0-dim tensor on the
         device: reading it waits for the device, so the loop reads it only to log)."""
-        self.net.train()
+        if not self.model.training:  # after an evaluation (train() walks every module: ~1 ms)
+            self.net.train()
         if not self.domain.has_valid_target(batch):  # on the host, before the transfer
             raise ValueError(
                 f"no valid depth target in ({self.config.data.min_depth:g}, "

@@ -15,15 +15,16 @@ from torch_geometric.nn import MessagePassing
 from torch_scatter import scatter
 
 from ... import backend
-from ..functional import class_linear, fuses_stencil_linear, gather_rows, stencil_linear
+from ..functional import class_linear, fused_stencil_linear, gather_rows
 from ..stencil import NUM_SLOTS, LayoutStencil, Stencil, build_stencil, validate_slots
+from ..tracing import is_traced
 
 
 def _chunked_inference(x: Tensor, num_rows: int) -> bool:
     """Whether the layout path may gather and multiply in chunks: no autograd, no autocast, not
     traced (``torch.compile`` / ``torch.export`` see the one-gather form), a CPU tensor, and at
     least two chunks of rows."""
-    if torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
+    if is_traced():
         return False  # first: the row count may be symbolic there, and comparing it would guard
     return (
         backend.chunk_rows > 0
@@ -244,10 +245,17 @@ class OrderedNeighbourConv(MessagePassing):
         self._warn_one_class(stencil.sizes)
         batch = stencil.index.numel() // (4 * sum(stencil.sizes))
         blocks = tuple(batch * size for size in stencil.sizes)
-        if self._fusable(stencil) and fuses_stencil_linear(
-            x, self.lin.weight, self.lin.bias, stencil.inverse, self.num_orientations
-        ):
-            return self._fused(x, stencil)
+        if self._fusable(stencil):  # one C++ kernel: the stencils never gathered into a tensor
+            out = fused_stencil_linear(
+                x,
+                stencil.index,
+                stencil.inverse,
+                self.lin.weight,
+                self.lin.bias,
+                self.num_orientations,
+            )
+            if out is not None:
+                return out
         if _chunked_inference(x, stencil.index.numel() // 4):
             return self._chunked(x, stencil.index, blocks)
         rows = gather_rows(x, stencil.index, stencil.inverse)
@@ -261,14 +269,6 @@ class OrderedNeighbourConv(MessagePassing):
             return False
         return self.num_orientations == 1 or (
             len(stencil.sizes) == self.num_orientations and len(set(stencil.sizes)) == 1
-        )
-
-    def _fused(self, x: Tensor, stencil: LayoutStencil) -> Tensor:
-        """The layout path in one C++ kernel (:func:`~sphgnn.nn.functional.stencil_linear`):
-        the stencils are never gathered into a tensor, forward or backward."""
-        classes = self.num_orientations
-        return stencil_linear(
-            x, stencil.index, stencil.inverse, self.lin.weight, self.lin.bias, classes
         )
 
     def _node_order(self, x: Tensor, stencil: Stencil) -> Tensor:
@@ -328,7 +328,7 @@ class OrderedNeighbourConv(MessagePassing):
         trains one weight set, as :class:`MeshConv` would (e.g. on a plain mesh's dual graph)."""
         if self.num_orientations == 1 or self._classes_seen:
             return
-        if torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export():
+        if is_traced():
             return
         self._classes_seen = True
         if isinstance(classes, Tensor):
