@@ -164,6 +164,10 @@ def test_colour_jitter_changes_colour_by_its_factors_and_only_by_them():
     sat = ColorJitter(brightness=0.0, contrast=0.0, saturation=0.5, gamma=(1.0, 1.0))
     assert np.abs(sat(gray, depth, np.random.default_rng(1))[0].astype(int) - gray).max() <= 1
     assert np.abs(sat(rgb, depth, np.random.default_rng(1))[0].astype(int) - rgb).mean() > 2
+    mild = rng.integers(90, 160, (H, W, 3)).astype(np.uint8)  # far from clipping at 1.5
+    for s in range(5):  # about each pixel's own gray (its channels' mean), which stays
+        out = sat(mild, depth, np.random.default_rng(s))[0].astype(float)
+        assert np.abs(out.mean(axis=2) - mild.astype(float).mean(axis=2)).max() <= 0.75
 
 
 def test_compose_applies_every_transform_in_order():

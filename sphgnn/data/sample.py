@@ -85,19 +85,15 @@ class ToSphere:
         if self.max_depth is not None:
             valid &= d <= self.max_depth
         d = np.where(valid, d, 0.0).astype(np.float32)
+        pooled, done = {}, 0  # each stage pooled on from the one before it: the same sums
+        for s in sorted(set(self.stages)):
+            d, valid = masked_mean_pool(d, valid, s - done)
+            pooled[s], done = (d, valid), s
         depths, masks = [], []
         for s in self.stages:
-            ds, ms = masked_mean_pool(d, valid, s)
-            depths.append(
-                torch.from_numpy(
-                    sampling.pack_subfaces(ds[:, None], self.tr, self.labelling).copy()
-                )
-            )
-            masks.append(
-                torch.from_numpy(
-                    sampling.pack_subfaces(ms[:, None], self.tr, self.labelling).copy()
-                )
-            )
+            for values, out in zip(pooled[s], (depths, masks)):
+                packed = sampling.pack_subfaces(values[:, None], self.tr, self.labelling)
+                out.append(torch.from_numpy(packed.copy()))  # its own memory, whatever the stages
         return {
             "x": torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32)),
             "depth": depths,
