@@ -8,8 +8,8 @@ import torch
 
 
 def is_traced() -> bool:
-    """``torch.compiler.is_compiling()`` or ``torch.onnx.is_in_onnx_export()``, the cheap test
-    first (the ONNX one imports two modules each call: about 2 us)."""
+    """``torch.compiler.is_compiling()`` or ``torch.onnx.is_in_onnx_export()``. Eager calls pay
+    for both: the ONNX test imports two modules each call (about 2 us), so a layer asks once."""
     return torch.compiler.is_compiling() or torch.onnx.is_in_onnx_export()
 
 
