@@ -58,3 +58,18 @@ def test_concurrent_steps_times_one_step_per_process_with_its_threads():
     )
     times = concurrent_steps(config, 2, 1, batch=2, repeat=1)
     assert len(times) == 2 and all(0 < t < 60 for t in times)
+
+
+@pytest.mark.slow
+def test_the_compile_table_pairs_eager_and_compiled_steps_of_one_model_in_a_fresh_process():
+    from studies.profiling import compile_in_subprocess
+
+    config = load_config(
+        None,
+        ["model.mr=3", "model.tr=1", "model.width=0.0625", "model.num_pools=2"]
+        + ["data.height=32", "data.width=64"],
+    )
+    pair = compile_in_subprocess(config, rounds=1, batch=2)
+    assert set(pair["median"]) == {"eager", "compiled"} and pair["first"] > 0
+    eager, compiled = pair["median"]["eager"], pair["median"]["compiled"]
+    assert pair["ratio"] == pytest.approx(compiled / eager)  # one round: its own ratio

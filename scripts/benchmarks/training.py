@@ -8,6 +8,7 @@ from sphgnn.nn import kernels
 from sphgnn.runtime import Config, apply_overrides, load_config
 from sphgnn.runtime.precision import native_bf16
 from studies.profiling import (
+    compile_in_subprocess,
     concurrent_steps,
     paired_settings_times,
     paired_switch_times,
@@ -140,7 +141,7 @@ def section_training(repeat: int) -> list[str]:
             f"| {1 / every['ratio']:.2f}x | {vector:.2f} |"
         )
     lines += ["", *levers, ""]
-    return lines + _compiled_step(steps)
+    return lines + _compiled_step(rounds=steps)
 
 
 def _study_rows() -> list[tuple[str, Config]]:
@@ -186,27 +187,32 @@ def section_throughput(repeat: int) -> list[str]:
     return lines
 
 
-def _compiled_step(steps: int) -> list[str]:
-    """The training step eager and under ``torch.compile`` (the forward and the loss as one
-    compiled function; backward and Adam as always), each in a fresh process."""
-    rows = _study_rows()
+def _compiled_step(rounds: int) -> list[str]:
+    """The training step eager and compiled (``train.compile``: the forward and the loss as one
+    ``torch.compile`` function), paired in one fresh process a model: the study's rows and the
+    paper width's {5,2} and {6,2} (fewer rounds: seconds a step)."""
     lines = [
-        "`torch.compile` of the forward pass and the loss (inductor, default mode; backward and "
-        f"fused Adam as always), batch 4, fp32; each cell a fresh process, median of {steps} "
-        "steps after the first. *First step*: the first call, the compilation included (from "
-        "inductor's on-disk cache where an earlier process compiled the same graph: the "
-        "compiled column's runs after the first of a study).",
+        "`train.compile`: `torch.compile` of the forward pass and the loss (inductor, default "
+        "mode, `dynamic=False`; the kernels kept as opaque calls; backward compiled with it, "
+        "fused Adam as always), batch 4, fp32; eager and compiled steps alternating in one "
+        "fresh process, the rounds given of two steps each after one; the ratio is the median "
+        "over rounds. *First step*: the first compiled call, the compilation included (from "
+        "inductor's on-disk cache where an earlier process compiled the same graph, as in the "
+        "runs after the first of a study).",
         "",
-        "| model | eager step (ms) | compiled step (ms) | compiled / eager "
+        "| model | rounds | eager step (ms) | compiled step (ms) | compiled / eager "
         "| first compiled step (s) |",
-        "|---|---:|---:|---:|---:|",
+        "|---|---:|---:|---:|---:|---:|",
     ]
-    for name, config in rows:
-        eager = step_in_subprocess(config, 4, steps, compiled=False)
-        compiled = step_in_subprocess(config, 4, steps, compiled=True)
+    wide = [
+        ("{5,2} width 1.0", model_config(5, 2, 1.0), 3),
+        ("{6,2} width 1.0", model_config(6, 2, 1.0), 2),
+    ]
+    for name, config, count in [(n, c, rounds) for n, c in _study_rows()] + wide:
+        pair = compile_in_subprocess(config, count)
         lines.append(
-            f"| {name} | {ms(eager['train'])} | {ms(compiled['train'])} "
-            f"| {compiled['train'] / eager['train']:.2f} | {compiled['first']:.1f} |"
+            f"| {name} | {count} | {ms(pair['median']['eager'])} "
+            f"| {ms(pair['median']['compiled'])} | {pair['ratio']:.2f} | {pair['first']:.1f} |"
         )
     lines.append("")
     return lines

@@ -28,6 +28,7 @@ from sphgnn import __version__, backend
 from sphgnn.cli import keep_freed_memory
 from sphgnn.losses import multi_scale_loss
 from sphgnn.nn import kernels
+from sphgnn.nn.tracing import prepare_to_compile
 from sphgnn.runtime import Config, build_model, example_input
 from sphgnn.runtime.precision import precision_context
 
@@ -52,9 +53,11 @@ def median_time(fn, repeat: int) -> float:
     return statistics.median(times)
 
 
-def _training_setup(config: Config, batch: int, compiled: bool = False):
-    """The model, an input batch and a training step (forward, loss, backward, Adam) on random
-    targets; with ``compiled`` the forward and the loss run as one ``torch.compile`` function."""
+def _training_steps(config: Config, batch: int):
+    """The model, an input batch and ``step_of(compiled)``: a training step (forward, loss,
+    backward, Adam) on random targets, one model and optimizer for every step made; with
+    ``compiled`` the forward and the loss run as one ``torch.compile`` function, prepared as
+    ``train.compile`` prepares it (:func:`sphgnn.nn.tracing.prepare_to_compile`)."""
     torch.manual_seed(0)
     model = build_model(config)
     x = example_input(config, batch)
@@ -69,16 +72,28 @@ def _training_setup(config: Config, batch: int, compiled: bool = False):
             preds = model(inputs)
         return multi_scale_loss([p.float() for p in preds], targets, masks)
 
-    loss_of = torch.compile(forward_loss) if compiled else forward_loss
+    def step_of(compiled: bool):
+        loss_of = forward_loss
+        if compiled:  # as the Trainer's train.compile
+            prepare_to_compile(model, x)
+            loss_of = torch.compile(forward_loss, dynamic=False)
 
-    def train_step():  # as Trainer.train_step, at the config's train.precision
-        if not model.training:
-            model.train()
-        optimizer.zero_grad(set_to_none=True)
-        loss_of(x).backward()
-        optimizer.step()
+        def train_step():  # as Trainer.train_step, at the config's train.precision
+            if not model.training:
+                model.train()
+            optimizer.zero_grad(set_to_none=True)
+            loss_of(x).backward()
+            optimizer.step()
 
-    return model, x, train_step
+        return train_step
+
+    return model, x, step_of
+
+
+def _training_setup(config: Config, batch: int, compiled: bool = False):
+    """The model, an input batch and a training step of :func:`_training_steps`."""
+    model, x, step_of = _training_steps(config, batch)
+    return model, x, step_of(compiled)
 
 
 def step_time(config: Config, batch: int = 4, repeat: int = 3, compiled: bool = False) -> dict:
@@ -89,6 +104,30 @@ def step_time(config: Config, batch: int = 4, repeat: int = 3, compiled: bool = 
     train_step()
     first = time.perf_counter() - start
     return {"train": median_time(train_step, repeat), "first": first}
+
+
+def paired_compile_times(config: Config, rounds: int = 8, batch: int = 4) -> dict:
+    """The training step eager and compiled (``train.compile``), alternating in one process as
+    :func:`paired_settings_times` alternates switches: ``{"median": {"eager": s, "compiled":
+    s}, "ratio": median over rounds of compiled / eager, "first": the first compiled call (s,
+    the compilation included)}``. Run it in a fresh process (:func:`compile_in_subprocess`)."""
+    _, _, step_of = _training_steps(config, batch)
+    steps = {"eager": step_of(False), "compiled": step_of(True)}
+    start = time.perf_counter()
+    steps["compiled"]()
+    first = time.perf_counter() - start
+    steps["eager"]()
+    times: dict = {label: [] for label in steps}
+    for _ in range(rounds):
+        for label, train_step in steps.items():
+            train_step()
+            start = time.perf_counter()
+            train_step()
+            train_step()
+            times[label].append((time.perf_counter() - start) / 2)
+    ratio = statistics.median(c / e for e, c in zip(times["eager"], times["compiled"]))
+    median = {label: statistics.median(t) for label, t in times.items()}
+    return {"median": median, "ratio": ratio, "first": first}
 
 
 def paired_switch_times(
@@ -320,6 +359,11 @@ def step_in_subprocess(
     return _run_worker({**request, "threads": threads})
 
 
+def compile_in_subprocess(config: Config, rounds: int, batch: int = 4) -> dict:
+    """:func:`paired_compile_times` in a fresh process (the allocator as the CLIs set it)."""
+    return _run_worker({"config": config.to_dict(), "batch": batch, "compile_rounds": rounds})
+
+
 def concurrent_steps(config: Config, processes: int, threads: int, batch: int, repeat: int):
     """:func:`step_time` in ``processes`` fresh processes started together, ``threads`` torch
     threads each: their training-step times (s), as study processes sharing the machine see
@@ -352,8 +396,10 @@ def memory_in_subprocess(
 _OUT_OF_MEMORY = "OUT_OF_MEMORY"
 
 __all__ = [
+    "compile_in_subprocess",
     "concurrent_steps",
     "machine_description",
+    "paired_compile_times",
     "paired_settings_times",
     "paired_switch_times",
     "median_time",
@@ -381,6 +427,8 @@ if __name__ == "__main__":
     try:
         if request.get("memory"):
             result = training_memory(config, request["batch"])
+        elif "compile_rounds" in request:
+            result = paired_compile_times(config, request["compile_rounds"], request["batch"])
         elif "compiled" in request:
             result = step_time(config, request["batch"], request["repeat"], request["compiled"])
         elif request.get("inference"):

@@ -19,7 +19,7 @@ from . import kernels
 from .conv import MeshConv, OrderedNeighbourConv, OrientedMeshConv, SubdivNetConv
 from .functional import batch_norm_act
 from .stencil import LayoutStencil, Stencil, build_stencil
-from .tracing import is_traced
+from .tracing import is_exporting
 
 KERNELS: dict[str, type[OrderedNeighbourConv]] = {
     "mesh": MeshConv,
@@ -39,6 +39,12 @@ def conv_class(kernel: str) -> type[OrderedNeighbourConv]:
 
 
 _RECOMPUTING: ContextVar[bool] = ContextVar("sphgnn_recomputing", default=False)
+
+
+def _recomputing() -> bool:
+    """Inside :func:`recomputation`; never under ``torch.compile``, where the recomputation is
+    the compiler's, which updates nothing twice (and the flag is not traceable)."""
+    return not torch.compiler.is_compiling() and _RECOMPUTING.get()
 
 
 @contextmanager
@@ -84,7 +90,7 @@ class NodeBatchNorm(torch.nn.BatchNorm1d):
 
     def _fused(self, flat: Tensor) -> bool:
         mode = backend.batch_norm
-        if mode == "native" or is_traced():
+        if mode == "native" or is_exporting():
             return False
         if flat.size(0) < 2 or flat.dtype not in (torch.float32, torch.bfloat16):
             return False  # native's own error for one row; other dtypes natively
@@ -99,7 +105,7 @@ class NodeBatchNorm(torch.nn.BatchNorm1d):
         """:func:`~sphgnn.nn.functional.batch_norm_act`, which updates the running statistics as
         ``BatchNorm1d`` updates them (not during a checkpoint's recomputation)."""
         update = self.track_running_stats and self.running_mean is not None
-        if update and not _RECOMPUTING.get():
+        if update and not _recomputing():
             stats = {
                 "running_mean": self.running_mean,
                 "running_var": self.running_var,
@@ -114,9 +120,7 @@ class NodeBatchNorm(torch.nn.BatchNorm1d):
     def _native(self, flat: Tensor) -> Tensor:
         """``BatchNorm1d`` itself (a checkpoint's recomputation leaves the running statistics as
         the first pass left them)."""
-        # under torch.compile the recomputation is the compiler's, which updates nothing twice
-        recomputing = not torch.compiler.is_compiling() and _RECOMPUTING.get()
-        if not (self.training and self.track_running_stats and recomputing):
+        if not (self.training and self.track_running_stats and _recomputing()):
             return super().forward(flat)
         # the same kernel as the first pass (checkpointing compares what it saves),
         # then undo its update

@@ -14,7 +14,7 @@ from torch import Tensor
 
 from .. import backend
 from . import kernels
-from .tracing import is_traced
+from .tracing import is_exporting
 
 
 class _ClassLinear(torch.autograd.Function):
@@ -142,10 +142,11 @@ def fuses_stencil_linear(
     """Whether :func:`stencil_linear` runs the C++ kernels for these operands (``classes`` weight
     sets): ``sphgnn.backend.stencil_linear`` (``"auto"``: up to
     ``kernel_stencil_linear_max_channels`` channels in and out), float32 CPU tensors on a CPU the
-    kernel runs on, not traced, and the gather's inverse where ``x`` needs a gradient. Under CPU
-    autocast only up to ``kernel_stencil_linear_autocast_max_channels``: with bf16 on a CPU with
-    AMX the kernels with bf16 products on AMX tiles (``x`` of any float dtype; fp32 out),
-    elsewhere in training only the fp32 kernel on ``x`` cast to fp32."""
+    kernel runs on, not exported (:func:`~sphgnn.nn.tracing.is_exporting`: under
+    ``torch.compile`` the kernels run), and the gather's inverse where ``x`` needs a gradient.
+    Under CPU autocast only up to ``kernel_stencil_linear_autocast_max_channels``: with bf16 on a
+    CPU with AMX the kernels with bf16 products on AMX tiles (``x`` of any float dtype; fp32
+    out), elsewhere in training only the fp32 kernel on ``x`` cast to fp32."""
     return _stencil_kernels(x, weight, bias, inverse, classes) is not None
 
 
@@ -156,7 +157,7 @@ def _stencil_kernels(
     :func:`fuses_stencil_linear` holds, else ``None``."""
     mode = backend.stencil_linear
     backend.check("stencil_linear", mode)
-    if mode == "composed" or is_traced():
+    if mode == "composed" or is_exporting():
         return None
     if x.dim() != 2 or weight.dim() != 2 or x.size(0) == 0 or x.device.type != "cpu":
         return None
@@ -277,8 +278,7 @@ def max_of_children(x: Tensor, children: int = 4) -> Tensor:
     ``[..., N / children, C]``, as ``x.unflatten(-2, (-1, children)).max(-2).values`` (the first
     of tied rows takes the whole gradient; a NaN propagates). Four children on the CPU: the C++
     kernel (:mod:`sphgnn.nn.kernels`), else that expression."""
-    traced = is_traced()
-    ops = None if traced or children != 4 or x.dim() < 2 else kernels.available(x)
+    ops = None if is_exporting() or children != 4 or x.dim() < 2 else kernels.available(x)
     if ops is None:
         return x.unflatten(-2, (x.size(-2) // children, children)).max(dim=-2).values
     flat = x.contiguous().view(-1, x.size(-1))

@@ -25,6 +25,7 @@ Where it cannot be built (no compiler), ``kernels = "auto"`` warns once and uses
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import os
@@ -134,6 +135,71 @@ def _count_flops(namespace: object) -> None:
             flop_counter.register_flop_formula(target)(formula)
 
 
+@functools.cache  # once a process: a second registration raises
+def _register_fakes() -> None:
+    """Each operator's fake implementation (the shapes and dtypes of its outputs, from its
+    inputs' alone), so that ``torch.compile`` traces the kernels as opaque calls: the autograd
+    nodes of ``autograd.cpp`` are traced through, their forward and backward operators kept in
+    the graphs. ``torch.library.opcheck`` holds each to its kernel (``tests/test_compile.py``)."""
+
+    def fake(name: str):
+        return torch.library.register_fake(f"sphgnn::{name}")
+
+    def statistics(x: Tensor) -> torch.dtype:  # the kernels' compute type
+        return torch.float64 if x.dtype == torch.float64 else torch.float32
+
+    @fake("gather_sum")
+    def _(src, index, reads):
+        return src.new_empty(index.shape[0] // reads, src.shape[1])
+
+    @fake("max_children")
+    def _(x):
+        shape = (x.shape[0] // 4, x.shape[1])
+        return x.new_empty(shape), x.new_empty(shape, dtype=torch.uint8)
+
+    @fake("max_children_backward")
+    def _(grad, which):
+        return grad.new_empty(4 * grad.shape[0], grad.shape[1])
+
+    @fake("batch_norm_act")
+    def _(x, weight, bias, residual, eps, relu):
+        channels = x.shape[1]
+        stats = [x.new_empty(channels, dtype=statistics(x)) for _ in range(3)]
+        return torch.empty_like(x), *stats
+
+    @fake("batch_norm_act_backward")
+    def _(grad, x, y, mean, invstd, weight, relu, residual):
+        channels = x.shape[1]
+        sums = [x.new_empty(channels, dtype=statistics(x)) for _ in range(2)]
+        return torch.empty_like(x), *sums, torch.empty_like(x) if residual else x.new_empty(0)
+
+    @fake("batch_norm_act_autograd")
+    def _(x, weight, bias, residual, running_mean, running_var, tracked, momentum, eps, relu):
+        channels = x.shape[1]
+        stats = [x.new_empty(channels, dtype=statistics(x)) for _ in range(2)]
+        return torch.empty_like(x), *stats
+
+    def product(x, index, weight, bias, classes, *args):
+        return x.new_empty(index.shape[0] // 4, weight.shape[0] // classes, dtype=torch.float32)
+
+    for name in ("stencil_linear", "stencil_linear_amx"):
+        fake(name)(product)
+
+    @fake("stencil_linear_autograd")
+    def _(x, index, inverse, weight, bias, classes, amx):
+        return product(x, index, weight, bias, classes)
+
+    @fake("stencil_linear_backward_input")
+    def _(grad, inverse, weight, classes, sources):
+        return grad.new_empty(sources, weight.shape[1] // 4)
+
+    def weight_gradient(grad, x, index, classes):
+        return grad.new_empty(classes * grad.shape[1], 4 * x.shape[1])
+
+    for name in ("stencil_linear_backward_weight", "stencil_linear_amx_backward_weight"):
+        fake(name)(weight_gradient)
+
+
 def ops() -> object | None:
     """``torch.ops.sphgnn`` when ``sphgnn.backend.kernels`` allows the kernels and they are
     built (building them on the first call); ``None`` for the reference path."""
@@ -145,6 +211,7 @@ def ops() -> object | None:
         try:
             _state["ops"] = _load()
             _count_flops(_state["ops"])
+            _register_fakes()
         except Exception as error:  # no compiler, no ninja, a failed build: the reference path
             _state["error"] = f"{type(error).__name__}: {str(error).strip().splitlines()[-1]}"
             if mode == "auto":

@@ -22,7 +22,7 @@ from torch import Tensor
 
 from .functional import gather_inverse, gather_rows
 from .stencil import NUM_SLOTS, LayoutStencil
-from .tracing import is_traced
+from .tracing import is_exporting, is_traced
 
 CHILDREN = 4
 
@@ -146,11 +146,15 @@ class GroupedLayout(torch.nn.Module):
     ) -> tuple[Tensor, Tensor | None]:
         """Gather ``name``'s flat index for ``batch`` samples and its inverse
         (:func:`~sphgnn.nn.functional.gather_inverse` over ``rows`` source rows), kept per batch
-        size and device: the inverse reads counts once. Traced code builds the index alone."""
-        if is_traced():
-            return self._index(name, batch, sizes), None
+        size and device: the inverse reads counts once. Traced code reads what an eager call
+        kept (compiled: the C++ kernels' backward needs the inverse; exported: the index alone)
+        and otherwise builds the index alone."""
         device = getattr(self, f"_{name}_start").device
         key = (name, batch, device)
+        if is_traced():
+            if is_exporting() or key not in self._gathers:
+                return self._index(name, batch, sizes), None
+            return self._gathers[key]
         if key not in self._gathers:
             index = self._index(name, batch, sizes)
             self._gathers[key] = index, gather_inverse(index, rows)

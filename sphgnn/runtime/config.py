@@ -129,6 +129,7 @@ class TrainConfig:
     scheduler: Literal[SCHEDULERS] = "cosine"
     amp: bool = False  # float16 mixed precision with a loss scaler (CUDA only)
     precision: Literal[PRECISIONS] = "fp32"  # bf16: autocast, fp32 weights (CPU AMX, GPUs)
+    compile: bool = False  # torch.compile the forward pass and the loss (the kernels kept)
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     log_every: int = 10  # steps between logged losses
     val_every: int = 1  # epochs between validations
@@ -475,6 +476,7 @@ RESUMABLE: frozenset[str] = frozenset(
         "train.val_limit",
         "train.panels",
         "train.device",
+        "train.compile",  # how fast (compiled steps round their own way: exact only unchanged)
         "data.root",  # the data moved
         "data.train_split",
         "data.val_split",
@@ -486,7 +488,7 @@ RESUMABLE: frozenset[str] = frozenset(
         "output.name",
     }
 )
-"""The keys ``--resume`` may change: how long and where, never what is trained."""
+"""The keys ``--resume`` may change: how long, where and how fast, never what is trained."""
 
 
 def config_changes(old: Config, new: Config) -> dict[str, tuple[Any, Any]]:

@@ -43,6 +43,7 @@ from .._io import atomic_write_bytes
 from ..data.datasets import warn_shared
 from ..losses import multi_scale_loss
 from ..metrics import HIGHER_IS_BETTER
+from ..nn.tracing import prepare_to_compile
 from ..runtime.build import (
     build_dataset,
     build_model,
@@ -267,6 +268,12 @@ class Trainer:
         self.amp = bool(t.amp) and self.device.type == "cuda"
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
         self.loss_weights = self.config.loss.weights[: len(self.model.output_stages)]
+        # train.compile: one graph of the forward pass and the loss a batch shape (dynamic=False:
+        # the layers' caches are per batch size), their backward compiled with them
+        self._loss_of = self._forward_loss
+        if t.compile:
+            self._loss_of = torch.compile(self._forward_loss, dynamic=False)
+        self._prepared: set[tuple[int, ...]] = set()  # the batch shapes prepare_to_compile saw
 
     def _resume_state(self, resume: str | Path | dict | None) -> dict | None:
         if resume is None or isinstance(resume, dict):
@@ -373,10 +380,23 @@ class Trainer:
             )
         x = self.domain.inputs(batch, self.device)
         targets, masks = self.domain.targets(batch, self.device)
+        if self.config.train.compile and tuple(x.shape) not in self._prepared:
+            prepare_to_compile(self.model, x)  # the caches the compiled layers read
+            self._prepared.add(tuple(x.shape))
+        loss = self._loss_of(x, targets, masks)
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(loss).backward()
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.scheduler.step()
+        return loss.detach()
+
+    def _forward_loss(self, x: Tensor, targets: list[Tensor], masks: list[Tensor]) -> Tensor:
+        """The training loss of inputs ``x`` (what ``train.compile`` compiles)."""
         with self._autocast():
             preds = self.net(x)
         loss_cfg = self.config.loss
-        loss = multi_scale_loss(
+        return multi_scale_loss(
             [p.float() for p in preds],
             targets,
             masks,
@@ -384,12 +404,6 @@ class Trainer:
             loss_cfg.kind,
             loss_cfg.berhu_c,
         )
-        self.optimizer.zero_grad(set_to_none=True)
-        self.scaler.scale(loss).backward()
-        self.scaler.step(self.optimizer)
-        self.scaler.update()
-        self.scheduler.step()
-        return loss.detach()
 
     def _autocast(self):
         """The forward pass's precision: float16 autocast (``train.amp``, CUDA), bfloat16
