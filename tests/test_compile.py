@@ -131,9 +131,8 @@ def test_a_compiled_step_calls_the_kernels_both_ways_and_equals_the_eager_step(
     backend, seen = _recording_backend()
     compiled = torch.compile(loss_of, backend=backend, fullgraph=True)  # a break raises
     loss, grads = _step(model, compiled, x)
-    assert {"stencil_linear_autograd", "batch_norm_act_autograd", "max_children"} <= set(
-        seen["forward"]
-    ) or {"stencil_linear", "batch_norm_act", "max_children"} <= set(seen["forward"])
+    # the C++ autograd nodes traced through: their operators in the graphs, forward and backward
+    assert set(seen["forward"]) == {"stencil_linear", "batch_norm_act", "max_children"}
     assert {
         "stencil_linear_backward_input",
         "stencil_linear_backward_weight",
