@@ -98,6 +98,13 @@ def kernel_calls():
         yield mode.calls
 
 
+@pytest.fixture
+def kernel_call_recorder():
+    """``with kernel_call_recorder() as mode:`` records ``mode.calls`` as :func:`kernel_calls`
+    does, inside the block only (``torch.compile`` traces nothing under a dispatch mode)."""
+    return _KernelCalls
+
+
 def _under_isa(request):
     """Run the test under ``sphgnn.backend.kernel_isa = request.param``; skip it where the
     kernels do not run that instruction set here (no build, or a CPU without it)."""

@@ -3,6 +3,7 @@ compiled graphs calling them forward and backward, a compiled training step equa
 one, prepare_to_compile changing nothing but caches, and train.compile in the Trainer."""
 
 import copy
+from collections import Counter
 
 import pytest
 import torch
@@ -52,6 +53,16 @@ def _samples(ops):
         (ops.stencil_linear_autograd, (x, readers, inverse, weight, None, classes, False)),
         (ops.stencil_linear_backward_input, (grad, inverse, weight, classes, rows)),
         (ops.stencil_linear_backward_weight, (grad, x, readers, classes)),
+        # bf16 features (under bf16 autocast): the statistics and sums stay fp32
+        (ops.gather_sum, (torch.randn(4 * rows, channels).bfloat16(), inverse, 4)),
+        (ops.max_children, (x.bfloat16(),)),
+        (ops.max_children_backward, (torch.randn_like(values).bfloat16(), which)),
+        (ops.batch_norm_act, (x.bfloat16(), torch.rand(channels), None, None, 1e-5, True)),
+        (
+            ops.batch_norm_act_backward,
+            (dy.bfloat16(), x.bfloat16(), None, mean, invstd, None, False, True),
+        ),
+        (ops.batch_norm_act_autograd, (x.bfloat16(), None, None, None, *stats, 0.1, 1e-5, False)),
     ] + (
         []
         if kernels.stencil_linear_amx_ops(weight) is None
@@ -77,15 +88,18 @@ def test_each_kernels_fake_implementation_is_its_outputs_shapes_and_dtypes(built
 
 def _recording_backend():
     """An AOT backend that runs the graphs as they are and records the sphgnn operators each
-    calls: ``(backend, {"forward": [...], "backward": [...]})``."""
-    seen = {"forward": [], "backward": []}
+    calls, and every operator: ``(backend, {"forward": [...], "backward": [...], "all forward":
+    [...], "all backward": [...]})``."""
+    seen = {"forward": [], "backward": [], "all forward": [], "all backward": []}
 
     def recorder(part):
         def compiler(gm, example_inputs):
             for node in gm.graph.nodes:
                 name = getattr(node.target, "_schema", None)
-                if node.op == "call_function" and name and name.name.startswith("sphgnn::"):
-                    seen[part].append(name.name.removeprefix("sphgnn::"))
+                if node.op == "call_function" and name:
+                    seen[f"all {part}"].append(name.name)
+                    if name.name.startswith("sphgnn::"):
+                        seen[part].append(name.name.removeprefix("sphgnn::"))
             return make_boxed_func(gm.forward)
 
         return compiler
@@ -93,8 +107,8 @@ def _recording_backend():
     return aot_autograd(fw_compiler=recorder("forward"), bw_compiler=recorder("backward")), seen
 
 
-def _model_and_loss(tiny_config, tmp_path):
-    config = tiny_config(tmp_path)
+def _model_and_loss(tiny_config, tmp_path, *overrides):
+    config = tiny_config(tmp_path, *overrides)
     torch.manual_seed(0)
     model = build_model(config)
     x = example_input(config, 2)
@@ -117,13 +131,16 @@ def _step(model, loss_of, x):
     return loss.detach(), {n: p.grad.clone() for n, p in model.named_parameters()}
 
 
+@pytest.mark.parametrize("checkpointing", [False, True])
 def test_a_compiled_step_calls_the_kernels_both_ways_and_equals_the_eager_step(
-    built, tiny_config, tmp_path
+    built, tiny_config, tmp_path, kernel_call_recorder, checkpointing
 ):
     torch._dynamo.reset()
-    model, x, loss_of = _model_and_loss(tiny_config, tmp_path)
+    overrides = [f"model.activation_checkpointing={checkpointing}"]
+    model, x, loss_of = _model_and_loss(tiny_config, tmp_path, *overrides)
     start = copy.deepcopy(model.state_dict())
-    eager_loss, eager_grads = _step(model, loss_of, x)
+    with kernel_call_recorder() as eager_calls:
+        eager_loss, eager_grads = _step(model, loss_of, x)
     eager_state = copy.deepcopy(model.state_dict())  # the running statistics, updated once
 
     model.load_state_dict(start)
@@ -133,13 +150,18 @@ def test_a_compiled_step_calls_the_kernels_both_ways_and_equals_the_eager_step(
     loss, grads = _step(model, compiled, x)
     # the C++ autograd nodes traced through: their operators in the graphs, forward and backward
     assert set(seen["forward"]) == {"stencil_linear", "batch_norm_act", "max_children"}
-    assert {
+    assert set(seen["backward"]) >= {
         "stencil_linear_backward_input",
         "stencil_linear_backward_weight",
         "batch_norm_act_backward",
         "max_children_backward",
         "gather_sum",
-    } <= set(seen["backward"])
+    }
+    if not checkpointing:  # each layer's kernel, none on a PyTorch path (the recomputation's
+        # operators are the partitioner's choice)
+        assert Counter(seen["forward"] + seen["backward"]) == Counter(eager_calls.calls)
+    # every gather's backward a gather (its cached inverse read), none autograd's scattered adds
+    assert not [op for op in seen["all backward"] if "index_add" in op or "scatter" in op]
     torch.testing.assert_close(loss, eager_loss)
     for name, grad in eager_grads.items():
         torch.testing.assert_close(grads[name], grad, msg=name)
@@ -201,7 +223,7 @@ def test_train_compile_trains_as_the_eager_trainer_does(built, tiny_config, tmp_
     eager, compiled = (
         Trainer(tiny_config(tmp_path / str(c), f"train.compile={c}"), progress=False)
         for c in (False, True)
-    )
+    )  # batches of 2
     batch = next(iter(eager._loader(eager.train_set)))
     counters.clear()
     eager_loss = eager.train_step(batch)
@@ -213,12 +235,25 @@ def test_train_compile_trains_as_the_eager_trainer_does(built, tiny_config, tmp_
         torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6, msg=name)
     for trainer in (compiled, eager):
         trainer.close()
-    # a whole run, validation included (the step after it runs the same graph in training mode)
-    config = tiny_config(tmp_path / "fit", "train.compile=true", "train.epochs=2")
+    # a whole run, batches of 3 and an epoch's last of 2, validation included
+    config = tiny_config(tmp_path / "fit", "train.compile=true", "train.batch_size=3")
     trainer = Trainer(config, progress=False)
-    assert trainer.fit()["equirect"]["MRE"] < 1.0 and trainer.step == 8
-    # no graph more: the first trainer's serves this one's model (the parameters are inputs),
-    # before and after each validation
-    assert counters["stats"]["unique_graphs"] == 1
-    assert trainer._prepared == {tuple(batch["x"].shape)}  # one shape: prepared once
+    assert trainer.fit()["equirect"]["MRE"] < 1.0 and trainer.step == 6
+    # one graph more, of 3: the first trainer's (of 2) serves this one's model (the parameters
+    # are inputs); none after a validation
+    assert counters["stats"]["unique_graphs"] == 2
+    shape = tuple(batch["x"].shape)
+    assert trainer._prepared == {shape, (3, *shape[1:])}  # each shape prepared once
     trainer.close()
+
+
+def test_compiling_before_any_eager_call_takes_the_pytorch_path_and_builds_nothing(
+    built, monkeypatch
+):
+    torch._dynamo.reset()
+    monkeypatch.setattr(kernels, "_state", {})  # as in a fresh process: nothing loaded yet
+    x = torch.randn(64, 5)
+    pooled = torch.compile(functional.max_of_children, fullgraph=True)(x)  # a build would break
+    torch.testing.assert_close(pooled, x.view(16, 4, 5).max(dim=1).values)
+    assert kernels._state == {}
+    assert kernels.ops() is built  # the next eager call loads them

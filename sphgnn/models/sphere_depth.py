@@ -196,6 +196,8 @@ class SphereDepthUNet(torch.nn.Module):
 
     def _run(self, block: torch.nn.Module, x: Tensor, stencil: LayoutStencil) -> Tensor:
         if self.activation_checkpointing and self.training and torch.is_grad_enabled():
+            if torch.compiler.is_compiling():  # the compiler recomputes: no context to trace
+                return activation_checkpoint(block, x, stencil=stencil, use_reentrant=False)
             return activation_checkpoint(
                 block,
                 x,

@@ -135,7 +135,7 @@ def _count_flops(namespace: object) -> None:
             flop_counter.register_flop_formula(target)(formula)
 
 
-@functools.cache  # once a process: a second registration raises
+@functools.cache  # once a process
 def _register_fakes() -> None:
     """Each operator's fake implementation (the shapes and dtypes of its outputs, from its
     inputs' alone), so that ``torch.compile`` traces the kernels as opaque calls: the autograd
@@ -202,16 +202,22 @@ def _register_fakes() -> None:
 
 def ops() -> object | None:
     """``torch.ops.sphgnn`` when ``sphgnn.backend.kernels`` allows the kernels and they are
-    built (building them on the first call); ``None`` for the reference path."""
+    built (building them on the first eager call: compiled code takes them once loaded);
+    ``None`` for the reference path."""
     mode = backend.kernels
     backend.check("kernels", mode)
     if mode == "torch":
         return None
     if "ops" not in _state and "error" not in _state:
+        if torch.compiler.is_compiling():  # a build cannot be traced: an eager call loads them
+            if mode == "cpp":
+                raise RuntimeError(
+                    "sphgnn.backend.kernels = 'cpp': the kernels load in an eager call, not "
+                    "while compiling (sphgnn.nn.tracing.prepare_to_compile makes one)"
+                )
+            return None
         try:
-            _state["ops"] = _load()
-            _count_flops(_state["ops"])
-            _register_fakes()
+            namespace = _load()
         except Exception as error:  # no compiler, no ninja, a failed build: the reference path
             _state["error"] = f"{type(error).__name__}: {str(error).strip().splitlines()[-1]}"
             if mode == "auto":
@@ -222,6 +228,10 @@ def ops() -> object | None:
                     RuntimeWarning,
                     stacklevel=3,
                 )
+        else:
+            _count_flops(namespace)
+            _register_fakes()
+            _state["ops"] = namespace
     if "ops" in _state:
         _apply_isa(_state["ops"])
         return _state["ops"]
