@@ -80,6 +80,12 @@ def unet_plan(
     return encoder, decoder
 
 
+def _recomputation():
+    """Activation checkpointing's contexts: none for the first pass, :func:`recomputation` for
+    the second (BatchNorm then leaves its running statistics alone)."""
+    return nullcontext(), recomputation()
+
+
 class SphereDepthUNet(torch.nn.Module):
     r"""The SphereDepth network: a UNet of mesh convolutions over the icosphere hierarchy.
 
@@ -196,15 +202,9 @@ class SphereDepthUNet(torch.nn.Module):
 
     def _run(self, block: torch.nn.Module, x: Tensor, stencil: LayoutStencil) -> Tensor:
         if self.activation_checkpointing and self.training and torch.is_grad_enabled():
-            if torch.compiler.is_compiling():  # the compiler recomputes: no context to trace
-                return activation_checkpoint(block, x, stencil=stencil, use_reentrant=False)
-            return activation_checkpoint(
-                block,
-                x,
-                stencil=stencil,
-                use_reentrant=False,
-                context_fn=lambda: (nullcontext(), recomputation()),
-            )
+            # compiled, the compiler recomputes: no recomputation context (nor one it could trace)
+            context = {} if torch.compiler.is_compiling() else {"context_fn": _recomputation}
+            return activation_checkpoint(block, x, stencil=stencil, use_reentrant=False, **context)
         return block(x, stencil=stencil)
 
     def forward(self, x: Tensor) -> list[Tensor]:
